@@ -1,0 +1,268 @@
+//! DQN and Double DQN: the TD target, the gradient step and the target-network
+//! sync, in the order the papers write them.
+//!
+//! ```text
+//! DQN:         y = r + γ (1 − terminated) · max_a' Q_target(s', a')
+//! Double DQN:  y = r + γ (1 − terminated) · Q_target(s', argmax_a Q_online(s', a))
+//! loss = MSE or Huber(Q_online(s, a), y);  θ ← optimiser step
+//! target sync: θ' ← τ θ + (1 − τ) θ'   (τ = 1 is a hard copy)
+//! ```
+//!
+//! Only `terminated` zeroes the bootstrap: a transition cut by the time limit
+//! still bootstraps from s'.
+
+use tch::{Kind, Reduction, Tensor, nn, nn::OptimizerConfig};
+
+use crate::config::{Algo, Config, Loss, Optimizer};
+use crate::model::QNetwork;
+use crate::replay::Batch;
+
+/// y = r + γ (1 − terminated) · next_value, all shaped `[B]`.
+pub fn bootstrap(rewards: &Tensor, terminated: &Tensor, gamma: f64, next_value: &Tensor) -> Tensor {
+    rewards + (1.0 - terminated) * next_value * gamma
+}
+
+/// DQN's target: the target net both picks and values the next action.
+pub fn dqn_target(rewards: &Tensor, terminated: &Tensor, gamma: f64, next_q_target: &Tensor) -> Tensor {
+    let (next_value, _) = next_q_target.max_dim(1, false);
+    bootstrap(rewards, terminated, gamma, &next_value)
+}
+
+/// Double DQN's target: the online net picks the next action, the target net values it.
+pub fn double_dqn_target(
+    rewards: &Tensor,
+    terminated: &Tensor,
+    gamma: f64,
+    next_q_target: &Tensor,
+    next_q_online: &Tensor,
+) -> Tensor {
+    let next_action = next_q_online.argmax(1, true);
+    let next_value = next_q_target.gather(1, &next_action, false).squeeze_dim(1);
+    bootstrap(rewards, terminated, gamma, &next_value)
+}
+
+/// θ' ← τ θ + (1 − τ) θ' for every pair, in place and without gradients.
+/// τ = 1 copies exactly.
+pub fn polyak_update(pairs: &[(Tensor, Tensor)], tau: f64) {
+    tch::no_grad(|| {
+        for (online, target) in pairs {
+            let mut target = target.shallow_clone();
+            if tau >= 1.0 {
+                target.copy_(online);
+            } else {
+                let _ = target.g_mul_scalar_(1.0 - tau).g_add_(&(online * tau));
+            }
+        }
+    });
+}
+
+/// Scalars from one gradient step, kept as tensors so that reading them
+/// (a sync) happens only when they are logged.
+pub struct UpdateStats {
+    pub td_loss: Tensor,
+    pub q_mean: Tensor,
+}
+
+/// The online and target Q-networks with their optimiser.
+pub struct DqnAgent {
+    pub online: QNetwork,
+    pub target: QNetwork,
+    optimizer: nn::Optimizer,
+    /// (online, target) variables paired by name, for the target sync.
+    pairs: Vec<(Tensor, Tensor)>,
+    algo: Algo,
+    gamma: f64,
+    loss: Loss,
+    max_grad_norm: f64,
+}
+
+impl DqnAgent {
+    /// Fresh networks (the target a copy of the online net) and optimiser.
+    pub fn new(cfg: &Config, obs_dim: usize, n_actions: usize) -> Result<Self, tch::TchError> {
+        let online = QNetwork::new(obs_dim, &cfg.hidden, n_actions);
+        let mut target = QNetwork::new(obs_dim, &cfg.hidden, n_actions);
+        target.vs.copy(&online.vs)?;
+        target.vs.freeze();
+        let optimizer = match cfg.optimizer {
+            Optimizer::Adam => nn::Adam::default().build(&online.vs, cfg.learning_rate)?,
+            Optimizer::Rmsprop => nn::RmsProp::default().build(&online.vs, cfg.learning_rate)?,
+        };
+        let pairs = pair_by_name(&online.vs, &target.vs);
+        Ok(Self {
+            online,
+            target,
+            optimizer,
+            pairs,
+            algo: cfg.algo,
+            gamma: cfg.gamma,
+            loss: cfg.loss,
+            max_grad_norm: cfg.max_grad_norm,
+        })
+    }
+
+    /// The TD target for a batch under this agent's algorithm.
+    pub fn td_target(&self, batch: &Batch) -> Tensor {
+        tch::no_grad(|| {
+            let next_q_target = self.target.forward(&batch.next_obs);
+            match self.algo {
+                Algo::Dqn => dqn_target(&batch.rewards, &batch.terminated, self.gamma, &next_q_target),
+                Algo::Ddqn => {
+                    let next_q_online = self.online.forward(&batch.next_obs);
+                    double_dqn_target(
+                        &batch.rewards,
+                        &batch.terminated,
+                        self.gamma,
+                        &next_q_target,
+                        &next_q_online,
+                    )
+                }
+            }
+        })
+    }
+
+    /// One gradient step on a batch.
+    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let target = self.td_target(batch);
+        let q = self.online.forward(&batch.obs).gather(1, &batch.actions, false).squeeze_dim(1);
+        let td_loss = match self.loss {
+            Loss::Mse => q.mse_loss(&target, Reduction::Mean),
+            Loss::Huber => q.huber_loss(&target, Reduction::Mean, 1.0),
+        };
+        self.optimizer.zero_grad();
+        td_loss.backward();
+        if self.max_grad_norm > 0.0 {
+            self.optimizer.clip_grad_norm(self.max_grad_norm);
+        }
+        self.optimizer.step();
+        UpdateStats {
+            td_loss: td_loss.detach(),
+            q_mean: q.detach().mean(Kind::Float),
+        }
+    }
+
+    /// Moves the target network towards the online one by `tau` (1: copy).
+    pub fn sync_target(&mut self, tau: f64) {
+        polyak_update(&self.pairs, tau);
+    }
+}
+
+fn pair_by_name(online: &nn::VarStore, target: &nn::VarStore) -> Vec<(Tensor, Tensor)> {
+    let online = online.variables();
+    let mut target: Vec<(String, Tensor)> = target.variables().into_iter().collect();
+    target.sort_by(|a, b| a.0.cmp(&b.0));
+    target
+        .into_iter()
+        .filter_map(|(name, t)| online.get(&name).map(|o| (o.shallow_clone(), t)))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t1(v: &[f32]) -> Tensor {
+        Tensor::from_slice(v)
+    }
+    fn t2(v: &[f32], cols: i64) -> Tensor {
+        Tensor::from_slice(v).view([-1, cols])
+    }
+    fn vec(t: &Tensor) -> Vec<f32> {
+        Vec::<f32>::try_from(t).unwrap_or_default()
+    }
+
+    #[test]
+    fn dqn_and_ddqn_targets_differ_where_the_online_net_disagrees() {
+        let rewards = t1(&[1.0, 1.0]);
+        let terminated = t1(&[0.0, 0.0]);
+        // Row 0: the online net prefers action 0, the target net values action 1 higher.
+        // Row 1: both prefer action 1.
+        let next_q_target = t2(&[2.0, 5.0, 1.0, 3.0], 2);
+        let next_q_online = t2(&[9.0, 0.0, 0.0, 9.0], 2);
+        let dqn = vec(&dqn_target(&rewards, &terminated, 0.5, &next_q_target));
+        let ddqn = vec(&double_dqn_target(&rewards, &terminated, 0.5, &next_q_target, &next_q_online));
+        assert_eq!(dqn, vec![1.0 + 0.5 * 5.0, 1.0 + 0.5 * 3.0]);
+        assert_eq!(ddqn, vec![1.0 + 0.5 * 2.0, 1.0 + 0.5 * 3.0]);
+    }
+
+    #[test]
+    fn terminated_zeroes_the_bootstrap_and_truncated_does_not() {
+        // The buffer stores `terminated` only: a truncated transition arrives as 0.
+        let rewards = t1(&[1.0, 1.0]);
+        let terminated = t1(&[1.0, 0.0]); // row 0 terminated, row 1 truncated
+        let next_q = t2(&[4.0, 4.0, 4.0, 4.0], 2);
+        let y = vec(&dqn_target(&rewards, &terminated, 0.9, &next_q));
+        assert_eq!(y[0], 1.0);
+        assert!((y[1] - (1.0 + 0.9 * 4.0)).abs() < 1e-6);
+        let y = vec(&double_dqn_target(&rewards, &terminated, 0.9, &next_q, &next_q));
+        assert_eq!(y[0], 1.0);
+        assert!((y[1] - (1.0 + 0.9 * 4.0)).abs() < 1e-6);
+    }
+
+    fn agent(tau: f64) -> DqnAgent {
+        let cfg = Config {
+            tau,
+            ..Config::default()
+        };
+        tch::manual_seed(0);
+        DqnAgent::new(&cfg, 4, 2).expect("agent")
+    }
+
+    fn perturb(agent: &DqnAgent) {
+        tch::no_grad(|| {
+            for (_, mut v) in agent.online.vs.variables() {
+                let _ = v.g_add_scalar_(0.25);
+            }
+        });
+    }
+
+    fn same_weights(a: &nn::VarStore, b: &nn::VarStore) -> bool {
+        let b = b.variables();
+        a.variables().iter().all(|(k, v)| b.get(k).is_some_and(|w| v.equal(w)))
+    }
+
+    #[test]
+    fn soft_update_with_tau_one_equals_a_hard_copy() {
+        let mut soft = agent(1.0);
+        perturb(&soft);
+        assert!(!same_weights(&soft.online.vs, &soft.target.vs));
+        soft.sync_target(1.0);
+        assert!(same_weights(&soft.online.vs, &soft.target.vs));
+
+        let mut hard = agent(1.0);
+        perturb(&hard);
+        hard.target.vs.copy(&hard.online.vs).ok();
+        assert!(same_weights(&soft.target.vs, &hard.target.vs));
+    }
+
+    #[test]
+    fn soft_update_moves_a_tau_fraction_of_the_way() {
+        let mut a = agent(0.1);
+        let before: Vec<(Tensor, Tensor)> =
+            a.pairs.iter().map(|(o, t)| (o.copy(), t.copy())).collect();
+        perturb(&a);
+        a.sync_target(0.1);
+        for ((o0, t0), (o1, t1)) in before.iter().zip(&a.pairs) {
+            let want = o1 * 0.1 + t0 * 0.9;
+            assert!(t1.allclose(&want, 1e-6, 1e-7, false));
+            assert!(o1.allclose(&(o0 + 0.25), 1e-6, 1e-7, false));
+        }
+    }
+
+    #[test]
+    fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
+        let mut a = agent(1.0);
+        let batch = Batch {
+            obs: t2(&[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4], 4),
+            actions: Tensor::from_slice(&[0i64, 1]).view([2, 1]),
+            rewards: t1(&[1.0, -1.0]),
+            next_obs: t2(&[0.0; 8], 4),
+            terminated: t1(&[1.0, 1.0]),
+        };
+        let first = a.update(&batch).td_loss.double_value(&[]);
+        let mut last = first;
+        for _ in 0..50 {
+            last = a.update(&batch).td_loss.double_value(&[]);
+        }
+        assert!(last < first * 0.5, "loss {first} -> {last}");
+    }
+}

@@ -1,0 +1,171 @@
+//! The command line: `trainer train` and `trainer rollout`, parsed by clap
+//! and dispatched to the library. Nothing here computes; it only turns flags
+//! into calls and results into printed lines.
+
+use std::io::Read;
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::config::{self, Algo};
+use crate::error::{Error, Result};
+use crate::rollout::{self, Actions};
+use crate::run_dir::RunDir;
+use crate::train::{self, Verbosity};
+
+/// Deep Q-learning on Gymnasium-faithful environments, on libtorch.
+#[derive(Debug, Parser)]
+#[command(name = "trainer", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Train an agent; writes a run folder under runs/.
+    Train(TrainArgs),
+    /// Step an environment and print one JSON object per step.
+    Rollout(RolloutArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// TOML config file (default: the built-in configs/cartpole_ddqn.toml).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Algorithm; overrides the config's `algo`.
+    #[arg(long, value_enum)]
+    pub algo: Option<Algo>,
+    /// Override one config key, e.g. `--set learning_rate=1e-3` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Seed; overrides the config's `seed`.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Run folder (default: runs/<env>__<algo>__<seed>__<unix time>).
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: Option<PathBuf>,
+    /// Allow writing into a run folder that already holds files.
+    #[arg(long)]
+    pub force: bool,
+    /// No progress lines on stderr.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum Policy {
+    /// Uniformly random actions, seeded by --seed.
+    Random,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RolloutArgs {
+    /// Environment.
+    #[arg(long, default_value = "cartpole")]
+    pub env: String,
+    /// Start state instead of a seeded reset, comma-separated (CartPole: x,x_dot,theta,theta_dot).
+    #[arg(long, allow_hyphen_values = true, value_name = "X,X_DOT,...")]
+    pub state: Option<String>,
+    /// File of whitespace-separated action indices, or - for stdin; the rollout stops when they run out.
+    #[arg(long, value_name = "FILE|-")]
+    pub actions: Option<String>,
+    /// Policy for the actions when --actions is not given.
+    #[arg(long, value_enum, default_value = "random")]
+    pub policy: Policy,
+    /// Seed for the reset and the random policy.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Stop after this many steps even if the episode goes on.
+    #[arg(long)]
+    pub max_steps: Option<usize>,
+}
+
+/// Runs the parsed command.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Train(args) => run_train(args),
+        Command::Rollout(args) => run_rollout(args),
+    }
+}
+
+fn run_train(args: TrainArgs) -> Result<()> {
+    let mut overrides = Vec::new();
+    if let Some(algo) = args.algo {
+        overrides.push(format!("algo={algo}"));
+    }
+    if let Some(seed) = args.seed {
+        overrides.push(format!("seed={seed}"));
+    }
+    overrides.extend(args.overrides);
+    let cfg = config::load(args.config.as_deref(), &overrides)?;
+    let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
+    let verbosity = if args.quiet { Verbosity::Quiet } else { Verbosity::Progress };
+    if !args.quiet {
+        eprintln!(
+            "training {} on {} (seed {}) for up to {} steps into {}",
+            cfg.algo,
+            cfg.env,
+            cfg.seed,
+            cfg.total_timesteps,
+            run.root.display()
+        );
+    }
+    let outcome = train::train(&cfg, &run, verbosity)?;
+    let (mean, std) = crate::eval::mean_std(&outcome.eval_returns);
+    let eval = serde_json::json!({
+        "checkpoint": outcome.evaluated,
+        "episodes": outcome.eval_returns.len(),
+        "returns": outcome.eval_returns,
+        "mean": mean,
+        "std": std,
+    });
+    std::fs::write(run.eval_json(), format!("{eval:#}\n")).map_err(|e| Error::io(run.eval_json(), e))?;
+    println!(
+        "trained {} steps, {} episodes in {:.1} s{}",
+        outcome.steps,
+        outcome.episodes,
+        outcome.wall_seconds,
+        match outcome.solved_at_episode {
+            Some(ep) => format!("; solved at episode {ep}"),
+            None => String::new(),
+        }
+    );
+    println!(
+        "greedy evaluation ({} weights, {} episodes): mean {mean:.1} ± {std:.1}",
+        outcome.evaluated,
+        outcome.eval_returns.len()
+    );
+    println!("run folder: {}", run.root.display());
+    Ok(())
+}
+
+fn run_rollout(args: RolloutArgs) -> Result<()> {
+    let state = args.state.as_deref().map(rollout::parse_state).transpose()?;
+    let actions = match args.actions.as_deref() {
+        None => match args.policy {
+            Policy::Random => Actions::Random,
+        },
+        Some(source) => {
+            let text = read_source(source)?;
+            let n_actions = crate::env::make(&args.env, args.seed)?.n_actions();
+            Actions::Scripted(rollout::parse_actions(source, &text, n_actions)?)
+        }
+    };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    rollout::run(&args.env, state.as_deref(), actions, args.seed, args.max_steps, &mut out)?;
+    Ok(())
+}
+
+/// The text of a file, or of stdin for `-`.
+fn read_source(source: &str) -> Result<String> {
+    let mut text = String::new();
+    if source == "-" {
+        std::io::stdin().read_to_string(&mut text).map_err(|e| Error::io("stdin", e))?;
+    } else {
+        text = std::fs::read_to_string(source).map_err(|e| Error::io(source, e))?;
+    }
+    Ok(text)
+}

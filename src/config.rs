@@ -1,0 +1,416 @@
+//! Training configuration: one flat struct of hyperparameters with defaults,
+//! read from TOML, overridden by `--set key=value`, validated before any
+//! work starts.
+//!
+//! Names follow CleanRL's `dqn.py` where CleanRL has one. The built-in default
+//! *is* `configs/cartpole_ddqn.toml` (compiled in), so `trainer train` with no
+//! flags and `trainer train --config configs/cartpole_ddqn.toml` cannot drift.
+//! Every error is one line that names the key, the bad value and what is
+//! allowed.
+
+use std::fmt;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// The text of `configs/cartpole_ddqn.toml`, the default configuration.
+pub const DEFAULT_TOML: &str = include_str!("../configs/cartpole_ddqn.toml");
+
+/// Which value-based algorithm computes the TD target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    /// DQN: bootstrap from max_a' Q_target(s', a').
+    Dqn,
+    /// Double DQN: the online net picks a', the target net values it.
+    Ddqn,
+}
+
+impl fmt::Display for Algo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Algo::Dqn => "dqn",
+            Algo::Ddqn => "ddqn",
+        })
+    }
+}
+
+/// TD loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Loss {
+    /// Mean squared error.
+    Mse,
+    /// Huber (smooth L1 with δ = 1), as in SB3 and the Nature DQN.
+    Huber,
+}
+
+/// Gradient optimiser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Optimizer {
+    Adam,
+    Rmsprop,
+}
+
+/// How ε moves from `start_e` to `end_e`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EpsilonSchedule {
+    /// ε = max(end_e, start_e · epsilon_decay^episode), per finished episode.
+    Exponential,
+    /// ε falls linearly over exploration_fraction · total_timesteps steps.
+    Linear,
+}
+
+/// Every hyperparameter of a run. The TOML keys are the field names.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Environment name (`cartpole`).
+    pub env: String,
+    /// `dqn` or `ddqn`.
+    pub algo: Algo,
+    /// Seeds the env, exploration, replay sampling and network initialisation.
+    pub seed: u64,
+    /// Environment steps to train for (an upper bound when `early_stop` is on).
+    pub total_timesteps: u64,
+    /// Optimiser learning rate.
+    pub learning_rate: f64,
+    /// Replay capacity (transitions).
+    pub buffer_size: usize,
+    /// Discount factor, in [0, 1].
+    pub gamma: f64,
+    /// Target update rate in (0, 1]: 1 copies the online net, less is Polyak averaging.
+    pub tau: f64,
+    /// Environment steps between target updates.
+    pub target_network_frequency: u64,
+    /// Transitions per gradient step.
+    pub batch_size: usize,
+    /// Hidden layer widths of the MLP Q-network (ReLU between layers).
+    pub hidden: Vec<i64>,
+    /// `mse` or `huber`.
+    pub loss: Loss,
+    /// `adam` or `rmsprop`.
+    pub optimizer: Optimizer,
+    /// Clip the gradient's global norm to this; 0 turns clipping off.
+    pub max_grad_norm: f64,
+    /// Environment steps of pure collection before the first gradient step.
+    pub learning_starts: u64,
+    /// Environment steps between training rounds.
+    pub train_frequency: u64,
+    /// Gradient steps per training round.
+    pub gradient_steps: u64,
+    /// `exponential` (per episode) or `linear` (over steps).
+    pub epsilon_schedule: EpsilonSchedule,
+    /// ε at the start, in [0, 1].
+    pub start_e: f64,
+    /// ε floor at the end, in [0, 1].
+    pub end_e: f64,
+    /// Exponential schedule: ε is multiplied by this after every episode, in (0, 1].
+    pub epsilon_decay: f64,
+    /// Linear schedule: fraction of `total_timesteps` over which ε anneals, in (0, 1].
+    pub exploration_fraction: f64,
+    /// Episodes in the rolling mean of training returns used by the solved check.
+    pub solved_window: usize,
+    /// Rolling mean (return) that counts as solved.
+    pub solved_threshold: f64,
+    /// Stop training once the rolling mean reaches `solved_threshold`.
+    pub early_stop: bool,
+    /// Environment steps between greedy evaluations during training (0: none).
+    /// The weights with the best greedy mean are kept as the result.
+    pub eval_frequency: u64,
+    /// Greedy episodes per evaluation during training.
+    pub eval_during_episodes: usize,
+    /// Greedy episodes in the final evaluation.
+    pub eval_episodes: usize,
+    /// Step cap per evaluation episode.
+    pub eval_max_steps: usize,
+    /// libtorch intra-op threads.
+    pub torch_threads: i32,
+}
+
+impl Default for Config {
+    /// Neutral fallbacks for keys a file leaves out; the tuned values live
+    /// in `configs/`.
+    fn default() -> Self {
+        Self {
+            env: "cartpole".into(),
+            algo: Algo::Ddqn,
+            seed: 0,
+            total_timesteps: 100_000,
+            learning_rate: 5e-4,
+            buffer_size: 100_000,
+            gamma: 0.99,
+            tau: 0.05,
+            target_network_frequency: 15,
+            batch_size: 64,
+            hidden: vec![16, 64, 16],
+            loss: Loss::Mse,
+            optimizer: Optimizer::Adam,
+            max_grad_norm: 0.0,
+            learning_starts: 1_000,
+            train_frequency: 1,
+            gradient_steps: 1,
+            epsilon_schedule: EpsilonSchedule::Exponential,
+            start_e: 1.0,
+            end_e: 0.01,
+            epsilon_decay: 0.99,
+            exploration_fraction: 0.1,
+            solved_window: 40,
+            solved_threshold: 200.0,
+            early_stop: false,
+            eval_frequency: 0,
+            eval_during_episodes: 5,
+            eval_episodes: 10,
+            eval_max_steps: 500,
+            torch_threads: 1,
+        }
+    }
+}
+
+/// A config that could not be read or is out of range. The message is one line.
+#[derive(Debug, thiserror::Error)]
+#[error("{source_name}: {message}")]
+pub struct ConfigError {
+    /// Where the bad value came from: `config FILE`, `--set k=v`, `built-in default config`.
+    pub source_name: String,
+    pub message: String,
+}
+
+impl ConfigError {
+    fn new(source_name: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            source_name: source_name.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Reads `path` (or the built-in default), applies `overrides` (`key=value`)
+/// in order, and validates the result.
+pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config, ConfigError> {
+    let (source_name, text) = match path {
+        Some(p) => {
+            let name = format!("config {}", p.display());
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| ConfigError::new(name.clone(), format!("cannot read: {e}")))?;
+            (name, text)
+        }
+        None => ("built-in default config".to_string(), DEFAULT_TOML.to_string()),
+    };
+    let mut table = parse_table(&source_name, &text)?;
+    check_keys(&source_name, &table)?;
+    for item in overrides {
+        apply_override(&mut table, item)?;
+    }
+    let config: Config = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
+        let path = e.path().to_string();
+        ConfigError::new(source_name.clone(), format!("{path}: {}", e.into_inner()))
+    })?;
+    config.validate().map_err(|m| ConfigError::new(source_name, m))?;
+    Ok(config)
+}
+
+fn parse_table(source_name: &str, text: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>().map_err(|e| {
+        let line = e
+            .span()
+            .map(|s| format!(" at line {}", text[..s.start].lines().count().max(1)))
+            .unwrap_or_default();
+        ConfigError::new(source_name, format!("TOML syntax error{line}: {}", e.message().trim()))
+    })
+}
+
+fn known_keys() -> Vec<String> {
+    match toml::Table::try_from(Config::default()) {
+        Ok(t) => t.keys().cloned().collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
+fn check_keys(source_name: &str, table: &toml::Table) -> Result<(), ConfigError> {
+    let known = known_keys();
+    match table.keys().find(|k| !known.contains(k)) {
+        Some(key) => Err(ConfigError::new(
+            source_name,
+            format!("unknown key '{key}'; allowed: {}", known.join(", ")),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// `key=value`: the value is read as a TOML value (`0.5`, `true`, `[64, 64]`,
+/// `"adam"`), and as a bare string when it is not one (`adam`).
+fn apply_override(table: &mut toml::Table, item: &str) -> Result<(), ConfigError> {
+    let source_name = format!("--set {item}");
+    let Some((key, value)) = item.split_once('=') else {
+        return Err(ConfigError::new(source_name, "expected key=value"));
+    };
+    let key = key.trim();
+    let known = known_keys();
+    if !known.iter().any(|k| k == key) {
+        return Err(ConfigError::new(
+            source_name,
+            format!("unknown key '{key}'; allowed: {}", known.join(", ")),
+        ));
+    }
+    let value = value.trim();
+    let parsed = format!("v = {value}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(value.to_string()));
+    table.insert(key.to_string(), parsed);
+    Ok(())
+}
+
+impl Config {
+    /// Range checks the types alone cannot express. Returns the one-line reason.
+    pub fn validate(&self) -> Result<(), String> {
+        fn within(key: &str, v: f64, lo: f64, hi: f64, open_lo: bool) -> Result<(), String> {
+            let ok = v.is_finite() && v <= hi && if open_lo { v > lo } else { v >= lo };
+            if ok {
+                Ok(())
+            } else {
+                let l = if open_lo { '(' } else { '[' };
+                Err(format!("{key} = {v} is outside {l}{lo}, {hi}]"))
+            }
+        }
+        fn positive(key: &str, v: u64) -> Result<(), String> {
+            if v == 0 { Err(format!("{key} = 0 must be at least 1")) } else { Ok(()) }
+        }
+        if !crate::env::ENV_NAMES.contains(&self.env.as_str()) {
+            return Err(format!(
+                "env = '{}' is unknown; allowed: {}",
+                self.env,
+                crate::env::ENV_NAMES.join(", ")
+            ));
+        }
+        within("gamma", self.gamma, 0.0, 1.0, false)?;
+        within("tau", self.tau, 0.0, 1.0, true)?;
+        within("learning_rate", self.learning_rate, 0.0, f64::MAX, true)?;
+        within("start_e", self.start_e, 0.0, 1.0, false)?;
+        within("end_e", self.end_e, 0.0, 1.0, false)?;
+        within("epsilon_decay", self.epsilon_decay, 0.0, 1.0, true)?;
+        within("exploration_fraction", self.exploration_fraction, 0.0, 1.0, true)?;
+        within("max_grad_norm", self.max_grad_norm, 0.0, f64::MAX, false)?;
+        if !self.solved_threshold.is_finite() {
+            return Err(format!("solved_threshold = {} must be a finite number", self.solved_threshold));
+        }
+        positive("total_timesteps", self.total_timesteps)?;
+        positive("batch_size", self.batch_size as u64)?;
+        positive("buffer_size", self.buffer_size as u64)?;
+        positive("target_network_frequency", self.target_network_frequency)?;
+        positive("train_frequency", self.train_frequency)?;
+        positive("gradient_steps", self.gradient_steps)?;
+        positive("solved_window", self.solved_window as u64)?;
+        positive("eval_during_episodes", self.eval_during_episodes as u64)?;
+        positive("eval_episodes", self.eval_episodes as u64)?;
+        positive("eval_max_steps", self.eval_max_steps as u64)?;
+        if self.buffer_size < self.batch_size {
+            return Err(format!(
+                "buffer_size = {} is smaller than batch_size = {}",
+                self.buffer_size, self.batch_size
+            ));
+        }
+        if let Some(w) = self.hidden.iter().find(|&&w| w <= 0) {
+            return Err(format!("hidden = {:?} has width {w}; every width must be at least 1", self.hidden));
+        }
+        if !(1..=256).contains(&self.torch_threads) {
+            return Err(format!("torch_threads = {} is outside [1, 256]", self.torch_threads));
+        }
+        Ok(())
+    }
+
+    /// The config as TOML, for the run folder's `config.toml`.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_else(|e| format!("# could not serialise config: {e}\n"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with(overrides: &[&str]) -> Result<Config, String> {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        load(None, &o).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn shipped_configs_load_and_the_default_is_cartpole_ddqn() {
+        let default = with(&[]).expect("default config");
+        assert_eq!(default.algo, Algo::Ddqn);
+        for name in ["cartpole_ddqn", "cartpole_dqn", "course_ddqn"] {
+            let path = format!("{}/configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+            let cfg = load(Some(Path::new(&path)), &[]).map_err(|e| e.to_string());
+            assert!(cfg.is_ok(), "{name}: {cfg:?}");
+        }
+        let file = load(
+            Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/cartpole_ddqn.toml"))),
+            &[],
+        );
+        assert_eq!(file.ok(), Some(default));
+    }
+
+    #[test]
+    fn overrides_apply_in_order_and_accept_bare_strings() {
+        let cfg = with(&["gamma=0.5", "optimizer=rmsprop", "hidden=[8, 8]", "gamma = 0.25"]).expect("valid");
+        assert_eq!(cfg.gamma, 0.25);
+        assert_eq!(cfg.optimizer, Optimizer::Rmsprop);
+        assert_eq!(cfg.hidden, vec![8, 8]);
+    }
+
+    #[test]
+    fn bad_values_name_the_key_and_what_is_allowed() {
+        let cases = [
+            ("gamma=1.5", "--set gamma=1.5: gamma = 1.5 is outside [0, 1]"),
+            ("tau=0", "--set tau=0: tau = 0 is outside (0, 1]"),
+            ("batch_size=0", "batch_size = 0 must be at least 1"),
+            ("buffer_size=10", "buffer_size = 10 is smaller than batch_size = 64"),
+            ("gamma=abc", "gamma: invalid type: string \"abc\", expected f64"),
+            ("lr=0.1", "--set lr=0.1: unknown key 'lr'; allowed: "),
+            ("loss=l1", "loss: unknown variant `l1`, expected `mse` or `huber`"),
+            ("env=pong", "env = 'pong' is unknown; allowed: cartpole"),
+            ("gamma", "--set gamma: expected key=value"),
+        ];
+        for (set, want) in cases {
+            let err = with(&[set]).err().unwrap_or_default();
+            assert!(err.contains(want), "{set}: got '{err}', want '{want}'");
+            assert!(!err.contains('\n'), "{set}: not one line: {err}");
+        }
+    }
+
+    #[test]
+    fn file_errors_are_one_line_and_name_the_file() {
+        let dir = std::env::temp_dir().join(format!("trainer-config-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok();
+        let cases = [
+            ("syntax.toml", "gamma = = 1\n", "TOML syntax error at line 1"),
+            ("unknown.toml", "gamma = 0.9\nepsilon = 0.1\n", "unknown key 'epsilon'"),
+            ("type.toml", "batch_size = \"big\"\n", "batch_size: invalid type: string \"big\""),
+        ];
+        for (file, text, want) in cases {
+            let path = dir.join(file);
+            std::fs::write(&path, text).ok();
+            let err = load(Some(&path), &[]).err().map(|e| e.to_string()).unwrap_or_default();
+            assert!(err.starts_with(&format!("config {}", path.display())), "{err}");
+            assert!(err.contains(want) && !err.contains('\n'), "{file}: {err}");
+        }
+        let missing = load(Some(&dir.join("nope.toml")), &[]).err().map(|e| e.to_string());
+        assert!(missing.unwrap_or_default().contains("cannot read"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn resolved_config_round_trips_through_toml() {
+        let cfg = with(&["seed=3", "algo=dqn"]).expect("valid");
+        let dir = std::env::temp_dir().join(format!("trainer-config-rt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok();
+        let path = dir.join("config.toml");
+        std::fs::write(&path, cfg.to_toml()).ok();
+        assert_eq!(load(Some(&path), &[]).ok(), Some(cfg));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,116 @@
+//! The environment contract every env in this crate follows, and the lookup
+//! from a name (`cartpole`) to an env.
+//!
+//! It mirrors Gymnasium's `step` API with one deliberate strictness: `step`
+//! never resets. The training loop sees the true final observation, stores it,
+//! and then calls `reset` itself. `terminated` (the MDP ended) and
+//! `truncated` (the time limit cut the episode) are kept apart everywhere,
+//! because only `terminated` may zero the bootstrap term.
+
+pub mod cartpole;
+
+pub use cartpole::CartPole;
+
+/// What one call of [`Env::step`] returns.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// Observation after the action.
+    pub obs: Vec<f32>,
+    /// Reward for this transition.
+    pub reward: f64,
+    /// The episode reached a terminal state of the MDP (pole fell, flag reached).
+    pub terminated: bool,
+    /// The time limit cut the episode; the state is not terminal.
+    pub truncated: bool,
+}
+
+impl Step {
+    /// Either flag: the episode is over and the env must be reset.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// Errors an env reports for input a user controls.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum EnvError {
+    #[error("unknown env '{0}'; allowed: {allowed}", allowed = ENV_NAMES.join(", "))]
+    UnknownEnv(String),
+    #[error("{env} state needs {expected} values ({names}), got {got}")]
+    StateLength {
+        env: &'static str,
+        expected: usize,
+        names: &'static str,
+        got: usize,
+    },
+    #[error("{env} state value {value} is not a finite number")]
+    StateNotFinite { env: &'static str, value: f64 },
+}
+
+/// A discrete-action environment with a Gymnasium-style time limit built in.
+pub trait Env {
+    /// Short name, as given on the command line.
+    fn name(&self) -> &'static str;
+    /// Length of the observation vector.
+    fn observation_dim(&self) -> usize;
+    /// Number of discrete actions; valid actions are `0..n_actions()`.
+    fn n_actions(&self) -> usize;
+    /// The time limit (steps) after which `truncated` is set.
+    fn max_episode_steps(&self) -> usize;
+    /// Gymnasium's `reward_threshold`: the mean return that counts as solved.
+    fn reward_threshold(&self) -> f64;
+    /// Starts a new episode from the env's seeded random start distribution.
+    fn reset(&mut self) -> Vec<f32>;
+    /// Advances one step. `action` must be below `n_actions()`; callers that
+    /// take actions from a user check that first.
+    fn step(&mut self, action: usize) -> Step;
+    /// The internal (f64) state.
+    fn state(&self) -> Vec<f64>;
+    /// Starts an episode from a given internal state (as a reset would) and
+    /// returns its observation.
+    fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError>;
+}
+
+/// Every env name `make` accepts.
+pub const ENV_NAMES: &[&str] = &["cartpole"];
+
+/// Builds the env called `name`, its resets seeded by `seed`.
+pub fn make(name: &str, seed: u64) -> Result<Box<dyn Env>, EnvError> {
+    match name {
+        "cartpole" | "CartPole-v1" => Ok(Box::new(CartPole::new(seed))),
+        other => Err(EnvError::UnknownEnv(other.to_string())),
+    }
+}
+
+/// Checks a user-given state: right length, all finite.
+pub(crate) fn check_state(
+    env: &'static str,
+    names: &'static str,
+    expected: usize,
+    state: &[f64],
+) -> Result<(), EnvError> {
+    if state.len() != expected {
+        return Err(EnvError::StateLength {
+            env,
+            expected,
+            names,
+            got: state.len(),
+        });
+    }
+    if let Some(&value) = state.iter().find(|v| !v.is_finite()) {
+        return Err(EnvError::StateNotFinite { env, value });
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn make_knows_cartpole_and_names_the_allowed_envs() {
+        assert_eq!(make("cartpole", 0).map(|e| e.name()).ok(), Some("cartpole"));
+        let err = make("pong", 0).err().map(|e| e.to_string());
+        assert_eq!(err.as_deref(), Some("unknown env 'pong'; allowed: cartpole"));
+    }
+}

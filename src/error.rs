@@ -1,0 +1,47 @@
+//! The library's error type. Every variant prints as one line that names the
+//! bad value; `exit_code` sorts them into bad input (2) and failures while
+//! running (1), the split ripgrep and the conventions use.
+
+use std::path::PathBuf;
+
+use crate::config::ConfigError;
+use crate::env::EnvError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Bad input that is not a config or env value: a flag, a file's contents, a run folder.
+    #[error("{0}")]
+    Input(String),
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+}
+
+impl Error {
+    /// An I/O error on `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// 2 for bad usage or input, 1 for a failure while running.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Error::Config(_) | Error::Env(_) | Error::Input(_) => 2,
+            Error::Io { .. } | Error::Torch(_) => 1,
+        }
+    }
+}
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;

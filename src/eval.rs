@@ -1,0 +1,61 @@
+//! Greedy evaluation: run a fixed policy (no exploration) for whole episodes
+//! and report the undiscounted returns.
+
+use crate::env::Env;
+
+/// Returns of `episodes` episodes of `policy` on `env`, each ended by
+/// termination, truncation or `max_steps`.
+pub fn episode_returns(
+    env: &mut dyn Env,
+    policy: &dyn Fn(&[f32]) -> usize,
+    episodes: usize,
+    max_steps: usize,
+) -> Vec<f64> {
+    (0..episodes)
+        .map(|_| {
+            let mut obs = env.reset();
+            let mut total = 0.0;
+            for _ in 0..max_steps {
+                let step = env.step(policy(&obs));
+                total += step.reward;
+                if step.done() {
+                    break;
+                }
+                obs = step.obs;
+            }
+            total
+        })
+        .collect()
+}
+
+/// Mean and (population) standard deviation.
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
+    if values.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::CartPole;
+
+    #[test]
+    fn returns_are_capped_by_max_steps_and_seeded() {
+        let push_right = |_: &[f32]| 1;
+        let short = episode_returns(&mut CartPole::new(0), &push_right, 3, 5);
+        assert_eq!(short, vec![5.0; 3]);
+        let a = episode_returns(&mut CartPole::new(4), &push_right, 4, 500);
+        assert_eq!(a, episode_returns(&mut CartPole::new(4), &push_right, 4, 500));
+        assert!(a.iter().all(|&r| (5.0..30.0).contains(&r)), "{a:?}");
+    }
+
+    #[test]
+    fn mean_std_of_known_values() {
+        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
+    }
+}

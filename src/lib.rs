@@ -1,0 +1,24 @@
+//! trainer: DQN-family agents on Gymnasium-faithful environments, on libtorch.
+//!
+//! The split follows Stable-Baselines3: the policy network (`model`), the
+//! replay buffer (`replay`), the algorithm's update (`agent`) and the loop
+//! that ties them together (`train`), each a small module that reads top to
+//! bottom. Environments (`env`) follow Gymnasium 1.x step for step and keep
+//! `terminated` and `truncated` apart.
+
+pub mod agent;
+pub mod checkpoint;
+pub mod cli;
+pub mod config;
+pub mod env;
+pub mod error;
+pub mod eval;
+pub mod metrics;
+pub mod model;
+pub mod replay;
+pub mod rollout;
+pub mod run_dir;
+pub mod schedule;
+pub mod train;
+
+pub use error::{Error, Result};

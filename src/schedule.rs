@@ -1,0 +1,56 @@
+//! Exploration schedules: ε as a pure function of progress, as in CleanRL's
+//! `linear_schedule`, plus the per-episode exponential decay the course uses.
+
+use crate::config::{Config, EpsilonSchedule};
+
+/// ε = start + (end − start) · min(1, step / duration); `end` from `duration` on.
+pub fn linear(start: f64, end: f64, duration: f64, step: u64) -> f64 {
+    if duration <= 0.0 {
+        return end;
+    }
+    let progress = (step as f64 / duration).min(1.0);
+    start + (end - start) * progress
+}
+
+/// ε = max(end, start · decay^episodes) after `episodes` finished episodes.
+pub fn exponential(start: f64, end: f64, decay: f64, episodes: u64) -> f64 {
+    let exponent = i32::try_from(episodes).unwrap_or(i32::MAX);
+    (start * decay.powi(exponent)).max(end)
+}
+
+/// ε for the config's schedule at a given global step and episode count.
+pub fn epsilon(cfg: &Config, step: u64, episodes: u64) -> f64 {
+    match cfg.epsilon_schedule {
+        EpsilonSchedule::Linear => linear(
+            cfg.start_e,
+            cfg.end_e,
+            cfg.exploration_fraction * cfg.total_timesteps as f64,
+            step,
+        ),
+        EpsilonSchedule::Exponential => exponential(cfg.start_e, cfg.end_e, cfg.epsilon_decay, episodes),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn linear_end_points_and_middle() {
+        assert_eq!(linear(1.0, 0.05, 100.0, 0), 1.0);
+        assert!((linear(1.0, 0.0, 100.0, 50) - 0.5).abs() < 1e-12);
+        assert_eq!(linear(1.0, 0.05, 100.0, 100), 0.05);
+        assert_eq!(linear(1.0, 0.05, 100.0, 10_000), 0.05);
+        assert_eq!(linear(1.0, 0.05, 0.0, 0), 0.05);
+    }
+
+    #[test]
+    fn exponential_end_points_and_floor() {
+        assert_eq!(exponential(1.0, 0.01, 0.99, 0), 1.0);
+        assert!((exponential(1.0, 0.01, 0.99, 1) - 0.99).abs() < 1e-12);
+        assert!((exponential(1.0, 0.01, 0.99, 100) - 0.99f64.powi(100)).abs() < 1e-12);
+        // 0.99^459 ≈ 0.00995 < 0.01: the floor holds from there on.
+        assert_eq!(exponential(1.0, 0.01, 0.99, 459), 0.01);
+        assert_eq!(exponential(1.0, 0.01, 0.99, u64::MAX), 0.01);
+    }
+}
