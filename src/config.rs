@@ -204,11 +204,25 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config, ConfigE
     for item in overrides {
         apply_override(&mut table, item)?;
     }
+    // A bad value is blamed on the last `--set` of its key, else on the file.
+    let blame = |key: &str| {
+        overrides
+            .iter()
+            .rev()
+            .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+            .map(|o| format!("--set {o}"))
+            .unwrap_or_else(|| source_name.clone())
+    };
     let config: Config = serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(|e| {
-        let path = e.path().to_string();
-        ConfigError::new(source_name.clone(), format!("{path}: {}", e.into_inner()))
+        let key = e.path().to_string();
+        let inner = e.into_inner().to_string();
+        let message = inner.lines().next().unwrap_or("invalid value").to_string();
+        ConfigError::new(blame(&key), format!("{key}: {message}"))
     })?;
-    config.validate().map_err(|m| ConfigError::new(source_name, m))?;
+    config.validate().map_err(|m| {
+        let key = m.split(' ').next().unwrap_or_default();
+        ConfigError::new(blame(key), m)
+    })?;
     Ok(config)
 }
 

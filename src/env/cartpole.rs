@@ -104,9 +104,11 @@ impl Env for CartPole {
         let force = if action == 1 { FORCE_MAG } else { -FORCE_MAG };
         let (sin_theta, cos_theta) = theta.sin_cos();
 
-        let temp = (force + POLE_MASS_LENGTH * theta_dot * theta_dot * sin_theta) / TOTAL_MASS;
+        // Parenthesised as Gymnasium evaluates them (np.square first), so the f64
+        // rounding is identical and long episodes do not drift apart.
+        let temp = (force + POLE_MASS_LENGTH * (theta_dot * theta_dot) * sin_theta) / TOTAL_MASS;
         let theta_acc = (GRAVITY * sin_theta - cos_theta * temp)
-            / (LENGTH * (4.0 / 3.0 - MASS_POLE * cos_theta * cos_theta / TOTAL_MASS));
+            / (LENGTH * (4.0 / 3.0 - MASS_POLE * (cos_theta * cos_theta) / TOTAL_MASS));
         let x_acc = temp - POLE_MASS_LENGTH * theta_acc * cos_theta / TOTAL_MASS;
 
         // Explicit Euler: positions move with the old velocities.

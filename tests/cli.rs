@@ -1,0 +1,95 @@
+//! The `trainer` binary as a user meets it: rollout output, and one-line
+//! errors with exit code 2 for bad input, never a panic.
+
+use std::io::Write;
+use std::process::{Command, Output, Stdio};
+
+fn trainer(args: &[&str], stdin: Option<&str>) -> Output {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("trainer runs");
+    if let Some(text) = stdin {
+        child.stdin.take().map(|mut s| s.write_all(text.as_bytes()));
+    }
+    drop(child.stdin.take());
+    child.wait_with_output().expect("trainer exits")
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn rollout_from_a_state_with_actions_on_stdin_prints_json_per_step() {
+    let out = trainer(
+        &["rollout", "--env", "cartpole", "--state", "-0.01,0,0.02,0", "--actions", "-"],
+        Some("1 0 1\n1"),
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).expect("json")).collect();
+    assert_eq!(lines.len(), 4);
+    assert_eq!(lines[0]["t"], 1);
+    assert_eq!(lines[3]["action"], 1);
+    for key in ["obs", "reward", "terminated", "truncated"] {
+        assert!(lines[0].get(key).is_some(), "missing {key}");
+    }
+    // x after one Euler step is unchanged (x_dot was 0); x_dot moved right.
+    assert_eq!(lines[0]["obs"][0].as_f64().map(|v| v as f32), Some(-0.01f32));
+    assert!(lines[0]["obs"][1].as_f64().unwrap_or(0.0) > 0.0);
+}
+
+#[test]
+fn rollout_random_policy_stops_at_max_steps() {
+    let out = trainer(&["rollout", "--policy", "random", "--seed", "5", "--max-steps", "3"], None);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 3);
+}
+
+#[test]
+fn bad_input_is_one_line_exit_two_and_no_panic() {
+    let dir = std::env::temp_dir().join(format!("trainer-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).ok();
+    let bad_config = dir.join("bad.toml");
+    std::fs::write(&bad_config, "gamma = 1.5\n").ok();
+    let actions = dir.join("actions.txt");
+    std::fs::write(&actions, "0 1 7\n").ok();
+    let bad_config = bad_config.to_string_lossy().into_owned();
+    let actions = actions.to_string_lossy().into_owned();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["rollout", "--state", "0,0,zero,0"], "'zero' is not a number"),
+        (vec!["rollout", "--state", "0,0,0"], "needs 4 values"),
+        (vec!["rollout", "--actions", &actions], "action '7' (number 3) is not one of 0..=1"),
+        (vec!["rollout", "--env", "pong"], "unknown env 'pong'; allowed: cartpole"),
+        (vec!["train", "--config", &bad_config], "gamma = 1.5 is outside [0, 1]"),
+        (vec!["train", "--set", "tau=2"], "tau = 2 is outside (0, 1]"),
+        (vec!["train", "--set", "nope=1"], "unknown key 'nope'"),
+        (vec!["train", "--algo", "a2c"], "invalid value 'a2c' for '--algo <ALGO>'"),
+        (vec!["train", "--bogus"], "unexpected argument '--bogus'"),
+    ];
+    for (args, want) in cases {
+        let out = trainer(&args, None);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: got '{err}', want '{want}'");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: not one line: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn train_refuses_a_run_folder_that_holds_files() {
+    let dir = std::env::temp_dir().join(format!("trainer-cli-run-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).ok();
+    std::fs::write(dir.join("keep.txt"), "earlier work").ok();
+    let out = trainer(&["train", "--run-dir", &dir.to_string_lossy(), "--quiet"], None);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("already holds files"), "{}", stderr(&out));
+    assert_eq!(std::fs::read_to_string(dir.join("keep.txt")).ok().as_deref(), Some("earlier work"));
+    std::fs::remove_dir_all(&dir).ok();
+}
