@@ -7,9 +7,9 @@
 
 fn main() {
     println!("cargo:rerun-if-env-changed=DEP_TCH_LIBTORCH_LIB");
-    if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB") {
-        if !cfg!(target_os = "windows") {
-            println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
-        }
+    if let Ok(lib) = std::env::var("DEP_TCH_LIBTORCH_LIB")
+        && !cfg!(target_os = "windows")
+    {
+        println!("cargo:rustc-link-arg=-Wl,-rpath,{lib}");
     }
 }

@@ -21,7 +21,10 @@ pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
 /// name and shape.
 pub fn load(vs: &mut VarStore, path: &Path) -> Result<()> {
     if !path.is_file() {
-        return Err(Error::Input(format!("checkpoint {} does not exist", path.display())));
+        return Err(Error::Input(format!(
+            "checkpoint {} does not exist",
+            path.display()
+        )));
     }
     vs.load(path).map_err(|e| {
         let msg = e.to_string();
@@ -54,7 +57,10 @@ mod tests {
         assert_eq!(names, vec![std::ffi::OsString::from("latest.safetensors")]);
 
         let mut wrong = QNetwork::new(4, &[9], 2);
-        let err = load(&mut wrong.vs, &path).err().map(|e| e.to_string()).unwrap_or_default();
+        let err = load(&mut wrong.vs, &path)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(err.starts_with("checkpoint ") && !err.contains('\n'), "{err}");
         std::fs::remove_dir_all(&dir).ok();
     }

@@ -101,7 +101,11 @@ fn run_train(args: TrainArgs) -> Result<()> {
     overrides.extend(args.overrides);
     let cfg = config::load(args.config.as_deref(), &overrides)?;
     let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
-    let verbosity = if args.quiet { Verbosity::Quiet } else { Verbosity::Progress };
+    let verbosity = if args.quiet {
+        Verbosity::Quiet
+    } else {
+        Verbosity::Progress
+    };
     if !args.quiet {
         eprintln!(
             "training {} on {} (seed {}) for up to {} steps into {}",
@@ -155,7 +159,14 @@ fn run_rollout(args: RolloutArgs) -> Result<()> {
     };
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    rollout::run(&args.env, state.as_deref(), actions, args.seed, args.max_steps, &mut out)?;
+    rollout::run(
+        &args.env,
+        state.as_deref(),
+        actions,
+        args.seed,
+        args.max_steps,
+        &mut out,
+    )?;
     Ok(())
 }
 
@@ -163,7 +174,9 @@ fn run_rollout(args: RolloutArgs) -> Result<()> {
 fn read_source(source: &str) -> Result<String> {
     let mut text = String::new();
     if source == "-" {
-        std::io::stdin().read_to_string(&mut text).map_err(|e| Error::io("stdin", e))?;
+        std::io::stdin()
+            .read_to_string(&mut text)
+            .map_err(|e| Error::io("stdin", e))?;
     } else {
         text = std::fs::read_to_string(source).map_err(|e| Error::io(source, e))?;
     }

@@ -232,7 +232,10 @@ fn parse_table(source_name: &str, text: &str) -> Result<toml::Table, ConfigError
             .span()
             .map(|s| format!(" at line {}", text[..s.start].lines().count().max(1)))
             .unwrap_or_default();
-        ConfigError::new(source_name, format!("TOML syntax error{line}: {}", e.message().trim()))
+        ConfigError::new(
+            source_name,
+            format!("TOML syntax error{line}: {}", e.message().trim()),
+        )
     })
 }
 
@@ -292,7 +295,11 @@ impl Config {
             }
         }
         fn positive(key: &str, v: u64) -> Result<(), String> {
-            if v == 0 { Err(format!("{key} = 0 must be at least 1")) } else { Ok(()) }
+            if v == 0 {
+                Err(format!("{key} = 0 must be at least 1"))
+            } else {
+                Ok(())
+            }
         }
         if !crate::env::ENV_NAMES.contains(&self.env.as_str()) {
             return Err(format!(
@@ -310,7 +317,10 @@ impl Config {
         within("exploration_fraction", self.exploration_fraction, 0.0, 1.0, true)?;
         within("max_grad_norm", self.max_grad_norm, 0.0, f64::MAX, false)?;
         if !self.solved_threshold.is_finite() {
-            return Err(format!("solved_threshold = {} must be a finite number", self.solved_threshold));
+            return Err(format!(
+                "solved_threshold = {} must be a finite number",
+                self.solved_threshold
+            ));
         }
         positive("total_timesteps", self.total_timesteps)?;
         positive("batch_size", self.batch_size as u64)?;
@@ -329,10 +339,16 @@ impl Config {
             ));
         }
         if let Some(w) = self.hidden.iter().find(|&&w| w <= 0) {
-            return Err(format!("hidden = {:?} has width {w}; every width must be at least 1", self.hidden));
+            return Err(format!(
+                "hidden = {:?} has width {w}; every width must be at least 1",
+                self.hidden
+            ));
         }
         if !(1..=256).contains(&self.torch_threads) {
-            return Err(format!("torch_threads = {} is outside [1, 256]", self.torch_threads));
+            return Err(format!(
+                "torch_threads = {} is outside [1, 256]",
+                self.torch_threads
+            ));
         }
         Ok(())
     }
@@ -362,7 +378,10 @@ mod tests {
             assert!(cfg.is_ok(), "{name}: {cfg:?}");
         }
         let file = load(
-            Some(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/configs/cartpole_ddqn.toml"))),
+            Some(Path::new(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/configs/cartpole_ddqn.toml"
+            ))),
             &[],
         );
         assert_eq!(file.ok(), Some(default));
@@ -382,7 +401,10 @@ mod tests {
             ("gamma=1.5", "--set gamma=1.5: gamma = 1.5 is outside [0, 1]"),
             ("tau=0", "--set tau=0: tau = 0 is outside (0, 1]"),
             ("batch_size=0", "batch_size = 0 must be at least 1"),
-            ("buffer_size=10", "buffer_size = 10 is smaller than batch_size = 64"),
+            (
+                "buffer_size=10",
+                "buffer_size = 10 is smaller than batch_size = 64",
+            ),
             ("gamma=abc", "gamma: invalid type: string \"abc\", expected f64"),
             ("lr=0.1", "--set lr=0.1: unknown key 'lr'; allowed: "),
             ("loss=l1", "loss: unknown variant `l1`, expected `mse` or `huber`"),
@@ -402,17 +424,30 @@ mod tests {
         std::fs::create_dir_all(&dir).ok();
         let cases = [
             ("syntax.toml", "gamma = = 1\n", "TOML syntax error at line 1"),
-            ("unknown.toml", "gamma = 0.9\nepsilon = 0.1\n", "unknown key 'epsilon'"),
-            ("type.toml", "batch_size = \"big\"\n", "batch_size: invalid type: string \"big\""),
+            (
+                "unknown.toml",
+                "gamma = 0.9\nepsilon = 0.1\n",
+                "unknown key 'epsilon'",
+            ),
+            (
+                "type.toml",
+                "batch_size = \"big\"\n",
+                "batch_size: invalid type: string \"big\"",
+            ),
         ];
         for (file, text, want) in cases {
             let path = dir.join(file);
             std::fs::write(&path, text).ok();
-            let err = load(Some(&path), &[]).err().map(|e| e.to_string()).unwrap_or_default();
+            let err = load(Some(&path), &[])
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default();
             assert!(err.starts_with(&format!("config {}", path.display())), "{err}");
             assert!(err.contains(want) && !err.contains('\n'), "{file}: {err}");
         }
-        let missing = load(Some(&dir.join("nope.toml")), &[]).err().map(|e| e.to_string());
+        let missing = load(Some(&dir.join("nope.toml")), &[])
+            .err()
+            .map(|e| e.to_string());
         assert!(missing.unwrap_or_default().contains("cannot read"));
         std::fs::remove_dir_all(&dir).ok();
     }

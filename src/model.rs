@@ -4,7 +4,21 @@
 //! layer names (`layer0`, `layer1`, …) are stable so that checkpoints and the
 //! target network line up by name.
 
+use std::sync::Mutex;
+
 use tch::nn::{self, Module};
+
+/// libtorch's generator is process-wide; this lock keeps two threads (two
+/// tests, say) from interleaving their seeded initialisations.
+static INIT_LOCK: Mutex<()> = Mutex::new(());
+
+/// Runs `build` right after `tch::manual_seed(seed)`, with no other seeded
+/// build in between, so the weights it creates depend on `seed` alone.
+pub fn seeded<T>(seed: u64, build: impl FnOnce() -> T) -> T {
+    let _guard = INIT_LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    tch::manual_seed(seed as i64);
+    build()
+}
 
 /// An MLP `obs_dim → hidden[0] → … → n_actions` with ReLU between layers and
 /// a linear output.
@@ -13,7 +27,12 @@ pub fn mlp(path: &nn::Path, obs_dim: i64, hidden: &[i64], n_actions: i64) -> nn:
     let mut width = obs_dim;
     for (i, &h) in hidden.iter().enumerate() {
         seq = seq
-            .add(nn::linear(path / format!("layer{i}"), width, h, Default::default()))
+            .add(nn::linear(
+                path / format!("layer{i}"),
+                width,
+                h,
+                Default::default(),
+            ))
             .add_fn(|x| x.relu());
         width = h;
     }
@@ -63,6 +82,9 @@ mod tests {
         let out = q.forward(&tch::Tensor::zeros([5, 4], (tch::Kind::Float, tch::Device::Cpu)));
         assert_eq!(out.size(), vec![5, 2]);
         let params: i64 = q.vs.trainable_variables().iter().map(|t| t.numel() as i64).sum();
-        assert_eq!(params, (4 * 16 + 16) + (16 * 64 + 64) + (64 * 16 + 16) + (16 * 2 + 2));
+        assert_eq!(
+            params,
+            (4 * 16 + 16) + (16 * 64 + 64) + (64 * 16 + 16) + (16 * 2 + 2)
+        );
     }
 }

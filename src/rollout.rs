@@ -35,9 +35,9 @@ pub enum Actions {
 pub fn parse_state(text: &str) -> Result<Vec<f64>> {
     text.split(',')
         .map(|part| {
-            part.trim().parse::<f64>().map_err(|_| {
-                Error::Input(format!("--state '{text}': '{}' is not a number", part.trim()))
-            })
+            part.trim()
+                .parse::<f64>()
+                .map_err(|_| Error::Input(format!("--state '{text}': '{}' is not a number", part.trim())))
         })
         .collect()
 }
@@ -108,27 +108,45 @@ mod tests {
 
     #[test]
     fn parses_states_and_names_the_bad_part() {
-        assert_eq!(parse_state("0.1, -2,3e-1,0").ok(), Some(vec![0.1, -2.0, 0.3, 0.0]));
+        assert_eq!(
+            parse_state("0.1, -2,3e-1,0").ok(),
+            Some(vec![0.1, -2.0, 0.3, 0.0])
+        );
         let err = parse_state("0.1,abc,0,0").err().map(|e| e.to_string());
-        assert_eq!(err.as_deref(), Some("--state '0.1,abc,0,0': 'abc' is not a number"));
+        assert_eq!(
+            err.as_deref(),
+            Some("--state '0.1,abc,0,0': 'abc' is not a number")
+        );
     }
 
     #[test]
     fn parses_actions_and_names_the_bad_index() {
         assert_eq!(parse_actions("-", "0 1\n1\t0", 2).ok(), Some(vec![0, 1, 1, 0]));
         let err = parse_actions("a.txt", "0 1 2", 2).err().map(|e| e.to_string());
-        assert_eq!(err.as_deref(), Some("--actions a.txt: action '2' (number 3) is not one of 0..=1"));
+        assert_eq!(
+            err.as_deref(),
+            Some("--actions a.txt: action '2' (number 3) is not one of 0..=1")
+        );
         assert!(parse_actions("-", "0 -1", 2).is_err());
     }
 
     #[test]
     fn scripted_rollout_prints_one_line_per_step_and_stops_when_actions_run_out() {
         let mut out = Vec::new();
-        let n = run("cartpole", Some(&[0.0; 4]), Actions::Scripted(vec![0, 1, 0]), 0, None, &mut out);
+        let n = run(
+            "cartpole",
+            Some(&[0.0; 4]),
+            Actions::Scripted(vec![0, 1, 0]),
+            0,
+            None,
+            &mut out,
+        );
         assert_eq!(n.ok(), Some(3));
         let text = String::from_utf8(out).unwrap_or_default();
-        let lines: Vec<serde_json::Value> =
-            text.lines().filter_map(|l| serde_json::from_str(l).ok()).collect();
+        let lines: Vec<serde_json::Value> = text
+            .lines()
+            .filter_map(|l| serde_json::from_str(l).ok())
+            .collect();
         assert_eq!(lines.len(), 3);
         assert_eq!(lines[0]["t"], 1);
         assert_eq!(lines[1]["action"], 1);
@@ -144,7 +162,11 @@ mod tests {
         };
         let a = go(3);
         assert_eq!(a, go(3));
-        let last: serde_json::Value = a.lines().last().and_then(|l| serde_json::from_str(l).ok()).unwrap_or_default();
+        let last: serde_json::Value = a
+            .lines()
+            .last()
+            .and_then(|l| serde_json::from_str(l).ok())
+            .unwrap_or_default();
         assert_eq!(last["terminated"], true);
     }
 }

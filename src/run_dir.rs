@@ -25,7 +25,10 @@ impl RunDir {
         let root = match dir {
             Some(d) => d.to_path_buf(),
             None => {
-                let secs = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+                let secs = SystemTime::now()
+                    .duration_since(UNIX_EPOCH)
+                    .map(|d| d.as_secs())
+                    .unwrap_or(0);
                 PathBuf::from("runs").join(format!("{}__{}__{}__{}", cfg.env, cfg.algo, cfg.seed, secs))
             }
         };
@@ -35,7 +38,9 @@ impl RunDir {
                 root.display()
             )));
         }
-        let has_files = std::fs::read_dir(&root).map(|mut d| d.next().is_some()).unwrap_or(false);
+        let has_files = std::fs::read_dir(&root)
+            .map(|mut d| d.next().is_some())
+            .unwrap_or(false);
         if has_files && !force {
             return Err(Error::Input(format!(
                 "run folder {} already holds files; choose another --run-dir or pass --force to overwrite",
@@ -80,7 +85,9 @@ mod tests {
         let cfg = Config::default();
         let run = RunDir::create(Some(&dir), &cfg, false).expect("fresh folder");
         assert!(run.config().is_file() && run.checkpoints().is_dir());
-        let err = RunDir::create(Some(&dir), &cfg, false).err().map(|e| e.to_string());
+        let err = RunDir::create(Some(&dir), &cfg, false)
+            .err()
+            .map(|e| e.to_string());
         assert!(err.unwrap_or_default().contains("already holds files"));
         assert!(RunDir::create(Some(&dir), &cfg, true).is_ok());
         std::fs::remove_dir_all(&dir).ok();

@@ -5,7 +5,11 @@ use crate::config::{Config, EpsilonSchedule};
 
 /// ε = start + (end − start) · min(1, step / duration); `end` from `duration` on.
 pub fn linear(start: f64, end: f64, duration: f64, step: u64) -> f64 {
-    let progress = if duration > 0.0 { step as f64 / duration } else { 1.0 };
+    let progress = if duration > 0.0 {
+        step as f64 / duration
+    } else {
+        1.0
+    };
     if progress >= 1.0 {
         return end;
     }

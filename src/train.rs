@@ -5,7 +5,7 @@
 //!
 //! Seeding: the env's resets use `seed`, exploration and replay sampling
 //! share one generator seeded from `seed`, and `tch::manual_seed(seed)`
-//! fixes the network's initialisation, so a seed and config give the same
+//! fixes the network's initialisation (see `model::seeded`), so a seed and config give the same
 //! returns on the same machine.
 
 use std::collections::VecDeque;
@@ -21,7 +21,7 @@ use crate::env::{self, Env};
 use crate::error::Result;
 use crate::eval;
 use crate::metrics::{EpisodeRow, MetricsCsv};
-use crate::model::QNetwork;
+use crate::model::{self, QNetwork};
 use crate::replay::ReplayBuffer;
 use crate::run_dir::RunDir;
 use crate::schedule;
@@ -58,15 +58,14 @@ pub enum Verbosity {
 /// Trains an agent as `cfg` says, writing into `run`.
 pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome> {
     let started = Instant::now();
-    tch::manual_seed(cfg.seed as i64);
     tch::set_num_threads(cfg.torch_threads);
     let mut env = env::make(&cfg.env, cfg.seed)?;
     let mut rng = StdRng::seed_from_u64(cfg.seed);
     let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
 
-    let mut agent = DqnAgent::new(cfg, obs_dim, n_actions)?;
-    let mut buffer = ReplayBuffer::new(cfg.buffer_size, obs_dim);
+    let mut agent = model::seeded(cfg.seed, || DqnAgent::new(cfg, obs_dim, n_actions))?;
     let mut best = QNetwork::new(obs_dim, &cfg.hidden, n_actions);
+    let mut buffer = ReplayBuffer::new(cfg.buffer_size, obs_dim);
     let mut best_score = f64::NEG_INFINITY;
     let mut metrics = MetricsCsv::create(&run.metrics_csv())?;
 
@@ -146,6 +145,9 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
         if cfg.eval_frequency > 0 && (global_step % cfg.eval_frequency == 0 || last_step) {
             let score = greedy_mean(cfg, &agent.online, EVAL_SEED_OFFSET, cfg.eval_during_episodes)?;
             if score > best_score {
+                if verbosity == Verbosity::Progress {
+                    eprintln!("eval at step {global_step}: greedy mean {score:.1} (new best, kept)");
+                }
                 best_score = score;
                 best.vs.copy(&agent.online.vs)?;
                 checkpoint::save(&best.vs, &run.best())?;
@@ -161,7 +163,11 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
                 cfg.total_timesteps,
                 episode_returns.len(),
                 window.len(),
-                if best_score.is_finite() { format!("{best_score:.1}") } else { "-".into() },
+                if best_score.is_finite() {
+                    format!("{best_score:.1}")
+                } else {
+                    "-".into()
+                },
             );
         }
         if last_step {
@@ -191,10 +197,14 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
 fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<Vec<f64>> {
     let mut env: Box<dyn Env> = env::make(&cfg.env, cfg.seed.wrapping_add(seed_offset))?;
     let policy = |obs: &[f32]| net.greedy_action(obs);
-    Ok(eval::episode_returns(env.as_mut(), &policy, episodes, cfg.eval_max_steps))
+    Ok(eval::episode_returns(
+        env.as_mut(),
+        &policy,
+        episodes,
+        cfg.eval_max_steps,
+    ))
 }
 
 fn greedy_mean(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<f64> {
     Ok(eval::mean_std(&greedy_returns(cfg, net, seed_offset, episodes)?).0)
 }
-

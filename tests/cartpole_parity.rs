@@ -38,9 +38,16 @@ fn fixture() -> Fixture {
 #[test]
 fn cartpole_matches_recorded_gymnasium_trajectories() {
     let fx = fixture();
-    assert!(fx.gymnasium.starts_with("1."), "recorded with Gymnasium {}", fx.gymnasium);
+    assert!(
+        fx.gymnasium.starts_with("1."),
+        "recorded with Gymnasium {}",
+        fx.gymnasium
+    );
     for ending in ["angle", "position", "truncated"] {
-        assert!(fx.endings.iter().any(|e| e == ending), "no episode ends by {ending}");
+        assert!(
+            fx.endings.iter().any(|e| e == ending),
+            "no episode ends by {ending}"
+        );
     }
     let mut worst_obs: f64 = 0.0;
     let mut worst_state: f64 = 0.0;

@@ -26,12 +26,23 @@ fn stderr(out: &Output) -> String {
 #[test]
 fn rollout_from_a_state_with_actions_on_stdin_prints_json_per_step() {
     let out = trainer(
-        &["rollout", "--env", "cartpole", "--state", "-0.01,0,0.02,0", "--actions", "-"],
+        &[
+            "rollout",
+            "--env",
+            "cartpole",
+            "--state",
+            "-0.01,0,0.02,0",
+            "--actions",
+            "-",
+        ],
         Some("1 0 1\n1"),
     );
     assert!(out.status.success(), "{}", stderr(&out));
     let text = String::from_utf8_lossy(&out.stdout);
-    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).expect("json")).collect();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json"))
+        .collect();
     assert_eq!(lines.len(), 4);
     assert_eq!(lines[0]["t"], 1);
     assert_eq!(lines[3]["action"], 1);
@@ -45,7 +56,10 @@ fn rollout_from_a_state_with_actions_on_stdin_prints_json_per_step() {
 
 #[test]
 fn rollout_random_policy_stops_at_max_steps() {
-    let out = trainer(&["rollout", "--policy", "random", "--seed", "5", "--max-steps", "3"], None);
+    let out = trainer(
+        &["rollout", "--policy", "random", "--seed", "5", "--max-steps", "3"],
+        None,
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 3);
 }
@@ -63,12 +77,24 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["rollout", "--state", "0,0,zero,0"], "'zero' is not a number"),
         (vec!["rollout", "--state", "0,0,0"], "needs 4 values"),
-        (vec!["rollout", "--actions", &actions], "action '7' (number 3) is not one of 0..=1"),
-        (vec!["rollout", "--env", "pong"], "unknown env 'pong'; allowed: cartpole"),
-        (vec!["train", "--config", &bad_config], "gamma = 1.5 is outside [0, 1]"),
+        (
+            vec!["rollout", "--actions", &actions],
+            "action '7' (number 3) is not one of 0..=1",
+        ),
+        (
+            vec!["rollout", "--env", "pong"],
+            "unknown env 'pong'; allowed: cartpole",
+        ),
+        (
+            vec!["train", "--config", &bad_config],
+            "gamma = 1.5 is outside [0, 1]",
+        ),
         (vec!["train", "--set", "tau=2"], "tau = 2 is outside (0, 1]"),
         (vec!["train", "--set", "nope=1"], "unknown key 'nope'"),
-        (vec!["train", "--algo", "a2c"], "invalid value 'a2c' for '--algo <ALGO>'"),
+        (
+            vec!["train", "--algo", "a2c"],
+            "invalid value 'a2c' for '--algo <ALGO>'",
+        ),
         (vec!["train", "--bogus"], "unexpected argument '--bogus'"),
     ];
     for (args, want) in cases {
@@ -90,6 +116,9 @@ fn train_refuses_a_run_folder_that_holds_files() {
     let out = trainer(&["train", "--run-dir", &dir.to_string_lossy(), "--quiet"], None);
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("already holds files"), "{}", stderr(&out));
-    assert_eq!(std::fs::read_to_string(dir.join("keep.txt")).ok().as_deref(), Some("earlier work"));
+    assert_eq!(
+        std::fs::read_to_string(dir.join("keep.txt")).ok().as_deref(),
+        Some("earlier work")
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -123,7 +123,11 @@ impl DqnAgent {
     /// One gradient step on a batch.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         let target = self.td_target(batch);
-        let q = self.online.forward(&batch.obs).gather(1, &batch.actions, false).squeeze_dim(1);
+        let q = self
+            .online
+            .forward(&batch.obs)
+            .gather(1, &batch.actions, false)
+            .squeeze_dim(1);
         let td_loss = match self.loss {
             Loss::Mse => q.mse_loss(&target, Reduction::Mean),
             Loss::Huber => q.huber_loss(&target, Reduction::Mean, 1.0),
@@ -179,7 +183,13 @@ mod tests {
         let next_q_target = t2(&[2.0, 5.0, 1.0, 3.0], 2);
         let next_q_online = t2(&[9.0, 0.0, 0.0, 9.0], 2);
         let dqn = vec(&dqn_target(&rewards, &terminated, 0.5, &next_q_target));
-        let ddqn = vec(&double_dqn_target(&rewards, &terminated, 0.5, &next_q_target, &next_q_online));
+        let ddqn = vec(&double_dqn_target(
+            &rewards,
+            &terminated,
+            0.5,
+            &next_q_target,
+            &next_q_online,
+        ));
         assert_eq!(dqn, vec![1.0 + 0.5 * 5.0, 1.0 + 0.5 * 3.0]);
         assert_eq!(ddqn, vec![1.0 + 0.5 * 2.0, 1.0 + 0.5 * 3.0]);
     }
@@ -217,7 +227,9 @@ mod tests {
 
     fn same_weights(a: &nn::VarStore, b: &nn::VarStore) -> bool {
         let b = b.variables();
-        a.variables().iter().all(|(k, v)| b.get(k).is_some_and(|w| v.equal(w)))
+        a.variables()
+            .iter()
+            .all(|(k, v)| b.get(k).is_some_and(|w| v.equal(w)))
     }
 
     #[test]
@@ -237,8 +249,7 @@ mod tests {
     #[test]
     fn soft_update_moves_a_tau_fraction_of_the_way() {
         let mut a = agent(0.1);
-        let before: Vec<(Tensor, Tensor)> =
-            a.pairs.iter().map(|(o, t)| (o.copy(), t.copy())).collect();
+        let before: Vec<(Tensor, Tensor)> = a.pairs.iter().map(|(o, t)| (o.copy(), t.copy())).collect();
         perturb(&a);
         a.sync_target(0.1);
         for ((o0, t0), (o1, t1)) in before.iter().zip(&a.pairs) {

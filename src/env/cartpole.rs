@@ -121,8 +121,8 @@ impl Env for CartPole {
         self.elapsed += 1;
 
         let [x, _, theta, _] = self.state;
-        let terminated =
-            !(-X_THRESHOLD..=X_THRESHOLD).contains(&x) || !(-THETA_THRESHOLD..=THETA_THRESHOLD).contains(&theta);
+        let terminated = !(-X_THRESHOLD..=X_THRESHOLD).contains(&x)
+            || !(-THETA_THRESHOLD..=THETA_THRESHOLD).contains(&theta);
         // Gymnasium pays +1 on the step that terminates and 0 on any step after.
         let reward = if self.terminated { 0.0 } else { 1.0 };
         self.terminated |= terminated;
@@ -182,7 +182,10 @@ mod tests {
     fn time_limit_truncates_without_terminating() {
         let mut env = CartPole::new(0).with_max_episode_steps(3);
         env.set_state(&[0.0; 4]).ok();
-        let flags: Vec<_> = (0..3).map(|i| env.step(i % 2)).map(|s| (s.terminated, s.truncated)).collect();
+        let flags: Vec<_> = (0..3)
+            .map(|i| env.step(i % 2))
+            .map(|s| (s.terminated, s.truncated))
+            .collect();
         assert_eq!(flags, vec![(false, false), (false, false), (false, true)]);
     }
 

@@ -146,8 +146,8 @@ mod tests {
         assert_eq!(buf.get(0).0, &[3.0, -3.0]);
         assert_eq!(buf.get(1).0, &[4.0, -4.0]);
         assert_eq!(buf.get(2).0, &[2.0, -2.0]);
-        assert_eq!(buf.get(0).4, true);
-        assert_eq!(buf.get(1).4, false);
+        assert!(buf.get(0).4);
+        assert!(!buf.get(1).4);
     }
 
     #[test]
@@ -172,7 +172,7 @@ mod tests {
             assert_eq!(obs[2 * r + 1], -t);
             assert_eq!(next[2 * r], t + 1.0);
             assert_eq!(rewards[r], t);
-            assert_eq!(term[r], if (t as usize) % 3 == 0 { 1.0 } else { 0.0 });
+            assert_eq!(term[r], if (t as usize).is_multiple_of(3) { 1.0 } else { 0.0 });
         }
     }
 }

@@ -1,0 +1,56 @@
+//! End-to-end learning checks through the library: DDQN on CartPole learns
+//! far beyond a random policy within a CI-sized budget, and a seed fixes the
+//! whole run.
+
+use trainer::config::{self, Config};
+use trainer::run_dir::RunDir;
+use trainer::train::{self, Outcome, Verbosity};
+
+fn train_with(overrides: &[&str], name: &str) -> (Config, Outcome) {
+    let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let cfg = config::load(None, &overrides).expect("config");
+    let dir = std::env::temp_dir().join(format!("trainer-learning-{name}-{}", std::process::id()));
+    let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
+    let outcome = train::train(&cfg, &run, Verbosity::Quiet).expect("training runs");
+    assert!(run.best().is_file() && run.latest().is_file() && run.metrics_csv().is_file());
+    let rows = std::fs::read_to_string(run.metrics_csv())
+        .map(|t| t.lines().count())
+        .unwrap_or(0);
+    assert_eq!(
+        rows as u64,
+        outcome.episodes + 1,
+        "one metrics row per episode plus the header"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+    (cfg, outcome)
+}
+
+#[test]
+fn ddqn_on_cartpole_beats_what_a_random_policy_can_reach() {
+    // A random policy averages about 22 on CartPole-v1; 150 is out of its reach.
+    let (_, outcome) = train_with(&["algo=ddqn", "seed=0", "total_timesteps=30000"], "ddqn");
+    let mean = outcome.eval_returns.iter().sum::<f64>() / outcome.eval_returns.len() as f64;
+    assert_eq!(outcome.eval_returns.len(), 10);
+    assert!(mean >= 150.0, "greedy mean {mean} after {} steps", outcome.steps);
+}
+
+#[test]
+fn the_same_seed_and_config_give_identical_returns() {
+    let short = [
+        "total_timesteps=4000",
+        "eval_frequency=2000",
+        "eval_during_episodes=3",
+    ];
+    let with_seed = |seed: &str, name| {
+        let mut o: Vec<&str> = short.to_vec();
+        o.push(seed);
+        train_with(&o, name).1
+    };
+    let a = with_seed("seed=7", "seed7a");
+    let b = with_seed("seed=7", "seed7b");
+    let c = with_seed("seed=8", "seed8");
+    assert!(a.episodes > 20);
+    assert_eq!(a.episode_returns, b.episode_returns);
+    assert_eq!(a.eval_returns, b.eval_returns);
+    assert_ne!(a.episode_returns, c.episode_returns);
+}
