@@ -43,16 +43,22 @@ ensure_libtorch() {
     export LIBTORCH
 }
 
-# ensure_python_packages PKG...: installs PKG into the venv unless importable.
+# ensure_python_packages PKG...: installs each PKG into the venv (created if
+# need be, e.g. when LIBTORCH came from elsewhere) unless it is importable,
+# and exports TRAINER_PYTHON, the interpreter that has them.
 # Each argument is "import_name=pip_spec".
 ensure_python_packages() {
     local py="$TRAINER_VENV/bin/python" want=()
-    [ -x "$py" ] || py=python3
+    if [ ! -x "$py" ]; then
+        mkdir -p "$(dirname "$TRAINER_VENV")"
+        python3 -m venv "$TRAINER_VENV" || return 1
+    fi
     for item in "$@"; do
         "$py" -c "import ${item%%=*}" 2>/dev/null || want+=("${item#*=}")
     done
     if [ ${#want[@]} -gt 0 ]; then
-        echo "python: installing ${want[*]} into $("$py" -c 'import sys; print(sys.prefix)')" >&2
+        echo "python: installing ${want[*]} into $TRAINER_VENV" >&2
         "$py" -m pip install --quiet --disable-pip-version-check "${want[@]}" || return 1
     fi
+    export TRAINER_PYTHON="$py"
 }

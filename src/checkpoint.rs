@@ -2,8 +2,10 @@
 //! the weights go to a temporary file in the same folder, then a rename puts
 //! them in place, so a run killed mid-write never leaves a torn checkpoint.
 
+use std::collections::HashMap;
 use std::path::Path;
 
+use tch::Tensor;
 use tch::nn::VarStore;
 
 use crate::error::{Error, Result};
@@ -15,6 +17,33 @@ pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
     let tmp = path.with_file_name(format!(".{name}.tmp.safetensors"));
     vs.save(&tmp)?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Writes named tensors to `path` (a `.safetensors`) atomically.
+pub fn save_named(named: &[(String, Tensor)], path: &Path) -> Result<()> {
+    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("state");
+    let tmp = path.with_file_name(format!(".{name}.tmp.safetensors"));
+    Tensor::write_safetensors(named, &tmp)?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// Reads every tensor of a `.safetensors` file, by name.
+pub fn load_named(path: &Path) -> Result<HashMap<String, Tensor>> {
+    if !path.is_file() {
+        return Err(Error::Input(format!(
+            "checkpoint {} does not exist",
+            path.display()
+        )));
+    }
+    let named = Tensor::read_safetensors(path).map_err(|e| {
+        let msg = e.to_string();
+        Error::Input(format!(
+            "checkpoint {}: {}",
+            path.display(),
+            msg.lines().next().unwrap_or("unreadable")
+        ))
+    })?;
+    Ok(named.into_iter().collect())
 }
 
 /// Loads weights saved by [`save`] into `vs`, whose variables must match by

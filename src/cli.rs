@@ -9,9 +9,11 @@ use clap::{Parser, Subcommand, ValueEnum};
 
 use crate::config::{self, Algo};
 use crate::error::{Error, Result};
+use crate::interrupt;
+use crate::metrics::progress::Verbosity;
 use crate::rollout::{self, Actions};
 use crate::run_dir::RunDir;
-use crate::train::{self, Verbosity};
+use crate::train;
 
 /// Deep Q-learning on Gymnasium-faithful environments, on libtorch.
 #[derive(Debug, Parser)]
@@ -44,8 +46,11 @@ pub struct TrainArgs {
     #[arg(long)]
     pub seed: Option<u64>,
     /// Run folder (default: runs/<env>__<algo>__<seed>__<unix time>).
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, value_name = "DIR", conflicts_with = "resume")]
     pub run_dir: Option<PathBuf>,
+    /// Continue the interrupted run in DIR with its config.toml (plus any --set).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "seed"])]
+    pub resume: Option<PathBuf>,
     /// Allow writing into a run folder that already holds files.
     #[arg(long)]
     pub force: bool,
@@ -82,15 +87,18 @@ pub struct RolloutArgs {
     pub max_steps: Option<usize>,
 }
 
-/// Runs the parsed command.
-pub fn run(cli: Cli) -> Result<()> {
+/// Exit code of a run that Ctrl-C stopped (128 + SIGINT), as shells use.
+pub const EXIT_INTERRUPTED: u8 = 130;
+
+/// Runs the parsed command and returns the process's exit code.
+pub fn run(cli: Cli) -> Result<u8> {
     match cli.command {
         Command::Train(args) => run_train(args),
-        Command::Rollout(args) => run_rollout(args),
+        Command::Rollout(args) => run_rollout(args).map(|()| 0),
     }
 }
 
-fn run_train(args: TrainArgs) -> Result<()> {
+fn run_train(args: TrainArgs) -> Result<u8> {
     let mut overrides = Vec::new();
     if let Some(algo) = args.algo {
         overrides.push(format!("algo={algo}"));
@@ -99,8 +107,18 @@ fn run_train(args: TrainArgs) -> Result<()> {
         overrides.push(format!("seed={seed}"));
     }
     overrides.extend(args.overrides);
-    let cfg = config::load(args.config.as_deref(), &overrides)?;
-    let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
+    let (cfg, run) = match &args.resume {
+        Some(dir) => {
+            let run = RunDir::open(dir)?;
+            (config::load(Some(&run.config()), &overrides)?, run)
+        }
+        None => {
+            let cfg = config::load(args.config.as_deref(), &overrides)?;
+            let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
+            (cfg, run)
+        }
+    };
+    interrupt::install();
     let verbosity = if args.quiet {
         Verbosity::Quiet
     } else {
@@ -108,7 +126,12 @@ fn run_train(args: TrainArgs) -> Result<()> {
     };
     if !args.quiet {
         eprintln!(
-            "training {} on {} (seed {}) for up to {} steps into {}",
+            "{} {} on {} (seed {}) for up to {} steps in {}",
+            if args.resume.is_some() {
+                "resuming"
+            } else {
+                "training"
+            },
             cfg.algo,
             cfg.env,
             cfg.seed,
@@ -116,7 +139,19 @@ fn run_train(args: TrainArgs) -> Result<()> {
             run.root.display()
         );
     }
-    let outcome = train::train(&cfg, &run, verbosity)?;
+    let outcome = train::train(&cfg, &run, verbosity, args.resume.is_some())?;
+    if outcome.interrupted {
+        eprintln!(
+            "interrupted at step {} (episode {}); saved {}, {} and {}; continue with: trainer train --resume {}",
+            outcome.steps,
+            outcome.episodes,
+            run.latest().display(),
+            run.resume_state().display(),
+            run.rewards_png().display(),
+            run.root.display()
+        );
+        return Ok(EXIT_INTERRUPTED);
+    }
     let (mean, std) = crate::eval::mean_std(&outcome.eval_returns);
     let eval = serde_json::json!({
         "checkpoint": outcome.evaluated,
@@ -142,7 +177,7 @@ fn run_train(args: TrainArgs) -> Result<()> {
         outcome.eval_returns.len()
     );
     println!("run folder: {}", run.root.display());
-    Ok(())
+    Ok(0)
 }
 
 fn run_rollout(args: RolloutArgs) -> Result<()> {

@@ -48,7 +48,7 @@ pub enum Loss {
 /// Gradient optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum Optimizer {
+pub enum OptimizerKind {
     Adam,
     Rmsprop,
 }
@@ -92,7 +92,7 @@ pub struct Config {
     /// `mse` or `huber`.
     pub loss: Loss,
     /// `adam` or `rmsprop`.
-    pub optimizer: Optimizer,
+    pub optimizer: OptimizerKind,
     /// Clip the gradient's global norm to this; 0 turns clipping off.
     pub max_grad_norm: f64,
     /// Environment steps of pure collection before the first gradient step.
@@ -126,6 +126,12 @@ pub struct Config {
     pub eval_episodes: usize,
     /// Step cap per evaluation episode.
     pub eval_max_steps: usize,
+    /// Write TensorBoard event files into the run folder.
+    pub tensorboard: bool,
+    /// Environment steps between TensorBoard points for losses, Q-values and SPS.
+    pub log_frequency: u64,
+    /// Environment steps between checkpoints (latest, resume state, rewards.png).
+    pub checkpoint_frequency: u64,
     /// libtorch intra-op threads.
     pub torch_threads: i32,
 }
@@ -147,7 +153,7 @@ impl Default for Config {
             batch_size: 64,
             hidden: vec![16, 64, 16],
             loss: Loss::Mse,
-            optimizer: Optimizer::Adam,
+            optimizer: OptimizerKind::Adam,
             max_grad_norm: 0.0,
             learning_starts: 1_000,
             train_frequency: 1,
@@ -164,6 +170,9 @@ impl Default for Config {
             eval_during_episodes: 5,
             eval_episodes: 10,
             eval_max_steps: 500,
+            tensorboard: true,
+            log_frequency: 100,
+            checkpoint_frequency: 10_000,
             torch_threads: 1,
         }
     }
@@ -332,6 +341,8 @@ impl Config {
         positive("eval_during_episodes", self.eval_during_episodes as u64)?;
         positive("eval_episodes", self.eval_episodes as u64)?;
         positive("eval_max_steps", self.eval_max_steps as u64)?;
+        positive("log_frequency", self.log_frequency)?;
+        positive("checkpoint_frequency", self.checkpoint_frequency)?;
         if self.buffer_size < self.batch_size {
             return Err(format!(
                 "buffer_size = {} is smaller than batch_size = {}",
@@ -391,7 +402,7 @@ mod tests {
     fn overrides_apply_in_order_and_accept_bare_strings() {
         let cfg = with(&["gamma=0.5", "optimizer=rmsprop", "hidden=[8, 8]", "gamma = 0.25"]).expect("valid");
         assert_eq!(cfg.gamma, 0.25);
-        assert_eq!(cfg.optimizer, Optimizer::Rmsprop);
+        assert_eq!(cfg.optimizer, OptimizerKind::Rmsprop);
         assert_eq!(cfg.hidden, vec![8, 8]);
     }
 

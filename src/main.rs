@@ -1,5 +1,6 @@
 //! The `trainer` binary: parse, dispatch, print the error chain as one line,
-//! exit 2 for bad input and 1 for failures while running.
+//! exit 2 for bad input, 1 for failures while running, 130 when Ctrl-C
+//! stopped a training run (after it saved its state).
 
 use std::process::ExitCode;
 
@@ -20,7 +21,7 @@ fn main() -> ExitCode {
         }
     };
     match cli::run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::from(e.exit_code())

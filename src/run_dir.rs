@@ -54,6 +54,30 @@ impl RunDir {
         Ok(run)
     }
 
+    /// An existing run folder to resume: it must hold `config.toml` and
+    /// `checkpoints/resume.safetensors`.
+    pub fn open(dir: &Path) -> Result<Self> {
+        let run = Self {
+            root: dir.to_path_buf(),
+        };
+        if !dir.is_dir() {
+            return Err(Error::Input(format!(
+                "run folder {} does not exist",
+                dir.display()
+            )));
+        }
+        for needed in [run.config(), run.resume_state()] {
+            if !needed.is_file() {
+                return Err(Error::Input(format!(
+                    "run folder {} cannot be resumed: {} is missing",
+                    dir.display(),
+                    needed.display()
+                )));
+            }
+        }
+        Ok(run)
+    }
+
     pub fn config(&self) -> PathBuf {
         self.root.join("config.toml")
     }
@@ -71,6 +95,14 @@ impl RunDir {
     }
     pub fn eval_json(&self) -> PathBuf {
         self.root.join("eval.json")
+    }
+    pub fn rewards_png(&self) -> PathBuf {
+        self.root.join("rewards.png")
+    }
+    /// Everything `--resume` needs beyond the config: both networks, the
+    /// optimiser's state and the loop's counters.
+    pub fn resume_state(&self) -> PathBuf {
+        self.checkpoints().join("resume.safetensors")
     }
 }
 

@@ -1,26 +1,36 @@
 //! The training loop for DQN and Double DQN, top to bottom as in CleanRL's
 //! `dqn.py`: act ε-greedily, store the transition, learn every
 //! `train_frequency` steps, sync the target every `target_network_frequency`
-//! steps, and evaluate greedily now and then, keeping the best weights.
+//! steps, evaluate greedily now and then keeping the best weights, and log
+//! every episode to `metrics.csv` and TensorBoard.
 //!
 //! Seeding: the env's resets use `seed`, exploration and replay sampling
-//! share one generator seeded from `seed`, and `tch::manual_seed(seed)`
-//! fixes the network's initialisation (see `model::seeded`), so a seed and config give the same
+//! share one generator seeded from `seed`, and the network's initialisation
+//! is seeded too (see `model::seeded`), so a seed and config give the same
 //! returns on the same machine.
+//!
+//! Interruption: Ctrl-C stops the loop at the next step; the weights, the
+//! optimiser state and the counters go to `checkpoints/resume.safetensors`
+//! (also every `checkpoint_frequency` steps), and `--resume` continues from
+//! there with an empty replay buffer and a fresh episode.
 
 use std::collections::VecDeque;
 use std::time::Instant;
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use tch::Tensor;
 
 use crate::agent::DqnAgent;
 use crate::checkpoint;
 use crate::config::Config;
 use crate::env::{self, Env};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::eval;
-use crate::metrics::{EpisodeRow, MetricsCsv};
+use crate::interrupt;
+use crate::metrics::plot;
+use crate::metrics::progress::{Progress, Verbosity};
+use crate::metrics::{EpisodeRow, EventWriter, MetricsCsv};
 use crate::model::{self, QNetwork};
 use crate::replay::ReplayBuffer;
 use crate::run_dir::RunDir;
@@ -29,58 +39,138 @@ use crate::schedule;
 /// Seed offsets so that training, evaluation during training and the final
 /// evaluation each see their own start states.
 const EVAL_SEED_OFFSET: u64 = 1_000_003;
-const FINAL_EVAL_SEED_OFFSET: u64 = 2_000_003;
+pub const FINAL_EVAL_SEED_OFFSET: u64 = 2_000_003;
 
-/// What a finished run reports.
+/// What a finished (or interrupted) run reports.
 #[derive(Debug, Clone)]
 pub struct Outcome {
+    /// Global environment steps done, across resumes.
     pub steps: u64,
     pub episodes: u64,
+    /// Wall seconds of training, across resumes.
     pub wall_seconds: f64,
     /// The episode at which the rolling mean first reached the threshold.
     pub solved_at_episode: Option<u64>,
-    /// Returns of the final greedy evaluation of the kept weights.
+    /// Returns of the final greedy evaluation of the kept weights (empty when interrupted).
     pub eval_returns: Vec<f64>,
     /// Which weights were evaluated: `best` or `latest`.
     pub evaluated: &'static str,
-    /// Training episode returns, in order.
+    /// Training episode returns, in order, across resumes.
     pub episode_returns: Vec<f64>,
+    /// Ctrl-C stopped the run before `total_timesteps`.
+    pub interrupted: bool,
 }
 
-/// How chatty the loop is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Verbosity {
-    Quiet,
-    /// A progress line on stderr every few seconds.
-    Progress,
+/// The loop's counters, saved with the weights so that a resumed run
+/// continues the same step and episode numbering.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct Counters {
+    global_step: u64,
+    episodes: u64,
+    solved_at_episode: Option<u64>,
+    best_score: Option<f64>,
+    wall_seconds: f64,
+    /// Returns of the episodes in the solved window, oldest first.
+    window: Vec<f64>,
 }
 
-/// Trains an agent as `cfg` says, writing into `run`.
-pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome> {
+impl Counters {
+    fn to_named(&self) -> Vec<(String, Tensor)> {
+        let ints = [
+            self.global_step as i64,
+            self.episodes as i64,
+            self.solved_at_episode.map_or(-1, |e| e as i64),
+        ];
+        let floats = [self.best_score.unwrap_or(f64::NAN), self.wall_seconds];
+        vec![
+            ("loop.counters".into(), Tensor::from_slice(&ints)),
+            ("loop.floats".into(), Tensor::from_slice(&floats)),
+            ("loop.window".into(), Tensor::from_slice(&self.window)),
+        ]
+    }
+
+    fn from_named(named: &std::collections::HashMap<String, Tensor>) -> std::result::Result<Self, String> {
+        let get = |k: &str| named.get(k).ok_or_else(|| format!("missing '{k}'"));
+        let ints = Vec::<i64>::try_from(get("loop.counters")?).map_err(|e| e.to_string())?;
+        let floats = Vec::<f64>::try_from(get("loop.floats")?).map_err(|e| e.to_string())?;
+        let window = Vec::<f64>::try_from(get("loop.window")?).map_err(|e| e.to_string())?;
+        if ints.len() != 3 || floats.len() != 2 || ints.iter().take(2).any(|&v| v < 0) {
+            return Err("'loop.counters' or 'loop.floats' has the wrong length or a negative count".into());
+        }
+        Ok(Self {
+            global_step: ints[0] as u64,
+            episodes: ints[1] as u64,
+            solved_at_episode: (ints[2] >= 0).then_some(ints[2] as u64),
+            best_score: (!floats[0].is_nan()).then_some(floats[0]),
+            wall_seconds: floats[1],
+            window,
+        })
+    }
+}
+
+/// Trains an agent as `cfg` says, writing into `run`. With `resume`, the
+/// run folder's saved state is loaded first and training continues from it.
+pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> Result<Outcome> {
     let started = Instant::now();
     tch::set_num_threads(cfg.torch_threads);
     let mut env = env::make(&cfg.env, cfg.seed)?;
-    let mut rng = StdRng::seed_from_u64(cfg.seed);
     let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
-
     let mut agent = model::seeded(cfg.seed, || DqnAgent::new(cfg, obs_dim, n_actions))?;
     let mut best = QNetwork::new(obs_dim, &cfg.hidden, n_actions);
     let mut buffer = ReplayBuffer::new(cfg.buffer_size, obs_dim);
-    let mut best_score = f64::NEG_INFINITY;
-    let mut metrics = MetricsCsv::create(&run.metrics_csv())?;
 
-    let mut window: VecDeque<f64> = VecDeque::with_capacity(cfg.solved_window);
+    let mut counters = Counters::default();
     let mut episode_returns = Vec::new();
-    let mut solved_at_episode = None;
-    let (mut episode_return, mut episode_length) = (0.0, 0u64);
-    let mut last_progress = Instant::now();
-    let mut obs = env.reset();
-    let mut global_step = 0;
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let mut metrics;
+    if resume {
+        let state = checkpoint::load_named(&run.resume_state())?;
+        let bad = |m: String| Error::Input(format!("checkpoint {}: {m}", run.resume_state().display()));
+        agent.load_training_state(&state).map_err(bad)?;
+        counters = Counters::from_named(&state).map_err(bad)?;
+        if counters.best_score.is_some() {
+            checkpoint::load(&mut best.vs, &run.best())?;
+        }
+        episode_returns = MetricsCsv::returns(&run.metrics_csv(), counters.episodes)?;
+        metrics = MetricsCsv::rewrite(&run.metrics_csv(), counters.episodes)?;
+        // A new stream of randomness: the interrupted run's generator state is not saved.
+        rng = StdRng::seed_from_u64(cfg.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        env = env::make(&cfg.env, cfg.seed.wrapping_add(counters.global_step))?;
+    } else {
+        metrics = MetricsCsv::create(&run.metrics_csv())?;
+    }
+    let mut events = if cfg.tensorboard {
+        Some(EventWriter::create(&run.root)?)
+    } else {
+        None
+    };
+    if let Some(tb) = events.as_mut() {
+        tb.text(
+            "hyperparameters",
+            &hyperparameter_table(cfg),
+            counters.global_step,
+        )?;
+        tb.flush()?;
+    }
 
-    while global_step < cfg.total_timesteps {
-        global_step += 1;
-        let episodes = episode_returns.len() as u64;
-        let epsilon = schedule::epsilon(cfg, global_step, episodes);
+    let mut window: VecDeque<f64> = counters.window.iter().copied().collect();
+    let wall_before = counters.wall_seconds;
+    let wall = |started: &Instant| wall_before + started.elapsed().as_secs_f64();
+    let start_step = counters.global_step;
+    let mut progress = Progress::new(verbosity, cfg.total_timesteps, start_step);
+    let (mut episode_return, mut episode_length) = (0.0, 0u64);
+    let mut collected = 0u64; // transitions in the buffer since this process started
+    let mut obs = env.reset();
+    let mut interrupted = false;
+
+    while counters.global_step < cfg.total_timesteps {
+        if interrupt::requested() {
+            interrupted = true;
+            break;
+        }
+        counters.global_step += 1;
+        let global_step = counters.global_step;
+        let epsilon = schedule::epsilon(cfg, global_step, counters.episodes);
         let action = if rng.random::<f64>() < epsilon {
             rng.random_range(0..n_actions)
         } else {
@@ -89,6 +179,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
 
         let step = env.step(action);
         buffer.push(&obs, action, step.reward, &step.obs, step.terminated);
+        collected += 1;
         episode_return += step.reward;
         episode_length += 1;
 
@@ -98,29 +189,32 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
             }
             window.push_back(episode_return);
             let rolling_mean = window.iter().sum::<f64>() / window.len() as f64;
+            counters.episodes += 1;
             episode_returns.push(episode_return);
             metrics.write(&EpisodeRow {
-                episode: episode_returns.len() as u64,
+                episode: counters.episodes,
                 step: global_step,
                 episodic_return: episode_return,
                 length: episode_length,
                 epsilon,
                 rolling_mean,
-                wall_seconds: started.elapsed().as_secs_f64(),
+                wall_seconds: wall(&started),
             })?;
-            if solved_at_episode.is_none()
+            if let Some(tb) = events.as_mut() {
+                tb.scalar("charts/episodic_return", episode_return, global_step)?;
+                tb.scalar("charts/episodic_length", episode_length as f64, global_step)?;
+                tb.scalar("charts/epsilon", epsilon, global_step)?;
+                tb.flush()?;
+            }
+            if counters.solved_at_episode.is_none()
                 && window.len() == cfg.solved_window
                 && rolling_mean >= cfg.solved_threshold
             {
-                solved_at_episode = Some(episode_returns.len() as u64);
-                if verbosity == Verbosity::Progress {
-                    eprintln!(
-                        "solved: mean return {rolling_mean:.1} over the last {} episodes ≥ {} at episode {} (step {global_step})",
-                        cfg.solved_window,
-                        cfg.solved_threshold,
-                        episode_returns.len()
-                    );
-                }
+                counters.solved_at_episode = Some(counters.episodes);
+                progress.note(&format!(
+                    "solved: mean return {rolling_mean:.1} over the last {} episodes ≥ {} at episode {} (step {global_step})",
+                    cfg.solved_window, cfg.solved_threshold, counters.episodes
+                ));
             }
             episode_return = 0.0;
             episode_length = 0;
@@ -129,11 +223,19 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
             obs = step.obs;
         }
 
-        if global_step > cfg.learning_starts {
+        if collected > cfg.learning_starts {
             if global_step % cfg.train_frequency == 0 {
                 for _ in 0..cfg.gradient_steps {
                     let batch = buffer.sample(cfg.batch_size, &mut rng);
-                    agent.update(&batch);
+                    let stats = agent.update(&batch);
+                    if global_step % cfg.log_frequency == 0
+                        && let Some(tb) = events.as_mut()
+                    {
+                        tb.scalar("losses/td_loss", stats.td_loss.double_value(&[]), global_step)?;
+                        tb.scalar("losses/q_values", stats.q_mean.double_value(&[]), global_step)?;
+                        let sps = (global_step - start_step) as f64 / started.elapsed().as_secs_f64();
+                        tb.scalar("charts/SPS", sps, global_step)?;
+                    }
                 }
             }
             if global_step % cfg.target_network_frequency == 0 {
@@ -141,57 +243,107 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
             }
         }
 
-        let last_step = global_step == cfg.total_timesteps || (cfg.early_stop && solved_at_episode.is_some());
+        let last_step =
+            global_step == cfg.total_timesteps || (cfg.early_stop && counters.solved_at_episode.is_some());
         if cfg.eval_frequency > 0 && (global_step % cfg.eval_frequency == 0 || last_step) {
-            let score = greedy_mean(cfg, &agent.online, EVAL_SEED_OFFSET, cfg.eval_during_episodes)?;
-            if score > best_score {
-                if verbosity == Verbosity::Progress {
-                    eprintln!("eval at step {global_step}: greedy mean {score:.1} (new best, kept)");
-                }
-                best_score = score;
+            let score = eval::mean_std(&greedy_returns(
+                cfg,
+                &agent.online,
+                EVAL_SEED_OFFSET,
+                cfg.eval_during_episodes,
+            )?)
+            .0;
+            if let Some(tb) = events.as_mut() {
+                tb.scalar("eval/episodic_return", score, global_step)?;
+            }
+            if counters.best_score.is_none_or(|b| score > b) {
+                progress.note(&format!(
+                    "eval at step {global_step}: greedy mean {score:.1} (new best, kept)"
+                ));
+                counters.best_score = Some(score);
                 best.vs.copy(&agent.online.vs)?;
                 checkpoint::save(&best.vs, &run.best())?;
             }
         }
-
-        if verbosity == Verbosity::Progress && last_progress.elapsed().as_secs_f64() >= 2.0 {
-            last_progress = Instant::now();
-            let mean = window.iter().sum::<f64>() / window.len().max(1) as f64;
-            let sps = global_step as f64 / started.elapsed().as_secs_f64();
-            eprintln!(
-                "step {global_step}/{}  episode {}  mean return ({}) {mean:.1}  ε {epsilon:.3}  best greedy {}  {sps:.0} SPS",
-                cfg.total_timesteps,
-                episode_returns.len(),
-                window.len(),
-                if best_score.is_finite() {
-                    format!("{best_score:.1}")
-                } else {
-                    "-".into()
-                },
-            );
+        if global_step % cfg.checkpoint_frequency == 0 {
+            counters.wall_seconds = wall(&started);
+            counters.window = window.iter().copied().collect();
+            save_state(cfg, run, &agent, &counters, &episode_returns)?;
         }
+
+        progress.update(global_step, || {
+            let mean = window.iter().sum::<f64>() / window.len().max(1) as f64;
+            let sps = (global_step - start_step) as f64 / started.elapsed().as_secs_f64();
+            let best = counters.best_score.map_or("-".to_string(), |b| format!("{b:.1}"));
+            format!(
+                "episode {}  ε {epsilon:.3}  mean({}) {mean:.1}  best greedy {best}  {sps:.0} SPS",
+                counters.episodes,
+                window.len()
+            )
+        });
         if last_step {
             break;
         }
     }
+    progress.finish();
 
-    checkpoint::save(&agent.online.vs, &run.latest())?;
-    let (kept, evaluated) = if best_score.is_finite() {
+    counters.wall_seconds = wall(&started);
+    counters.window = window.iter().copied().collect();
+    save_state(cfg, run, &agent, &counters, &episode_returns)?;
+    let (kept, evaluated) = if counters.best_score.is_some() {
         (&best, "best")
     } else {
         checkpoint::save(&agent.online.vs, &run.best())?;
         (&agent.online, "latest")
     };
-    let eval_returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval_episodes)?;
+    let eval_returns = if interrupted {
+        Vec::new()
+    } else {
+        let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval_episodes)?;
+        if let Some(tb) = events.as_mut() {
+            tb.scalar(
+                "eval/episodic_return",
+                eval::mean_std(&returns).0,
+                counters.global_step,
+            )?;
+        }
+        returns
+    };
+    if let Some(tb) = events.as_mut() {
+        tb.flush()?;
+    }
     Ok(Outcome {
-        steps: global_step,
-        episodes: episode_returns.len() as u64,
-        wall_seconds: started.elapsed().as_secs_f64(),
-        solved_at_episode,
+        steps: counters.global_step,
+        episodes: counters.episodes,
+        wall_seconds: counters.wall_seconds,
+        solved_at_episode: counters.solved_at_episode,
         eval_returns,
         evaluated,
         episode_returns,
+        interrupted,
     })
+}
+
+/// Writes `latest.safetensors`, `resume.safetensors` and `rewards.png`.
+fn save_state(
+    cfg: &Config,
+    run: &RunDir,
+    agent: &DqnAgent,
+    counters: &Counters,
+    returns: &[f64],
+) -> Result<()> {
+    checkpoint::save(&agent.online.vs, &run.latest())?;
+    let mut state = agent.training_state();
+    state.extend(counters.to_named());
+    checkpoint::save_named(&state, &run.resume_state())?;
+    let title = format!("{} {} seed {}", cfg.env, cfg.algo, cfg.seed);
+    plot::write_rewards_png(
+        &run.rewards_png(),
+        &title,
+        returns,
+        cfg.solved_window,
+        cfg.solved_threshold,
+    )
 }
 
 fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<Vec<f64>> {
@@ -205,6 +357,36 @@ fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usiz
     ))
 }
 
-fn greedy_mean(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<f64> {
-    Ok(eval::mean_std(&greedy_returns(cfg, net, seed_offset, episodes)?).0)
+/// The resolved config as a Markdown table, for TensorBoard's Text tab
+/// (CleanRL logs its hyperparameters the same way).
+fn hyperparameter_table(cfg: &Config) -> String {
+    let mut out = String::from("|param|value|\n|-|-|\n");
+    if let Ok(table) = toml::Table::try_from(cfg) {
+        for (key, value) in table {
+            out.push_str(&format!("|{key}|{value}|\n"));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counters_round_trip_through_named_tensors() {
+        let c = Counters {
+            global_step: 1234,
+            episodes: 56,
+            solved_at_episode: Some(40),
+            best_score: Some(321.5),
+            wall_seconds: 9.25,
+            window: vec![10.0, 20.0],
+        };
+        let named = c.to_named().into_iter().collect();
+        assert_eq!(Counters::from_named(&named), Ok(c));
+        let none = Counters::default();
+        let named = none.to_named().into_iter().collect();
+        assert_eq!(Counters::from_named(&named), Ok(none));
+    }
 }

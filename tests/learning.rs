@@ -3,15 +3,16 @@
 //! whole run.
 
 use trainer::config::{self, Config};
+use trainer::metrics::progress::Verbosity;
 use trainer::run_dir::RunDir;
-use trainer::train::{self, Outcome, Verbosity};
+use trainer::train::{self, Outcome};
 
 fn train_with(overrides: &[&str], name: &str) -> (Config, Outcome) {
     let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
     let cfg = config::load(None, &overrides).expect("config");
     let dir = std::env::temp_dir().join(format!("trainer-learning-{name}-{}", std::process::id()));
     let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
-    let outcome = train::train(&cfg, &run, Verbosity::Quiet).expect("training runs");
+    let outcome = train::train(&cfg, &run, Verbosity::Quiet, false).expect("training runs");
     assert!(run.best().is_file() && run.latest().is_file() && run.metrics_csv().is_file());
     let rows = std::fs::read_to_string(run.metrics_csv())
         .map(|t| t.lines().count())

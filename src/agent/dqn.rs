@@ -11,10 +11,13 @@
 //! Only `terminated` zeroes the bootstrap: a transition cut by the time limit
 //! still bootstraps from s'.
 
-use tch::{Kind, Reduction, Tensor, nn, nn::OptimizerConfig};
+use std::collections::HashMap;
 
-use crate::config::{Algo, Config, Loss, Optimizer};
+use tch::{Kind, Reduction, Tensor, nn};
+
+use crate::config::{Algo, Config, Loss};
 use crate::model::QNetwork;
+use crate::optim::Optimizer;
 use crate::replay::Batch;
 
 /// y = r + γ (1 − terminated) · next_value, all shaped `[B]`.
@@ -67,7 +70,7 @@ pub struct UpdateStats {
 pub struct DqnAgent {
     pub online: QNetwork,
     pub target: QNetwork,
-    optimizer: nn::Optimizer,
+    optimizer: Optimizer,
     /// (online, target) variables paired by name, for the target sync.
     pairs: Vec<(Tensor, Tensor)>,
     algo: Algo,
@@ -83,10 +86,11 @@ impl DqnAgent {
         let mut target = QNetwork::new(obs_dim, &cfg.hidden, n_actions);
         target.vs.copy(&online.vs)?;
         target.vs.freeze();
-        let optimizer = match cfg.optimizer {
-            Optimizer::Adam => nn::Adam::default().build(&online.vs, cfg.learning_rate)?,
-            Optimizer::Rmsprop => nn::RmsProp::default().build(&online.vs, cfg.learning_rate)?,
-        };
+        let optimizer = Optimizer::new(
+            cfg.optimizer,
+            cfg.learning_rate,
+            online.vs.variables().into_iter().collect(),
+        );
         let pairs = pair_by_name(&online.vs, &target.vs);
         Ok(Self {
             online,
@@ -147,6 +151,39 @@ impl DqnAgent {
     /// Moves the target network towards the online one by `tau` (1: copy).
     pub fn sync_target(&mut self, tau: f64) {
         polyak_update(&self.pairs, tau);
+    }
+
+    /// Everything a resumed run needs: online and target weights and the
+    /// optimiser's state, as named tensors.
+    pub fn training_state(&self) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        for (prefix, vs) in [("online", &self.online.vs), ("target", &self.target.vs)] {
+            for (name, t) in vs.variables() {
+                out.push((format!("{prefix}.{name}"), t));
+            }
+        }
+        out.extend(self.optimizer.state());
+        out
+    }
+
+    /// Restores what [`DqnAgent::training_state`] wrote; names the first
+    /// missing or mis-shaped tensor.
+    pub fn load_training_state(&mut self, named: &HashMap<String, Tensor>) -> Result<(), String> {
+        for (prefix, vs) in [("online", &self.online.vs), ("target", &self.target.vs)] {
+            for (name, mut t) in vs.variables() {
+                let key = format!("{prefix}.{name}");
+                let saved = named.get(&key).ok_or_else(|| format!("missing '{key}'"))?;
+                if saved.size() != t.size() {
+                    return Err(format!(
+                        "'{key}' has shape {:?}, the config's network {:?}",
+                        saved.size(),
+                        t.size()
+                    ));
+                }
+                tch::no_grad(|| t.copy_(saved));
+            }
+        }
+        self.optimizer.load_state(named)
     }
 }
 

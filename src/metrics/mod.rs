@@ -2,5 +2,9 @@
 //! episode to `metrics.csv`.
 
 pub mod csv;
+pub mod plot;
+pub mod progress;
+pub mod tensorboard;
 
 pub use csv::{EpisodeRow, MetricsCsv};
+pub use tensorboard::EventWriter;

@@ -1,0 +1,204 @@
+//! `rewards.png`: episode returns, their rolling mean over the solved window
+//! and a red dashed line at the solved threshold, drawn with plotters.
+//!
+//! Text needs a font, and a fresh machine may have none installed, so the
+//! DejaVu Sans file in `assets/fonts/` is compiled in and registered with
+//! plotters once. The image is written to a temporary file and renamed, so a
+//! reader never sees half a PNG.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::error::{Error, Result};
+
+pub const WIDTH: u32 = 960;
+pub const HEIGHT: u32 = 540;
+/// The threshold line's colour: pure red, which no other element uses.
+pub const THRESHOLD_RGB: (u8, u8, u8) = (255, 0, 0);
+
+static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+static FONT_REGISTERED: OnceLock<bool> = OnceLock::new();
+
+fn register_font() -> bool {
+    *FONT_REGISTERED
+        .get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok())
+}
+
+/// The y-axis range for some returns and a threshold: every return, the
+/// threshold and zero visible, with 5 % headroom above and below.
+pub fn y_range(returns: &[f64], threshold: f64) -> (f64, f64) {
+    let lo = returns.iter().copied().fold(threshold.min(0.0), f64::min);
+    let hi = returns.iter().copied().fold(threshold.max(0.0), f64::max);
+    let pad = ((hi - lo) * 0.05).max(1.0);
+    (lo - pad, hi + pad)
+}
+
+/// Mean of the last `window` values at each index (fewer at the start).
+pub fn rolling_mean(values: &[f64], window: usize) -> Vec<f64> {
+    let mut sum = 0.0;
+    values
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            sum += v;
+            if i >= window {
+                sum -= values[i - window];
+            }
+            sum / (i + 1).min(window) as f64
+        })
+        .collect()
+}
+
+/// Draws the plot into `path` (a `.png`), replacing it atomically.
+pub fn write_rewards_png(
+    path: &Path,
+    title: &str,
+    returns: &[f64],
+    window: usize,
+    threshold: f64,
+) -> Result<()> {
+    let tmp = path.with_file_name(".rewards.tmp.png");
+    draw(&tmp, title, returns, window, threshold)
+        .map_err(|e| Error::io(path, std::io::Error::other(format!("cannot draw the plot: {e}"))))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+fn draw(
+    path: &Path,
+    title: &str,
+    returns: &[f64],
+    window: usize,
+    threshold: f64,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let text = register_font();
+    let root = BitMapBackend::new(path, (WIDTH, HEIGHT)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let episodes = returns.len().max(2) as f64;
+    let (y0, y1) = y_range(returns, threshold);
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(20);
+    if text {
+        builder
+            .caption(title, ("sans-serif", 22))
+            .x_label_area_size(40)
+            .y_label_area_size(60);
+    }
+    let mut chart = builder.build_cartesian_2d(1.0..episodes, y0..y1)?;
+    if text {
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_desc("episode")
+            .y_desc("return")
+            .label_style(("sans-serif", 14))
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0}"))
+            .draw()?;
+    }
+    chart.draw_series(std::iter::once(Rectangle::new(
+        [(1.0, y0), (episodes, y1)],
+        BLACK,
+    )))?;
+
+    let light = RGBColor(120, 160, 230);
+    let dark = RGBColor(0, 0, 140);
+    let red = RGBColor(THRESHOLD_RGB.0, THRESHOLD_RGB.1, THRESHOLD_RGB.2);
+    let points = |v: &[f64]| {
+        v.iter()
+            .enumerate()
+            .map(|(i, &r)| (i as f64 + 1.0, r))
+            .collect::<Vec<_>>()
+    };
+    let series = chart.draw_series(LineSeries::new(points(returns), light.stroke_width(1)))?;
+    if text {
+        series
+            .label("episode return")
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], light));
+    }
+    let mean = rolling_mean(returns, window);
+    let series = chart.draw_series(LineSeries::new(points(&mean), dark.stroke_width(2)))?;
+    if text {
+        series
+            .label(format!("mean of last {window}"))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], dark.stroke_width(2)));
+    }
+    let series = chart.draw_series(DashedLineSeries::new(
+        [(1.0, threshold), (episodes, threshold)],
+        12,
+        8,
+        red.stroke_width(2),
+    ))?;
+    if text {
+        series
+            .label(format!("solved at {threshold}"))
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], red.stroke_width(2)));
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rolling_mean_uses_fewer_values_at_the_start() {
+        assert_eq!(rolling_mean(&[2.0, 4.0, 6.0, 8.0], 2), vec![2.0, 3.0, 5.0, 7.0]);
+    }
+
+    #[test]
+    fn y_range_shows_returns_and_threshold() {
+        assert_eq!(y_range(&[10.0, 30.0], 200.0), (-10.0, 210.0));
+        let (lo, hi) = y_range(&[-200.0, -150.0], -110.0);
+        assert!(lo < -200.0 && hi > 0.0);
+    }
+
+    /// Decodes the PNG and finds the frame and the dashed red line in the pixels.
+    #[test]
+    fn png_has_its_size_and_a_dashed_red_threshold_line_at_the_right_height() {
+        let dir = std::env::temp_dir().join(format!("trainer-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok();
+        let path = dir.join("rewards.png");
+        let returns: Vec<f64> = (0..300).map(|i| (i as f64 * 1.7) % 500.0).collect();
+        write_rewards_png(&path, "cartpole ddqn seed 0", &returns, 40, 475.0).expect("plot written");
+        let img = image::open(&path).expect("decodes").to_rgb8();
+        assert_eq!(img.dimensions(), (WIDTH, HEIGHT));
+
+        let is = |p: &image::Rgb<u8>, c: (u8, u8, u8)| p.0 == [c.0, c.1, c.2];
+        let count_in_row = |y: u32, c| (0..WIDTH).filter(|&x| is(img.get_pixel(x, y), c)).count();
+        // The frame: the first and last rows that are mostly black.
+        let framed: Vec<u32> = (0..HEIGHT)
+            .filter(|&y| count_in_row(y, (0, 0, 0)) > WIDTH as usize / 2)
+            .collect();
+        let (top, bottom) = (framed[0], framed[framed.len() - 1]);
+        assert!(bottom - top > HEIGHT / 2, "frame {top}..{bottom}");
+        // The red row, and it is dashed: many separate runs of red.
+        let red_row = (0..HEIGHT)
+            .max_by_key(|&y| count_in_row(y, THRESHOLD_RGB))
+            .unwrap_or(0);
+        let runs = (1..WIDTH)
+            .filter(|&x| {
+                is(img.get_pixel(x, red_row), THRESHOLD_RGB)
+                    && !is(img.get_pixel(x - 1, red_row), THRESHOLD_RGB)
+            })
+            .count();
+        assert!(runs >= 20, "{runs} red dashes");
+        let (lo, hi) = y_range(&returns, 475.0);
+        let want = top as f64 + (hi - 475.0) / (hi - lo) * (bottom - top) as f64;
+        assert!(
+            (red_row as f64 - want).abs() <= 2.0,
+            "red line at row {red_row}, expected {want:.1}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

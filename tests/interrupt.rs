@@ -1,0 +1,114 @@
+//! Ctrl-C during training: the run stops at a step boundary, exits 130 and
+//! leaves a loadable checkpoint, a complete metrics.csv, complete event
+//! files and a plot; `--resume` then continues the same step and episode
+//! numbering.
+
+mod common;
+
+use std::path::Path;
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use trainer::checkpoint;
+use trainer::model::QNetwork;
+
+fn wait_for_rows(dir: &Path, rows: usize, limit: Duration) {
+    let start = Instant::now();
+    while common::metrics_rows(dir).len() < rows {
+        assert!(start.elapsed() < limit, "no {rows} episodes within {limit:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
+    let dir = common::temp_dir("interrupt");
+    // No periodic checkpoint before the interrupt: whatever is saved, Ctrl-C saved.
+    let child = common::trainer()
+        .args(["train", "--quiet", "--force", "--run-dir"])
+        .arg(&dir)
+        .args([
+            "--set",
+            "total_timesteps=500000",
+            "--set",
+            "checkpoint_frequency=400000",
+        ])
+        .stderr(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("trainer starts");
+    wait_for_rows(&dir, 40, Duration::from_secs(60));
+    let killed = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    assert!(killed.is_ok_and(|s| s.success()));
+    let out = child.wait_with_output().expect("trainer exits");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains("continue with: trainer train --resume"),
+        "{stderr}"
+    );
+    let stopped_at: u64 = stderr
+        .split("interrupted at step ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .expect("the step is reported");
+
+    // What was saved is whole and loadable.
+    let mut net = QNetwork::new(4, &[16, 64, 16], 2);
+    checkpoint::load(&mut net.vs, &dir.join("checkpoints/latest.safetensors")).expect("latest loads");
+    assert!(dir.join("checkpoints/resume.safetensors").is_file());
+    assert!(
+        image::open(dir.join("rewards.png")).is_ok(),
+        "rewards.png decodes"
+    );
+    let before = common::metrics_rows(&dir);
+    let tb = common::read_tensorboard(&dir);
+    assert_eq!(
+        common::points(&tb, "charts/episodic_return").len(),
+        before.len(),
+        "events complete"
+    );
+    let last = before.last().copied().expect("episodes");
+    assert!(last.1 <= stopped_at);
+
+    // Resume for 3000 more steps.
+    let total = stopped_at + 3000;
+    let out = common::trainer()
+        .args(["train", "--quiet", "--resume"])
+        .arg(&dir)
+        .args(["--set", &format!("total_timesteps={total}")])
+        .output()
+        .expect("resume runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let after = common::metrics_rows(&dir);
+    assert!(after.len() > before.len());
+    assert_eq!(
+        &after[..before.len()],
+        &before[..],
+        "earlier rows kept as they were"
+    );
+    for (i, row) in after.iter().enumerate() {
+        assert_eq!(row.0, i as u64 + 1, "episodes numbered without a gap");
+    }
+    // The first resumed episode starts at the step after the interruption.
+    let first = after[before.len()];
+    assert_eq!(
+        first.1,
+        stopped_at + first.3,
+        "resumed episode ends {} steps after step {stopped_at}",
+        first.3
+    );
+    let tb = common::read_tensorboard(&dir);
+    let returns = common::points(&tb, "charts/episodic_return");
+    assert_eq!(
+        returns.len(),
+        after.len(),
+        "one point per episode across both event files"
+    );
+    let losses = common::points(&tb, "losses/td_loss");
+    assert!(losses.last().is_some_and(|p| p.0 <= total && p.0 > stopped_at));
+    std::fs::remove_dir_all(&dir).ok();
+}
