@@ -10,6 +10,8 @@
 //! RMSProp: s ← α s + (1 − α) g²;   θ ← θ − lr · g / (√s + ε)
 //! ```
 
+use std::collections::HashMap;
+
 use tch::{Kind, Tensor};
 
 use crate::config::OptimizerKind;
@@ -21,136 +23,133 @@ const RMS_ALPHA: f64 = 0.99;
 const RMS_EPS: f64 = 1e-8;
 
 /// An optimiser over a fixed list of named parameters.
+///
+/// The parameters are moved into one flat buffer (each parameter becomes a
+/// view of its slice), so that an update is a handful of tensor operations
+/// on that buffer rather than a handful per parameter: fewer calls into
+/// libtorch on the hot path.
 pub struct Optimizer {
     kind: OptimizerKind,
     lr: f64,
-    /// (name, parameter) in a fixed order.
+    /// (name, parameter) in a fixed order; each a view into `flat`.
     params: Vec<(String, Tensor)>,
-    /// First moments (Adam) — one per parameter.
-    m: Vec<Tensor>,
+    /// Every parameter, end to end.
+    flat: Tensor,
+    /// First moments (Adam), laid out like `flat`.
+    m: Tensor,
     /// Second moments (Adam) or squared-gradient averages (RMSProp).
-    v: Vec<Tensor>,
+    v: Tensor,
     /// Steps taken, for Adam's bias correction.
     step: i64,
 }
 
 impl Optimizer {
-    /// An optimiser over `params`, state zeroed.
+    /// An optimiser over `params`, state zeroed. The parameters keep their
+    /// values but are re-seated into one flat buffer.
     pub fn new(kind: OptimizerKind, lr: f64, mut params: Vec<(String, Tensor)>) -> Self {
         params.sort_by(|a, b| a.0.cmp(&b.0));
-        let zeros = |p: &Tensor| p.zeros_like().detach();
+        let total: i64 = params.iter().map(|(_, p)| p.numel() as i64).sum();
+        let options = params
+            .first()
+            .map_or((Kind::Float, tch::Device::Cpu), |(_, p)| (p.kind(), p.device()));
+        let flat = Tensor::zeros([total], options);
+        let mut offset = 0;
+        tch::no_grad(|| {
+            for (_, p) in &mut params {
+                let n = p.numel() as i64;
+                let view = flat.narrow(0, offset, n).view(p.size().as_slice());
+                view.shallow_clone().copy_(p);
+                p.set_data(&view);
+                offset += n;
+            }
+        });
         Self {
             kind,
             lr,
-            m: params.iter().map(|(_, p)| zeros(p)).collect(),
-            v: params.iter().map(|(_, p)| zeros(p)).collect(),
+            m: flat.zeros_like(),
+            v: flat.zeros_like(),
             params,
+            flat,
             step: 0,
         }
     }
 
-    /// Clears the gradients before the next backward pass.
-    pub fn zero_grad(&mut self) {
-        for (_, p) in &mut self.params {
-            p.zero_grad();
-        }
-    }
-
-    /// Scales the gradients so their global L2 norm is at most `max_norm`
-    /// (as `torch.nn.utils.clip_grad_norm_`).
-    pub fn clip_grad_norm(&mut self, max_norm: f64) {
+    /// Backpropagates `loss`, clips the gradient's global L2 norm to
+    /// `max_grad_norm` (0: no clipping; as `clip_grad_norm_`), and updates.
+    /// Gradients are returned by autograd rather than accumulated into
+    /// `.grad`, so nothing needs zeroing.
+    pub fn backward_step(&mut self, loss: &Tensor, max_grad_norm: f64) {
+        let inputs: Vec<&Tensor> = self.params.iter().map(|(_, p)| p).collect();
+        let grads = Tensor::run_backward(&[loss], &inputs, false, false);
         tch::no_grad(|| {
-            let grads: Vec<Tensor> = self
-                .params
-                .iter()
-                .map(|(_, p)| p.grad())
-                .filter(|g| g.defined())
-                .collect();
-            if grads.is_empty() {
-                return;
-            }
-            let squares: Vec<Tensor> = grads.iter().map(|g| g.square().sum(Kind::Float)).collect();
-            let norm = Tensor::stack(&squares, 0)
-                .sum(Kind::Float)
-                .sqrt()
-                .double_value(&[]);
-            let scale = max_norm / (norm + 1e-6);
-            if scale < 1.0 {
-                for mut g in grads {
-                    let _ = g.g_mul_scalar_(scale);
+            let flat_grads: Vec<Tensor> = grads.iter().map(|g| g.reshape([-1])).collect();
+            let mut g = Tensor::cat(&flat_grads, 0);
+            if max_grad_norm > 0.0 {
+                let norm = g.norm().double_value(&[]);
+                let scale = max_grad_norm / (norm + 1e-6);
+                if scale < 1.0 {
+                    g = g * scale;
                 }
             }
+            self.apply(&g);
         });
     }
 
-    /// One update from the current gradients.
-    pub fn step(&mut self) {
+    /// One update of `flat` from the flat gradient `g`.
+    fn apply(&mut self, g: &Tensor) {
         self.step += 1;
         let t = self.step as i32;
-        tch::no_grad(|| {
-            for (i, (_, p)) in self.params.iter().enumerate() {
-                let g = p.grad();
-                if !g.defined() {
-                    continue;
-                }
-                let mut p = p.shallow_clone();
-                match self.kind {
-                    OptimizerKind::Adam => {
-                        let _ = self.m[i].lerp_(&g, 1.0 - BETA1);
-                        let _ = self.v[i]
-                            .g_mul_scalar_(BETA2)
-                            .addcmul_(&g, &g.g_mul_scalar(1.0 - BETA2));
-                        let bias1 = 1.0 - BETA1.powi(t);
-                        let bias2 = 1.0 - BETA2.powi(t);
-                        let denom = (self.v[i].sqrt() / bias2.sqrt()) + ADAM_EPS;
-                        let _ = p.addcdiv_(&self.m[i].g_mul_scalar(-self.lr / bias1), &denom);
-                    }
-                    OptimizerKind::Rmsprop => {
-                        let _ = self.v[i]
-                            .g_mul_scalar_(RMS_ALPHA)
-                            .addcmul_(&g, &g.g_mul_scalar(1.0 - RMS_ALPHA));
-                        let denom = self.v[i].sqrt() + RMS_EPS;
-                        let _ = p.addcdiv_(&g.g_mul_scalar(-self.lr), &denom);
-                    }
-                }
+        match self.kind {
+            OptimizerKind::Adam => {
+                let _ = self.m.lerp_(g, 1.0 - BETA1);
+                let _ = self
+                    .v
+                    .g_mul_scalar_(BETA2)
+                    .addcmul_(g, &g.g_mul_scalar(1.0 - BETA2));
+                let bias1 = 1.0 - BETA1.powi(t);
+                let bias2 = 1.0 - BETA2.powi(t);
+                let denom = (self.v.sqrt() / bias2.sqrt()) + ADAM_EPS;
+                let _ = self.flat.addcdiv_(&self.m.g_mul_scalar(-self.lr / bias1), &denom);
             }
-        });
+            OptimizerKind::Rmsprop => {
+                let _ = self
+                    .v
+                    .g_mul_scalar_(RMS_ALPHA)
+                    .addcmul_(g, &g.g_mul_scalar(1.0 - RMS_ALPHA));
+                let denom = self.v.sqrt() + RMS_EPS;
+                let _ = self.flat.addcdiv_(&g.g_mul_scalar(-self.lr), &denom);
+            }
+        }
     }
 
     /// The state as named tensors, for a checkpoint.
     pub fn state(&self) -> Vec<(String, Tensor)> {
-        let mut out = vec![("optim.step".to_string(), Tensor::from_slice(&[self.step]))];
-        for (i, (name, _)) in self.params.iter().enumerate() {
-            out.push((format!("optim.m.{name}"), self.m[i].shallow_clone()));
-            out.push((format!("optim.v.{name}"), self.v[i].shallow_clone()));
-        }
-        out
+        vec![
+            ("optim.step".to_string(), Tensor::from_slice(&[self.step])),
+            ("optim.m".to_string(), self.m.shallow_clone()),
+            ("optim.v".to_string(), self.v.shallow_clone()),
+        ]
     }
 
     /// Restores a state written by [`Optimizer::state`]; names the first
     /// missing or mis-shaped entry.
-    pub fn load_state(&mut self, named: &std::collections::HashMap<String, Tensor>) -> Result<(), String> {
-        let get = |key: &str, like: Option<&Tensor>| -> Result<Tensor, String> {
-            let t = named.get(key).ok_or_else(|| format!("missing '{key}'"))?;
-            if let Some(like) = like
-                && t.size() != like.size()
-            {
+    pub fn load_state(&mut self, named: &HashMap<String, Tensor>) -> Result<(), String> {
+        let get = |key: &str| named.get(key).ok_or_else(|| format!("missing '{key}'"));
+        let (m, v) = (get("optim.m")?, get("optim.v")?);
+        for (key, t) in [("optim.m", m), ("optim.v", v)] {
+            if t.size() != self.flat.size() {
                 return Err(format!(
                     "'{key}' has shape {:?}, expected {:?}",
                     t.size(),
-                    like.size()
+                    self.flat.size()
                 ));
             }
-            Ok(t.shallow_clone())
-        };
-        self.step = get("optim.step", None)?.int64_value(&[0]);
-        for (i, (name, p)) in self.params.iter().enumerate() {
-            tch::no_grad(|| -> Result<(), String> {
-                self.m[i].copy_(&get(&format!("optim.m.{name}"), Some(p))?);
-                self.v[i].copy_(&get(&format!("optim.v.{name}"), Some(p))?);
-                Ok(())
-            })?;
         }
+        self.step = get("optim.step")?.int64_value(&[0]);
+        tch::no_grad(|| {
+            self.m.copy_(m);
+            self.v.copy_(v);
+        });
         Ok(())
     }
 }
@@ -172,6 +171,11 @@ mod tests {
         let (vs_a, net_a) = build();
         let (vs_b, net_b) = build();
         let mut ours = Optimizer::new(kind, 0.01, vs_a.variables().into_iter().collect());
+        let x0 = Tensor::from_slice(&[1.0f32, 1.0, 1.0]).view([1, 3]);
+        assert!(
+            net_a.forward(&x0).equal(&net_b.forward(&x0)),
+            "re-seating keeps the values"
+        );
         let mut theirs = match kind {
             OptimizerKind::Adam => nn::Adam::default().build(&vs_b, 0.01),
             OptimizerKind::Rmsprop => nn::RmsProp::default().build(&vs_b, 0.01),
@@ -181,9 +185,7 @@ mod tests {
         let y = Tensor::from_slice(&[1.0f32, -1.0, 0.0, 2.0]).view([2, 2]);
         for _ in 0..20 {
             let loss = (net_a.forward(&x) - &y).square().mean(Kind::Float);
-            ours.zero_grad();
-            loss.backward();
-            ours.step();
+            ours.backward_step(&loss, 0.0);
             let loss = (net_b.forward(&x) - &y).square().mean(Kind::Float);
             theirs.backward_step(&loss);
         }
@@ -208,32 +210,34 @@ mod tests {
     }
 
     #[test]
-    fn clipping_bounds_the_global_norm() {
+    fn clipping_bounds_the_step_like_a_unit_gradient() {
+        // With clipping to 1, a gradient (6, 8) acts as (0.6, 0.8): RMSProp's
+        // first step then moves each weight by lr·g/√((1−α)g²) regardless of
+        // scale, so compare the second moment instead.
         let p = Tensor::from_slice(&[3.0f32, 4.0]).set_requires_grad(true);
-        let mut opt = Optimizer::new(OptimizerKind::Adam, 0.1, vec![("p".into(), p.shallow_clone())]);
-        (&p * &p).sum(Kind::Float).backward(); // grad = (6, 8), norm 10
-        opt.clip_grad_norm(1.0);
-        let norm = p.grad().norm().double_value(&[]);
-        assert!((norm - 1.0).abs() < 1e-4, "{norm}");
+        let mut opt = Optimizer::new(OptimizerKind::Rmsprop, 0.1, vec![("p".into(), p.shallow_clone())]);
+        let loss = (&p * &p).sum(Kind::Float); // grad = (6, 8), norm 10
+        opt.backward_step(&loss, 1.0);
+        let want = Tensor::from_slice(&[0.36f32, 0.64]) * (1.0 - RMS_ALPHA);
+        assert!(opt.v.allclose(&want, 1e-4, 1e-7, false), "{:?}", opt.v);
     }
 
     #[test]
     fn state_round_trips() {
         let p = Tensor::from_slice(&[1.0f32, 2.0]).set_requires_grad(true);
         let mut a = Optimizer::new(OptimizerKind::Adam, 0.1, vec![("p".into(), p.shallow_clone())]);
-        (&p * &p).sum(Kind::Float).backward();
-        a.step();
-        let saved: std::collections::HashMap<String, Tensor> = a.state().into_iter().collect();
+        a.backward_step(&(&p * &p).sum(Kind::Float), 0.0);
+        let saved: HashMap<String, Tensor> = a.state().into_iter().collect();
         let q = Tensor::from_slice(&[0.0f32, 0.0]).set_requires_grad(true);
         let mut b = Optimizer::new(OptimizerKind::Adam, 0.1, vec![("p".into(), q)]);
         assert_eq!(b.load_state(&saved), Ok(()));
         assert_eq!(b.step, 1);
-        assert!(b.m[0].equal(&a.m[0]) && b.v[0].equal(&a.v[0]));
-        let mut bad: std::collections::HashMap<String, Tensor> = saved
+        assert!(b.m.equal(&a.m) && b.v.equal(&a.v));
+        let mut bad: HashMap<String, Tensor> = saved
             .iter()
             .map(|(k, v)| (k.clone(), v.shallow_clone()))
             .collect();
-        bad.remove("optim.v.p");
-        assert_eq!(b.load_state(&bad), Err("missing 'optim.v.p'".to_string()));
+        bad.remove("optim.v");
+        assert_eq!(b.load_state(&bad), Err("missing 'optim.v'".to_string()));
     }
 }

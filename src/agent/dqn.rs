@@ -136,12 +136,7 @@ impl DqnAgent {
             Loss::Mse => q.mse_loss(&target, Reduction::Mean),
             Loss::Huber => q.huber_loss(&target, Reduction::Mean, 1.0),
         };
-        self.optimizer.zero_grad();
-        td_loss.backward();
-        if self.max_grad_norm > 0.0 {
-            self.optimizer.clip_grad_norm(self.max_grad_norm);
-        }
-        self.optimizer.step();
+        self.optimizer.backward_step(&td_loss, self.max_grad_norm);
         UpdateStats {
             td_loss: td_loss.detach(),
             q_mean: q.detach().mean(Kind::Float),
