@@ -1,14 +1,15 @@
-//! The command line: `trainer train` and `trainer rollout`, parsed by clap
+//! The command line: `trainer train`, `trainer eval` and `trainer rollout`, parsed by clap
 //! and dispatched to the library. Nothing here computes; it only turns flags
 //! into calls and results into printed lines.
 
 use std::io::Read;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand, ValueEnum};
 
 use crate::config::{self, Algo};
 use crate::error::{Error, Result};
+use crate::evaluate::{self, EvalOptions, Which};
 use crate::interrupt;
 use crate::metrics::progress::Verbosity;
 use crate::rollout::{self, Actions};
@@ -27,8 +28,41 @@ pub struct Cli {
 pub enum Command {
     /// Train an agent; writes a run folder under runs/.
     Train(TrainArgs),
+    /// Play greedy episodes with a trained run's weights; optionally record a GIF.
+    Eval(EvalArgs),
     /// Step an environment and print one JSON object per step.
     Rollout(RolloutArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Run folder (default: the newest under runs/).
+    #[arg(long, value_name = "DIR")]
+    pub run: Option<PathBuf>,
+    /// Which weights: the best greedy evaluation during training, or the last.
+    #[arg(long, value_enum, default_value = "best")]
+    pub checkpoint: Which,
+    /// Greedy episodes to play.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    pub episodes: u64,
+    /// Step cap per episode.
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_steps: u64,
+    /// Seed of the evaluation episodes (default: the run's final-evaluation seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Record the episodes as an animated GIF here (a copy goes into the run folder).
+    #[arg(long, value_name = "FILE")]
+    pub gif: Option<PathBuf>,
+    /// Record only the first N episodes into the GIF.
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    pub gif_episodes: Option<u64>,
+    /// Keep every K-th frame in the GIF (each shown K times as long).
+    #[arg(long, value_name = "K", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub gif_every: u64,
+    /// Print the report as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -94,6 +128,7 @@ pub const EXIT_INTERRUPTED: u8 = 130;
 pub fn run(cli: Cli) -> Result<u8> {
     match cli.command {
         Command::Train(args) => run_train(args),
+        Command::Eval(args) => run_eval(args).map(|()| 0),
         Command::Rollout(args) => run_rollout(args).map(|()| 0),
     }
 }
@@ -178,6 +213,60 @@ fn run_train(args: TrainArgs) -> Result<u8> {
     );
     println!("run folder: {}", run.root.display());
     Ok(0)
+}
+
+fn run_eval(args: EvalArgs) -> Result<()> {
+    let run = match args.run {
+        Some(dir) => dir,
+        None => {
+            let newest = evaluate::newest_run(Path::new("runs"))?;
+            eprintln!(
+                "eval: no --run given; using the newest run folder, {}",
+                newest.display()
+            );
+            newest
+        }
+    };
+    let opts = EvalOptions {
+        run,
+        checkpoint: args.checkpoint,
+        episodes: args.episodes as usize,
+        max_steps: args.max_steps as usize,
+        seed: args.seed,
+        gif: args.gif,
+        gif_episodes: args.gif_episodes.map(|n| n as usize),
+        gif_every: args.gif_every as usize,
+    };
+    let report = evaluate::evaluate(&opts)?;
+    if args.json {
+        let json = serde_json::to_string(&report).map_err(|e| Error::Input(e.to_string()))?;
+        println!("{json}");
+        return Ok(());
+    }
+    println!(
+        "{} ({} episodes, seed {})",
+        report.checkpoint.display(),
+        report.returns.len(),
+        report.seed
+    );
+    for (i, r) in report.returns.iter().enumerate() {
+        println!("episode {:>3}: return {r}", i + 1);
+    }
+    println!("mean {:.1} ± {:.1}", report.mean, report.std);
+    if let Some(gif) = &report.gif {
+        println!(
+            "gif: {} ({} frames, {}×{}, {:.1} MB; {:.0} µs to draw and {:.0} µs to encode a frame); copy in {}",
+            gif.path.display(),
+            gif.frames,
+            gif.width,
+            gif.height,
+            gif.bytes as f64 / 1e6,
+            gif.draw_us_per_frame,
+            gif.encode_us_per_frame,
+            gif.copy.display()
+        );
+    }
+    Ok(())
 }
 
 fn run_rollout(args: RolloutArgs) -> Result<()> {

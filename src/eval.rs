@@ -3,6 +3,18 @@
 
 use crate::env::Env;
 
+/// Where an episode is, handed to the observer of [`episode_returns_with`]
+/// after the reset (`t` = 0) and after every step.
+pub struct Moment<'a> {
+    /// 0-based episode index.
+    pub episode: usize,
+    /// Steps taken in this episode.
+    pub t: usize,
+    /// Return so far.
+    pub total: f64,
+    pub env: &'a dyn Env,
+}
+
 /// Returns of `episodes` episodes of `policy` on `env`, each ended by
 /// termination, truncation or `max_steps`.
 pub fn episode_returns(
@@ -11,21 +23,45 @@ pub fn episode_returns(
     episodes: usize,
     max_steps: usize,
 ) -> Vec<f64> {
-    (0..episodes)
-        .map(|_| {
-            let mut obs = env.reset();
-            let mut total = 0.0;
-            for _ in 0..max_steps {
-                let step = env.step(policy(&obs));
-                total += step.reward;
-                if step.done() {
-                    break;
-                }
-                obs = step.obs;
+    let mut ignore = |_: Moment| Ok(());
+    episode_returns_with(env, policy, episodes, max_steps, &mut ignore).unwrap_or_default()
+}
+
+/// As [`episode_returns`], calling `observe` at every moment (to render it).
+pub fn episode_returns_with(
+    env: &mut dyn Env,
+    policy: &dyn Fn(&[f32]) -> usize,
+    episodes: usize,
+    max_steps: usize,
+    observe: &mut dyn FnMut(Moment) -> crate::Result<()>,
+) -> crate::Result<Vec<f64>> {
+    let mut returns = Vec::with_capacity(episodes);
+    for episode in 0..episodes {
+        let mut obs = env.reset();
+        let mut total = 0.0;
+        observe(Moment {
+            episode,
+            t: 0,
+            total,
+            env,
+        })?;
+        for t in 1..=max_steps {
+            let step = env.step(policy(&obs));
+            total += step.reward;
+            observe(Moment {
+                episode,
+                t,
+                total,
+                env,
+            })?;
+            if step.done() {
+                break;
             }
-            total
-        })
-        .collect()
+            obs = step.obs;
+        }
+        returns.push(total);
+    }
+    Ok(returns)
 }
 
 /// Mean and (population) standard deviation.

@@ -97,6 +97,12 @@ impl MetricsCsv {
         Ok(returns)
     }
 
+    /// The `step` of the last row, if any.
+    pub fn last_step(path: &Path) -> Option<u64> {
+        let text = std::fs::read_to_string(path).ok()?;
+        text.lines().skip(1).last()?.split(',').nth(1)?.parse().ok()
+    }
+
     pub fn write(&mut self, r: &EpisodeRow) -> Result<()> {
         self.line(&format!(
             "{},{},{},{},{:.6},{:.4},{:.3}",

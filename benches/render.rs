@@ -1,0 +1,53 @@
+//! Rendering speed: microseconds to draw one CartPole frame with our
+//! rasteriser, and to palette-map and GIF-encode it. `cargo bench --bench render`.
+
+use std::time::Instant;
+
+use trainer::render::{self, Canvas, gif::GifWriter};
+
+fn main() {
+    let scene = render::scene("cartpole").expect("cartpole scene");
+    let mut canvas = Canvas::new(scene.width, scene.height);
+    let states: Vec<[f64; 4]> = (0..2000)
+        .map(|i| {
+            let t = i as f64 * 0.01;
+            [1.5 * t.sin(), 0.0, 0.2 * (3.0 * t).cos(), 0.0]
+        })
+        .collect();
+
+    let mut draw_us = Vec::new();
+    for round in 0..5 {
+        let start = Instant::now();
+        for s in &states {
+            (scene.draw)(s, &mut canvas);
+        }
+        let us = start.elapsed().as_secs_f64() * 1e6 / states.len() as f64;
+        if round > 0 {
+            draw_us.push(us);
+        }
+    }
+    draw_us.sort_by(f64::total_cmp);
+
+    let path = std::env::temp_dir().join(format!("trainer-bench-{}.gif", std::process::id()));
+    let mut writer = GifWriter::create(&path, scene.width, scene.height, scene.colors).expect("gif");
+    let start = Instant::now();
+    for s in &states {
+        (scene.draw)(s, &mut canvas);
+        writer.add(&canvas, 2).expect("frame");
+    }
+    let both_us = start.elapsed().as_secs_f64() * 1e6 / states.len() as f64;
+    drop(writer);
+    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    std::fs::remove_file(&path).ok();
+
+    println!(
+        "cartpole draw 600x400: median {:.1} us/frame (4 rounds of {} frames)",
+        draw_us[draw_us.len() / 2],
+        states.len()
+    );
+    println!(
+        "cartpole draw + gif encode: {both_us:.1} us/frame; {} frames = {:.2} MB",
+        states.len(),
+        bytes as f64 / 1e6
+    );
+}

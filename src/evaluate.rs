@@ -1,0 +1,282 @@
+//! `trainer eval`: load a run folder's config and weights, play greedy
+//! episodes, report them (stdout, `eval.json`, TensorBoard) and, with
+//! `--gif`, record them as an animated GIF drawn by our rasteriser.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use crate::checkpoint;
+use crate::config::{self, Config};
+use crate::env;
+use crate::error::{Error, Result};
+use crate::eval::{self, Moment};
+use crate::metrics::{EventWriter, MetricsCsv};
+use crate::model::QNetwork;
+use crate::render::{self, Canvas, canvas::BLACK, gif::GifWriter};
+use crate::run_dir::RunDir;
+use crate::train::FINAL_EVAL_SEED_OFFSET;
+
+/// Which weights to evaluate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Which {
+    Best,
+    Latest,
+}
+
+/// What to evaluate and record.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    pub run: PathBuf,
+    pub checkpoint: Which,
+    pub episodes: usize,
+    pub max_steps: usize,
+    /// Seed of the evaluation env (default: the run's final-evaluation seed).
+    pub seed: Option<u64>,
+    pub gif: Option<PathBuf>,
+    /// Episodes recorded into the GIF (default: all).
+    pub gif_episodes: Option<usize>,
+    /// Keep every k-th frame.
+    pub gif_every: usize,
+}
+
+/// A written GIF.
+#[derive(Debug, Clone, Serialize)]
+pub struct GifReport {
+    pub path: PathBuf,
+    /// The copy in the run folder.
+    pub copy: PathBuf,
+    pub frames: usize,
+    pub bytes: u64,
+    pub width: usize,
+    pub height: usize,
+    /// Mean microseconds to draw one frame (scene only).
+    pub draw_us_per_frame: f64,
+    /// Mean microseconds to palette-map and encode one frame.
+    pub encode_us_per_frame: f64,
+}
+
+/// What an evaluation found.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    pub run: PathBuf,
+    pub checkpoint: PathBuf,
+    pub seed: u64,
+    pub returns: Vec<f64>,
+    pub mean: f64,
+    pub std: f64,
+    pub gif: Option<GifReport>,
+}
+
+/// The newest run folder (by its config.toml's modification time) under `root`.
+pub fn newest_run(root: &Path) -> Result<PathBuf> {
+    let entries = std::fs::read_dir(root).map_err(|_| {
+        Error::Input(format!(
+            "no --run given and no run folders under {}/",
+            root.display()
+        ))
+    })?;
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let modified = e.path().join("config.toml").metadata().ok()?.modified().ok()?;
+            Some((modified, e.path()))
+        })
+        .max()
+        .map(|(_, p)| p)
+        .ok_or_else(|| {
+            Error::Input(format!(
+                "no --run given and no run folders under {}/",
+                root.display()
+            ))
+        })
+}
+
+/// Loads a run's weights into a network shaped by its config, naming the
+/// first tensor whose shape the config's network does not have.
+pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
+    let probe = env::make(&cfg.env, 0)?;
+    let net = QNetwork::new(probe.observation_dim(), &cfg.hidden, probe.n_actions());
+    let saved = checkpoint::load_named(path)?;
+    let shape = format!(
+        "{} → {:?} → {}",
+        probe.observation_dim(),
+        cfg.hidden,
+        probe.n_actions()
+    );
+    let mut vars: Vec<(String, tch::Tensor)> = net.vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    for (name, mut var) in vars {
+        let Some(t) = saved.get(&name) else {
+            return Err(Error::Input(format!(
+                "checkpoint {} has no tensor '{name}' that the config's network {shape} needs; it was saved for another network",
+                path.display()
+            )));
+        };
+        if t.size() != var.size() {
+            return Err(Error::Input(format!(
+                "checkpoint {}: '{name}' has shape {:?}, but the config's network {shape} needs {:?}",
+                path.display(),
+                t.size(),
+                var.size()
+            )));
+        }
+        tch::no_grad(|| var.copy_(t));
+    }
+    if saved.len() != net.vs.variables().len() {
+        return Err(Error::Input(format!(
+            "checkpoint {} holds {} tensors, the config's network {shape} has {}",
+            path.display(),
+            saved.len(),
+            net.vs.variables().len()
+        )));
+    }
+    Ok(net)
+}
+
+/// Runs the evaluation `opts` describes.
+pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
+    if !opts.run.is_dir() {
+        return Err(Error::Input(format!(
+            "run folder {} does not exist",
+            opts.run.display()
+        )));
+    }
+    let run = RunDir {
+        root: opts.run.clone(),
+    };
+    if !run.config().is_file() {
+        return Err(Error::Input(format!(
+            "{} is not a run folder: it has no config.toml",
+            opts.run.display()
+        )));
+    }
+    let cfg = config::load(Some(&run.config()), &[])?;
+    let weights = match opts.checkpoint {
+        Which::Best => run.best(),
+        Which::Latest => run.latest(),
+    };
+    if !weights.is_file() {
+        return Err(Error::Input(format!(
+            "run folder {} has no checkpoint {} (was training stopped before its first checkpoint?)",
+            opts.run.display(),
+            weights.display()
+        )));
+    }
+    let net = load_network(&cfg, &weights)?;
+    let seed = opts.seed.unwrap_or(cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
+    let mut env = env::make(&cfg.env, seed)?;
+    let policy = |obs: &[f32]| net.greedy_action(obs);
+
+    let mut recorder = match &opts.gif {
+        Some(path) => Some(Recorder::new(path, &cfg.env, opts)?),
+        None => None,
+    };
+    let mut observe = |m: Moment| match recorder.as_mut() {
+        Some(r) => r.observe(&m),
+        None => Ok(()),
+    };
+    let returns =
+        eval::episode_returns_with(env.as_mut(), &policy, opts.episodes, opts.max_steps, &mut observe)?;
+    let gif = match recorder {
+        Some(r) => Some(r.finish(&run)?),
+        None => None,
+    };
+    let (mean, std) = eval::mean_std(&returns);
+    let report = EvalReport {
+        run: opts.run.clone(),
+        checkpoint: weights,
+        seed,
+        returns,
+        mean,
+        std,
+        gif,
+    };
+    let json = serde_json::to_string_pretty(&report).map_err(|e| Error::Input(e.to_string()))?;
+    std::fs::write(run.eval_json(), json + "\n").map_err(|e| Error::io(run.eval_json(), e))?;
+    let step = MetricsCsv::last_step(&run.metrics_csv()).unwrap_or(0);
+    let mut events = EventWriter::create(&run.root)?;
+    events.scalar("eval/episodic_return", mean, step)?;
+    events.flush()?;
+    Ok(report)
+}
+
+/// Draws the chosen frames and feeds them to the GIF.
+struct Recorder {
+    scene: render::Scene,
+    canvas: Canvas,
+    writer: GifWriter,
+    path: PathBuf,
+    episodes: usize,
+    every: usize,
+    delay_cs: u16,
+    frame_count: usize,
+    draw_time: Duration,
+    encode_time: Duration,
+}
+
+impl Recorder {
+    fn new(path: &Path, env_name: &str, opts: &EvalOptions) -> Result<Self> {
+        let scene = render::scene(env_name)
+            .ok_or_else(|| Error::Input(format!("--gif: env '{env_name}' has no scene to draw")))?;
+        let delay_cs = ((100.0 * opts.gif_every as f64) / scene.fps as f64)
+            .round()
+            .max(1.0) as u16;
+        Ok(Self {
+            scene,
+            canvas: Canvas::new(scene.width, scene.height),
+            writer: GifWriter::create(path, scene.width, scene.height, scene.colors)?,
+            path: path.to_path_buf(),
+            episodes: opts.gif_episodes.unwrap_or(usize::MAX),
+            every: opts.gif_every,
+            delay_cs,
+            frame_count: 0,
+            draw_time: Duration::ZERO,
+            encode_time: Duration::ZERO,
+        })
+    }
+
+    fn observe(&mut self, m: &Moment) -> Result<()> {
+        if m.episode >= self.episodes || m.t % self.every != 0 {
+            return Ok(());
+        }
+        let started = Instant::now();
+        (self.scene.draw)(&m.env.state(), &mut self.canvas);
+        let label = format!("EPISODE {}  STEP {}  RETURN {}", m.episode + 1, m.t, m.total);
+        self.canvas.text(8, 8, 2, &label, BLACK);
+        self.draw_time += started.elapsed();
+        let started = Instant::now();
+        self.writer.add(&self.canvas, self.delay_cs)?;
+        self.encode_time += started.elapsed();
+        self.frame_count += 1;
+        Ok(())
+    }
+
+    fn finish(self, run: &RunDir) -> Result<GifReport> {
+        let frames = self.frame_count;
+        drop(self.writer);
+        let name = self
+            .path
+            .file_name()
+            .map(PathBuf::from)
+            .unwrap_or_else(|| "eval.gif".into());
+        let copy = run.root.join(name);
+        let same = std::fs::canonicalize(&copy).ok() == std::fs::canonicalize(&self.path).ok();
+        if !same {
+            std::fs::copy(&self.path, &copy).map_err(|e| Error::io(&copy, e))?;
+        }
+        let per = |d: Duration| d.as_secs_f64() * 1e6 / frames.max(1) as f64;
+        Ok(GifReport {
+            bytes: std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0),
+            path: self.path,
+            copy,
+            frames,
+            width: self.scene.width,
+            height: self.scene.height,
+            draw_us_per_frame: per(self.draw_time),
+            encode_us_per_frame: per(self.encode_time),
+        })
+    }
+}

@@ -1,0 +1,234 @@
+//! A small RGB software rasteriser: convex polygons (rectangles, rotated
+//! boxes, thick lines), circles and a bitmap-font overlay, with anti-aliased
+//! edges.
+//!
+//! Coordinates are pixels, x to the right and y down, pixel (i, j) covering
+//! [i, i+1) × [j, j+1). Anti-aliasing is analytic: a pixel's coverage is its
+//! centre's signed distance to the shape's boundary, clamped to one pixel,
+//! so a shape costs one distance per edge per pixel of its bounding box —
+//! cheap enough to draw every frame of a pixel observation.
+
+use super::font;
+
+/// An RGB colour.
+pub type Rgb = [u8; 3];
+
+pub const WHITE: Rgb = [255, 255, 255];
+pub const BLACK: Rgb = [0, 0, 0];
+
+/// A width × height RGB image, row-major, 3 bytes a pixel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Canvas {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Vec<u8>,
+}
+
+impl Canvas {
+    pub fn new(width: usize, height: usize) -> Self {
+        Self {
+            width,
+            height,
+            pixels: vec![255; width * height * 3],
+        }
+    }
+
+    /// Fills the whole canvas with one colour.
+    pub fn clear(&mut self, color: Rgb) {
+        for px in self.pixels.chunks_exact_mut(3) {
+            px.copy_from_slice(&color);
+        }
+    }
+
+    /// The colour at (x, y).
+    pub fn pixel(&self, x: usize, y: usize) -> Rgb {
+        let i = (y * self.width + x) * 3;
+        [self.pixels[i], self.pixels[i + 1], self.pixels[i + 2]]
+    }
+
+    /// Mixes `color` into (x, y) with weight `alpha` in [0, 1].
+    fn blend(&mut self, x: usize, y: usize, color: Rgb, alpha: f64) {
+        let i = (y * self.width + x) * 3;
+        if alpha >= 1.0 {
+            self.pixels[i..i + 3].copy_from_slice(&color);
+            return;
+        }
+        for c in 0..3 {
+            let old = self.pixels[i + c] as f64;
+            self.pixels[i + c] = (old + (color[c] as f64 - old) * alpha).round() as u8;
+        }
+    }
+
+    /// The pixel rows and columns a bounding box touches, clipped to the canvas.
+    fn span(&self, lo: f64, hi: f64, size: usize) -> std::ops::Range<usize> {
+        let a = (lo - 1.0).floor().max(0.0) as usize;
+        let b = ((hi + 1.0).ceil().max(0.0) as usize).min(size);
+        a.min(b)..b
+    }
+
+    /// Fills a convex polygon (vertices in either winding order).
+    pub fn fill_convex(&mut self, points: &[(f64, f64)], color: Rgb) {
+        if points.len() < 3 {
+            return;
+        }
+        // Signed area decides which side of each edge is inside.
+        let area: f64 = (0..points.len())
+            .map(|i| {
+                let (a, b) = (points[i], points[(i + 1) % points.len()]);
+                a.0 * b.1 - b.0 * a.1
+            })
+            .sum();
+        let sign = if area >= 0.0 { 1.0 } else { -1.0 };
+        // Each edge as a normalised line: inside where a·x + b·y + c > 0.
+        let edges: Vec<(f64, f64, f64)> = (0..points.len())
+            .filter_map(|i| {
+                let (p, q) = (points[i], points[(i + 1) % points.len()]);
+                let (dx, dy) = (q.0 - p.0, q.1 - p.1);
+                let len = (dx * dx + dy * dy).sqrt();
+                (len > 0.0).then(|| {
+                    let (a, b) = (-dy * sign / len, dx * sign / len);
+                    (a, b, -(a * p.0 + b * p.1))
+                })
+            })
+            .collect();
+        let (xs, ys) = points.iter().fold(
+            ((f64::MAX, f64::MIN), (f64::MAX, f64::MIN)),
+            |((x0, x1), (y0, y1)), &(x, y)| ((x0.min(x), x1.max(x)), (y0.min(y), y1.max(y))),
+        );
+        for py in self.span(ys.0, ys.1, self.height) {
+            let cy = py as f64 + 0.5;
+            for px in self.span(xs.0, xs.1, self.width) {
+                let cx = px as f64 + 0.5;
+                let d = edges
+                    .iter()
+                    .map(|&(a, b, c)| a * cx + b * cy + c)
+                    .fold(f64::MAX, f64::min);
+                let alpha = (d + 0.5).clamp(0.0, 1.0);
+                if alpha > 0.0 {
+                    self.blend(px, py, color, alpha);
+                }
+            }
+        }
+    }
+
+    /// Fills the axis-aligned rectangle [x0, x1] × [y0, y1].
+    pub fn fill_rect(&mut self, x0: f64, y0: f64, x1: f64, y1: f64, color: Rgb) {
+        self.fill_convex(&[(x0, y0), (x1, y0), (x1, y1), (x0, y1)], color);
+    }
+
+    /// A line of the given width, with square ends at the end points.
+    pub fn line(&mut self, from: (f64, f64), to: (f64, f64), width: f64, color: Rgb) {
+        let (dx, dy) = (to.0 - from.0, to.1 - from.1);
+        let len = (dx * dx + dy * dy).sqrt();
+        if len == 0.0 {
+            return;
+        }
+        let (nx, ny) = (-dy / len * width / 2.0, dx / len * width / 2.0);
+        self.fill_convex(
+            &[
+                (from.0 + nx, from.1 + ny),
+                (to.0 + nx, to.1 + ny),
+                (to.0 - nx, to.1 - ny),
+                (from.0 - nx, from.1 - ny),
+            ],
+            color,
+        );
+    }
+
+    /// Fills a circle.
+    pub fn fill_circle(&mut self, center: (f64, f64), radius: f64, color: Rgb) {
+        let (cx, cy) = center;
+        for py in self.span(cy - radius, cy + radius, self.height) {
+            for px in self.span(cx - radius, cx + radius, self.width) {
+                let (dx, dy) = (px as f64 + 0.5 - cx, py as f64 + 0.5 - cy);
+                let alpha = (radius - (dx * dx + dy * dy).sqrt() + 0.5).clamp(0.0, 1.0);
+                if alpha > 0.0 {
+                    self.blend(px, py, color, alpha);
+                }
+            }
+        }
+    }
+
+    /// Writes `text` with its top-left corner at (x, y), each font pixel
+    /// drawn as a `scale` × `scale` block. Characters the font lacks are
+    /// left blank.
+    pub fn text(&mut self, x: usize, y: usize, scale: usize, text: &str, color: Rgb) {
+        for (i, ch) in text.chars().enumerate() {
+            let Some(rows) = font::glyph(ch) else { continue };
+            let left = x + i * (font::WIDTH + 1) * scale;
+            for (r, bits) in rows.iter().enumerate() {
+                for c in 0..font::WIDTH {
+                    if bits & (1 << (font::WIDTH - 1 - c)) == 0 {
+                        continue;
+                    }
+                    for sy in 0..scale {
+                        for sx in 0..scale {
+                            let (px, py) = (left + c * scale + sx, y + r * scale + sy);
+                            if px < self.width && py < self.height {
+                                self.blend(px, py, color, 1.0);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rectangle_covers_inside_fully_and_edges_partly() {
+        let mut c = Canvas::new(10, 10);
+        c.fill_rect(2.0, 2.0, 6.5, 6.0, BLACK);
+        assert_eq!(c.pixel(3, 3), BLACK);
+        assert_eq!(c.pixel(1, 3), WHITE);
+        assert_eq!(c.pixel(7, 3), WHITE);
+        // Column 6 is half covered (the edge at x = 6.5 halves it): grey.
+        let grey = c.pixel(6, 3)[0];
+        assert!((120..=135).contains(&grey), "{grey}");
+    }
+
+    #[test]
+    fn winding_order_does_not_matter() {
+        let mut a = Canvas::new(8, 8);
+        let mut b = Canvas::new(8, 8);
+        let square = [(1.0, 1.0), (6.0, 1.0), (6.0, 6.0), (1.0, 6.0)];
+        a.fill_convex(&square, BLACK);
+        let reversed: Vec<_> = square.iter().rev().copied().collect();
+        b.fill_convex(&reversed, BLACK);
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn circle_and_thick_line() {
+        let mut c = Canvas::new(20, 20);
+        c.fill_circle((10.0, 10.0), 4.0, [129, 132, 203]);
+        assert_eq!(c.pixel(10, 10), [129, 132, 203]);
+        assert_eq!(c.pixel(10, 15), WHITE);
+        c.line((0.0, 2.0), (20.0, 2.0), 2.0, BLACK);
+        assert_eq!(c.pixel(5, 1), BLACK);
+        assert_eq!(c.pixel(5, 2), BLACK);
+        assert_eq!(c.pixel(5, 4), WHITE);
+    }
+
+    #[test]
+    fn shapes_outside_the_canvas_are_clipped() {
+        let mut c = Canvas::new(5, 5);
+        c.fill_rect(-10.0, -10.0, 100.0, 2.0, BLACK);
+        c.fill_circle((-50.0, -50.0), 3.0, BLACK);
+        assert_eq!(c.pixel(4, 0), BLACK);
+        assert_eq!(c.pixel(4, 4), WHITE);
+    }
+
+    #[test]
+    fn text_draws_digits() {
+        let mut c = Canvas::new(40, 10);
+        c.text(0, 0, 1, "1", BLACK);
+        // The digit 1's vertical stroke is in column 2.
+        assert_eq!(c.pixel(2, 3), BLACK);
+        assert_eq!(c.pixel(4, 3), WHITE);
+    }
+}

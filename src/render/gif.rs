@@ -1,0 +1,230 @@
+//! Animated GIFs of rendered frames, with one global palette.
+//!
+//! The palette is built from the scene's colours and the blends between
+//! every pair of them (anti-aliased edges are such blends), and each frame
+//! is mapped onto it through a lookup table filled as colours appear. After
+//! the first frame only the rectangle that changed is stored, and inside it
+//! the pixels that did not change are transparent, which LZW packs into
+//! almost nothing: that is what keeps a 5 000-frame CartPole GIF shareable.
+
+use std::borrow::Cow;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+
+use gif::{DisposalMethod, Encoder, Frame, Repeat};
+
+use super::canvas::{Canvas, Rgb};
+use crate::error::{Error, Result};
+
+/// The palette index kept free to mean "unchanged from the last frame".
+const TRANSPARENT: u8 = 255;
+
+/// Up to 255 colours: the scene's, plus evenly spaced blends of each pair.
+pub fn palette(colors: &[Rgb]) -> Vec<Rgb> {
+    let mut out: Vec<Rgb> = Vec::new();
+    let add = |c: Rgb, out: &mut Vec<Rgb>| {
+        if out.len() < TRANSPARENT as usize && !out.contains(&c) {
+            out.push(c);
+        }
+    };
+    for &c in colors {
+        add(c, &mut out);
+    }
+    let pairs = (colors.len() * colors.len().saturating_sub(1) / 2).max(1);
+    let levels = ((TRANSPARENT as usize - colors.len()) / pairs).max(1) + 1;
+    for i in 0..colors.len() {
+        for j in i + 1..colors.len() {
+            for k in 1..levels {
+                let t = k as f64 / levels as f64;
+                let mix = |a: u8, b: u8| (a as f64 + (b as f64 - a as f64) * t).round() as u8;
+                let (a, b) = (colors[i], colors[j]);
+                add([mix(a[0], b[0]), mix(a[1], b[1]), mix(a[2], b[2])], &mut out);
+            }
+        }
+    }
+    out
+}
+
+/// Writes frames to an animated, looping GIF.
+pub struct GifWriter {
+    path: PathBuf,
+    encoder: Encoder<BufWriter<File>>,
+    palette: Vec<Rgb>,
+    /// Palette index + 1 for each 24-bit colour seen so far (0: not yet looked up).
+    lookup: Vec<u8>,
+    width: usize,
+    height: usize,
+    previous: Option<Vec<u8>>,
+    frames: usize,
+}
+
+impl GifWriter {
+    /// Creates `path` for `width` × `height` frames over `palette(colors)`.
+    pub fn create(path: &Path, width: usize, height: usize, colors: &[Rgb]) -> Result<Self> {
+        let too_big = |_| {
+            Error::Input(format!(
+                "--gif {}: frames of {width}×{height} are too large",
+                path.display()
+            ))
+        };
+        let (w, h) = (
+            u16::try_from(width).map_err(too_big)?,
+            u16::try_from(height).map_err(too_big)?,
+        );
+        let palette = palette(colors);
+        let mut flat: Vec<u8> = palette.iter().flatten().copied().collect();
+        flat.resize(256 * 3, 0);
+        let file = File::create(path).map_err(|e| Error::io(path, e))?;
+        let gif_error = |e: gif::EncodingError| Error::io(path, std::io::Error::other(e.to_string()));
+        let mut encoder = Encoder::new(BufWriter::new(file), w, h, &flat).map_err(gif_error)?;
+        encoder.set_repeat(Repeat::Infinite).map_err(gif_error)?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            encoder,
+            palette,
+            lookup: vec![0; 1 << 24],
+            width,
+            height,
+            previous: None,
+            frames: 0,
+        })
+    }
+
+    /// Frames written so far.
+    pub fn frames(&self) -> usize {
+        self.frames
+    }
+
+    fn index_of(&mut self, c: Rgb) -> u8 {
+        let key = (c[0] as usize) << 16 | (c[1] as usize) << 8 | c[2] as usize;
+        if self.lookup[key] == 0 {
+            let nearest = self
+                .palette
+                .iter()
+                .enumerate()
+                .min_by_key(|(_, p)| (0..3).map(|i| (p[i] as i32 - c[i] as i32).pow(2)).sum::<i32>())
+                .map_or(0, |(i, _)| i);
+            self.lookup[key] = nearest as u8 + 1;
+        }
+        self.lookup[key] - 1
+    }
+
+    /// Appends a frame shown for `delay_cs` hundredths of a second.
+    pub fn add(&mut self, canvas: &Canvas, delay_cs: u16) -> Result<()> {
+        debug_assert_eq!((canvas.width, canvas.height), (self.width, self.height));
+        let indices: Vec<u8> = canvas
+            .pixels
+            .chunks_exact(3)
+            .map(|p| self.index_of([p[0], p[1], p[2]]))
+            .collect();
+        let (w, h) = (self.width, self.height);
+        let mut frame = match &self.previous {
+            None => Frame {
+                width: w as u16,
+                height: h as u16,
+                buffer: Cow::Borrowed(&indices),
+                ..Frame::default()
+            },
+            Some(prev) => {
+                // The rectangle of changed pixels (1 × 1 when nothing changed).
+                let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+                for y in 0..h {
+                    for x in 0..w {
+                        if indices[y * w + x] != prev[y * w + x] {
+                            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+                        }
+                    }
+                }
+                if x0 > x1 {
+                    (x0, y0, x1, y1) = (0, 0, 0, 0);
+                }
+                let mut sub = Vec::with_capacity((x1 - x0 + 1) * (y1 - y0 + 1));
+                for y in y0..=y1 {
+                    for x in x0..=x1 {
+                        let i = y * w + x;
+                        sub.push(if indices[i] == prev[i] {
+                            TRANSPARENT
+                        } else {
+                            indices[i]
+                        });
+                    }
+                }
+                Frame {
+                    left: x0 as u16,
+                    top: y0 as u16,
+                    width: (x1 - x0 + 1) as u16,
+                    height: (y1 - y0 + 1) as u16,
+                    transparent: Some(TRANSPARENT),
+                    buffer: Cow::Owned(sub),
+                    ..Frame::default()
+                }
+            }
+        };
+        frame.delay = delay_cs;
+        frame.dispose = DisposalMethod::Keep;
+        self.encoder
+            .write_frame(&frame)
+            .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
+        self.previous = Some(indices);
+        self.frames += 1;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::canvas::{BLACK, WHITE};
+
+    #[test]
+    fn palette_holds_the_colours_and_their_blends_and_leaves_the_transparent_slot() {
+        let p = palette(&[WHITE, BLACK, [202, 152, 101]]);
+        assert!(p.len() <= 255);
+        assert_eq!(&p[..3], &[WHITE, BLACK, [202, 152, 101]]);
+        assert!(
+            p.iter()
+                .any(|c| c[0] == c[1] && c[1] == c[2] && (126..=130).contains(&c[0])),
+            "a mid grey"
+        );
+    }
+
+    #[test]
+    fn frames_decode_back_to_the_same_pixels() {
+        let dir = std::env::temp_dir().join(format!("trainer-gif-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok();
+        let path = dir.join("t.gif");
+        let mut w = GifWriter::create(&path, 20, 10, &[WHITE, BLACK]).expect("create");
+        let mut c = Canvas::new(20, 10);
+        w.add(&c, 2).ok();
+        c.fill_rect(3.0, 3.0, 6.0, 6.0, BLACK);
+        w.add(&c, 2).ok();
+        w.add(&c, 4).ok(); // unchanged frame
+        drop(w);
+
+        let mut options = gif::DecodeOptions::new();
+        options.set_color_output(gif::ColorOutput::RGBA);
+        let file = File::open(&path).expect("gif exists");
+        let mut decoder = options.read_info(file).expect("decodes");
+        let mut screen = vec![255u8; 20 * 10 * 4];
+        let mut delays = Vec::new();
+        while let Ok(Some(frame)) = decoder.read_next_frame() {
+            delays.push(frame.delay);
+            // Composite the sub-frame (transparent pixels keep what was there).
+            for y in 0..frame.height as usize {
+                for x in 0..frame.width as usize {
+                    let s = (y * frame.width as usize + x) * 4;
+                    if frame.buffer[s + 3] == 0 {
+                        continue;
+                    }
+                    let d = ((y + frame.top as usize) * 20 + x + frame.left as usize) * 4;
+                    screen[d..d + 4].copy_from_slice(&frame.buffer[s..s + 4]);
+                }
+            }
+        }
+        assert_eq!(delays, vec![2, 2, 4]);
+        assert_eq!(&screen[(4 * 20 + 4) * 4..(4 * 20 + 4) * 4 + 3], &BLACK);
+        assert_eq!(&screen[(8 * 20 + 8) * 4..(8 * 20 + 8) * 4 + 3], &WHITE);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

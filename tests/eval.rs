@@ -1,0 +1,147 @@
+//! `trainer eval` on a real run folder: the report, the GIF (decoded back:
+//! frame count, size, delays) and one-line errors for bad run folders.
+
+mod common;
+
+use std::path::Path;
+
+fn train_short(dir: &Path) {
+    let out = common::trainer()
+        .args(["train", "--quiet", "--force", "--run-dir"])
+        .arg(dir)
+        .args(["--set", "total_timesteps=1500", "--set", "eval_frequency=0"])
+        .output()
+        .expect("trainer runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn eval_writes_a_gif_with_the_expected_frames_size_and_delays() {
+    let dir = common::temp_dir("eval-gif");
+    let run = dir.join("run");
+    train_short(&run);
+    let gif_path = dir.join("CARTPOLE_DDQN.gif");
+    let out = common::trainer()
+        .args([
+            "eval",
+            "--json",
+            "--episodes",
+            "3",
+            "--max-steps",
+            "40",
+            "--gif-every",
+            "2",
+            "--run",
+        ])
+        .arg(&run)
+        .arg("--gif")
+        .arg(&gif_path)
+        .output()
+        .expect("eval runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json report");
+    let returns: Vec<f64> = report["returns"]
+        .as_array()
+        .expect("returns")
+        .iter()
+        .filter_map(|v| v.as_f64())
+        .collect();
+    assert_eq!(returns.len(), 3);
+    // CartPole pays 1 a step, so a return is an episode's length; frames are
+    // kept at t = 0, 2, 4, ... of each episode.
+    let expected: usize = returns.iter().map(|&r| r as usize / 2 + 1).sum();
+
+    let file = std::fs::File::open(&gif_path).expect("gif written");
+    let mut decoder = gif::DecodeOptions::new().read_info(file).expect("gif decodes");
+    assert_eq!((decoder.width(), decoder.height()), (600, 400));
+    let mut delays = Vec::new();
+    while let Ok(Some(frame)) = decoder.read_next_frame() {
+        delays.push(frame.delay);
+    }
+    assert_eq!(delays.len(), expected, "frames for returns {returns:?}");
+    assert!(
+        delays.iter().all(|&d| d == 4),
+        "every other frame at 50 fps = 4 cs: {delays:?}"
+    );
+    assert_eq!(report["gif"]["frames"].as_u64(), Some(expected as u64));
+    assert!(
+        run.join("CARTPOLE_DDQN.gif").is_file(),
+        "a copy lands in the run folder"
+    );
+    let eval_json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap_or_default())
+            .expect("eval.json");
+    assert_eq!(eval_json["returns"], report["returns"]);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_run_folders_and_checkpoints_are_one_line_errors() {
+    let dir = common::temp_dir("eval-bad");
+    let run = dir.join("run");
+    train_short(&run);
+    let run_s = run.to_string_lossy().into_owned();
+
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).ok();
+    let empty_s = empty.to_string_lossy().into_owned();
+
+    let no_ckpt = dir.join("no-ckpt");
+    std::fs::create_dir_all(&no_ckpt).ok();
+    std::fs::copy(run.join("config.toml"), no_ckpt.join("config.toml")).ok();
+    let no_ckpt_s = no_ckpt.to_string_lossy().into_owned();
+
+    let wide = dir.join("wide");
+    std::fs::create_dir_all(wide.join("checkpoints")).ok();
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap_or_default();
+    std::fs::write(
+        wide.join("config.toml"),
+        config.replace("hidden = [16, 64, 16]", "hidden = [32, 64, 16]"),
+    )
+    .ok();
+    std::fs::copy(
+        run.join("checkpoints/best.safetensors"),
+        wide.join("checkpoints/best.safetensors"),
+    )
+    .ok();
+    let wide_s = wide.to_string_lossy().into_owned();
+
+    let corrupt = dir.join("corrupt");
+    std::fs::create_dir_all(corrupt.join("checkpoints")).ok();
+    std::fs::copy(run.join("config.toml"), corrupt.join("config.toml")).ok();
+    std::fs::write(
+        corrupt.join("checkpoints/best.safetensors"),
+        b"\x08\0\0\0\0\0\0\0not json",
+    )
+    .ok();
+    let corrupt_s = corrupt.to_string_lossy().into_owned();
+
+    let missing = dir.join("nope").to_string_lossy().into_owned();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["eval", "--run", &missing], "does not exist"),
+        (vec!["eval", "--run", &empty_s], "has no config.toml"),
+        (vec!["eval", "--run", &no_ckpt_s], "has no checkpoint"),
+        (
+            vec!["eval", "--run", &wide_s],
+            "'layer0.bias' has shape [16], but the config's network 4 → [32, 64, 16] → 2 needs [32]",
+        ),
+        (vec!["eval", "--run", &corrupt_s], "checkpoint "),
+        (
+            vec!["eval", "--run", &run_s, "--episodes", "0"],
+            "invalid value '0' for '--episodes <EPISODES>'",
+        ),
+        (
+            vec!["eval", "--run", &run_s, "--checkpoint", "worst"],
+            "invalid value 'worst'",
+        ),
+    ];
+    for (args, want) in cases {
+        let out = common::trainer().args(&args).output().expect("trainer runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: got '{err}', want '{want}'");
+        assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
