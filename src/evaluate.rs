@@ -239,7 +239,7 @@ impl Recorder {
     }
 
     fn observe(&mut self, m: &Moment) -> Result<()> {
-        if m.episode >= self.episodes || m.t % self.every != 0 {
+        if m.episode >= self.episodes || !m.t.is_multiple_of(self.every) {
             return Ok(());
         }
         let started = Instant::now();

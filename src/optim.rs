@@ -88,7 +88,7 @@ impl Optimizer {
                 let norm = g.norm().double_value(&[]);
                 let scale = max_grad_norm / (norm + 1e-6);
                 if scale < 1.0 {
-                    g = g * scale;
+                    g *= scale;
                 }
             }
             self.apply(&g);

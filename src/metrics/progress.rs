@@ -47,7 +47,7 @@ impl Progress {
         match self {
             Progress::Quiet => {}
             Progress::Bar(bar) => {
-                if step % 200 == 0 {
+                if step.is_multiple_of(200) {
                     bar.set_position(step);
                     bar.set_message(status());
                 }

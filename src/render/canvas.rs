@@ -53,9 +53,9 @@ impl Canvas {
             self.pixels[i..i + 3].copy_from_slice(&color);
             return;
         }
-        for c in 0..3 {
-            let old = self.pixels[i + c] as f64;
-            self.pixels[i + c] = (old + (color[c] as f64 - old) * alpha).round() as u8;
+        for (dst, &src) in self.pixels[i..i + 3].iter_mut().zip(&color) {
+            let old = *dst as f64;
+            *dst = (old + (src as f64 - old) * alpha).round() as u8;
         }
     }
 
