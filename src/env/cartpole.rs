@@ -93,6 +93,17 @@ impl Env for CartPole {
         REWARD_THRESHOLD
     }
 
+    fn observation_bounds(&self) -> Vec<[f64; 2]> {
+        // Gymnasium bounds x and θ at twice the termination limits and leaves
+        // the velocities unbounded; these are the ranges an episode visits.
+        vec![
+            [-X_THRESHOLD, X_THRESHOLD],
+            [-3.0, 3.0],
+            [-THETA_THRESHOLD, THETA_THRESHOLD],
+            [-3.5, 3.5],
+        ]
+    }
+
     fn reset(&mut self) -> Vec<f32> {
         let state = std::array::from_fn(|_| self.rng.random_range(-0.05..0.05));
         self.start(state)

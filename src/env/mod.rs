@@ -7,9 +7,14 @@
 //! `truncated` (the time limit cut the episode) are kept apart everywhere,
 //! because only `terminated` may zero the bootstrap term.
 
+pub mod acrobot;
 pub mod cartpole;
+pub mod discretize;
+pub mod mountain_car;
 
+pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
+pub use mountain_car::MountainCar;
 
 /// What one call of [`Env::step`] returns.
 #[derive(Debug, Clone, PartialEq)]
@@ -59,6 +64,10 @@ pub trait Env {
     fn max_episode_steps(&self) -> usize;
     /// Gymnasium's `reward_threshold`: the mean return that counts as solved.
     fn reward_threshold(&self) -> f64;
+    /// Per observation dimension, the range a discretisation spans by
+    /// default (the observation space's bounds, or a practical range where
+    /// Gymnasium's is unbounded).
+    fn observation_bounds(&self) -> Vec<[f64; 2]>;
     /// Starts a new episode from the env's seeded random start distribution.
     fn reset(&mut self) -> Vec<f32>;
     /// Advances one step. `action` must be below `n_actions()`; callers that
@@ -72,12 +81,14 @@ pub trait Env {
 }
 
 /// Every env name `make` accepts.
-pub const ENV_NAMES: &[&str] = &["cartpole"];
+pub const ENV_NAMES: &[&str] = &["cartpole", "mountaincar", "acrobot"];
 
 /// Builds the env called `name`, its resets seeded by `seed`.
 pub fn make(name: &str, seed: u64) -> Result<Box<dyn Env>, EnvError> {
     match name {
         "cartpole" | "CartPole-v1" => Ok(Box::new(CartPole::new(seed))),
+        "mountaincar" | "MountainCar-v0" => Ok(Box::new(MountainCar::new(seed))),
+        "acrobot" | "Acrobot-v1" => Ok(Box::new(Acrobot::new(seed))),
         other => Err(EnvError::UnknownEnv(other.to_string())),
     }
 }
@@ -111,6 +122,9 @@ mod tests {
     fn make_knows_cartpole_and_names_the_allowed_envs() {
         assert_eq!(make("cartpole", 0).map(|e| e.name()).ok(), Some("cartpole"));
         let err = make("pong", 0).err().map(|e| e.to_string());
-        assert_eq!(err.as_deref(), Some("unknown env 'pong'; allowed: cartpole"));
+        assert_eq!(
+            err.as_deref(),
+            Some("unknown env 'pong'; allowed: cartpole, mountaincar, acrobot")
+        );
     }
 }
