@@ -1,10 +1,12 @@
 //! Drawing environments: a software rasteriser (`canvas`), one scene per env
 //! that is a function of the env's state alone, and GIF output (`gif`).
 
+pub mod acrobot;
 pub mod canvas;
 pub mod cartpole;
 pub mod font;
 pub mod gif;
+pub mod mountain_car;
 
 pub use canvas::{Canvas, Rgb};
 
@@ -30,6 +32,20 @@ pub fn scene(name: &str) -> Option<Scene> {
             fps: cartpole::FPS,
             colors: cartpole::COLORS,
             draw: cartpole::draw,
+        }),
+        "mountaincar" => Some(Scene {
+            width: mountain_car::WIDTH,
+            height: mountain_car::HEIGHT,
+            fps: mountain_car::FPS,
+            colors: mountain_car::COLORS,
+            draw: mountain_car::draw,
+        }),
+        "acrobot" => Some(Scene {
+            width: acrobot::SIZE,
+            height: acrobot::SIZE,
+            fps: acrobot::FPS,
+            colors: acrobot::COLORS,
+            draw: acrobot::draw,
         }),
         _ => None,
     }
