@@ -13,6 +13,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::env::discretize::Discretizer;
+use crate::shaping::Potential;
+
 /// The text of `configs/cartpole_ddqn.toml`, the default configuration.
 pub const DEFAULT_TOML: &str = include_str!("../configs/cartpole_ddqn.toml");
 
@@ -24,6 +27,17 @@ pub enum Algo {
     Dqn,
     /// Double DQN: the online net picks a', the target net values it.
     Ddqn,
+    /// Tabular Q-learning over discretised observations (off-policy max target).
+    Qlearning,
+    /// Tabular SARSA over discretised observations (on-policy target).
+    Sarsa,
+}
+
+impl Algo {
+    /// Q-learning and SARSA keep a table instead of a network.
+    pub fn is_tabular(self) -> bool {
+        matches!(self, Algo::Qlearning | Algo::Sarsa)
+    }
 }
 
 impl fmt::Display for Algo {
@@ -31,6 +45,8 @@ impl fmt::Display for Algo {
         f.write_str(match self {
             Algo::Dqn => "dqn",
             Algo::Ddqn => "ddqn",
+            Algo::Qlearning => "qlearning",
+            Algo::Sarsa => "sarsa",
         })
     }
 }
@@ -69,13 +85,13 @@ pub enum EpsilonSchedule {
 pub struct Config {
     /// Environment name (`cartpole`).
     pub env: String,
-    /// `dqn` or `ddqn`.
+    /// `dqn`, `ddqn` (networks) or `qlearning`, `sarsa` (a table over `bins`).
     pub algo: Algo,
     /// Seeds the env, exploration, replay sampling and network initialisation.
     pub seed: u64,
     /// Environment steps to train for (an upper bound when `early_stop` is on).
     pub total_timesteps: u64,
-    /// Optimiser learning rate.
+    /// Optimiser learning rate; for the tabular algorithms, the step size α.
     pub learning_rate: f64,
     /// Replay capacity (transitions).
     pub buffer_size: usize,
@@ -126,6 +142,19 @@ pub struct Config {
     pub eval_episodes: usize,
     /// Step cap per evaluation episode.
     pub eval_max_steps: usize,
+    /// Stop after this many episodes (0: no limit besides `total_timesteps`).
+    pub max_episodes: u64,
+    /// Tabular: bins per observation dimension.
+    pub bins: Vec<usize>,
+    /// Tabular: [low, high] per dimension that the bins span (empty: the env's default ranges).
+    pub intervals: Vec<[f64; 2]>,
+    /// Tabular: the initial value of every Q-table entry.
+    pub q_init: f64,
+    /// Potential-based shaping of the reward learnt from: `none`, `height`,
+    /// `energy` (MountainCar), `angle` (CartPole, Acrobot). Reported returns stay unshaped.
+    pub shaping: Potential,
+    /// Multiplies the potential.
+    pub shaping_scale: f64,
     /// Write TensorBoard event files into the run folder.
     pub tensorboard: bool,
     /// Environment steps between TensorBoard points for losses, Q-values and SPS.
@@ -170,6 +199,12 @@ impl Default for Config {
             eval_during_episodes: 5,
             eval_episodes: 10,
             eval_max_steps: 500,
+            max_episodes: 0,
+            bins: Vec::new(),
+            intervals: Vec::new(),
+            q_init: 0.0,
+            shaping: Potential::None,
+            shaping_scale: 1.0,
             tensorboard: true,
             log_frequency: 100,
             checkpoint_frequency: 10_000,
@@ -229,7 +264,7 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config, ConfigE
         ConfigError::new(blame(&key), format!("{key}: {message}"))
     })?;
     config.validate().map_err(|m| {
-        let key = m.split(' ').next().unwrap_or_default();
+        let key = m.split([' ', '[']).next().unwrap_or_default();
         ConfigError::new(blame(key), m)
     })?;
     Ok(config)
@@ -355,6 +390,27 @@ impl Config {
                 self.hidden
             ));
         }
+        if !self.shaping_scale.is_finite() {
+            return Err(format!(
+                "shaping_scale = {} must be a finite number",
+                self.shaping_scale
+            ));
+        }
+        if !self.q_init.is_finite() {
+            return Err(format!("q_init = {} must be a finite number", self.q_init));
+        }
+        if !Potential::allowed(&self.env).contains(&self.shaping) {
+            let allowed: Vec<&str> = Potential::allowed(&self.env).iter().map(|p| p.name()).collect();
+            return Err(format!(
+                "shaping = '{}' is not defined for {}; allowed: {}",
+                self.shaping.name(),
+                self.env,
+                allowed.join(", ")
+            ));
+        }
+        if self.algo.is_tabular() {
+            self.discretizer()?;
+        }
         if !(1..=256).contains(&self.torch_threads) {
             return Err(format!(
                 "torch_threads = {} is outside [1, 256]",
@@ -362,6 +418,25 @@ impl Config {
             ));
         }
         Ok(())
+    }
+
+    /// The table index map for the tabular algorithms: `bins` over
+    /// `intervals` (or the env's default ranges).
+    pub fn discretizer(&self) -> Result<Discretizer, String> {
+        let env = crate::env::make(&self.env, 0).map_err(|e| e.to_string())?;
+        let intervals = if self.intervals.is_empty() {
+            env.observation_bounds()
+        } else {
+            self.intervals.clone()
+        };
+        if self.bins.is_empty() {
+            return Err(format!(
+                "bins is empty; {} needs one bin count per observation dimension ({} of them)",
+                self.algo,
+                env.observation_dim()
+            ));
+        }
+        Discretizer::new(&self.env, env.observation_dim(), &self.bins, &intervals).map_err(|e| e.to_string())
     }
 
     /// The config as TOML, for the run folder's `config.toml`.
@@ -383,7 +458,14 @@ mod tests {
     fn shipped_configs_load_and_the_default_is_cartpole_ddqn() {
         let default = with(&[]).expect("default config");
         assert_eq!(default.algo, Algo::Ddqn);
-        for name in ["cartpole_ddqn", "cartpole_dqn", "course_ddqn"] {
+        for name in [
+            "cartpole_ddqn",
+            "cartpole_dqn",
+            "course_ddqn",
+            "mountaincar_dqn",
+            "acrobot_ddqn",
+            "mountaincar_qlearning",
+        ] {
             let path = format!("{}/configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
             let cfg = load(Some(Path::new(&path)), &[]).map_err(|e| e.to_string());
             assert!(cfg.is_ok(), "{name}: {cfg:?}");
@@ -419,13 +501,53 @@ mod tests {
             ("gamma=abc", "gamma: invalid type: string \"abc\", expected f64"),
             ("lr=0.1", "--set lr=0.1: unknown key 'lr'; allowed: "),
             ("loss=l1", "loss: unknown variant `l1`, expected `mse` or `huber`"),
-            ("env=pong", "env = 'pong' is unknown; allowed: cartpole"),
+            (
+                "env=pong",
+                "env = 'pong' is unknown; allowed: cartpole, mountaincar, acrobot",
+            ),
+            (
+                "shaping=height",
+                "shaping = 'height' is not defined for cartpole; allowed: none, angle",
+            ),
             ("gamma", "--set gamma: expected key=value"),
         ];
         for (set, want) in cases {
             let err = with(&[set]).err().unwrap_or_default();
             assert!(err.contains(want), "{set}: got '{err}', want '{want}'");
             assert!(!err.contains('\n'), "{set}: not one line: {err}");
+        }
+    }
+
+    #[test]
+    fn tabular_bins_are_checked_against_the_observation() {
+        let base = ["env=mountaincar", "algo=qlearning"];
+        let with_bins = |extra: &[&str]| {
+            let mut o: Vec<&str> = base.to_vec();
+            o.extend_from_slice(extra);
+            with(&o)
+        };
+        assert!(with_bins(&["bins=[20, 20]"]).is_ok());
+        let cases = [
+            (
+                vec!["bins=[20]"],
+                "--set bins=[20]: bins has 1 entries but the mountaincar observation has 2 dimensions",
+            ),
+            (
+                vec!["bins=[20, 0]"],
+                "bins[1] = 0; every dimension needs at least one bin",
+            ),
+            (
+                vec!["bins=[5, 5]", "intervals=[[0.0, 1.0], [0.5, 0.5]]"],
+                "intervals[1] = [0.5, 0.5] needs low < high",
+            ),
+            (
+                vec![],
+                "bins is empty; qlearning needs one bin count per observation dimension (2 of them)",
+            ),
+        ];
+        for (extra, want) in cases {
+            let err = with_bins(&extra).err().unwrap_or_default();
+            assert!(err.contains(want), "{extra:?}: got '{err}'");
         }
     }
 

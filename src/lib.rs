@@ -23,6 +23,7 @@ pub mod replay;
 pub mod rollout;
 pub mod run_dir;
 pub mod schedule;
+pub mod shaping;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -4,20 +4,41 @@
 //! layer names (`layer0`, `layer1`, …) are stable so that checkpoints and the
 //! target network line up by name.
 
+use std::cell::Cell;
 use std::sync::Mutex;
 
 use tch::nn::{self, Module};
 
 /// libtorch's generator is process-wide; this lock keeps two threads (two
-/// tests, say) from interleaving their seeded initialisations.
+/// tests, say) from interleaving their initialisations, so a seeded build
+/// draws from the generator alone.
 static INIT_LOCK: Mutex<()> = Mutex::new(());
 
-/// Runs `build` right after `tch::manual_seed(seed)`, with no other seeded
-/// build in between, so the weights it creates depend on `seed` alone.
+thread_local! {
+    /// Whether this thread holds `INIT_LOCK` (inside [`seeded`]).
+    static HOLDING: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `build` right after `tch::manual_seed(seed)`, with no other
+/// network initialisation in between, so the weights it creates depend on
+/// `seed` alone.
 pub fn seeded<T>(seed: u64, build: impl FnOnce() -> T) -> T {
     let _guard = INIT_LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    HOLDING.with(|h| h.set(true));
     tch::manual_seed(seed as i64);
-    build()
+    let out = build();
+    HOLDING.with(|h| h.set(false));
+    out
+}
+
+/// Runs `build` under the initialisation lock unless this thread holds it already.
+fn locked<T>(build: impl FnOnce() -> T) -> T {
+    if HOLDING.with(|h| h.get()) {
+        build()
+    } else {
+        let _guard = INIT_LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        build()
+    }
 }
 
 /// An MLP `obs_dim → hidden[0] → … → n_actions` with ReLU between layers and
@@ -53,9 +74,11 @@ pub struct QNetwork {
 impl QNetwork {
     /// A freshly initialised MLP Q-network on the CPU.
     pub fn new(obs_dim: usize, hidden: &[i64], n_actions: usize) -> Self {
-        let vs = nn::VarStore::new(tch::Device::Cpu);
-        let net = mlp(&vs.root(), obs_dim as i64, hidden, n_actions as i64);
-        Self { vs, net }
+        locked(|| {
+            let vs = nn::VarStore::new(tch::Device::Cpu);
+            let net = mlp(&vs.root(), obs_dim as i64, hidden, n_actions as i64);
+            Self { vs, net }
+        })
     }
 
     /// Q-values, shape `[batch, n_actions]`.

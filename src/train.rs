@@ -14,7 +14,6 @@
 //! (also every `checkpoint_frequency` steps), and `--resume` continues from
 //! there with an empty replay buffer and a fresh episode.
 
-use std::collections::VecDeque;
 use std::time::Instant;
 
 use rand::rngs::StdRng;
@@ -28,9 +27,10 @@ use crate::env::{self, Env};
 use crate::error::{Error, Result};
 use crate::eval;
 use crate::interrupt;
+use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::plot;
 use crate::metrics::progress::{Progress, Verbosity};
-use crate::metrics::{EpisodeRow, EventWriter, MetricsCsv};
+use crate::metrics::{EventWriter, MetricsCsv};
 use crate::model::{self, QNetwork};
 use crate::replay::ReplayBuffer;
 use crate::run_dir::RunDir;
@@ -75,6 +75,15 @@ struct Counters {
 }
 
 impl Counters {
+    /// Takes the episode counts, window and solved episode from the log.
+    fn sync(&mut self, log: &EpisodeLog, wall_seconds: f64) {
+        self.episodes = log.episodes();
+        self.solved_at_episode = log.solved_at;
+        self.wall_seconds = wall_seconds;
+        let n = log.window_filled();
+        self.window = log.returns[log.returns.len() - n..].to_vec();
+    }
+
     fn to_named(&self) -> Vec<(String, Tensor)> {
         let ints = [
             self.global_step as i64,
@@ -122,7 +131,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
     let mut counters = Counters::default();
     let mut episode_returns = Vec::new();
     let mut rng = StdRng::seed_from_u64(cfg.seed);
-    let mut metrics;
+    let metrics;
     if resume {
         let state = checkpoint::load_named(&run.resume_state())?;
         let bad = |m: String| Error::Input(format!("checkpoint {}: {m}", run.resume_state().display()));
@@ -139,21 +148,14 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
     } else {
         metrics = MetricsCsv::create(&run.metrics_csv())?;
     }
-    let mut events = if cfg.tensorboard {
-        Some(EventWriter::create(&run.root)?)
-    } else {
-        None
-    };
-    if let Some(tb) = events.as_mut() {
-        tb.text(
-            "hyperparameters",
-            &hyperparameter_table(cfg),
-            counters.global_step,
-        )?;
-        tb.flush()?;
-    }
-
-    let mut window: VecDeque<f64> = counters.window.iter().copied().collect();
+    let mut log = open_log(
+        cfg,
+        run,
+        metrics,
+        episode_returns,
+        counters.solved_at_episode,
+        counters.global_step,
+    )?;
     let wall_before = counters.wall_seconds;
     let wall = |started: &Instant| wall_before + started.elapsed().as_secs_f64();
     let start_step = counters.global_step;
@@ -170,7 +172,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         }
         counters.global_step += 1;
         let global_step = counters.global_step;
-        let epsilon = schedule::epsilon(cfg, global_step, counters.episodes);
+        let epsilon = schedule::epsilon(cfg, global_step, log.episodes());
         let action = if rng.random::<f64>() < epsilon {
             rng.random_range(0..n_actions)
         } else {
@@ -184,37 +186,11 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         episode_length += 1;
 
         if step.done() {
-            if window.len() == cfg.solved_window {
-                window.pop_front();
-            }
-            window.push_back(episode_return);
-            let rolling_mean = window.iter().sum::<f64>() / window.len() as f64;
-            counters.episodes += 1;
-            episode_returns.push(episode_return);
-            metrics.write(&EpisodeRow {
-                episode: counters.episodes,
-                step: global_step,
-                episodic_return: episode_return,
-                length: episode_length,
-                epsilon,
-                rolling_mean,
-                wall_seconds: wall(&started),
-            })?;
-            if let Some(tb) = events.as_mut() {
-                tb.scalar("charts/episodic_return", episode_return, global_step)?;
-                tb.scalar("charts/episodic_length", episode_length as f64, global_step)?;
-                tb.scalar("charts/epsilon", epsilon, global_step)?;
-                tb.flush()?;
-            }
-            if counters.solved_at_episode.is_none()
-                && window.len() == cfg.solved_window
-                && rolling_mean >= cfg.solved_threshold
+            let wall_now = wall(&started);
+            if let Some(message) =
+                log.record(global_step, episode_return, episode_length, epsilon, wall_now)?
             {
-                counters.solved_at_episode = Some(counters.episodes);
-                progress.note(&format!(
-                    "solved: mean return {rolling_mean:.1} over the last {} episodes ≥ {} at episode {} (step {global_step})",
-                    cfg.solved_window, cfg.solved_threshold, counters.episodes
-                ));
+                progress.note(&message);
             }
             episode_return = 0.0;
             episode_length = 0;
@@ -228,13 +204,11 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
                 for _ in 0..cfg.gradient_steps {
                     let batch = buffer.sample(cfg.batch_size, &mut rng);
                     let stats = agent.update(&batch);
-                    if global_step % cfg.log_frequency == 0
-                        && let Some(tb) = events.as_mut()
-                    {
-                        tb.scalar("losses/td_loss", stats.td_loss.double_value(&[]), global_step)?;
-                        tb.scalar("losses/q_values", stats.q_mean.double_value(&[]), global_step)?;
+                    if global_step % cfg.log_frequency == 0 && log.events.is_some() {
+                        log.scalar("losses/td_loss", stats.td_loss.double_value(&[]), global_step)?;
+                        log.scalar("losses/q_values", stats.q_mean.double_value(&[]), global_step)?;
                         let sps = (global_step - start_step) as f64 / started.elapsed().as_secs_f64();
-                        tb.scalar("charts/SPS", sps, global_step)?;
+                        log.scalar("charts/SPS", sps, global_step)?;
                     }
                 }
             }
@@ -243,8 +217,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
             }
         }
 
-        let last_step =
-            global_step == cfg.total_timesteps || (cfg.early_stop && counters.solved_at_episode.is_some());
+        let last_step = global_step == cfg.total_timesteps || (cfg.early_stop && log.solved_at.is_some());
         if cfg.eval_frequency > 0 && (global_step % cfg.eval_frequency == 0 || last_step) {
             let score = eval::mean_std(&greedy_returns(
                 cfg,
@@ -253,9 +226,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
                 cfg.eval_during_episodes,
             )?)
             .0;
-            if let Some(tb) = events.as_mut() {
-                tb.scalar("eval/episodic_return", score, global_step)?;
-            }
+            log.scalar("eval/episodic_return", score, global_step)?;
             if counters.best_score.is_none_or(|b| score > b) {
                 progress.note(&format!(
                     "eval at step {global_step}: greedy mean {score:.1} (new best, kept)"
@@ -266,20 +237,14 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
             }
         }
         if global_step % cfg.checkpoint_frequency == 0 {
-            counters.wall_seconds = wall(&started);
-            counters.window = window.iter().copied().collect();
-            save_state(cfg, run, &agent, &counters, &episode_returns)?;
+            counters.sync(&log, wall(&started));
+            save_state(cfg, run, &agent, &counters, &log.returns)?;
         }
 
         progress.update(global_step, || {
-            let mean = window.iter().sum::<f64>() / window.len().max(1) as f64;
             let sps = (global_step - start_step) as f64 / started.elapsed().as_secs_f64();
             let best = counters.best_score.map_or("-".to_string(), |b| format!("{b:.1}"));
-            format!(
-                "episode {}  ε {epsilon:.3}  mean({}) {mean:.1}  best greedy {best}  {sps:.0} SPS",
-                counters.episodes,
-                window.len()
-            )
+            status_line(&log, epsilon, sps, &format!("  best greedy {best}"))
         });
         if last_step {
             break;
@@ -287,9 +252,8 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
     }
     progress.finish();
 
-    counters.wall_seconds = wall(&started);
-    counters.window = window.iter().copied().collect();
-    save_state(cfg, run, &agent, &counters, &episode_returns)?;
+    counters.sync(&log, wall(&started));
+    save_state(cfg, run, &agent, &counters, &log.returns)?;
     let (kept, evaluated) = if counters.best_score.is_some() {
         (&best, "best")
     } else {
@@ -300,28 +264,63 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         Vec::new()
     } else {
         let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval_episodes)?;
-        if let Some(tb) = events.as_mut() {
-            tb.scalar(
-                "eval/episodic_return",
-                eval::mean_std(&returns).0,
-                counters.global_step,
-            )?;
-        }
+        log.scalar(
+            "eval/episodic_return",
+            eval::mean_std(&returns).0,
+            counters.global_step,
+        )?;
         returns
     };
-    if let Some(tb) = events.as_mut() {
-        tb.flush()?;
-    }
+    log.flush()?;
     Ok(Outcome {
         steps: counters.global_step,
-        episodes: counters.episodes,
+        episodes: log.episodes(),
         wall_seconds: counters.wall_seconds,
-        solved_at_episode: counters.solved_at_episode,
+        solved_at_episode: log.solved_at,
         eval_returns,
         evaluated,
-        episode_returns,
+        episode_returns: log.returns,
         interrupted,
     })
+}
+
+/// The episode log of a run, its event file opened (and the
+/// hyperparameters written) when TensorBoard logging is on.
+fn open_log(
+    cfg: &Config,
+    run: &RunDir,
+    metrics: MetricsCsv,
+    returns: Vec<f64>,
+    solved_at: Option<u64>,
+    step: u64,
+) -> Result<EpisodeLog> {
+    let mut events = if cfg.tensorboard {
+        Some(EventWriter::create(&run.root)?)
+    } else {
+        None
+    };
+    if let Some(tb) = events.as_mut() {
+        tb.text("hyperparameters", &hyperparameter_table(cfg), step)?;
+        tb.flush()?;
+    }
+    Ok(EpisodeLog::new(
+        cfg.solved_window,
+        cfg.solved_threshold,
+        metrics,
+        events,
+        returns,
+        solved_at,
+    ))
+}
+
+/// The progress bar's message.
+fn status_line(log: &EpisodeLog, epsilon: f64, sps: f64, extra: &str) -> String {
+    format!(
+        "episode {}  ε {epsilon:.3}  mean({}) {:.1}{extra}  {sps:.0} SPS",
+        log.episodes(),
+        log.window_filled(),
+        log.rolling_mean()
+    )
 }
 
 /// Writes `latest.safetensors`, `resume.safetensors` and `rewards.png`.

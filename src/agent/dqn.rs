@@ -73,7 +73,8 @@ pub struct DqnAgent {
     optimizer: Optimizer,
     /// (online, target) variables paired by name, for the target sync.
     pairs: Vec<(Tensor, Tensor)>,
-    algo: Algo,
+    /// Double DQN's target (the online net picks a'), else DQN's.
+    double: bool,
     gamma: f64,
     loss: Loss,
     max_grad_norm: f64,
@@ -97,7 +98,7 @@ impl DqnAgent {
             target,
             optimizer,
             pairs,
-            algo: cfg.algo,
+            double: cfg.algo == Algo::Ddqn,
             gamma: cfg.gamma,
             loss: cfg.loss,
             max_grad_norm: cfg.max_grad_norm,
@@ -108,18 +109,17 @@ impl DqnAgent {
     pub fn td_target(&self, batch: &Batch) -> Tensor {
         tch::no_grad(|| {
             let next_q_target = self.target.forward(&batch.next_obs);
-            match self.algo {
-                Algo::Dqn => dqn_target(&batch.rewards, &batch.terminated, self.gamma, &next_q_target),
-                Algo::Ddqn => {
-                    let next_q_online = self.online.forward(&batch.next_obs);
-                    double_dqn_target(
-                        &batch.rewards,
-                        &batch.terminated,
-                        self.gamma,
-                        &next_q_target,
-                        &next_q_online,
-                    )
-                }
+            if self.double {
+                let next_q_online = self.online.forward(&batch.next_obs);
+                double_dqn_target(
+                    &batch.rewards,
+                    &batch.terminated,
+                    self.gamma,
+                    &next_q_target,
+                    &next_q_online,
+                )
+            } else {
+                dqn_target(&batch.rewards, &batch.terminated, self.gamma, &next_q_target)
             }
         })
     }

@@ -2,6 +2,7 @@
 //! episode to `metrics.csv`.
 
 pub mod csv;
+pub mod episodes;
 pub mod plot;
 pub mod progress;
 pub mod tensorboard;
