@@ -14,6 +14,7 @@ use crate::interrupt;
 use crate::metrics::progress::Verbosity;
 use crate::rollout::{self, Actions};
 use crate::run_dir::RunDir;
+use crate::sweep;
 use crate::train;
 
 /// Deep Q-learning on Gymnasium-faithful environments, on libtorch.
@@ -32,6 +33,45 @@ pub enum Command {
     Eval(EvalArgs),
     /// Step an environment and print one JSON object per step.
     Rollout(RolloutArgs),
+    /// Train a tabular learner over a grid of bins × shaping × seeds, in parallel.
+    Sweep(SweepArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SweepArgs {
+    /// Base config (default: the built-in configs/mountaincar_qlearning.toml).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one base config key (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Bin counts per dimension to try, e.g. 10x10,20x20,40x20.
+    #[arg(long, default_value = "20x20")]
+    pub bins: String,
+    /// Shapings to try: NAME[:SCALE],... with NAME none, height, energy or angle.
+    #[arg(long, default_value = "none")]
+    pub shaping: String,
+    /// Seeds: a range 0-9 or a list 0,3,5.
+    #[arg(long, default_value = "0-9")]
+    pub seeds: String,
+    /// Episodes per run (the base config's max_episodes otherwise).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Greedy evaluation episodes at the end of each run.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    pub eval_episodes: u64,
+    /// Runs at a time (default: every core).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub jobs: Option<u64>,
+    /// Output folder (default: runs/sweep__<env>__<algo>__<unix time>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Allow writing into an output folder that already holds files.
+    #[arg(long)]
+    pub force: bool,
+    /// No progress on stderr.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -67,7 +107,7 @@ pub struct EvalArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
-    /// TOML config file (default: the built-in configs/cartpole_ddqn.toml).
+    /// TOML config file (default: the shipped config for --env and --algo, configs/cartpole_ddqn.toml without them).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Algorithm; overrides the config's `algo`.
@@ -79,11 +119,17 @@ pub struct TrainArgs {
     /// Seed; overrides the config's `seed`.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Environment; overrides the config's `env` (cartpole, mountaincar, acrobot).
+    #[arg(long)]
+    pub env: Option<String>,
+    /// Tabular bins per observation dimension, e.g. 20,20; overrides `bins`.
+    #[arg(long, value_name = "N,N,...")]
+    pub bins: Option<String>,
     /// Run folder (default: runs/<env>__<algo>__<seed>__<unix time>).
     #[arg(long, value_name = "DIR", conflicts_with = "resume")]
     pub run_dir: Option<PathBuf>,
     /// Continue the interrupted run in DIR with its config.toml (plus any --set).
-    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "seed"])]
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "seed", "env", "bins"])]
     pub resume: Option<PathBuf>,
     /// Allow writing into a run folder that already holds files.
     #[arg(long)]
@@ -104,7 +150,7 @@ pub struct RolloutArgs {
     /// Environment.
     #[arg(long, default_value = "cartpole")]
     pub env: String,
-    /// Start state instead of a seeded reset, comma-separated (CartPole: x,x_dot,theta,theta_dot).
+    /// Start state instead of a seeded reset, comma-separated (cartpole: x,x_dot,theta,theta_dot; mountaincar: position,velocity; acrobot: theta1,theta2,theta1_dot,theta2_dot).
     #[arg(long, allow_hyphen_values = true, value_name = "X,X_DOT,...")]
     pub state: Option<String>,
     /// File of whitespace-separated action indices, or - for stdin; the rollout stops when they run out.
@@ -130,6 +176,7 @@ pub fn run(cli: Cli) -> Result<u8> {
         Command::Train(args) => run_train(args),
         Command::Eval(args) => run_eval(args).map(|()| 0),
         Command::Rollout(args) => run_rollout(args).map(|()| 0),
+        Command::Sweep(args) => run_sweep(args).map(|()| 0),
     }
 }
 
@@ -141,6 +188,12 @@ fn run_train(args: TrainArgs) -> Result<u8> {
     if let Some(seed) = args.seed {
         overrides.push(format!("seed={seed}"));
     }
+    if let Some(env) = &args.env {
+        overrides.push(format!("env={env}"));
+    }
+    if let Some(bins) = &args.bins {
+        overrides.push(format!("bins=[{bins}]"));
+    }
     overrides.extend(args.overrides);
     let (cfg, run) = match &args.resume {
         Some(dir) => {
@@ -148,7 +201,8 @@ fn run_train(args: TrainArgs) -> Result<u8> {
             (config::load(Some(&run.config()), &overrides)?, run)
         }
         None => {
-            let cfg = config::load(args.config.as_deref(), &overrides)?;
+            let builtin = config::builtin(args.env.as_deref(), args.algo);
+            let cfg = config::load_or(args.config.as_deref(), builtin, &overrides)?;
             let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
             (cfg, run)
         }
@@ -266,6 +320,84 @@ fn run_eval(args: EvalArgs) -> Result<()> {
             gif.copy.display()
         );
     }
+    Ok(())
+}
+
+fn run_sweep(args: SweepArgs) -> Result<()> {
+    let mut overrides = args.overrides.clone();
+    if let Some(n) = args.episodes {
+        overrides.push(format!("max_episodes={n}"));
+    }
+    let base = config::load_or(args.config.as_deref(), config::SWEEP_DEFAULT_TOML, &overrides)?;
+    if !base.algo.is_tabular() {
+        return Err(Error::Input(format!(
+            "sweep trains tabular learners; the config's algo = '{}' (allowed: qlearning, sarsa)",
+            base.algo
+        )));
+    }
+    let jobs = args
+        .jobs
+        .map(|j| j as usize)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let grid = sweep::Grid {
+        bins: sweep::parse_bins(&args.bins)?,
+        shapings: sweep::parse_shapings(&args.shaping)?,
+        seeds: sweep::parse_seeds(&args.seeds)?,
+        eval_episodes: args.eval_episodes as usize,
+        jobs,
+        base: base.clone(),
+    };
+    let out = match &args.out {
+        Some(dir) => dir.clone(),
+        None => {
+            let secs = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            PathBuf::from("runs").join(format!("sweep__{}__{}__{secs}", base.env, base.algo))
+        }
+    };
+    let dir = RunDir::create(Some(&out), &base, args.force)?;
+    // A sweep keeps no weights: drop the run folder's empty checkpoints/.
+    std::fs::remove_dir(dir.checkpoints()).ok();
+    let threshold = crate::env::make(&base.env, 0)?.reward_threshold();
+    let started = std::time::Instant::now();
+    let quiet = args.quiet;
+    let report = move |done: usize, total: usize| {
+        if !quiet && (done == total || done.is_multiple_of(10)) {
+            eprintln!(
+                "sweep: {done}/{total} runs ({:.1} s)",
+                started.elapsed().as_secs_f64()
+            );
+        }
+    };
+    let cells = sweep::run(&grid, &report)?;
+    let wall = started.elapsed().as_secs_f64();
+    let groups = sweep::ranked(sweep::summarise(&cells));
+    let labels = sweep::TableLabels {
+        threshold,
+        max_episodes: base.max_episodes,
+        eval_episodes: grid.eval_episodes,
+    };
+    let table = sweep::markdown(&groups, &labels);
+    let csv = dir.root.join("sweep.csv");
+    let md = dir.root.join("sweep.md");
+    let png = dir.root.join("heatmap.png");
+    sweep::write_csv(&csv, &cells)?;
+    std::fs::write(&md, &table).map_err(|e| Error::io(&md, e))?;
+    let title = format!(
+        "{} {}: median episodes to {threshold} (seeds reaching)",
+        base.env, base.algo
+    );
+    sweep::write_heatmap(&png, &title, &sweep::summarise(&cells), base.max_episodes)?;
+    let steps: u64 = cells.iter().map(|c| c.steps).sum();
+    print!("{table}");
+    println!(
+        "{} runs, {steps} steps in {wall:.1} s on {jobs} threads; wrote {}, {} and {}",
+        cells.len(),
+        csv.display(),
+        md.display(),
+        png.display()
+    );
     Ok(())
 }
 

@@ -18,6 +18,25 @@ use crate::shaping::Potential;
 
 /// The text of `configs/cartpole_ddqn.toml`, the default configuration.
 pub const DEFAULT_TOML: &str = include_str!("../configs/cartpole_ddqn.toml");
+/// The text of `configs/mountaincar_qlearning.toml`, the default base of `trainer sweep`.
+pub const SWEEP_DEFAULT_TOML: &str = include_str!("../configs/mountaincar_qlearning.toml");
+
+/// The shipped config `trainer train` starts from when no `--config` is
+/// given: the one for that env and kind of learner (table or network), so
+/// `--env mountaincar --algo qlearning` gets MountainCar's bins and intervals
+/// rather than CartPole's DDQN settings. `--algo` then picks within the kind.
+pub fn builtin(env: Option<&str>, algo: Option<Algo>) -> &'static str {
+    let tabular = algo.is_some_and(Algo::is_tabular);
+    match (env.unwrap_or("cartpole"), tabular) {
+        ("mountaincar" | "MountainCar-v0", true) => SWEEP_DEFAULT_TOML,
+        ("mountaincar" | "MountainCar-v0", false) => include_str!("../configs/mountaincar_dqn.toml"),
+        ("acrobot" | "Acrobot-v1", true) => include_str!("../configs/acrobot_qlearning.toml"),
+        ("acrobot" | "Acrobot-v1", false) => include_str!("../configs/acrobot_ddqn.toml"),
+        ("cartpole" | "CartPole-v1", true) => include_str!("../configs/cartpole_qlearning.toml"),
+        // CartPole with a network, and unknown envs (refused once `env` is set).
+        _ => DEFAULT_TOML,
+    }
+}
 
 /// Which value-based algorithm computes the TD target.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -234,6 +253,11 @@ impl ConfigError {
 /// Reads `path` (or the built-in default), applies `overrides` (`key=value`)
 /// in order, and validates the result.
 pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config, ConfigError> {
+    load_or(path, DEFAULT_TOML, overrides)
+}
+
+/// As [`load`], with `default_text` standing in when there is no `path`.
+pub fn load_or(path: Option<&Path>, default_text: &str, overrides: &[String]) -> Result<Config, ConfigError> {
     let (source_name, text) = match path {
         Some(p) => {
             let name = format!("config {}", p.display());
@@ -241,7 +265,7 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config, ConfigE
                 .map_err(|e| ConfigError::new(name.clone(), format!("cannot read: {e}")))?;
             (name, text)
         }
-        None => ("built-in default config".to_string(), DEFAULT_TOML.to_string()),
+        None => ("built-in default config".to_string(), default_text.to_string()),
     };
     let mut table = parse_table(&source_name, &text)?;
     check_keys(&source_name, &table)?;
@@ -455,6 +479,26 @@ mod tests {
     }
 
     #[test]
+    fn the_builtin_config_matches_the_env_and_kind_of_learner() {
+        for env in ["cartpole", "mountaincar", "acrobot"] {
+            for algo in [Algo::Dqn, Algo::Ddqn, Algo::Qlearning, Algo::Sarsa] {
+                let overrides = [format!("env={env}"), format!("algo={algo}")];
+                let cfg = load_or(None, builtin(Some(env), Some(algo)), &overrides).expect("builtin loads");
+                let text = builtin(Some(env), Some(algo));
+                assert!(text.contains(&format!("env = \"{env}\"")), "{env} {algo}");
+                assert_eq!(cfg.algo.is_tabular(), algo.is_tabular());
+                if algo.is_tabular() {
+                    assert!(
+                        cfg.discretizer().is_ok(),
+                        "{env} {algo}: bins fit the observation"
+                    );
+                }
+            }
+        }
+        assert_eq!(builtin(None, None), DEFAULT_TOML);
+    }
+
+    #[test]
     fn shipped_configs_load_and_the_default_is_cartpole_ddqn() {
         let default = with(&[]).expect("default config");
         assert_eq!(default.algo, Algo::Ddqn);
@@ -465,6 +509,8 @@ mod tests {
             "mountaincar_dqn",
             "acrobot_ddqn",
             "mountaincar_qlearning",
+            "cartpole_qlearning",
+            "acrobot_qlearning",
         ] {
             let path = format!("{}/configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
             let cfg = load(Some(Path::new(&path)), &[]).map_err(|e| e.to_string());

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
+use crate::agent::tabular::QTable;
 use crate::checkpoint;
 use crate::config::{self, Config};
 use crate::env;
@@ -136,6 +137,23 @@ pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
     Ok(net)
 }
 
+/// A greedy policy: observation in, action out.
+type Policy = Box<dyn Fn(&[f32]) -> usize>;
+
+/// The greedy policy of a saved network or table.
+fn load_policy(cfg: &Config, weights: &Path, n_actions: usize) -> Result<Policy> {
+    if cfg.algo.is_tabular() {
+        let disc = cfg
+            .discretizer()
+            .map_err(|m| Error::Input(format!("config: {m}")))?;
+        let table = QTable::load(weights, disc.n_states(), n_actions)?;
+        Ok(Box::new(move |obs: &[f32]| table.greedy(disc.index(obs))))
+    } else {
+        let net = load_network(cfg, weights)?;
+        Ok(Box::new(move |obs: &[f32]| net.greedy_action(obs)))
+    }
+}
+
 /// Runs the evaluation `opts` describes.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     if !opts.run.is_dir() {
@@ -165,10 +183,9 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             weights.display()
         )));
     }
-    let net = load_network(&cfg, &weights)?;
     let seed = opts.seed.unwrap_or(cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
     let mut env = env::make(&cfg.env, seed)?;
-    let policy = |obs: &[f32]| net.greedy_action(obs);
+    let policy = load_policy(&cfg, &weights, env.n_actions())?;
 
     let mut recorder = match &opts.gif {
         Some(path) => Some(Recorder::new(path, &cfg.env, opts)?),

@@ -24,6 +24,7 @@ pub mod rollout;
 pub mod run_dir;
 pub mod schedule;
 pub mod shaping;
+pub mod sweep;
 pub mod train;
 
 pub use error::{Error, Result};

@@ -126,8 +126,8 @@ mod tests {
             for _ in 0..2000 {
                 let v: Vec<f64> = q.iter().map(|r| r[0].max(r[1])).collect();
                 for s in 0..self.n - 1 {
-                    for a in 0..2 {
-                        q[s][a] = self
+                    for (a, q_sa) in q[s].iter_mut().enumerate() {
+                        *q_sa = self
                             .outcomes(s, a)
                             .iter()
                             .map(|&(p, s2, r, term)| {

@@ -21,6 +21,7 @@ use rand::{Rng, SeedableRng};
 use tch::Tensor;
 
 use crate::agent::DqnAgent;
+use crate::agent::tabular::{self, EpisodeEnd, Flow, QTable};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::env::{self, Env};
@@ -120,6 +121,15 @@ impl Counters {
 /// Trains an agent as `cfg` says, writing into `run`. With `resume`, the
 /// run folder's saved state is loaded first and training continues from it.
 pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> Result<Outcome> {
+    if cfg.algo.is_tabular() {
+        if resume {
+            return Err(Error::Input(format!(
+                "--resume continues dqn and ddqn runs; {} runs train in seconds and restart instead",
+                cfg.algo
+            )));
+        }
+        return train_tabular(cfg, run, verbosity);
+    }
     let started = Instant::now();
     tch::set_num_threads(cfg.torch_threads);
     let mut env = env::make(&cfg.env, cfg.seed)?;
@@ -321,6 +331,100 @@ fn status_line(log: &EpisodeLog, epsilon: f64, sps: f64, extra: &str) -> String 
         log.window_filled(),
         log.rolling_mean()
     )
+}
+
+/// Q-learning or SARSA over a table, with the same run folder as DQN: the
+/// table goes to `checkpoints/{latest,best}.safetensors` (best = the final
+/// table), episodes to metrics.csv and TensorBoard, rewards.png at the end.
+fn train_tabular(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome> {
+    let started = Instant::now();
+    let disc = cfg
+        .discretizer()
+        .map_err(|m| Error::Input(format!("config: {m}")))?;
+    let mut log = open_log(
+        cfg,
+        run,
+        MetricsCsv::create(&run.metrics_csv())?,
+        Vec::new(),
+        None,
+        0,
+    )?;
+    let by_episodes = cfg.max_episodes > 0;
+    let total = if by_episodes {
+        cfg.max_episodes
+    } else {
+        cfg.total_timesteps
+    };
+    let mut progress = Progress::new(verbosity, total, 0);
+    let mut interrupted = false;
+    let title = format!("{} {} seed {}", cfg.env, cfg.algo, cfg.seed);
+    let mut on_episode = |end: &EpisodeEnd, table: &QTable| -> Result<Flow> {
+        let wall = started.elapsed().as_secs_f64();
+        if let Some(message) = log.record(end.step, end.episodic_return, end.length, end.epsilon, wall)? {
+            progress.note(&message);
+        }
+        if end.episode.is_multiple_of(100) {
+            log.scalar("charts/SPS", end.step as f64 / wall.max(1e-9), end.step)?;
+        }
+        if end.step / cfg.checkpoint_frequency != (end.step - end.length) / cfg.checkpoint_frequency {
+            table.save(&run.latest())?;
+            plot::write_rewards_png(
+                &run.rewards_png(),
+                &title,
+                &log.returns,
+                cfg.solved_window,
+                cfg.solved_threshold,
+            )?;
+        }
+        progress.update(if by_episodes { end.episode } else { end.step }, || {
+            status_line(&log, end.epsilon, end.step as f64 / wall.max(1e-9), "")
+        });
+        if interrupt::requested() {
+            interrupted = true;
+            return Ok(Flow::Stop);
+        }
+        Ok(if cfg.early_stop && log.solved_at.is_some() {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
+    };
+    let result = tabular::train(cfg, &mut on_episode)?;
+    progress.finish();
+    result.table.save(&run.latest())?;
+    result.table.save(&run.best())?;
+    plot::write_rewards_png(
+        &run.rewards_png(),
+        &title,
+        &log.returns,
+        cfg.solved_window,
+        cfg.solved_threshold,
+    )?;
+    let eval_returns = if interrupted {
+        Vec::new()
+    } else {
+        let mut env = env::make(&cfg.env, cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET))?;
+        let returns = tabular::greedy_returns(
+            &result.table,
+            &disc,
+            env.as_mut(),
+            cfg.eval_episodes,
+            cfg.eval_max_steps,
+        );
+        log.scalar("eval/episodic_return", eval::mean_std(&returns).0, result.steps)?;
+        returns
+    };
+    log.flush()?;
+    Ok(Outcome {
+        steps: result.steps,
+        episodes: log.episodes(),
+        wall_seconds: started.elapsed().as_secs_f64(),
+        solved_at_episode: log.solved_at,
+        eval_returns,
+        evaluated: "best",
+        episode_returns: log.returns,
+        interrupted,
+    })
 }
 
 /// Writes `latest.safetensors`, `resume.safetensors` and `rewards.png`.

@@ -150,8 +150,8 @@ impl Env for Acrobot {
         self.state = [
             wrap(ns[0], -PI, PI),
             wrap(ns[1], -PI, PI),
-            ns[2].max(-MAX_VEL_1).min(MAX_VEL_1),
-            ns[3].max(-MAX_VEL_2).min(MAX_VEL_2),
+            ns[2].clamp(-MAX_VEL_1, MAX_VEL_1),
+            ns[3].clamp(-MAX_VEL_2, MAX_VEL_2),
         ];
         self.elapsed += 1;
         let terminated = tip_height(self.state[0], self.state[1]) > 1.0;

@@ -82,7 +82,7 @@ impl Discretizer {
         }
         if let Some(dim) = intervals
             .iter()
-            .position(|[lo, hi]| !(lo < hi) || !lo.is_finite() || !hi.is_finite())
+            .position(|[lo, hi]| lo >= hi || !lo.is_finite() || !hi.is_finite())
         {
             let [low, high] = intervals[dim];
             return Err(DiscretizeError::EmptyInterval { dim, low, high });

@@ -22,7 +22,7 @@ pub const THRESHOLD_RGB: (u8, u8, u8) = (255, 0, 0);
 static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 static FONT_REGISTERED: OnceLock<bool> = OnceLock::new();
 
-fn register_font() -> bool {
+pub(crate) fn register_font() -> bool {
     *FONT_REGISTERED
         .get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok())
 }

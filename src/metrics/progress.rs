@@ -17,7 +17,7 @@ pub enum Verbosity {
 
 pub enum Progress {
     Quiet,
-    Bar(ProgressBar),
+    Bar { bar: ProgressBar, last: Instant },
     Lines { last: Instant, total: u64 },
 }
 
@@ -28,12 +28,15 @@ impl Progress {
             Verbosity::Quiet => Progress::Quiet,
             Verbosity::Progress if std::io::stderr().is_terminal() => {
                 let bar = ProgressBar::new(total);
-                let style = ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  ETA {eta}")
+                let style = ProgressStyle::with_template("{bar:30} {pos}/{len}  {msg}  ETA {eta}")
                     .unwrap_or_else(|_| ProgressStyle::default_bar());
                 bar.set_style(style);
                 bar.set_position(done);
                 bar.enable_steady_tick(Duration::from_millis(200));
-                Progress::Bar(bar)
+                Progress::Bar {
+                    bar,
+                    last: Instant::now(),
+                }
             }
             Verbosity::Progress => Progress::Lines {
                 last: Instant::now(),
@@ -42,20 +45,21 @@ impl Progress {
         }
     }
 
-    /// Called every step; draws at most a few times a second.
-    pub fn update(&mut self, step: u64, status: impl FnOnce() -> String) {
+    /// Called every step (or episode); draws at most ten times a second.
+    pub fn update(&mut self, position: u64, status: impl FnOnce() -> String) {
         match self {
             Progress::Quiet => {}
-            Progress::Bar(bar) => {
-                if step.is_multiple_of(200) {
-                    bar.set_position(step);
+            Progress::Bar { bar, last } => {
+                if last.elapsed() >= Duration::from_millis(100) {
+                    *last = Instant::now();
+                    bar.set_position(position);
                     bar.set_message(status());
                 }
             }
             Progress::Lines { last, total } => {
                 if last.elapsed() >= Duration::from_secs(10) {
                     *last = Instant::now();
-                    eprintln!("step {step}/{total}  {}", status());
+                    eprintln!("{position}/{total}  {}", status());
                 }
             }
         }
@@ -65,14 +69,14 @@ impl Progress {
     pub fn note(&self, message: &str) {
         match self {
             Progress::Quiet => {}
-            Progress::Bar(bar) => bar.println(message),
+            Progress::Bar { bar, .. } => bar.println(message),
             Progress::Lines { .. } => eprintln!("{message}"),
         }
     }
 
     /// Removes the bar.
     pub fn finish(&self) {
-        if let Progress::Bar(bar) = self {
+        if let Progress::Bar { bar, .. } = self {
             bar.finish_and_clear();
         }
     }
