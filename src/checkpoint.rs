@@ -14,6 +14,10 @@ use crate::error::{Error, Result};
 pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("weights");
     // The temporary name must end in .safetensors for tch to pick the format.
+    if vs.device() != tch::Device::Cpu {
+        let named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+        return save_named(&named, path);
+    }
     let tmp = path.with_file_name(format!(".{name}.tmp.safetensors"));
     vs.save(&tmp)?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
@@ -23,7 +27,12 @@ pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
 pub fn save_named(named: &[(String, Tensor)], path: &Path) -> Result<()> {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("state");
     let tmp = path.with_file_name(format!(".{name}.tmp.safetensors"));
-    Tensor::write_safetensors(named, &tmp)?;
+    // Files hold CPU tensors, whatever device trained them.
+    let on_cpu: Vec<(String, Tensor)> = named
+        .iter()
+        .map(|(n, t)| (n.clone(), t.to_device(tch::Device::Cpu)))
+        .collect();
+    Tensor::write_safetensors(&on_cpu, &tmp)?;
     std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use clap::{Parser, Subcommand, ValueEnum};
 
-use crate::config::{self, Algo};
+use crate::config::{self, Algo, DeviceChoice};
 use crate::error::{Error, Result};
 use crate::evaluate::{self, EvalOptions, Which};
 use crate::interrupt;
@@ -119,9 +119,13 @@ pub struct TrainArgs {
     /// Seed; overrides the config's `seed`.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// Environment; overrides the config's `env` (cartpole, mountaincar, acrobot).
+    /// Environment; overrides the config's `env` (cartpole, mountaincar,
+    /// acrobot, or a pixel view: cartpole-pixels, mountaincar-pixels, acrobot-pixels).
     #[arg(long)]
     pub env: Option<String>,
+    /// Where the networks train; overrides the config's `device`.
+    #[arg(long, value_enum)]
+    pub device: Option<DeviceChoice>,
     /// Tabular bins per observation dimension, e.g. 20,20; overrides `bins`.
     #[arg(long, value_name = "N,N,...")]
     pub bins: Option<String>,
@@ -193,6 +197,9 @@ fn run_train(args: TrainArgs) -> Result<u8> {
     }
     if let Some(bins) = &args.bins {
         overrides.push(format!("bins=[{bins}]"));
+    }
+    if let Some(device) = args.device {
+        overrides.push(format!("device={device}"));
     }
     overrides.extend(args.overrides);
     let (cfg, run) = match &args.resume {

@@ -33,6 +33,7 @@ pub fn builtin(env: Option<&str>, algo: Option<Algo>) -> &'static str {
         ("acrobot" | "Acrobot-v1", true) => include_str!("../configs/acrobot_qlearning.toml"),
         ("acrobot" | "Acrobot-v1", false) => include_str!("../configs/acrobot_ddqn.toml"),
         ("cartpole" | "CartPole-v1", true) => include_str!("../configs/cartpole_qlearning.toml"),
+        ("cartpole-pixels", false) => include_str!("../configs/cartpole_pixels_ddqn.toml"),
         // CartPole with a network, and unknown envs (refused once `env` is set).
         _ => DEFAULT_TOML,
     }
@@ -80,6 +81,68 @@ pub enum Loss {
     Huber,
 }
 
+/// The Q-network's architecture.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Network {
+    /// An MLP over the observation vector, hidden widths from `hidden`.
+    Mlp,
+    /// The 2013 DQN paper's conv net on stacked frames: 16 8×8 stride 4,
+    /// 32 4×4 stride 2, FC 256.
+    Cnn2013,
+    /// The 2015 Nature DQN conv net (SB3's NatureCNN): 32 8×8 stride 4,
+    /// 64 4×4 stride 2, 64 3×3 stride 1, FC 512.
+    Nature,
+}
+
+impl Network {
+    pub fn is_conv(self) -> bool {
+        self != Network::Mlp
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Network::Mlp => "mlp",
+            Network::Cnn2013 => "cnn2013",
+            Network::Nature => "nature",
+        }
+    }
+}
+
+/// Where the networks live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceChoice {
+    /// CUDA when libtorch sees a GPU, else the CPU.
+    Auto,
+    Cpu,
+    Cuda,
+}
+
+impl DeviceChoice {
+    /// The libtorch device; `cuda` without a GPU is an error naming what libtorch sees.
+    pub fn resolve(self) -> Result<tch::Device, String> {
+        match self {
+            DeviceChoice::Cpu => Ok(tch::Device::Cpu),
+            DeviceChoice::Auto => Ok(tch::Device::cuda_if_available()),
+            DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
+            DeviceChoice::Cuda => {
+                Err("device = 'cuda' but libtorch sees no CUDA device; allowed here: cpu, auto".to_string())
+            }
+        }
+    }
+}
+
+impl fmt::Display for DeviceChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            DeviceChoice::Auto => "auto",
+            DeviceChoice::Cpu => "cpu",
+            DeviceChoice::Cuda => "cuda",
+        })
+    }
+}
+
 /// Gradient optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -122,6 +185,8 @@ pub struct Config {
     pub target_network_frequency: u64,
     /// Transitions per gradient step.
     pub batch_size: usize,
+    /// `mlp`, or on pixel envs `cnn2013` or `nature` (conv nets on stacked frames).
+    pub network: Network,
     /// Hidden layer widths of the MLP Q-network (ReLU between layers).
     pub hidden: Vec<i64>,
     /// `mse` or `huber`.
@@ -157,6 +222,9 @@ pub struct Config {
     pub eval_frequency: u64,
     /// Greedy episodes per evaluation during training.
     pub eval_during_episodes: usize,
+    /// Stop training once an evaluation during training scores at least
+    /// this (`inf`: never).
+    pub eval_stop_at: f64,
     /// Greedy episodes in the final evaluation.
     pub eval_episodes: usize,
     /// Step cap per evaluation episode.
@@ -182,6 +250,16 @@ pub struct Config {
     pub checkpoint_frequency: u64,
     /// libtorch intra-op threads.
     pub torch_threads: i32,
+    /// `auto` (CUDA when libtorch sees a GPU), `cpu` or `cuda`.
+    pub device: DeviceChoice,
+    /// Pixel envs (`cartpole-pixels`, ...): side of the square greyscale frame.
+    pub frame_size: usize,
+    /// Pixel envs: frames stacked into one observation.
+    pub frame_stack: usize,
+    /// Pixel envs: environment steps each action is repeated for, rewards summed.
+    pub action_repeat: usize,
+    /// Pixel envs: clip each summed reward to its sign (−1, 0 or 1) for learning.
+    pub clip_rewards: bool,
 }
 
 impl Default for Config {
@@ -199,6 +277,7 @@ impl Default for Config {
             tau: 0.05,
             target_network_frequency: 15,
             batch_size: 64,
+            network: Network::Mlp,
             hidden: vec![16, 64, 16],
             loss: Loss::Mse,
             optimizer: OptimizerKind::Adam,
@@ -216,6 +295,7 @@ impl Default for Config {
             early_stop: false,
             eval_frequency: 0,
             eval_during_episodes: 5,
+            eval_stop_at: f64::INFINITY,
             eval_episodes: 10,
             eval_max_steps: 500,
             max_episodes: 0,
@@ -228,6 +308,11 @@ impl Default for Config {
             log_frequency: 100,
             checkpoint_frequency: 10_000,
             torch_threads: 1,
+            device: DeviceChoice::Auto,
+            frame_size: 84,
+            frame_stack: 4,
+            action_repeat: 4,
+            clip_rewards: false,
         }
     }
 }
@@ -390,6 +475,15 @@ impl Config {
                 self.solved_threshold
             ));
         }
+        if self.eval_stop_at.is_nan() {
+            return Err("eval_stop_at = nan must be a number or inf".to_string());
+        }
+        if self.eval_stop_at.is_finite() && self.eval_frequency == 0 {
+            return Err(format!(
+                "eval_stop_at = {} needs evaluations during training; set eval_frequency to at least 1",
+                self.eval_stop_at
+            ));
+        }
         positive("total_timesteps", self.total_timesteps)?;
         positive("batch_size", self.batch_size as u64)?;
         positive("buffer_size", self.buffer_size as u64)?;
@@ -435,6 +529,36 @@ impl Config {
         if self.algo.is_tabular() {
             self.discretizer()?;
         }
+        self.device.resolve()?;
+        let pixels = crate::env::pixels::is_pixel_env(&self.env);
+        if self.network.is_conv() && !pixels {
+            return Err(format!(
+                "network = '{}' reads stacked frames; use it with a pixel env ({}) or set network = 'mlp'",
+                self.network.name(),
+                crate::env::pixels::PIXEL_ENV_NAMES.join(", ")
+            ));
+        }
+        if pixels && self.algo.is_tabular() {
+            return Err(format!(
+                "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn or ddqn",
+                self.algo, self.env
+            ));
+        }
+        if !(36..=512).contains(&self.frame_size) {
+            return Err(format!(
+                "frame_size = {} is outside [36, 512] (the conv nets need at least 36 pixels)",
+                self.frame_size
+            ));
+        }
+        if !(1..=16).contains(&self.frame_stack) {
+            return Err(format!("frame_stack = {} is outside [1, 16]", self.frame_stack));
+        }
+        if !(1..=100).contains(&self.action_repeat) {
+            return Err(format!(
+                "action_repeat = {} is outside [1, 100]",
+                self.action_repeat
+            ));
+        }
         if !(1..=256).contains(&self.torch_threads) {
             return Err(format!(
                 "torch_threads = {} is outside [1, 256]",
@@ -461,6 +585,16 @@ impl Config {
             ));
         }
         Discretizer::new(&self.env, env.observation_dim(), &self.bins, &intervals).map_err(|e| e.to_string())
+    }
+
+    /// The pixel wrapper's settings, as the config gives them.
+    pub fn pixel_settings(&self) -> crate::env::pixels::PixelSettings {
+        crate::env::pixels::PixelSettings {
+            frame_size: self.frame_size,
+            frame_stack: self.frame_stack,
+            action_repeat: self.action_repeat,
+            clip_rewards: self.clip_rewards,
+        }
     }
 
     /// The config as TOML, for the run folder's `config.toml`.

@@ -14,7 +14,7 @@ use crate::env;
 use crate::error::{Error, Result};
 use crate::eval::{self, Moment};
 use crate::metrics::{EventWriter, MetricsCsv};
-use crate::model::QNetwork;
+use crate::model::{Architecture, QNetwork};
 use crate::render::{self, Canvas, canvas::BLACK, gif::GifWriter};
 use crate::run_dir::RunDir;
 use crate::train::FINAL_EVAL_SEED_OFFSET;
@@ -98,15 +98,11 @@ pub fn newest_run(root: &Path) -> Result<PathBuf> {
 /// Loads a run's weights into a network shaped by its config, naming the
 /// first tensor whose shape the config's network does not have.
 pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
-    let probe = env::make(&cfg.env, 0)?;
-    let net = QNetwork::new(probe.observation_dim(), &cfg.hidden, probe.n_actions());
+    let probe = env::from_config(cfg, 0)?;
+    let arch = Architecture::from_config(cfg, probe.observation_dim());
+    let net = QNetwork::build(&arch, probe.n_actions(), tch::Device::Cpu);
     let saved = checkpoint::load_named(path)?;
-    let shape = format!(
-        "{} → {:?} → {}",
-        probe.observation_dim(),
-        cfg.hidden,
-        probe.n_actions()
-    );
+    let shape = arch.describe(probe.n_actions());
     let mut vars: Vec<(String, tch::Tensor)> = net.vs.variables().into_iter().collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     for (name, mut var) in vars {
@@ -184,11 +180,18 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         )));
     }
     let seed = opts.seed.unwrap_or(cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
-    let mut env = env::make(&cfg.env, seed)?;
+    let mut env = env::from_config(&cfg, seed)?;
     let policy = load_policy(&cfg, &weights, env.n_actions())?;
 
     let mut recorder = match &opts.gif {
-        Some(path) => Some(Recorder::new(path, &cfg.env, opts)?),
+        Some(path) => {
+            let repeat = if env::pixels::is_pixel_env(&cfg.env) {
+                cfg.action_repeat
+            } else {
+                1
+            };
+            Some(Recorder::new(path, &cfg.env, repeat, opts)?)
+        }
         None => None,
     };
     let mut observe = |m: Moment| match recorder.as_mut() {
@@ -235,10 +238,13 @@ struct Recorder {
 }
 
 impl Recorder {
-    fn new(path: &Path, env_name: &str, opts: &EvalOptions) -> Result<Self> {
-        let scene = render::scene(env_name)
+    /// `steps_per_frame`: env steps between two recorded moments (a pixel
+    /// env's action repeat), so the GIF plays at the env's real speed.
+    fn new(path: &Path, env_name: &str, steps_per_frame: usize, opts: &EvalOptions) -> Result<Self> {
+        // A pixel env is drawn as the env it wraps, at full size.
+        let scene = render::scene(env_name.trim_end_matches("-pixels"))
             .ok_or_else(|| Error::Input(format!("--gif: env '{env_name}' has no scene to draw")))?;
-        let delay_cs = ((100.0 * opts.gif_every as f64) / scene.fps as f64)
+        let delay_cs = ((100.0 * (opts.gif_every * steps_per_frame) as f64) / scene.fps as f64)
             .round()
             .max(1.0) as u16;
         Ok(Self {

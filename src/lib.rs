@@ -14,6 +14,7 @@ pub mod env;
 pub mod error;
 pub mod eval;
 pub mod evaluate;
+pub mod float_mode;
 pub mod interrupt;
 pub mod metrics;
 pub mod model;

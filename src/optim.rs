@@ -98,6 +98,9 @@ impl Optimizer {
     /// One update of `flat` from the flat gradient `g`.
     fn apply(&mut self, g: &Tensor) {
         self.step += 1;
+        if self.apply_fused(g) {
+            return;
+        }
         let t = self.step as i32;
         match self.kind {
             OptimizerKind::Adam => {
@@ -120,6 +123,61 @@ impl Optimizer {
                 let _ = self.flat.addcdiv_(&g.g_mul_scalar(-self.lr), &denom);
             }
         }
+    }
+
+    /// The same update as one pass over the buffers in Rust, on contiguous
+    /// f32 CPU tensors (false, and nothing done, for anything else). Five
+    /// libtorch element-wise calls, three temporaries and an MKL square
+    /// root become one loop the compiler vectorises; what torch's
+    /// `_fused_adam_` does, which tch does not expose.
+    fn apply_fused(&mut self, g: &Tensor) -> bool {
+        let fits = |t: &Tensor| {
+            t.device() == tch::Device::Cpu
+                && t.kind() == Kind::Float
+                && t.is_contiguous()
+                && t.numel() == g.numel()
+        };
+        if ![&self.flat, &self.m, &self.v, g].into_iter().all(fits) {
+            return false;
+        }
+        let n = g.numel();
+        // SAFETY: the four tensors are distinct contiguous CPU f32 buffers of
+        // `n` elements (checked above): `flat`, `m` and `v` are allocated by
+        // this optimiser and `g` is a fresh `cat` result. Nothing else reads
+        // or writes them while the slices live: libtorch runs no work of its
+        // own here, and the parameter views into `flat` are only read by the
+        // next forward pass, after this returns.
+        let (theta, m, v, g) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(self.flat.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts_mut(self.m.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts_mut(self.v.data_ptr() as *mut f32, n),
+                std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
+            )
+        };
+        let lr = self.lr as f32;
+        match self.kind {
+            OptimizerKind::Adam => {
+                let t = self.step as i32;
+                let (b1, b2) = (BETA1 as f32, BETA2 as f32);
+                let step_size = (self.lr / (1.0 - BETA1.powi(t))) as f32;
+                let bias2_sqrt = (1.0 - BETA2.powi(t)).sqrt() as f32;
+                let eps = ADAM_EPS as f32;
+                for (((p, m), v), &g) in theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+                    *m += (1.0 - b1) * (g - *m);
+                    *v = b2 * *v + (1.0 - b2) * g * g;
+                    *p -= step_size * *m / (v.sqrt() / bias2_sqrt + eps);
+                }
+            }
+            OptimizerKind::Rmsprop => {
+                let (alpha, eps) = (RMS_ALPHA as f32, RMS_EPS as f32);
+                for ((p, v), &g) in theta.iter_mut().zip(v.iter_mut()).zip(g) {
+                    *v = alpha * *v + (1.0 - alpha) * g * g;
+                    *p -= lr * g / (v.sqrt() + eps);
+                }
+            }
+        }
+        true
     }
 
     /// The state as named tensors, for a checkpoint.

@@ -32,8 +32,8 @@ use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::plot;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::metrics::{EventWriter, MetricsCsv};
-use crate::model::{self, QNetwork};
-use crate::replay::ReplayBuffer;
+use crate::model::{self, Architecture, QNetwork};
+use crate::replay::{FrameReplay, Replay, ReplayBuffer};
 use crate::run_dir::RunDir;
 use crate::schedule;
 
@@ -60,6 +60,9 @@ pub struct Outcome {
     pub episode_returns: Vec<f64>,
     /// Ctrl-C stopped the run before `total_timesteps`.
     pub interrupted: bool,
+    /// The TD loss at the last `log_frequency` step with a gradient step
+    /// (None for tabular runs and runs that never learnt).
+    pub last_td_loss: Option<f64>,
 }
 
 /// The loop's counters, saved with the weights so that a resumed run
@@ -131,12 +134,22 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         return train_tabular(cfg, run, verbosity);
     }
     let started = Instant::now();
+    crate::float_mode::flush_denormals();
     tch::set_num_threads(cfg.torch_threads);
-    let mut env = env::make(&cfg.env, cfg.seed)?;
+    let device = cfg
+        .device
+        .resolve()
+        .map_err(|m| Error::Input(format!("config: {m}")))?;
+    let mut env = env::from_config(cfg, cfg.seed)?;
     let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
-    let mut agent = model::seeded(cfg.seed, || DqnAgent::new(cfg, obs_dim, n_actions))?;
-    let mut best = QNetwork::new(obs_dim, &cfg.hidden, n_actions);
-    let mut buffer = ReplayBuffer::new(cfg.buffer_size, obs_dim);
+    let mut agent = model::seeded(cfg.seed, || DqnAgent::new(cfg, obs_dim, n_actions, device))?;
+    let mut best = QNetwork::build(&Architecture::from_config(cfg, obs_dim), n_actions, device);
+    let mut buffer = if env::pixels::is_pixel_env(&cfg.env) {
+        let frame = cfg.frame_size * cfg.frame_size;
+        Replay::Frames(FrameReplay::new(cfg.buffer_size, cfg.frame_stack, frame))
+    } else {
+        Replay::Vectors(ReplayBuffer::new(cfg.buffer_size, obs_dim))
+    };
 
     let mut counters = Counters::default();
     let mut episode_returns = Vec::new();
@@ -154,7 +167,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         metrics = MetricsCsv::rewrite(&run.metrics_csv(), counters.episodes)?;
         // A new stream of randomness: the interrupted run's generator state is not saved.
         rng = StdRng::seed_from_u64(cfg.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        env = env::make(&cfg.env, cfg.seed.wrapping_add(counters.global_step))?;
+        env = env::from_config(cfg, cfg.seed.wrapping_add(counters.global_step))?;
     } else {
         metrics = MetricsCsv::create(&run.metrics_csv())?;
     }
@@ -174,6 +187,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
     let mut collected = 0u64; // transitions in the buffer since this process started
     let mut obs = env.reset();
     let mut interrupted = false;
+    let mut last_td_loss = None;
 
     while counters.global_step < cfg.total_timesteps {
         if interrupt::requested() {
@@ -190,7 +204,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         };
 
         let step = env.step(action);
-        buffer.push(&obs, action, step.reward, &step.obs, step.terminated);
+        buffer.push(&obs, action, step.reward, &step.obs, step.terminated, step.done());
         collected += 1;
         episode_return += step.reward;
         episode_length += 1;
@@ -214,8 +228,11 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
                 for _ in 0..cfg.gradient_steps {
                     let batch = buffer.sample(cfg.batch_size, &mut rng);
                     let stats = agent.update(&batch);
+                    if global_step % cfg.log_frequency == 0 {
+                        last_td_loss = Some(stats.td_loss.double_value(&[]));
+                    }
                     if global_step % cfg.log_frequency == 0 && log.events.is_some() {
-                        log.scalar("losses/td_loss", stats.td_loss.double_value(&[]), global_step)?;
+                        log.scalar("losses/td_loss", last_td_loss.unwrap_or(f64::NAN), global_step)?;
                         log.scalar("losses/q_values", stats.q_mean.double_value(&[]), global_step)?;
                         let sps = (global_step - start_step) as f64 / started.elapsed().as_secs_f64();
                         log.scalar("charts/SPS", sps, global_step)?;
@@ -227,7 +244,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
             }
         }
 
-        let last_step = global_step == cfg.total_timesteps || (cfg.early_stop && log.solved_at.is_some());
+        let mut last_step = global_step == cfg.total_timesteps || (cfg.early_stop && log.solved_at.is_some());
         if cfg.eval_frequency > 0 && (global_step % cfg.eval_frequency == 0 || last_step) {
             let score = eval::mean_std(&greedy_returns(
                 cfg,
@@ -244,6 +261,13 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
                 counters.best_score = Some(score);
                 best.vs.copy(&agent.online.vs)?;
                 checkpoint::save(&best.vs, &run.best())?;
+            }
+            if score >= cfg.eval_stop_at {
+                progress.note(&format!(
+                    "eval at step {global_step}: greedy mean {score:.1} ≥ eval_stop_at {}, stopping",
+                    cfg.eval_stop_at
+                ));
+                last_step = true;
             }
         }
         if global_step % cfg.checkpoint_frequency == 0 {
@@ -291,6 +315,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         evaluated,
         episode_returns: log.returns,
         interrupted,
+        last_td_loss,
     })
 }
 
@@ -424,6 +449,7 @@ fn train_tabular(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Out
         evaluated: "best",
         episode_returns: log.returns,
         interrupted,
+        last_td_loss: None,
     })
 }
 
@@ -450,7 +476,7 @@ fn save_state(
 }
 
 fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<Vec<f64>> {
-    let mut env: Box<dyn Env> = env::make(&cfg.env, cfg.seed.wrapping_add(seed_offset))?;
+    let mut env: Box<dyn Env> = env::from_config(cfg, cfg.seed.wrapping_add(seed_offset))?;
     let policy = |obs: &[f32]| net.greedy_action(obs);
     Ok(eval::episode_returns(
         env.as_mut(),

@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use tch::{Kind, Reduction, Tensor, nn};
 
 use crate::config::{Algo, Config, Loss};
-use crate::model::QNetwork;
+use crate::model::{Architecture, QNetwork};
 use crate::optim::Optimizer;
 use crate::replay::Batch;
 
@@ -81,10 +81,17 @@ pub struct DqnAgent {
 }
 
 impl DqnAgent {
-    /// Fresh networks (the target a copy of the online net) and optimiser.
-    pub fn new(cfg: &Config, obs_dim: usize, n_actions: usize) -> Result<Self, tch::TchError> {
-        let online = QNetwork::new(obs_dim, &cfg.hidden, n_actions);
-        let mut target = QNetwork::new(obs_dim, &cfg.hidden, n_actions);
+    /// Fresh networks (the target a copy of the online net) and optimiser,
+    /// on `device`.
+    pub fn new(
+        cfg: &Config,
+        obs_dim: usize,
+        n_actions: usize,
+        device: tch::Device,
+    ) -> Result<Self, tch::TchError> {
+        let arch = Architecture::from_config(cfg, obs_dim);
+        let online = QNetwork::build(&arch, n_actions, device);
+        let mut target = QNetwork::build(&arch, n_actions, device);
         target.vs.copy(&online.vs)?;
         target.vs.freeze();
         let optimizer = Optimizer::new(
@@ -124,8 +131,16 @@ impl DqnAgent {
         })
     }
 
-    /// One gradient step on a batch.
+    /// One gradient step on a batch (moved to the networks' device first).
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let moved;
+        let device = self.online.vs.device();
+        let batch = if device == tch::Device::Cpu {
+            batch
+        } else {
+            moved = batch.to_device(device);
+            &moved
+        };
         let target = self.td_target(batch);
         let q = self
             .online
@@ -246,7 +261,7 @@ mod tests {
             ..Config::default()
         };
         tch::manual_seed(0);
-        DqnAgent::new(&cfg, 4, 2).expect("agent")
+        DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent")
     }
 
     fn perturb(agent: &DqnAgent) {

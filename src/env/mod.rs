@@ -11,6 +11,7 @@ pub mod acrobot;
 pub mod cartpole;
 pub mod discretize;
 pub mod mountain_car;
+pub mod pixels;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
@@ -80,15 +81,41 @@ pub trait Env {
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError>;
 }
 
-/// Every env name `make` accepts.
-pub const ENV_NAMES: &[&str] = &["cartpole", "mountaincar", "acrobot"];
+/// Every env name `make` accepts: the vector envs, then their pixel views.
+pub const ENV_NAMES: &[&str] = &[
+    "cartpole",
+    "mountaincar",
+    "acrobot",
+    "cartpole-pixels",
+    "mountaincar-pixels",
+    "acrobot-pixels",
+];
 
-/// Builds the env called `name`, its resets seeded by `seed`.
+/// Builds the env called `name`, its resets seeded by `seed`; a pixel env
+/// with the Atari defaults (84 × 84, 4 frames, action repeat 4).
 pub fn make(name: &str, seed: u64) -> Result<Box<dyn Env>, EnvError> {
+    make_with(name, seed, pixels::PixelSettings::default())
+}
+
+/// As [`make`], with a pixel env's settings from `cfg`.
+pub fn from_config(cfg: &crate::config::Config, seed: u64) -> Result<Box<dyn Env>, EnvError> {
+    make_with(&cfg.env, seed, cfg.pixel_settings())
+}
+
+fn make_with(name: &str, seed: u64, settings: pixels::PixelSettings) -> Result<Box<dyn Env>, EnvError> {
     match name {
         "cartpole" | "CartPole-v1" => Ok(Box::new(CartPole::new(seed))),
         "mountaincar" | "MountainCar-v0" => Ok(Box::new(MountainCar::new(seed))),
         "acrobot" | "Acrobot-v1" => Ok(Box::new(Acrobot::new(seed))),
+        "cartpole-pixels" | "mountaincar-pixels" | "acrobot-pixels" => {
+            let pixel_name = pixels::PIXEL_ENV_NAMES
+                .iter()
+                .find(|&&n| n == name)
+                .copied()
+                .unwrap_or("pixels");
+            let inner = make_with(name.trim_end_matches("-pixels"), seed, settings)?;
+            Ok(Box::new(pixels::PixelEnv::new(inner, pixel_name, settings)?))
+        }
         other => Err(EnvError::UnknownEnv(other.to_string())),
     }
 }
@@ -121,10 +148,18 @@ mod tests {
     #[test]
     fn make_knows_cartpole_and_names_the_allowed_envs() {
         assert_eq!(make("cartpole", 0).map(|e| e.name()).ok(), Some("cartpole"));
+        let pixels = make("acrobot-pixels", 0).expect("pixel env");
+        assert_eq!(
+            (pixels.name(), pixels.observation_dim()),
+            ("acrobot-pixels", 4 * 84 * 84)
+        );
         let err = make("pong", 0).err().map(|e| e.to_string());
         assert_eq!(
             err.as_deref(),
-            Some("unknown env 'pong'; allowed: cartpole, mountaincar, acrobot")
+            Some(
+                "unknown env 'pong'; allowed: cartpole, mountaincar, acrobot, \
+                 cartpole-pixels, mountaincar-pixels, acrobot-pixels"
+            )
         );
     }
 }

@@ -9,14 +9,28 @@
 use rand::Rng;
 use tch::Tensor;
 
-/// A minibatch as tensors: `obs`/`next_obs` `[B, D]` f32, `actions` `[B, 1]`
-/// i64, `rewards`/`terminated` `[B]` f32.
+/// A minibatch as tensors: `obs`/`next_obs` `[B, D]` (f32 vectors, or u8
+/// frames from the frame replay), `actions` `[B, 1]` i64,
+/// `rewards`/`terminated` `[B]` f32.
 pub struct Batch {
     pub obs: Tensor,
     pub actions: Tensor,
     pub rewards: Tensor,
     pub next_obs: Tensor,
     pub terminated: Tensor,
+}
+
+impl Batch {
+    /// The same batch on `device`.
+    pub fn to_device(&self, device: tch::Device) -> Batch {
+        Batch {
+            obs: self.obs.to_device(device),
+            actions: self.actions.to_device(device),
+            rewards: self.rewards.to_device(device),
+            next_obs: self.next_obs.to_device(device),
+            terminated: self.terminated.to_device(device),
+        }
+    }
 }
 
 /// Fixed-capacity ring of transitions.

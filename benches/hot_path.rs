@@ -1,0 +1,132 @@
+//! The DQN hot path, piece by piece, on one libtorch thread: microseconds
+//! per Double DQN update (sample a batch of 64, target, loss, backward,
+//! Adam) for the 16-64-16 and 256-256 networks, per greedy action, and
+//! CartPole environment steps per second; for pixels, milliseconds per
+//! update of each conv net on a batch of 32 stacked frames and per
+//! `cartpole-pixels` step (draw, grey, shrink, stack).
+//! `cargo bench --bench hot_path`.
+//! Each figure is the median of 5 timed rounds after one warm-up round.
+
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use trainer::agent::dqn::DqnAgent;
+use trainer::config;
+use trainer::env;
+use trainer::replay::FrameReplay;
+use trainer::replay::uniform::ReplayBuffer;
+
+/// Median microseconds per call of `f`, `calls` calls a round.
+fn median_us(calls: usize, mut f: impl FnMut()) -> f64 {
+    let mut rounds = Vec::new();
+    for round in 0..6 {
+        let start = Instant::now();
+        for _ in 0..calls {
+            f();
+        }
+        if round > 0 {
+            rounds.push(start.elapsed().as_secs_f64() * 1e6 / calls as f64);
+        }
+    }
+    rounds.sort_by(f64::total_cmp);
+    rounds[rounds.len() / 2]
+}
+
+/// A replay buffer filled with CartPole transitions under random actions.
+fn filled_buffer(n: usize) -> ReplayBuffer {
+    let mut env = env::make("cartpole", 0).expect("cartpole");
+    let mut buffer = ReplayBuffer::new(100_000, 4);
+    let mut obs = env.reset();
+    for i in 0..n {
+        let action = i % 2;
+        let step = env.step(action);
+        buffer.push(&obs, action, step.reward, &step.obs, step.terminated);
+        obs = if step.terminated || step.truncated {
+            env.reset()
+        } else {
+            step.obs
+        };
+    }
+    buffer
+}
+
+fn main() {
+    // As `trainer train` runs: denormals flushed, one libtorch thread.
+    trainer::float_mode::flush_denormals();
+    tch::set_num_threads(1);
+    let mut buffer = filled_buffer(20_000);
+    let mut rng = StdRng::seed_from_u64(0);
+    for hidden in ["[16, 64, 16]", "[256, 256]"] {
+        let overrides = vec![format!("hidden={hidden}"), "algo=ddqn".to_string()];
+        let cfg = config::load(None, &overrides).expect("config");
+        let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent");
+        let us = median_us(2000, || {
+            let batch = buffer.sample(64, &mut rng);
+            let _ = agent.update(&batch);
+        });
+        println!("ddqn update, net {hidden}, batch 64 (sample included): {us:.1} µs");
+        let sample_us = median_us(2000, || {
+            let _ = buffer.sample(64, &mut rng);
+        });
+        println!("  of which sampling the batch: {sample_us:.1} µs");
+        let obs = [0.01f32, -0.02, 0.03, 0.04];
+        let act_us = median_us(20_000, || {
+            std::hint::black_box(agent.online.greedy_action(&obs));
+        });
+        println!("greedy action, net {hidden}: {act_us:.2} µs");
+    }
+    conv_updates();
+    let mut env = env::make("cartpole", 0).expect("cartpole");
+    env.reset();
+    let mut i = 0usize;
+    let step_us = median_us(1_000_000, || {
+        i += 1;
+        let step = env.step(i % 2);
+        if step.terminated || step.truncated {
+            env.reset();
+        }
+    });
+    println!(
+        "cartpole env step: {:.1} ns ({:.1} M steps/s)",
+        step_us * 1e3,
+        1.0 / step_us
+    );
+}
+
+/// Pixel updates: a frame replay filled from `cartpole-pixels` under random
+/// actions, then Double DQN updates with each conv net.
+fn conv_updates() {
+    let mut env = env::make("cartpole-pixels", 0).expect("cartpole-pixels");
+    let mut replay = FrameReplay::new(2_000, 4, 84 * 84);
+    let mut obs = env.reset();
+    let mut t = 0usize;
+    let step_us = median_us(400, || {
+        t += 1;
+        let step = env.step(t % 2);
+        replay.push(&obs, t % 2, step.reward, &step.obs, step.terminated, step.done());
+        obs = if step.done() { env.reset() } else { step.obs };
+    });
+    println!("cartpole-pixels step (4 env steps, one 84×84 frame drawn): {step_us:.0} µs");
+    let mut rng = StdRng::seed_from_u64(1);
+    for network in ["cnn2013", "nature"] {
+        let overrides = vec![
+            "env=\"cartpole-pixels\"".to_string(),
+            format!("network={network}"),
+            "batch_size=32".to_string(),
+            "loss=huber".to_string(),
+            "device=cpu".to_string(),
+        ];
+        let cfg = config::load(None, &overrides).expect("config");
+        let mut agent = DqnAgent::new(&cfg, 4 * 84 * 84, 2, tch::Device::Cpu).expect("agent");
+        let us = median_us(30, || {
+            let batch = replay.sample(32, &mut rng);
+            let _ = agent.update(&batch);
+        });
+        println!(
+            "ddqn update, {network}, batch 32 of 4×84×84: {:.1} ms ({:.0} updates/s)",
+            us / 1000.0,
+            1e6 / us
+        );
+    }
+}

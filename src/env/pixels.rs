@@ -1,0 +1,329 @@
+//! Pixel observations for any env with a scene, as the Atari DQN pipeline
+//! prepares them: draw the state with our rasteriser, convert to greyscale,
+//! shrink to `frame_size` × `frame_size`, stack the last `frame_stack`
+//! frames, repeat each action `action_repeat` times summing the rewards,
+//! and optionally clip the summed reward to its sign.
+//!
+//! `cartpole-pixels` is `cartpole` seen this way (likewise `mountaincar-pixels`,
+//! `acrobot-pixels`). The observation is the stack, oldest frame first, as
+//! f32 grey levels in [0, 255]; the conv networks scale them to [0, 1].
+//! At a reset the stack holds the first frame `frame_stack` times, as
+//! Gymnasium's `FrameStackObservation` pads. `terminated` and `truncated`
+//! pass through unchanged: a repeat stops at the step that ends the episode,
+//! and the inner env's time limit stays the only truncation.
+
+use std::collections::VecDeque;
+
+use super::{Env, EnvError, Step};
+use crate::render::{self, Canvas, Scene};
+
+/// Every pixel env name.
+pub const PIXEL_ENV_NAMES: &[&str] = &["cartpole-pixels", "mountaincar-pixels", "acrobot-pixels"];
+
+/// Whether `name` is a pixel env.
+pub fn is_pixel_env(name: &str) -> bool {
+    PIXEL_ENV_NAMES.contains(&name)
+}
+
+/// How the wrapper turns states into observations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PixelSettings {
+    pub frame_size: usize,
+    pub frame_stack: usize,
+    pub action_repeat: usize,
+    pub clip_rewards: bool,
+}
+
+impl Default for PixelSettings {
+    /// The Atari DQN values: 84 × 84, 4 frames, each action 4 times, rewards as they are.
+    fn default() -> Self {
+        Self {
+            frame_size: 84,
+            frame_stack: 4,
+            action_repeat: 4,
+            clip_rewards: false,
+        }
+    }
+}
+
+/// An env observed through its scene.
+pub struct PixelEnv {
+    inner: Box<dyn Env>,
+    name: &'static str,
+    scene: Scene,
+    settings: PixelSettings,
+    canvas: Canvas,
+    /// For each output column (row), the source columns (rows) it averages.
+    columns: Vec<(usize, usize)>,
+    rows: Vec<(usize, usize)>,
+    /// The last `frame_stack` frames, oldest first.
+    frames: VecDeque<Vec<u8>>,
+}
+
+impl PixelEnv {
+    /// Wraps `inner`, which must have a scene (every env here does).
+    pub fn new(inner: Box<dyn Env>, name: &'static str, settings: PixelSettings) -> Result<Self, EnvError> {
+        let scene = render::scene(inner.name()).ok_or_else(|| EnvError::UnknownEnv(name.to_string()))?;
+        let spans = |from: usize, to: usize| -> Vec<(usize, usize)> {
+            (0..to)
+                .map(|i| {
+                    let lo = i * from / to;
+                    let hi = ((i + 1) * from / to).max(lo + 1);
+                    (lo, hi)
+                })
+                .collect()
+        };
+        Ok(Self {
+            columns: spans(scene.width, settings.frame_size),
+            rows: spans(scene.height, settings.frame_size),
+            canvas: Canvas::new(scene.width, scene.height),
+            frames: VecDeque::with_capacity(settings.frame_stack),
+            inner,
+            name,
+            scene,
+            settings,
+        })
+    }
+
+    /// The newest frame: the scene drawn at full size, greyscale by ITU-R
+    /// BT.601 luma (as OpenCV's and Atari wrappers' `cvtColor`), then each
+    /// output pixel the mean of the source pixels it covers.
+    fn render_frame(&mut self) -> Vec<u8> {
+        (self.scene.draw)(&self.inner.state(), &mut self.canvas);
+        let (width, pixels) = (self.canvas.width, &self.canvas.pixels);
+        let mut frame = Vec::with_capacity(self.rows.len() * self.columns.len());
+        for &(y0, y1) in &self.rows {
+            for &(x0, x1) in &self.columns {
+                let mut sum = 0u32;
+                for y in y0..y1 {
+                    let row = &pixels[(y * width + x0) * 3..(y * width + x1) * 3];
+                    for px in row.chunks_exact(3) {
+                        sum += 299 * px[0] as u32 + 587 * px[1] as u32 + 114 * px[2] as u32;
+                    }
+                }
+                let count = ((y1 - y0) * (x1 - x0)) as u32 * 1000;
+                frame.push(((sum + count / 2) / count) as u8);
+            }
+        }
+        frame
+    }
+
+    /// The stack as the observation vector, oldest frame first.
+    fn observation(&self) -> Vec<f32> {
+        self.frames
+            .iter()
+            .flat_map(|f| f.iter().map(|&g| g as f32))
+            .collect()
+    }
+
+    /// Fills the stack with the current frame, as after a reset.
+    fn restart_stack(&mut self) -> Vec<f32> {
+        let frame = self.render_frame();
+        self.frames.clear();
+        for _ in 0..self.settings.frame_stack {
+            self.frames.push_back(frame.clone());
+        }
+        self.observation()
+    }
+}
+
+impl Env for PixelEnv {
+    fn name(&self) -> &'static str {
+        self.name
+    }
+
+    fn observation_dim(&self) -> usize {
+        self.settings.frame_stack * self.settings.frame_size * self.settings.frame_size
+    }
+
+    fn n_actions(&self) -> usize {
+        self.inner.n_actions()
+    }
+
+    /// The inner limit in agent steps: each agent step is `action_repeat` env steps.
+    fn max_episode_steps(&self) -> usize {
+        self.inner
+            .max_episode_steps()
+            .div_ceil(self.settings.action_repeat)
+    }
+
+    fn reward_threshold(&self) -> f64 {
+        self.inner.reward_threshold()
+    }
+
+    fn observation_bounds(&self) -> Vec<[f64; 2]> {
+        vec![[0.0, 255.0]; self.observation_dim()]
+    }
+
+    fn reset(&mut self) -> Vec<f32> {
+        self.inner.reset();
+        self.restart_stack()
+    }
+
+    fn step(&mut self, action: usize) -> Step {
+        let mut reward = 0.0;
+        let (mut terminated, mut truncated) = (false, false);
+        for _ in 0..self.settings.action_repeat {
+            let step = self.inner.step(action);
+            reward += step.reward;
+            (terminated, truncated) = (step.terminated, step.truncated);
+            if step.done() {
+                break;
+            }
+        }
+        let frame = self.render_frame();
+        self.frames.pop_front();
+        self.frames.push_back(frame);
+        if self.settings.clip_rewards {
+            reward = if reward > 0.0 {
+                1.0
+            } else if reward < 0.0 {
+                -1.0
+            } else {
+                0.0
+            };
+        }
+        Step {
+            obs: self.observation(),
+            reward,
+            terminated,
+            truncated,
+        }
+    }
+
+    fn state(&self) -> Vec<f64> {
+        self.inner.state()
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
+        self.inner.set_state(state)?;
+        Ok(self.restart_stack())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::CartPole;
+
+    fn small() -> PixelSettings {
+        PixelSettings {
+            frame_size: 42,
+            frame_stack: 3,
+            action_repeat: 2,
+            clip_rewards: false,
+        }
+    }
+
+    fn wrapped(seed: u64, settings: PixelSettings) -> PixelEnv {
+        PixelEnv::new(Box::new(CartPole::new(seed)), "cartpole-pixels", settings).expect("scene")
+    }
+
+    #[test]
+    fn frames_shift_through_the_stack_and_each_action_repeats() {
+        let settings = small();
+        let frame = settings.frame_size * settings.frame_size;
+        let mut env = wrapped(3, settings);
+        let mut plain = CartPole::new(3);
+        let first = env.reset();
+        plain.reset();
+        assert_eq!(first.len(), 3 * frame);
+        assert_eq!(
+            &first[..frame],
+            &first[2 * frame..],
+            "a reset stacks the first frame"
+        );
+        let mut previous = first;
+        // Balanced pushes keep the pole up for all six steps.
+        let actions = [1, 0, 0, 1, 1, 0];
+        for (t, &a) in actions.iter().enumerate() {
+            let step = env.step(a);
+            let mut inner_reward = 0.0;
+            for _ in 0..2 {
+                inner_reward += plain.step(a).reward;
+            }
+            assert_eq!(
+                env.state(),
+                plain.state(),
+                "step {t}: the inner env took the action twice"
+            );
+            assert_eq!(step.reward, inner_reward);
+            assert!(!step.done(), "step {t}: the episode should still run");
+            assert_eq!(
+                &step.obs[..2 * frame],
+                &previous[frame..],
+                "step {t}: the stack shifted by one"
+            );
+            assert_ne!(
+                &step.obs[2 * frame..],
+                &previous[2 * frame..],
+                "step {t}: a new frame"
+            );
+            previous = step.obs;
+        }
+    }
+
+    #[test]
+    fn the_frame_is_the_scene_in_grey_and_the_cart_is_where_the_state_says() {
+        let mut env = wrapped(0, PixelSettings::default());
+        let obs = env.set_state(&[0.0, 0.0, 0.0, 0.0]).expect("state");
+        let frame = &obs[3 * 84 * 84..];
+        // The white background is 255, the black cart dark; at x = 0 the cart
+        // sits in the middle columns, around Gymnasium's cart height (y 100
+        // px from the bottom of 400, so row ≈ 84 · 300/400 = 63).
+        assert_eq!(frame[0], 255.0);
+        let cart_row = 63;
+        let dark: Vec<usize> = (0..84).filter(|&x| frame[cart_row * 84 + x] < 60.0).collect();
+        assert!(!dark.is_empty(), "no dark cart pixels on row {cart_row}");
+        let centre = (dark[0] + dark[dark.len() - 1]) as f64 / 2.0;
+        assert!((centre - 41.5).abs() <= 1.0, "cart centred at column {centre}");
+        let right = env.set_state(&[1.0, 0.0, 0.0, 0.0]).expect("state");
+        let frame = &right[3 * 84 * 84..];
+        let dark: Vec<usize> = (0..84).filter(|&x| frame[cart_row * 84 + x] < 60.0).collect();
+        assert!(!dark.is_empty(), "no dark cart pixels at x = 1");
+        // 1 m is 125 px of 600, i.e. 17.5 of 84 columns.
+        let moved = (dark[0] + dark[dark.len() - 1]) as f64 / 2.0 - centre;
+        assert!((moved - 17.5).abs() <= 1.0, "moved {moved} columns");
+    }
+
+    #[test]
+    fn termination_and_truncation_pass_through_and_repeats_stop_at_the_end() {
+        let mut env = wrapped(0, small());
+        env.reset();
+        // Pushing one way knocks the pole over: terminated, never truncated.
+        let mut steps = 0;
+        let end = loop {
+            let step = env.step(1);
+            steps += 1;
+            if step.done() {
+                break step;
+            }
+        };
+        assert!(end.terminated && !end.truncated);
+        let mut plain = CartPole::new(0);
+        plain.reset();
+        let mut inner_steps = 0;
+        while !plain.step(1).done() {
+            inner_steps += 1;
+        }
+        assert_eq!(
+            steps,
+            (inner_steps + 1usize).div_ceil(2),
+            "the repeat stopped at the last step"
+        );
+        assert_eq!(env.max_episode_steps(), 250);
+    }
+
+    #[test]
+    fn clipped_rewards_are_signs() {
+        let mut env = wrapped(
+            0,
+            PixelSettings {
+                clip_rewards: true,
+                ..small()
+            },
+        );
+        env.reset();
+        assert_eq!(env.step(0).reward, 1.0, "two +1 rewards clip to 1");
+    }
+}

@@ -1,0 +1,51 @@
+//! Learning from pixels end to end: Double DQN with the 2013 conv net on
+//! `cartpole-pixels` trains for a few thousand steps on the CPU without
+//! error, its TD loss stays finite, and `trainer eval` plays the result.
+
+mod common;
+
+use trainer::config;
+use trainer::metrics::progress::Verbosity;
+use trainer::run_dir::RunDir;
+use trainer::train;
+
+#[test]
+fn ddqn_on_cartpole_pixels_trains_with_a_finite_td_loss() {
+    let overrides: Vec<String> = [
+        "total_timesteps=2000",
+        "learning_starts=500",
+        "buffer_size=2000",
+        "log_frequency=100",
+        "eval_frequency=0",
+        "eval_episodes=2",
+        "device=cpu",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let cfg = config::load_or(
+        Some(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/configs/cartpole_pixels_ddqn.toml"
+        ))),
+        config::DEFAULT_TOML,
+        &overrides,
+    )
+    .expect("config");
+    let dir = common::temp_dir("pixels");
+    let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
+    let outcome = train::train(&cfg, &run, Verbosity::Quiet, false).expect("training runs");
+    assert_eq!(outcome.steps, 2000);
+    let loss = outcome.last_td_loss.expect("a TD loss was logged");
+    assert!(loss.is_finite(), "TD loss {loss}");
+    assert_eq!(outcome.eval_returns.len(), 2);
+    assert!(outcome.eval_returns.iter().all(|r| (1.0..=500.0).contains(r)));
+
+    let out = common::trainer()
+        .args(["eval", "--json", "--episodes", "1", "--run"])
+        .arg(&dir)
+        .output()
+        .expect("eval runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    std::fs::remove_dir_all(&dir).ok();
+}
