@@ -29,15 +29,17 @@ ROOT = Path(__file__).resolve().parent.parent
 BASE = ROOT / "configs" / "cartpole_ddqn_fast.toml"
 
 CANDIDATES = {
-    "shipped": [],
+    # Each line was a step of the search; the shipped config is the winner.
+    "shipped (256-256, lr 2e-3, hard target every 250)": [],
+    "net 128-128": ["hidden=[128, 128]"],
+    "net 512-512": ["hidden=[512, 512]"],
+    "lr 5e-4": ["learning_rate=5e-4"],
     "lr 1e-3": ["learning_rate=1e-3"],
-    "net 64-64": ["hidden=[64, 64]"],
-    "net 256-256": ["hidden=[256, 256]"],
-    "hard target every 500": ["tau=1.0", "target_network_frequency=500"],
-    "soft target tau 0.05 / 15": ["tau=0.05", "target_network_frequency=15"],
-    "train every 4, 4 steps": ["train_frequency=4", "gradient_steps=4"],
-    "eps over 20 %": ["exploration_fraction=0.2"],
-    "course net 16-64-16": ["hidden=[16, 64, 16]"],
+    "lr 4e-3": ["learning_rate=4e-3"],
+    "hard target every 500": ["target_network_frequency=500"],
+    "soft target tau 0.05 every 15 (the course's)": ["tau=0.05", "target_network_frequency=15"],
+    "eps over 25 %": ["exploration_fraction=0.25"],
+    "train every 2": ["train_frequency=2"],
 }
 
 
@@ -53,11 +55,18 @@ def run(binary, overrides, seed):
         sys.exit(f"error: trainer {' '.join(overrides)} seed {seed}: {text.strip()}")
     trained = re.search(r"trained (\d+) steps, \d+ episodes in ([0-9.]+) s", text)
     greedy = re.search(r"greedy evaluation .*: mean (-?[0-9.]+)", text)
-    reached = re.search(r"eval at step (\d+): greedy mean [0-9.]+ ≥ eval_stop_at", text)
     if not trained or not greedy:
         sys.exit(f"error: could not read trainer's output:\n{text}")
-    return dict(steps=int(trained.group(1)), wall=float(trained.group(2)),
-                reached=reached is not None, greedy=float(greedy.group(1)))
+    steps = int(trained.group(1))
+    # early_stop is off, so a run that ends before its budget was stopped by eval_stop_at.
+    return dict(steps=steps, wall=float(trained.group(2)), reached=steps < budget(overrides),
+                greedy=float(greedy.group(1)))
+
+
+def budget(overrides):
+    """total_timesteps of the base config, or of a candidate that sets it."""
+    text = BASE.read_text() + "\n" + "\n".join(overrides)
+    return int(re.findall(r"^total_timesteps\s*=\s*(\d+)", text, re.M)[-1])
 
 
 def main():

@@ -526,6 +526,12 @@ impl Config {
                 allowed.join(", ")
             ));
         }
+        if crate::env::pixels::is_pixel_env(&self.env) && self.algo.is_tabular() {
+            return Err(format!(
+                "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn or ddqn",
+                self.algo, self.env
+            ));
+        }
         if self.algo.is_tabular() {
             self.discretizer()?;
         }
@@ -536,12 +542,6 @@ impl Config {
                 "network = '{}' reads stacked frames; use it with a pixel env ({}) or set network = 'mlp'",
                 self.network.name(),
                 crate::env::pixels::PIXEL_ENV_NAMES.join(", ")
-            ));
-        }
-        if pixels && self.algo.is_tabular() {
-            return Err(format!(
-                "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn or ddqn",
-                self.algo, self.env
             ));
         }
         if !(36..=512).contains(&self.frame_size) {

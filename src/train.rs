@@ -382,7 +382,6 @@ fn train_tabular(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Out
     };
     let mut progress = Progress::new(verbosity, total, 0);
     let mut interrupted = false;
-    let title = format!("{} {} seed {}", cfg.env, cfg.algo, cfg.seed);
     let mut on_episode = |end: &EpisodeEnd, table: &QTable| -> Result<Flow> {
         let wall = started.elapsed().as_secs_f64();
         if let Some(message) = log.record(end.step, end.episodic_return, end.length, end.epsilon, wall)? {
@@ -393,13 +392,7 @@ fn train_tabular(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Out
         }
         if end.step / cfg.checkpoint_frequency != (end.step - end.length) / cfg.checkpoint_frequency {
             table.save(&run.latest())?;
-            plot::write_rewards_png(
-                &run.rewards_png(),
-                &title,
-                &log.returns,
-                cfg.solved_window,
-                cfg.solved_threshold,
-            )?;
+            write_plot(cfg, run, &log.returns)?;
         }
         progress.update(if by_episodes { end.episode } else { end.step }, || {
             status_line(&log, end.epsilon, end.step as f64 / wall.max(1e-9), "")
@@ -418,13 +411,7 @@ fn train_tabular(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Out
     progress.finish();
     result.table.save(&run.latest())?;
     result.table.save(&run.best())?;
-    plot::write_rewards_png(
-        &run.rewards_png(),
-        &title,
-        &log.returns,
-        cfg.solved_window,
-        cfg.solved_threshold,
-    )?;
+    write_plot(cfg, run, &log.returns)?;
     let eval_returns = if interrupted {
         Vec::new()
     } else {
@@ -465,6 +452,11 @@ fn save_state(
     let mut state = agent.training_state();
     state.extend(counters.to_named());
     checkpoint::save_named(&state, &run.resume_state())?;
+    write_plot(cfg, run, returns)
+}
+
+/// `rewards.png`: the returns so far, titled with env, algo and seed.
+fn write_plot(cfg: &Config, run: &RunDir, returns: &[f64]) -> Result<()> {
     let title = format!("{} {} seed {}", cfg.env, cfg.algo, cfg.seed);
     plot::write_rewards_png(
         &run.rewards_png(),

@@ -96,6 +96,18 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
             "invalid value 'a2c' for '--algo <ALGO>'",
         ),
         (vec!["train", "--bogus"], "unexpected argument '--bogus'"),
+        (
+            vec!["train", "--set", "network=nature"],
+            "network = 'nature' reads stacked frames; use it with a pixel env",
+        ),
+        (
+            vec!["train", "--env", "cartpole-pixels", "--algo", "qlearning"],
+            "cartpole-pixels observes pixels, use dqn or ddqn",
+        ),
+        (
+            vec!["train", "--env", "cartpole-pixels", "--set", "frame_size=20"],
+            "frame_size = 20 is outside [36, 512]",
+        ),
     ];
     for (args, want) in cases {
         let out = trainer(&args, None);
@@ -121,4 +133,19 @@ fn train_refuses_a_run_folder_that_holds_files() {
         Some("earlier work")
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn device_cuda_without_a_gpu_is_a_one_line_error() {
+    if tch::Cuda::is_available() {
+        return; // On a machine with a GPU, --device cuda is valid.
+    }
+    let out = trainer(&["train", "--device", "cuda"], None);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("device = 'cuda' but libtorch sees no CUDA device"),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
 }
