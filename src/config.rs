@@ -535,7 +535,9 @@ impl Config {
         if self.algo.is_tabular() {
             self.discretizer()?;
         }
-        self.device.resolve()?;
+        if self.device == DeviceChoice::Cuda {
+            self.device.resolve()?;
+        }
         let pixels = crate::env::pixels::is_pixel_env(&self.env);
         if self.network.is_conv() && !pixels {
             return Err(format!(
@@ -552,6 +554,12 @@ impl Config {
         }
         if !(1..=16).contains(&self.frame_stack) {
             return Err(format!("frame_stack = {} is outside [1, 16]", self.frame_stack));
+        }
+        if pixels && self.buffer_size <= self.frame_stack {
+            return Err(format!(
+                "buffer_size = {} must exceed frame_stack = {}: a pixel transition needs its stack of frames in the buffer",
+                self.buffer_size, self.frame_stack
+            ));
         }
         if !(1..=100).contains(&self.action_repeat) {
             return Err(format!(
@@ -645,6 +653,10 @@ mod tests {
             "mountaincar_qlearning",
             "cartpole_qlearning",
             "acrobot_qlearning",
+            "cartpole_pixels_ddqn",
+            "cartpole_ddqn_fast",
+            "../bench/zoo_cartpole_dqn",
+            "../bench/course_cartpole_dqn",
         ] {
             let path = format!("{}/configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
             let cfg = load(Some(Path::new(&path)), &[]).map_err(|e| e.to_string());

@@ -44,8 +44,14 @@ pub struct FrameReplay {
 }
 
 impl FrameReplay {
-    /// Room for `capacity` transitions of `stack` frames of `frame_len` bytes.
+    /// Room for `capacity` transitions of `stack` frames of `frame_len`
+    /// bytes. `capacity` must exceed `stack` (the config checks it), so that
+    /// the newest transition can always be sampled.
     pub fn new(capacity: usize, stack: usize, frame_len: usize) -> Self {
+        debug_assert!(
+            capacity > stack,
+            "capacity {capacity} must exceed the stack {stack}"
+        );
         Self {
             capacity,
             frame_len,
