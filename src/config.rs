@@ -526,7 +526,8 @@ impl Config {
                 allowed.join(", ")
             ));
         }
-        if crate::env::pixels::is_pixel_env(&self.env) && self.algo.is_tabular() {
+        let pixels = crate::env::pixels::is_pixel_env(&self.env);
+        if pixels && self.algo.is_tabular() {
             return Err(format!(
                 "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn or ddqn",
                 self.algo, self.env
@@ -538,7 +539,6 @@ impl Config {
         if self.device == DeviceChoice::Cuda {
             self.device.resolve()?;
         }
-        let pixels = crate::env::pixels::is_pixel_env(&self.env);
         if self.network.is_conv() && !pixels {
             return Err(format!(
                 "network = '{}' reads stacked frames; use it with a pixel env ({}) or set network = 'mlp'",

@@ -107,16 +107,13 @@ fn make_with(name: &str, seed: u64, settings: pixels::PixelSettings) -> Result<B
         "cartpole" | "CartPole-v1" => Ok(Box::new(CartPole::new(seed))),
         "mountaincar" | "MountainCar-v0" => Ok(Box::new(MountainCar::new(seed))),
         "acrobot" | "Acrobot-v1" => Ok(Box::new(Acrobot::new(seed))),
-        "cartpole-pixels" | "mountaincar-pixels" | "acrobot-pixels" => {
-            let pixel_name = pixels::PIXEL_ENV_NAMES
-                .iter()
-                .find(|&&n| n == name)
-                .copied()
-                .unwrap_or("pixels");
-            let inner = make_with(name.trim_end_matches("-pixels"), seed, settings)?;
-            Ok(Box::new(pixels::PixelEnv::new(inner, pixel_name, settings)?))
-        }
-        other => Err(EnvError::UnknownEnv(other.to_string())),
+        other => match pixels::PIXEL_ENV_NAMES.iter().find(|&&n| n == other) {
+            Some(&pixel_name) => {
+                let inner = make_with(pixel_name.trim_end_matches("-pixels"), seed, settings)?;
+                Ok(Box::new(pixels::PixelEnv::new(inner, pixel_name, settings)?))
+            }
+            None => Err(EnvError::UnknownEnv(other.to_string())),
+        },
     }
 }
 
