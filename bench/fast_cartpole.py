@@ -30,16 +30,14 @@ BASE = ROOT / "configs" / "cartpole_ddqn_fast.toml"
 
 CANDIDATES = {
     # Each line was a step of the search; the shipped config is the winner.
-    "shipped (256-256, lr 2e-3, hard target every 250)": [],
+    "shipped (256-256 He init, lr 2e-3, soft tau 0.05 every 15)": [],
+    "hard target every 250 (the pick before He init)": ["tau=1.0", "target_network_frequency=250"],
+    "weight_init pytorch (nn.Linear's default)": ["weight_init=pytorch"],
     "net 128-128": ["hidden=[128, 128]"],
-    "net 512-512": ["hidden=[512, 512]"],
-    "lr 5e-4": ["learning_rate=5e-4"],
     "lr 1e-3": ["learning_rate=1e-3"],
     "lr 4e-3": ["learning_rate=4e-3"],
-    "hard target every 500": ["target_network_frequency=500"],
-    "soft target tau 0.05 every 15 (the course's)": ["tau=0.05", "target_network_frequency=15"],
+    "soft tau 0.1 every 15": ["tau=0.1"],
     "eps over 25 %": ["exploration_fraction=0.25"],
-    "train every 2": ["train_frequency=2"],
 }
 
 

@@ -57,9 +57,10 @@ def sb3_kwargs(cfg, name):
         "loss": "huber",
         "optimizer": "adam",
         "epsilon_schedule": "linear",
+        "weight_init": "pytorch",
     }
     for key, want in allowed.items():
-        if cfg[key] != want:
+        if cfg.get(key, want) != want:
             sys.exit(f"error: {name}: {key} = '{cfg[key]}'; SB3's DQN can only run {key} = '{want}'")
     import torch
 

@@ -1,7 +1,7 @@
 //! The DQN hot path, piece by piece, on one libtorch thread: microseconds
-//! per Double DQN update (sample a batch of 64, target, loss, backward,
-//! Adam) for the 16-64-16 and 256-256 networks, per greedy action, and
-//! CartPole environment steps per second; for pixels, milliseconds per
+//! per Double DQN update (target, loss, gradient, Adam on a batch of 64)
+//! and per sampled batch for the 16-64-16 and 256-256 networks, per
+//! greedy action, and CartPole environment steps per second; for pixels, milliseconds per
 //! update of each conv net on a batch of 32 stacked frames and per
 //! `cartpole-pixels` step (draw, grey, shrink, stack).
 //! `cargo bench --bench hot_path`.
@@ -61,15 +61,19 @@ fn main() {
         let overrides = vec![format!("hidden={hidden}"), "algo=ddqn".to_string()];
         let cfg = config::load(None, &overrides).expect("config");
         let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent");
+        // The update on batches sampled beforehand (as the plain-tch
+        // figures were taken), then the sampling on its own.
+        let batches: Vec<_> = (0..64).map(|_| buffer.sample(64, &mut rng)).collect();
+        let mut k = 0;
         let us = median_us(2000, || {
-            let batch = buffer.sample(64, &mut rng);
-            let _ = agent.update(&batch);
+            k += 1;
+            let _ = agent.update(&batches[k % batches.len()]);
         });
-        println!("ddqn update, net {hidden}, batch 64 (sample included): {us:.1} µs");
+        println!("ddqn update, net {hidden}, batch 64: {us:.1} µs");
         let sample_us = median_us(2000, || {
             let _ = buffer.sample(64, &mut rng);
         });
-        println!("  of which sampling the batch: {sample_us:.1} µs");
+        println!("  sampling a batch of 64 (besides): {sample_us:.1} µs");
         let obs = [0.01f32, -0.02, 0.03, 0.04];
         let act_us = median_us(20_000, || {
             std::hint::black_box(agent.online.greedy_action(&obs));

@@ -81,6 +81,16 @@ pub enum Loss {
     Huber,
 }
 
+/// How an MLP's weights are drawn at the start (biases are U(±1/√fan_in) either way).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WeightInit {
+    /// PyTorch's `nn.Linear` default, U(±1/√fan_in): where SB3 and CleanRL start.
+    Pytorch,
+    /// He (Kaiming) uniform for ReLU, U(±√(6/fan_in)): tch's default, √6 times wider.
+    Kaiming,
+}
+
 /// The Q-network's architecture.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -189,6 +199,8 @@ pub struct Config {
     pub network: Network,
     /// Hidden layer widths of the MLP Q-network (ReLU between layers).
     pub hidden: Vec<i64>,
+    /// The MLP's initial weights: `pytorch` (U(±1/√fan_in), as SB3) or `kaiming` (U(±√(6/fan_in))).
+    pub weight_init: WeightInit,
     /// `mse` or `huber`.
     pub loss: Loss,
     /// `adam` or `rmsprop`.
@@ -279,6 +291,7 @@ impl Default for Config {
             batch_size: 64,
             network: Network::Mlp,
             hidden: vec![16, 64, 16],
+            weight_init: WeightInit::Pytorch,
             loss: Loss::Mse,
             optimizer: OptimizerKind::Adam,
             max_grad_norm: 0.0,
@@ -693,6 +706,10 @@ mod tests {
             ("gamma=abc", "gamma: invalid type: string \"abc\", expected f64"),
             ("lr=0.1", "--set lr=0.1: unknown key 'lr'; allowed: "),
             ("loss=l1", "loss: unknown variant `l1`, expected `mse` or `huber`"),
+            (
+                "weight_init=xavier",
+                "weight_init: unknown variant `xavier`, expected `pytorch` or `kaiming`",
+            ),
             (
                 "env=pong",
                 "env = 'pong' is unknown; allowed: cartpole, mountaincar, acrobot",

@@ -1,17 +1,18 @@
 //! Q-networks: an MLP from the observation vector, or a conv net from
 //! stacked frames, to one Q-value per action.
 //!
-//! Each builder is a plain `nn::seq()` so the architecture reads in one
-//! place; layer names (`layer0`, `layer1`, …; `conv0`, …, `fc`, `out`) are
+//! The MLP is a list of linear layers with a forward loop of its own (in
+//! place ReLU, and matrix-vector products for the one observation an
+//! acting step sees); the conv net is a plain `nn::seq()`. Layer names (`layer0`, `layer1`, …; `conv0`, …, `fc`, `out`) are
 //! stable so that checkpoints and the target network line up by name.
 
 use std::cell::Cell;
 use std::sync::Mutex;
 
 use tch::nn::{self, Module};
-use tch::{Device, Kind};
+use tch::{Device, Kind, Tensor};
 
-use crate::config::{Config, Network};
+use crate::config::{Config, Network, WeightInit};
 
 /// libtorch's generator is process-wide; this lock keeps two threads (two
 /// tests, say) from interleaving their initialisations, so a seeded build
@@ -47,26 +48,79 @@ fn locked<T>(build: impl FnOnce() -> T) -> T {
 
 /// An MLP `obs_dim → hidden[0] → … → n_actions` with ReLU between layers and
 /// a linear output.
-pub fn mlp(path: &nn::Path, obs_dim: i64, hidden: &[i64], n_actions: i64) -> nn::Sequential {
-    let mut seq = nn::seq();
-    let mut width = obs_dim;
-    for (i, &h) in hidden.iter().enumerate() {
-        seq = seq
-            .add(nn::linear(
-                path / format!("layer{i}"),
-                width,
-                h,
-                Default::default(),
-            ))
-            .add_fn(|x| x.relu());
-        width = h;
+#[derive(Debug)]
+pub struct Mlp {
+    layers: Vec<nn::Linear>,
+}
+
+impl Mlp {
+    pub fn new(path: &nn::Path, obs_dim: i64, hidden: &[i64], n_actions: i64, init: WeightInit) -> Self {
+        let widths: Vec<i64> = std::iter::once(obs_dim).chain(hidden.iter().copied()).collect();
+        let outputs = hidden.iter().copied().chain(std::iter::once(n_actions));
+        let layers = widths
+            .iter()
+            .zip(outputs)
+            .enumerate()
+            .map(|(i, (&from, to))| nn::linear(path / format!("layer{i}"), from, to, linear_init(init)))
+            .collect();
+        Self { layers }
     }
-    seq.add(nn::linear(
-        path / format!("layer{}", hidden.len()),
-        width,
-        n_actions,
-        Default::default(),
-    ))
+
+    /// Q-values of one observation, `[obs_dim]` → `[n_actions]`, as
+    /// matrix-vector products: MKL's one-row matrix product with a
+    /// transposed weight takes about twice as long (`cargo bench --bench hot_path`).
+    fn forward_one(&self, obs: &Tensor) -> Tensor {
+        let last = self.layers.len() - 1;
+        let mut h = obs.shallow_clone();
+        for (l, layer) in self.layers.iter().enumerate() {
+            h = match &layer.bs {
+                Some(b) => b.addmv(&layer.ws, &h),
+                None => layer.ws.mv(&h),
+            };
+            if l < last {
+                h = h.relu_();
+            }
+        }
+        h
+    }
+}
+
+impl Module for Mlp {
+    fn forward(&self, xs: &Tensor) -> Tensor {
+        let last = self.layers.len() - 1;
+        let mut h = xs.shallow_clone();
+        for (l, layer) in self.layers.iter().enumerate() {
+            h = h.linear(&layer.ws, layer.bs.as_ref());
+            if l < last {
+                // In place: the linear output is this loop's own temporary.
+                h = h.relu_();
+            }
+        }
+        h
+    }
+}
+
+/// PyTorch's default weight init for `nn.Linear` and `nn.Conv2d`
+/// (`kaiming_uniform_(a=√5)`): U(±1/√fan_in). tch's own default is
+/// Kaiming for ReLU, √6 ≈ 2.45 times wider; SB3's and CleanRL's numbers
+/// come from PyTorch's, so ours start where theirs do unless a config asks
+/// for `weight_init = "kaiming"`.
+const TORCH_DEFAULT_WEIGHT: nn::Init = nn::Init::Kaiming {
+    dist: nn::init::NormalOrUniform::Uniform,
+    fan: nn::init::FanInOut::FanIn,
+    non_linearity: nn::init::NonLinearity::ExplicitGain(0.577_350_269_189_625_8), // √(1/3)
+};
+
+/// A linear layer with weights drawn as `init` says; the bias is
+/// U(±1/√fan_in), as PyTorch's, in both.
+fn linear_init(init: WeightInit) -> nn::LinearConfig {
+    nn::LinearConfig {
+        ws_init: match init {
+            WeightInit::Pytorch => TORCH_DEFAULT_WEIGHT,
+            WeightInit::Kaiming => nn::init::DEFAULT_KAIMING_UNIFORM,
+        },
+        ..Default::default()
+    }
 }
 
 /// The conv Q-network of the 2013 DQN paper or the 2015 Nature paper on
@@ -85,8 +139,14 @@ pub fn conv(path: &nn::Path, network: Network, stack: i64, size: i64, n_actions:
     });
     let (mut channels, mut side) = (stack, size);
     for (i, &(filters, kernel, stride)) in layers.iter().enumerate() {
+        let bound = 1.0 / ((channels * kernel * kernel) as f64).sqrt();
         let config = nn::ConvConfig {
             stride,
+            ws_init: TORCH_DEFAULT_WEIGHT,
+            bs_init: nn::Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
             ..Default::default()
         };
         seq = seq
@@ -105,10 +165,15 @@ pub fn conv(path: &nn::Path, network: Network, stack: i64, size: i64, n_actions:
             path / "fc",
             channels * side * side,
             fc,
-            Default::default(),
+            linear_init(WeightInit::Pytorch),
         ))
         .add_fn(|x| x.relu())
-        .add(nn::linear(path / "out", fc, n_actions, Default::default()))
+        .add(nn::linear(
+            path / "out",
+            fc,
+            n_actions,
+            linear_init(WeightInit::Pytorch),
+        ))
 }
 
 /// What a Q-network reads and how it is built.
@@ -117,6 +182,7 @@ pub enum Architecture {
     Mlp {
         obs_dim: usize,
         hidden: Vec<i64>,
+        init: WeightInit,
     },
     Conv {
         network: Network,
@@ -138,6 +204,7 @@ impl Architecture {
             Architecture::Mlp {
                 obs_dim,
                 hidden: cfg.hidden.clone(),
+                init: cfg.weight_init,
             }
         }
     }
@@ -145,7 +212,7 @@ impl Architecture {
     /// One line for error messages: `4 → [16, 64, 16] → 2`, `nature on 4×84×84 → 2`.
     pub fn describe(&self, n_actions: usize) -> String {
         match self {
-            Architecture::Mlp { obs_dim, hidden } => format!("{obs_dim} → {hidden:?} → {n_actions}"),
+            Architecture::Mlp { obs_dim, hidden, .. } => format!("{obs_dim} → {hidden:?} → {n_actions}"),
             Architecture::Conv { network, stack, size } => {
                 format!("{} on {stack}×{size}×{size} → {n_actions}", network.name())
             }
@@ -153,18 +220,25 @@ impl Architecture {
     }
 }
 
+/// A Q-network's layers.
+enum Body {
+    Mlp(Mlp),
+    Conv(nn::Sequential),
+}
+
 /// A Q-network with the variables it owns.
 pub struct QNetwork {
     pub vs: nn::VarStore,
-    pub net: nn::Sequential,
+    body: Body,
 }
 
 impl QNetwork {
-    /// A freshly initialised MLP Q-network on the CPU.
+    /// A freshly initialised MLP Q-network on the CPU, PyTorch's init.
     pub fn new(obs_dim: usize, hidden: &[i64], n_actions: usize) -> Self {
         let arch = Architecture::Mlp {
             obs_dim,
             hidden: hidden.to_vec(),
+            init: WeightInit::Pytorch,
         };
         Self::build(&arch, n_actions, Device::Cpu)
     }
@@ -173,25 +247,36 @@ impl QNetwork {
     pub fn build(arch: &Architecture, n_actions: usize, device: Device) -> Self {
         locked(|| {
             let vs = nn::VarStore::new(device);
-            let net = match arch {
-                Architecture::Mlp { obs_dim, hidden } => {
-                    mlp(&vs.root(), *obs_dim as i64, hidden, n_actions as i64)
-                }
-                Architecture::Conv { network, stack, size } => conv(
+            let body = match arch {
+                Architecture::Mlp {
+                    obs_dim,
+                    hidden,
+                    init,
+                } => Body::Mlp(Mlp::new(
+                    &vs.root(),
+                    *obs_dim as i64,
+                    hidden,
+                    n_actions as i64,
+                    *init,
+                )),
+                Architecture::Conv { network, stack, size } => Body::Conv(conv(
                     &vs.root(),
                     *network,
                     *stack as i64,
                     *size as i64,
                     n_actions as i64,
-                ),
+                )),
             };
-            Self { vs, net }
+            Self { vs, body }
         })
     }
 
     /// Q-values, shape `[batch, n_actions]`.
-    pub fn forward(&self, obs: &tch::Tensor) -> tch::Tensor {
-        self.net.forward(obs)
+    pub fn forward(&self, obs: &Tensor) -> Tensor {
+        match &self.body {
+            Body::Mlp(mlp) => mlp.forward(obs),
+            Body::Conv(net) => net.forward(obs),
+        }
     }
 
     /// argmax_a Q(obs, a) for one observation (the first on a tie, as
@@ -200,9 +285,14 @@ impl QNetwork {
     /// reading its result back.
     pub fn greedy_action(&self, obs: &[f32]) -> usize {
         tch::no_grad(|| {
-            let input = tch::Tensor::from_slice(obs).view([1, obs.len() as i64]);
-            let q = self.forward(&input.to_device(self.vs.device()));
-            let q = q.to_device(Device::Cpu);
+            let device = self.vs.device();
+            let q = match &self.body {
+                Body::Mlp(mlp) if device == Device::Cpu => mlp.forward_one(&Tensor::from_slice(obs)),
+                _ => {
+                    let input = Tensor::from_slice(obs).view([1, obs.len() as i64]);
+                    self.forward(&input.to_device(device)).to_device(Device::Cpu)
+                }
+            };
             let n = q.numel();
             let mut values = vec![0f32; n];
             q.copy_data(&mut values, n);
@@ -225,7 +315,7 @@ mod tests {
     #[test]
     fn mlp_shapes_and_parameter_count() {
         let q = QNetwork::new(4, &[16, 64, 16], 2);
-        let out = q.forward(&tch::Tensor::zeros([5, 4], (tch::Kind::Float, tch::Device::Cpu)));
+        let out = q.forward(&Tensor::zeros([5, 4], (tch::Kind::Float, tch::Device::Cpu)));
         assert_eq!(out.size(), vec![5, 2]);
         let params: i64 = q.vs.trainable_variables().iter().map(|t| t.numel() as i64).sum();
         assert_eq!(
@@ -258,7 +348,7 @@ mod tests {
                 size: 84,
             };
             let q = QNetwork::build(&arch, 3, Device::Cpu);
-            let frames = tch::Tensor::zeros([5, 4 * 84 * 84], (Kind::Uint8, Device::Cpu));
+            let frames = Tensor::zeros([5, 4 * 84 * 84], (Kind::Uint8, Device::Cpu));
             assert_eq!(q.forward(&frames).size(), vec![5, 3], "{network:?}");
             let count: usize = q.vs.trainable_variables().iter().map(|t| t.numel()).sum();
             assert_eq!(count, params, "{network:?}");
@@ -268,10 +358,66 @@ mod tests {
     }
 
     #[test]
+    fn weights_start_as_pytorchs_default_init() {
+        // nn.Linear and nn.Conv2d: weight and bias U(±1/√fan_in). tch's
+        // own default would put the weights out to √6/√fan_in.
+        let mlp = seeded(1, || QNetwork::new(4, &[16, 64, 16], 2));
+        let conv = seeded(2, || {
+            QNetwork::build(
+                &Architecture::Conv {
+                    network: Network::Nature,
+                    stack: 4,
+                    size: 84,
+                },
+                2,
+                Device::Cpu,
+            )
+        });
+        for (name, t) in mlp.vs.variables().into_iter().chain(conv.vs.variables()) {
+            let fan_in: i64 = if name.ends_with("bias") {
+                let weight = name.replace("bias", "weight");
+                let vars = if name.starts_with("layer") {
+                    mlp.vs.variables()
+                } else {
+                    conv.vs.variables()
+                };
+                vars[&weight].size()[1..].iter().product()
+            } else {
+                t.size()[1..].iter().product()
+            };
+            let bound = 1.0 / (fan_in as f64).sqrt();
+            let largest = t.abs().max().double_value(&[]);
+            assert!(largest <= bound, "{name}: |w| up to {largest}, bound {bound}");
+            if t.numel() >= 64 {
+                assert!(
+                    largest > 0.9 * bound,
+                    "{name}: |w| only up to {largest} of {bound}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn kaiming_init_is_he_uniform() {
+        let arch = Architecture::Mlp {
+            obs_dim: 4,
+            hidden: vec![256],
+            init: WeightInit::Kaiming,
+        };
+        let q = seeded(3, || QNetwork::build(&arch, 2, Device::Cpu));
+        let w = &q.vs.variables()["layer1.weight"]; // fan_in 256
+        let (bound, largest) = ((6.0f64 / 256.0).sqrt(), w.abs().max().double_value(&[]));
+        assert!(
+            largest <= bound && largest > 0.9 * bound,
+            "|w| up to {largest}, bound {bound}"
+        );
+    }
+
+    #[test]
     fn greedy_action_is_libtorch_argmax() {
         let q = seeded(7, || QNetwork::new(6, &[32], 3));
         let obs = seeded(8, || {
-            tch::Tensor::randn([200, 6], (tch::Kind::Float, tch::Device::Cpu))
+            Tensor::randn([200, 6], (tch::Kind::Float, tch::Device::Cpu))
         });
         let expected = Vec::<i64>::try_from(q.forward(&obs).argmax(1, false)).expect("i64s");
         let rows = Vec::<f32>::try_from(obs.reshape([-1])).expect("f32s");

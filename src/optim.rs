@@ -35,12 +35,14 @@ pub struct Optimizer {
     params: Vec<(String, Tensor)>,
     /// Every parameter, end to end.
     flat: Tensor,
+    /// The gradient the next step follows, laid out like `flat`.
+    grad: Tensor,
     /// First moments (Adam), laid out like `flat`.
     m: Tensor,
     /// Second moments (Adam) or squared-gradient averages (RMSProp).
     v: Tensor,
     /// Steps taken, for Adam's bias correction.
-    step: i64,
+    count: i64,
 }
 
 impl Optimizer {
@@ -68,14 +70,28 @@ impl Optimizer {
             lr,
             m: flat.zeros_like(),
             v: flat.zeros_like(),
+            grad: flat.zeros_like(),
             params,
             flat,
-            step: 0,
+            count: 0,
         }
     }
 
-    /// Backpropagates `loss`, clips the gradient's global L2 norm to
-    /// `max_grad_norm` (0: no clipping; as `clip_grad_norm_`), and updates.
+    /// Where the gradient of parameter `name` is to be written before
+    /// [`Optimizer::step`]: a view of its slice of the flat gradient.
+    pub fn grad_of(&self, name: &str) -> Option<Tensor> {
+        let mut offset = 0;
+        for (n, p) in &self.params {
+            let len = p.numel() as i64;
+            if n == name {
+                return Some(self.grad.narrow(0, offset, len).view(p.size().as_slice()));
+            }
+            offset += len;
+        }
+        None
+    }
+
+    /// Backpropagates `loss` into the gradient buffer, then steps.
     /// Gradients are returned by autograd rather than accumulated into
     /// `.grad`, so nothing needs zeroing.
     pub fn backward_step(&mut self, loss: &Tensor, max_grad_norm: f64) {
@@ -83,7 +99,20 @@ impl Optimizer {
         let grads = Tensor::run_backward(&[loss], &inputs, false, false);
         tch::no_grad(|| {
             let flat_grads: Vec<Tensor> = grads.iter().map(|g| g.reshape([-1])).collect();
-            let mut g = Tensor::cat(&flat_grads, 0);
+            let _ = Tensor::cat_out(&self.grad, &flat_grads, 0);
+        });
+        self.step(max_grad_norm);
+    }
+
+    /// Clips the gradient buffer's global L2 norm to `max_grad_norm` (0: no
+    /// clipping; as `clip_grad_norm_`) and updates the parameters from it.
+    pub fn step(&mut self, max_grad_norm: f64) {
+        self.count += 1;
+        tch::no_grad(|| {
+            if self.apply_fused(max_grad_norm) {
+                return;
+            }
+            let mut g = self.grad.shallow_clone();
             if max_grad_norm > 0.0 {
                 let norm = g.norm().double_value(&[]);
                 let scale = max_grad_norm / (norm + 1e-6);
@@ -95,13 +124,9 @@ impl Optimizer {
         });
     }
 
-    /// One update of `flat` from the flat gradient `g`.
+    /// One update of `flat` from the flat gradient `g`, in tensor operations.
     fn apply(&mut self, g: &Tensor) {
-        self.step += 1;
-        if self.apply_fused(g) {
-            return;
-        }
-        let t = self.step as i32;
+        let t = self.count as i32;
         match self.kind {
             OptimizerKind::Adam => {
                 let _ = self.m.lerp_(g, 1.0 - BETA1);
@@ -130,35 +155,40 @@ impl Optimizer {
     /// libtorch element-wise calls, three temporaries and an MKL square
     /// root become one loop the compiler vectorises; what torch's
     /// `_fused_adam_` does, which tch does not expose.
-    fn apply_fused(&mut self, g: &Tensor) -> bool {
+    fn apply_fused(&mut self, max_grad_norm: f64) -> bool {
+        let n = self.flat.numel();
         let fits = |t: &Tensor| {
-            t.device() == tch::Device::Cpu
-                && t.kind() == Kind::Float
-                && t.is_contiguous()
-                && t.numel() == g.numel()
+            t.device() == tch::Device::Cpu && t.kind() == Kind::Float && t.is_contiguous() && t.numel() == n
         };
-        if ![&self.flat, &self.m, &self.v, g].into_iter().all(fits) {
+        if ![&self.flat, &self.m, &self.v, &self.grad].into_iter().all(fits) {
             return false;
         }
-        let n = g.numel();
         // SAFETY: the four tensors are distinct contiguous CPU f32 buffers of
-        // `n` elements (checked above): `flat`, `m` and `v` are allocated by
-        // this optimiser and `g` is a fresh `cat` result. Nothing else reads
-        // or writes them while the slices live: libtorch runs no work of its
-        // own here, and the parameter views into `flat` are only read by the
-        // next forward pass, after this returns.
+        // `n` elements (checked above), all allocated by this optimiser.
+        // Nothing else reads or writes them while the slices live: libtorch
+        // runs no work of its own here, the gradient views were written
+        // before this call, and the parameter views into `flat` are only
+        // read by the next forward pass, after this returns.
         let (theta, m, v, g) = unsafe {
             (
                 std::slice::from_raw_parts_mut(self.flat.data_ptr() as *mut f32, n),
                 std::slice::from_raw_parts_mut(self.m.data_ptr() as *mut f32, n),
                 std::slice::from_raw_parts_mut(self.v.data_ptr() as *mut f32, n),
-                std::slice::from_raw_parts(g.data_ptr() as *const f32, n),
+                std::slice::from_raw_parts_mut(self.grad.data_ptr() as *mut f32, n),
             )
         };
+        if max_grad_norm > 0.0 {
+            let norm = g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>().sqrt();
+            let scale = max_grad_norm / (norm + 1e-6);
+            if scale < 1.0 {
+                g.iter_mut().for_each(|x| *x *= scale as f32);
+            }
+        }
+        let g = &*g;
         let lr = self.lr as f32;
         match self.kind {
             OptimizerKind::Adam => {
-                let t = self.step as i32;
+                let t = self.count as i32;
                 let (b1, b2) = (BETA1 as f32, BETA2 as f32);
                 let step_size = (self.lr / (1.0 - BETA1.powi(t))) as f32;
                 let bias2_sqrt = (1.0 - BETA2.powi(t)).sqrt() as f32;
@@ -183,7 +213,7 @@ impl Optimizer {
     /// The state as named tensors, for a checkpoint.
     pub fn state(&self) -> Vec<(String, Tensor)> {
         vec![
-            ("optim.step".to_string(), Tensor::from_slice(&[self.step])),
+            ("optim.step".to_string(), Tensor::from_slice(&[self.count])),
             ("optim.m".to_string(), self.m.shallow_clone()),
             ("optim.v".to_string(), self.v.shallow_clone()),
         ]
@@ -203,7 +233,7 @@ impl Optimizer {
                 ));
             }
         }
-        self.step = get("optim.step")?.int64_value(&[0]);
+        self.count = get("optim.step")?.int64_value(&[0]);
         tch::no_grad(|| {
             self.m.copy_(m);
             self.v.copy_(v);
@@ -220,11 +250,14 @@ mod tests {
     /// Trains the same tiny net with ours and with tch's built-in optimiser
     /// and checks that the weights stay equal.
     fn matches_builtin(kind: OptimizerKind) {
+        // Under the initialisation lock: tests drawing from libtorch's
+        // generator on other threads would make the two builds differ.
         let build = || {
-            tch::manual_seed(3);
-            let vs = nn::VarStore::new(tch::Device::Cpu);
-            let net = nn::linear(vs.root() / "l", 3, 2, Default::default());
-            (vs, net)
+            crate::model::seeded(3, || {
+                let vs = nn::VarStore::new(tch::Device::Cpu);
+                let net = nn::linear(vs.root() / "l", 3, 2, Default::default());
+                (vs, net)
+            })
         };
         let (vs_a, net_a) = build();
         let (vs_b, net_b) = build();
@@ -289,7 +322,7 @@ mod tests {
         let q = Tensor::from_slice(&[0.0f32, 0.0]).set_requires_grad(true);
         let mut b = Optimizer::new(OptimizerKind::Adam, 0.1, vec![("p".into(), q)]);
         assert_eq!(b.load_state(&saved), Ok(()));
-        assert_eq!(b.step, 1);
+        assert_eq!(b.count, 1);
         assert!(b.m.equal(&a.m) && b.v.equal(&a.v));
         let mut bad: HashMap<String, Tensor> = saved
             .iter()

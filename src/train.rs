@@ -229,11 +229,11 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
                     let batch = buffer.sample(cfg.batch_size, &mut rng);
                     let stats = agent.update(&batch);
                     if global_step % cfg.log_frequency == 0 {
-                        let td_loss = stats.td_loss.double_value(&[]);
+                        let td_loss = stats.td_loss();
                         last_td_loss = Some(td_loss);
                         if log.events.is_some() {
                             log.scalar("losses/td_loss", td_loss, global_step)?;
-                            log.scalar("losses/q_values", stats.q_mean.double_value(&[]), global_step)?;
+                            log.scalar("losses/q_values", stats.q_mean(), global_step)?;
                             let sps = (global_step - start_step) as f64 / started.elapsed().as_secs_f64();
                             log.scalar("charts/SPS", sps, global_step)?;
                         }

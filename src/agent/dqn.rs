@@ -10,11 +10,15 @@
 //!
 //! Only `terminated` zeroes the bootstrap: a transition cut by the time limit
 //! still bootstraps from s'.
+//!
+//! An MLP's gradient is written out (`agent::backprop`), a conv net's comes
+//! from autograd; both land in the optimiser's flat gradient buffer.
 
 use std::collections::HashMap;
 
 use tch::{Kind, Reduction, Tensor, nn};
 
+use crate::agent::backprop::{MlpGradient, loss_gradient};
 use crate::config::{Algo, Config, Loss};
 use crate::model::{Architecture, QNetwork};
 use crate::optim::Optimizer;
@@ -59,11 +63,33 @@ pub fn polyak_update(pairs: &[(Tensor, Tensor)], tau: f64) {
     });
 }
 
-/// Scalars from one gradient step, kept as tensors so that reading them
-/// (a sync) happens only when they are logged.
+/// The mean TD loss of Q(s, a) against the targets y, both `[B]`.
+pub fn td_loss(loss: Loss, q: &Tensor, y: &Tensor) -> Tensor {
+    match loss {
+        Loss::Mse => q.mse_loss(y, Reduction::Mean),
+        Loss::Huber => q.huber_loss(y, Reduction::Mean, 1.0),
+    }
+}
+
+/// What one gradient step saw, before the step: Q(s, a) and the targets.
+/// The logged scalars are computed from them only when asked for, so a
+/// step that is not logged pays nothing for them.
 pub struct UpdateStats {
-    pub td_loss: Tensor,
-    pub q_mean: Tensor,
+    q: Tensor,
+    target: Tensor,
+    loss: Loss,
+}
+
+impl UpdateStats {
+    /// The batch's mean TD loss.
+    pub fn td_loss(&self) -> f64 {
+        td_loss(self.loss, &self.q, &self.target).double_value(&[])
+    }
+
+    /// The batch's mean Q(s, a).
+    pub fn q_mean(&self) -> f64 {
+        self.q.mean(Kind::Float).double_value(&[])
+    }
 }
 
 /// The online and target Q-networks with their optimiser.
@@ -71,6 +97,8 @@ pub struct DqnAgent {
     pub online: QNetwork,
     pub target: QNetwork,
     optimizer: Optimizer,
+    /// The online net's gradient written out, for an MLP; `None` (autograd) for a conv net.
+    mlp: Option<MlpGradient>,
     /// (online, target) variables paired by name, for the target sync.
     pairs: Vec<(Tensor, Tensor)>,
     /// Double DQN's target (the online net picks a'), else DQN's.
@@ -100,10 +128,12 @@ impl DqnAgent {
             online.vs.variables().into_iter().collect(),
         );
         let pairs = pair_by_name(&online.vs, &target.vs);
+        let mlp = MlpGradient::new(&online.vs, |name| optimizer.grad_of(name));
         Ok(Self {
             online,
             target,
             optimizer,
+            mlp,
             pairs,
             double: cfg.algo == Algo::Ddqn,
             gamma: cfg.gamma,
@@ -142,19 +172,27 @@ impl DqnAgent {
             &moved
         };
         let target = self.td_target(batch);
-        let q = self
-            .online
-            .forward(&batch.obs)
-            .gather(1, &batch.actions, false)
-            .squeeze_dim(1);
-        let td_loss = match self.loss {
-            Loss::Mse => q.mse_loss(&target, Reduction::Mean),
-            Loss::Huber => q.huber_loss(&target, Reduction::Mean, 1.0),
+        let q = if let Some(mlp) = &self.mlp {
+            let (q_all, inputs) = mlp.forward(&batch.obs);
+            let q = q_all.gather(1, &batch.actions, false).squeeze_dim(1);
+            let dq = loss_gradient(self.loss, &(&q - &target)).unsqueeze(1);
+            mlp.backward(&inputs, q_all.zeros_like().scatter_(1, &batch.actions, &dq));
+            self.optimizer.step(self.max_grad_norm);
+            q
+        } else {
+            let q = self
+                .online
+                .forward(&batch.obs)
+                .gather(1, &batch.actions, false)
+                .squeeze_dim(1);
+            self.optimizer
+                .backward_step(&td_loss(self.loss, &q, &target), self.max_grad_norm);
+            q.detach()
         };
-        self.optimizer.backward_step(&td_loss, self.max_grad_norm);
         UpdateStats {
-            td_loss: td_loss.detach(),
-            q_mean: q.detach().mean(Kind::Float),
+            q,
+            target,
+            loss: self.loss,
         }
     }
 
@@ -306,9 +344,58 @@ mod tests {
         }
     }
 
+    fn fixed_batch() -> Batch {
+        Batch {
+            obs: t2(
+                &[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4, 0.5, 0.0, -0.5, 1.0],
+                4,
+            ),
+            actions: Tensor::from_slice(&[0i64, 1, 1]).view([3, 1]),
+            rewards: t1(&[1.0, -1.0, 2.0]),
+            next_obs: t2(&[0.0, 0.1, 0.0, -0.1, 0.2, 0.2, 0.2, 0.2, -1.0, 0.5, 0.0, 0.3], 4),
+            terminated: t1(&[1.0, 0.0, 0.0]),
+        }
+    }
+
+    #[test]
+    fn the_written_out_gradient_steps_as_autograd_does() {
+        for (algo, loss, max_grad_norm) in [(Algo::Ddqn, Loss::Mse, 0.0), (Algo::Dqn, Loss::Huber, 0.5)] {
+            let cfg = Config {
+                algo,
+                loss,
+                max_grad_norm,
+                learning_rate: 1e-2,
+                ..Config::default()
+            };
+            let build =
+                || crate::model::seeded(5, || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent"));
+            let (mut manual, mut autograd) = (build(), build());
+            autograd.mlp = None;
+            assert!(manual.mlp.is_some(), "an MLP takes the written-out path");
+            let batch = fixed_batch();
+            for _ in 0..20 {
+                let (a, b) = (manual.update(&batch), autograd.update(&batch));
+                assert!((a.td_loss() - b.td_loss()).abs() < 1e-5 && (a.q_mean() - b.q_mean()).abs() < 1e-5);
+                manual.sync_target(0.5);
+                autograd.sync_target(0.5);
+            }
+            let theirs = autograd.online.vs.variables();
+            for (name, ours) in manual.online.vs.variables() {
+                assert!(
+                    ours.allclose(&theirs[&name], 1e-4, 1e-6, false),
+                    "{algo:?} {loss:?} {name}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
-        let mut a = agent(1.0);
+        let cfg = Config {
+            learning_rate: 1e-2,
+            ..Config::default()
+        };
+        let mut a = crate::model::seeded(0, || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent"));
         let batch = Batch {
             obs: t2(&[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4], 4),
             actions: Tensor::from_slice(&[0i64, 1]).view([2, 1]),
@@ -316,11 +403,11 @@ mod tests {
             next_obs: t2(&[0.0; 8], 4),
             terminated: t1(&[1.0, 1.0]),
         };
-        let first = a.update(&batch).td_loss.double_value(&[]);
+        let first = a.update(&batch).td_loss();
         let mut last = first;
         for _ in 0..50 {
-            last = a.update(&batch).td_loss.double_value(&[]);
+            last = a.update(&batch).td_loss();
         }
-        assert!(last < first * 0.5, "loss {first} -> {last}");
+        assert!(last < first * 0.1, "loss {first} -> {last}");
     }
 }

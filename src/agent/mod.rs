@@ -1,5 +1,7 @@
-//! Agents: what learns from transitions. `dqn` holds DQN and Double DQN.
+//! Agents: what learns from transitions. `dqn` holds DQN and Double DQN,
+//! `backprop` the MLP's gradient they step along.
 
+pub mod backprop;
 pub mod dqn;
 pub mod tabular;
 

@@ -1,0 +1,186 @@
+//! The TD loss's gradient for an MLP Q-network, written out layer by layer
+//! with libtorch matrix products instead of recorded by autograd.
+//!
+//! For nets this small (16-64-16 on a batch of 64) autograd's graph
+//! recording and its per-node bookkeeping cost more than the arithmetic:
+//! `cargo bench --bench hot_path` measured the whole Double DQN update at
+//! 197 µs with autograd and 88 µs with this. The chain rule below is the
+//! same mathematics in a dozen calls; the network, its variables and
+//! their checkpoint names stay as `model::mlp` builds them, and
+//! `matches_autograd` below checks every gradient against autograd's.
+//!
+//! ```text
+//! forward:   h_0 = s,  z_l = h_{l-1} W_lᵀ + b_l,  h_l = relu(z_l),  Q = z_L
+//! backward:  dz_L = ∂loss/∂Q   (non-zero only at the actions taken)
+//!            dW_l = dz_lᵀ h_{l-1},  db_l = Σ_batch dz_l,
+//!            dz_{l-1} = (dz_l W_l) ⊙ [h_{l-1} > 0]
+//! ```
+
+use tch::{Kind, Tensor, nn};
+
+use crate::config::Loss;
+
+/// One linear layer's weight `[out, in]` and bias `[out]`, and where its
+/// gradients go.
+struct Layer {
+    weight: Tensor,
+    bias: Tensor,
+    grad_weight: Tensor,
+    grad_bias: Tensor,
+}
+
+/// The layers of a `model::mlp` network, input first, each paired with
+/// the gradient buffers the optimiser reads.
+pub struct MlpGradient {
+    layers: Vec<Layer>,
+}
+
+impl MlpGradient {
+    /// The layers `layer0`, `layer1`, … of `vs`, with gradient buffers
+    /// from `grad_of` (a variable's name to a tensor of its shape that the
+    /// optimiser steps from). `None` where `vs` is not such an MLP.
+    pub fn new(vs: &nn::VarStore, grad_of: impl Fn(&str) -> Option<Tensor>) -> Option<Self> {
+        let vars = vs.variables();
+        let mut layers = Vec::new();
+        for i in 0.. {
+            let (w, b) = (format!("layer{i}.weight"), format!("layer{i}.bias"));
+            match (vars.get(&w), vars.get(&b)) {
+                (Some(weight), Some(bias)) => layers.push(Layer {
+                    weight: weight.shallow_clone(),
+                    bias: bias.shallow_clone(),
+                    grad_weight: grad_of(&w)?,
+                    grad_bias: grad_of(&b)?,
+                }),
+                _ => break,
+            }
+        }
+        // Every variable must belong to a layer, or this is another network.
+        (!layers.is_empty() && vars.len() == 2 * layers.len()).then_some(Self { layers })
+    }
+
+    /// Q-values of `obs` and the input of every layer (`h_0 … h_{L-1}`),
+    /// which the backward pass needs.
+    pub fn forward(&self, obs: &Tensor) -> (Tensor, Vec<Tensor>) {
+        tch::no_grad(|| {
+            let mut inputs = Vec::with_capacity(self.layers.len());
+            let mut h = obs.shallow_clone();
+            let last = self.layers.len() - 1;
+            for (l, layer) in self.layers.iter().enumerate() {
+                let mut z = h.linear(&layer.weight, Some(&layer.bias));
+                if l < last {
+                    z = z.relu_();
+                }
+                inputs.push(std::mem::replace(&mut h, z));
+            }
+            (h, inputs)
+        })
+    }
+
+    /// Writes ∂loss/∂θ for every layer into its gradient buffers, given
+    /// `inputs` from [`MlpGradient::forward`] and `dq` = ∂loss/∂Q, `[B, n_actions]`.
+    pub fn backward(&self, inputs: &[Tensor], dq: Tensor) {
+        tch::no_grad(|| {
+            let mut dz = dq;
+            for (l, layer) in self.layers.iter().enumerate().rev() {
+                let h = &inputs[l];
+                let _ = dz.tr().mm_out(&layer.grad_weight, h);
+                let _ = dz.sum_intlist_out(&layer.grad_bias, [0i64].as_slice(), false, Kind::Float);
+                if l > 0 {
+                    // h = relu(z) > 0 exactly where z > 0.
+                    dz = h.threshold_backward(&dz.mm(&layer.weight), 0.0);
+                }
+            }
+        })
+    }
+}
+
+/// ∂loss/∂q for `diff` = q − y, `[B]`, of the mean loss over the batch:
+/// MSE 2·diff/B; Huber (δ = 1) clamp(diff, −1, 1)/B.
+pub fn loss_gradient(loss: Loss, diff: &Tensor) -> Tensor {
+    let b = diff.size()[0] as f64;
+    match loss {
+        Loss::Mse => diff * (2.0 / b),
+        Loss::Huber => diff.clamp(-1.0, 1.0) * (1.0 / b),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+    use tch::Reduction;
+
+    use crate::model::QNetwork;
+
+    /// Gradients of `loss(Q(s)[a], y)` from autograd and from this module agree.
+    fn matches_autograd(loss: Loss, hidden: &[i64]) {
+        let (net, obs, y) = crate::model::seeded(7, || {
+            let net = QNetwork::new(4, hidden, 3);
+            let obs = Tensor::randn([8, 4], (Kind::Float, tch::Device::Cpu));
+            // Targets far enough away that Huber's clipped branch is taken too.
+            let y = Tensor::randn([8], (Kind::Float, tch::Device::Cpu)) * 3.0;
+            (net, obs, y)
+        });
+        let buffers: HashMap<String, Tensor> = net
+            .vs
+            .variables()
+            .into_iter()
+            .map(|(k, v)| (k, v.zeros_like()))
+            .collect();
+        let grad =
+            MlpGradient::new(&net.vs, |name| buffers.get(name).map(Tensor::shallow_clone)).expect("an mlp");
+        let actions = Tensor::from_slice(&[0i64, 1, 2, 0, 1, 2, 2, 1]).view([8, 1]);
+
+        let q = net.forward(&obs).gather(1, &actions, false).squeeze_dim(1);
+        let value = match loss {
+            Loss::Mse => q.mse_loss(&y, Reduction::Mean),
+            Loss::Huber => q.huber_loss(&y, Reduction::Mean, 1.0),
+        };
+        let vars: Vec<(String, Tensor)> = net.vs.variables().into_iter().collect();
+        let inputs: Vec<&Tensor> = vars.iter().map(|(_, v)| v).collect();
+        let want = Tensor::run_backward(&[value], &inputs, false, false);
+
+        let (q_all, saved) = grad.forward(&obs);
+        assert!(
+            q_all.allclose(&net.forward(&obs), 1e-6, 1e-6, false),
+            "same forward"
+        );
+        let diff = q_all.gather(1, &actions, false).squeeze_dim(1) - &y;
+        let dq = q_all
+            .zeros_like()
+            .scatter(1, &actions, &loss_gradient(loss, &diff).unsqueeze(1));
+        grad.backward(&saved, dq);
+        for ((name, _), want) in vars.iter().zip(&want) {
+            let got = &buffers[name];
+            assert!(
+                got.allclose(want, 1e-5, 1e-6, false),
+                "{loss:?} {hidden:?} {name}: {got:?} vs {want:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn mse_gradients_match_autograd() {
+        matches_autograd(Loss::Mse, &[16, 64, 16]);
+        matches_autograd(Loss::Mse, &[5]);
+    }
+
+    #[test]
+    fn huber_gradients_match_autograd() {
+        matches_autograd(Loss::Huber, &[16, 64, 16]);
+        matches_autograd(Loss::Huber, &[256, 256]);
+    }
+
+    #[test]
+    fn only_layered_mlps_are_taken() {
+        let net = QNetwork::new(4, &[8], 2);
+        let all = |_: &str| Some(Tensor::zeros([1], (Kind::Float, tch::Device::Cpu)));
+        assert!(MlpGradient::new(&net.vs, all).is_some());
+        assert!(
+            MlpGradient::new(&net.vs, |_| None).is_none(),
+            "no buffers, no gradient"
+        );
+        let empty = nn::VarStore::new(tch::Device::Cpu);
+        assert!(MlpGradient::new(&empty, all).is_none());
+    }
+}
