@@ -14,6 +14,7 @@ use rand::rngs::StdRng;
 use trainer::agent::dqn::DqnAgent;
 use trainer::config;
 use trainer::env;
+use trainer::model::InitRng;
 use trainer::replay::FrameReplay;
 use trainer::replay::uniform::ReplayBuffer;
 
@@ -60,7 +61,7 @@ fn main() {
     for hidden in ["[16, 64, 16]", "[256, 256]"] {
         let overrides = vec![format!("hidden={hidden}"), "algo=ddqn".to_string()];
         let cfg = config::load(None, &overrides).expect("config");
-        let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent");
+        let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
         // The update on batches sampled beforehand (as the plain-tch
         // figures were taken), then the sampling on its own.
         let batches: Vec<_> = (0..64).map(|_| buffer.sample(64, &mut rng)).collect();
@@ -122,7 +123,8 @@ fn conv_updates() {
             "device=cpu".to_string(),
         ];
         let cfg = config::load(None, &overrides).expect("config");
-        let mut agent = DqnAgent::new(&cfg, 4 * 84 * 84, 2, tch::Device::Cpu).expect("agent");
+        let mut agent =
+            DqnAgent::new(&cfg, 4 * 84 * 84, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
         let us = median_us(30, || {
             let batch = replay.sample(32, &mut rng);
             let _ = agent.update(&batch);

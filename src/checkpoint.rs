@@ -74,18 +74,16 @@ pub fn load(vs: &mut VarStore, path: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::QNetwork;
+    use crate::model::{InitRng, QNetwork};
 
     #[test]
     fn save_then_load_restores_the_weights_and_leaves_no_temp_file() {
         let dir = std::env::temp_dir().join(format!("trainer-ckpt-{}", std::process::id()));
         std::fs::create_dir_all(&dir).ok();
         let path = dir.join("latest.safetensors");
-        tch::manual_seed(1);
-        let a = QNetwork::new(4, &[8], 2);
+        let a = QNetwork::mlp(4, &[8], 2, &mut InitRng::new(1)).expect("net");
         save(&a.vs, &path).expect("save");
-        tch::manual_seed(2);
-        let mut b = QNetwork::new(4, &[8], 2);
+        let mut b = QNetwork::mlp(4, &[8], 2, &mut InitRng::new(2)).expect("net");
         load(&mut b.vs, &path).expect("load");
         let x = tch::Tensor::ones([1, 4], (tch::Kind::Float, tch::Device::Cpu));
         assert!(a.forward(&x).equal(&b.forward(&x)));
@@ -94,7 +92,7 @@ mod tests {
             .unwrap_or_default();
         assert_eq!(names, vec![std::ffi::OsString::from("latest.safetensors")]);
 
-        let mut wrong = QNetwork::new(4, &[9], 2);
+        let mut wrong = QNetwork::mlp(4, &[9], 2, &mut InitRng::new(3)).expect("net");
         let err = load(&mut wrong.vs, &path)
             .err()
             .map(|e| e.to_string())

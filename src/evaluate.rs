@@ -14,7 +14,7 @@ use crate::env;
 use crate::error::{Error, Result};
 use crate::eval::{self, Moment};
 use crate::metrics::{EventWriter, MetricsCsv};
-use crate::model::{Architecture, QNetwork};
+use crate::model::{Architecture, InitRng, QNetwork};
 use crate::render::{self, Canvas, canvas::BLACK, gif::GifWriter};
 use crate::run_dir::RunDir;
 use crate::train::FINAL_EVAL_SEED_OFFSET;
@@ -100,7 +100,8 @@ pub fn newest_run(root: &Path) -> Result<PathBuf> {
 pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
     let probe = env::from_config(cfg, 0)?;
     let arch = Architecture::from_config(cfg, probe.observation_dim());
-    let net = QNetwork::build(&arch, probe.n_actions(), tch::Device::Cpu);
+    // The weights are overwritten from the file; the draw only shapes them.
+    let net = QNetwork::build(&arch, probe.n_actions(), tch::Device::Cpu, &mut InitRng::new(0))?;
     let saved = checkpoint::load_named(path)?;
     let shape = arch.describe(probe.n_actions());
     let mut vars: Vec<(String, tch::Tensor)> = net.vs.variables().into_iter().collect();

@@ -250,14 +250,20 @@ mod tests {
     /// Trains the same tiny net with ours and with tch's built-in optimiser
     /// and checks that the weights stay equal.
     fn matches_builtin(kind: OptimizerKind) {
-        // Under the initialisation lock: tests drawing from libtorch's
-        // generator on other threads would make the two builds differ.
+        // Two builds from one seed of our own generator: the same weights,
+        // whatever other tests draw meanwhile.
         let build = || {
-            crate::model::seeded(3, || {
-                let vs = nn::VarStore::new(tch::Device::Cpu);
-                let net = nn::linear(vs.root() / "l", 3, 2, Default::default());
-                (vs, net)
-            })
+            let vs = nn::VarStore::new(tch::Device::Cpu);
+            let net = crate::model::Mlp::new(
+                &vs.root(),
+                3,
+                &[],
+                2,
+                crate::config::WeightInit::Pytorch,
+                &mut crate::model::InitRng::new(3),
+            )
+            .expect("net");
+            (vs, net)
         };
         let (vs_a, net_a) = build();
         let (vs_b, net_b) = build();

@@ -6,8 +6,9 @@
 //!
 //! Seeding: the env's resets use `seed`, exploration and replay sampling
 //! share one generator seeded from `seed`, and the network's initialisation
-//! is seeded too (see `model::seeded`), so a seed and config give the same
-//! returns on the same machine.
+//! draws from its own generator seeded from `seed` (`model::InitRng`, never
+//! libtorch's process-wide one), so a seed and config give the same returns
+//! on the same machine, whatever else runs beside it.
 //!
 //! Interruption: Ctrl-C stops the loop at the next step; the weights, the
 //! optimiser state and the counters go to `checkpoints/resume.safetensors`
@@ -32,7 +33,7 @@ use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::plot;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::metrics::{EventWriter, MetricsCsv};
-use crate::model::{self, Architecture, QNetwork};
+use crate::model::{Architecture, InitRng, QNetwork};
 use crate::replay::{FrameReplay, Replay, ReplayBuffer};
 use crate::run_dir::RunDir;
 use crate::schedule;
@@ -142,8 +143,14 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         .map_err(|m| Error::Input(format!("config: {m}")))?;
     let mut env = env::from_config(cfg, cfg.seed)?;
     let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
-    let mut agent = model::seeded(cfg.seed, || DqnAgent::new(cfg, obs_dim, n_actions, device))?;
-    let mut best = QNetwork::build(&Architecture::from_config(cfg, obs_dim), n_actions, device);
+    let mut init = InitRng::new(cfg.seed);
+    let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
+    let mut best = QNetwork::build(
+        &Architecture::from_config(cfg, obs_dim),
+        n_actions,
+        device,
+        &mut init,
+    )?;
     let mut buffer = if env::pixels::is_pixel_env(&cfg.env) {
         let frame = cfg.frame_size * cfg.frame_size;
         Replay::Frames(FrameReplay::new(cfg.buffer_size, cfg.frame_stack, frame))

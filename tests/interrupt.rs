@@ -10,7 +10,7 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use trainer::checkpoint;
-use trainer::model::QNetwork;
+use trainer::model::{InitRng, QNetwork};
 
 fn wait_for_rows(dir: &Path, rows: usize, limit: Duration) {
     let start = Instant::now();
@@ -57,7 +57,7 @@ fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
         .expect("the step is reported");
 
     // What was saved is whole and loadable.
-    let mut net = QNetwork::new(4, &[16, 64, 16], 2);
+    let mut net = QNetwork::mlp(4, &[16, 64, 16], 2, &mut InitRng::new(0)).expect("net");
     checkpoint::load(&mut net.vs, &dir.join("checkpoints/latest.safetensors")).expect("latest loads");
     assert!(dir.join("checkpoints/resume.safetensors").is_file());
     assert!(

@@ -110,17 +110,15 @@ mod tests {
     use std::collections::HashMap;
     use tch::Reduction;
 
-    use crate::model::QNetwork;
+    use crate::model::{InitRng, QNetwork};
 
     /// Gradients of `loss(Q(s)[a], y)` from autograd and from this module agree.
     fn matches_autograd(loss: Loss, hidden: &[i64]) {
-        let (net, obs, y) = crate::model::seeded(7, || {
-            let net = QNetwork::new(4, hidden, 3);
-            let obs = Tensor::randn([8, 4], (Kind::Float, tch::Device::Cpu));
-            // Targets far enough away that Huber's clipped branch is taken too.
-            let y = Tensor::randn([8], (Kind::Float, tch::Device::Cpu)) * 3.0;
-            (net, obs, y)
-        });
+        let mut rng = InitRng::new(7);
+        let net = QNetwork::mlp(4, hidden, 3, &mut rng).expect("net");
+        let obs = rng.uniform_tensor(&[8, 4], 2.0, tch::Device::Cpu).expect("obs");
+        // Targets far enough away that Huber's clipped branch is taken too.
+        let y = rng.uniform_tensor(&[8], 5.0, tch::Device::Cpu).expect("targets");
         let buffers: HashMap<String, Tensor> = net
             .vs
             .variables()
@@ -173,7 +171,7 @@ mod tests {
 
     #[test]
     fn only_layered_mlps_are_taken() {
-        let net = QNetwork::new(4, &[8], 2);
+        let net = QNetwork::mlp(4, &[8], 2, &mut InitRng::new(0)).expect("net");
         let all = |_: &str| Some(Tensor::zeros([1], (Kind::Float, tch::Device::Cpu)));
         assert!(MlpGradient::new(&net.vs, all).is_some());
         assert!(

@@ -20,7 +20,7 @@ use tch::{Kind, Reduction, Tensor, nn};
 
 use crate::agent::backprop::{MlpGradient, loss_gradient};
 use crate::config::{Algo, Config, Loss};
-use crate::model::{Architecture, QNetwork};
+use crate::model::{Architecture, InitRng, QNetwork};
 use crate::optim::Optimizer;
 use crate::replay::Batch;
 
@@ -109,17 +109,18 @@ pub struct DqnAgent {
 }
 
 impl DqnAgent {
-    /// Fresh networks (the target a copy of the online net) and optimiser,
-    /// on `device`.
+    /// Fresh networks (the online net drawn from `rng`, the target a copy
+    /// of it) and optimiser, on `device`.
     pub fn new(
         cfg: &Config,
         obs_dim: usize,
         n_actions: usize,
         device: tch::Device,
+        rng: &mut InitRng,
     ) -> Result<Self, tch::TchError> {
         let arch = Architecture::from_config(cfg, obs_dim);
-        let online = QNetwork::build(&arch, n_actions, device);
-        let mut target = QNetwork::build(&arch, n_actions, device);
+        let online = QNetwork::build(&arch, n_actions, device, rng)?;
+        let mut target = QNetwork::build(&arch, n_actions, device, rng)?;
         target.vs.copy(&online.vs)?;
         target.vs.freeze();
         let optimizer = Optimizer::new(
@@ -298,8 +299,7 @@ mod tests {
             tau,
             ..Config::default()
         };
-        tch::manual_seed(0);
-        DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent")
+        DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent")
     }
 
     fn perturb(agent: &DqnAgent) {
@@ -367,8 +367,7 @@ mod tests {
                 learning_rate: 1e-2,
                 ..Config::default()
             };
-            let build =
-                || crate::model::seeded(5, || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent"));
+            let build = || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(5)).expect("agent");
             let (mut manual, mut autograd) = (build(), build());
             autograd.mlp = None;
             assert!(manual.mlp.is_some(), "an MLP takes the written-out path");
@@ -395,7 +394,7 @@ mod tests {
             learning_rate: 1e-2,
             ..Config::default()
         };
-        let mut a = crate::model::seeded(0, || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu).expect("agent"));
+        let mut a = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
         let batch = Batch {
             obs: t2(&[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4], 4),
             actions: Tensor::from_slice(&[0i64, 1]).view([2, 1]),

@@ -7,44 +7,32 @@
 //! (`layer0`, `layer1`, …; `conv0`, …, `fc`, `out`) are stable so that
 //! checkpoints and the target network line up by name.
 
-use std::cell::Cell;
-use std::sync::Mutex;
+pub mod init;
 
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+pub use init::InitRng;
+
 use crate::config::{Config, Network, WeightInit};
+use init::{bias_bound, weight_bound};
 
-/// libtorch's generator is process-wide; this lock keeps two threads (two
-/// tests, say) from interleaving their initialisations, so a seeded build
-/// draws from the generator alone.
-static INIT_LOCK: Mutex<()> = Mutex::new(());
-
-thread_local! {
-    /// Whether this thread holds `INIT_LOCK` (inside [`seeded`]).
-    static HOLDING: Cell<bool> = const { Cell::new(false) };
-}
-
-/// Runs `build` right after `tch::manual_seed(seed)`, with no other
-/// network initialisation in between, so the weights it creates depend on
-/// `seed` alone.
-pub fn seeded<T>(seed: u64, build: impl FnOnce() -> T) -> T {
-    let _guard = INIT_LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-    HOLDING.with(|h| h.set(true));
-    tch::manual_seed(seed as i64);
-    let out = build();
-    HOLDING.with(|h| h.set(false));
-    out
-}
-
-/// Runs `build` under the initialisation lock unless this thread holds it already.
-fn locked<T>(build: impl FnOnce() -> T) -> T {
-    if HOLDING.with(|h| h.get()) {
-        build()
-    } else {
-        let _guard = INIT_LOCK.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-        build()
-    }
+/// A linear layer `from → to` under `path`, its bias then its weight drawn
+/// from `rng` (the order libtorch's `nn::linear` draws them in).
+fn linear(
+    path: &nn::Path,
+    from: i64,
+    to: i64,
+    init: WeightInit,
+    rng: &mut InitRng,
+) -> Result<nn::Linear, tch::TchError> {
+    let device = path.device();
+    let bs = path.f_var_copy("bias", &rng.uniform_tensor(&[to], bias_bound(from), device)?)?;
+    let ws = path.f_var_copy(
+        "weight",
+        &rng.uniform_tensor(&[to, from], weight_bound(init, from), device)?,
+    )?;
+    Ok(nn::Linear { ws, bs: Some(bs) })
 }
 
 /// An MLP `obs_dim → hidden[0] → … → n_actions` with ReLU between layers and
@@ -55,17 +43,25 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    /// Layers `layer0` … `layer{hidden.len()}` under `path`, weights drawn as `init` says.
-    pub fn new(path: &nn::Path, obs_dim: i64, hidden: &[i64], n_actions: i64, init: WeightInit) -> Self {
+    /// Layers `layer0` … `layer{hidden.len()}` under `path`, weights drawn
+    /// from `rng` as `init` says.
+    pub fn new(
+        path: &nn::Path,
+        obs_dim: i64,
+        hidden: &[i64],
+        n_actions: i64,
+        init: WeightInit,
+        rng: &mut InitRng,
+    ) -> Result<Self, tch::TchError> {
         let widths: Vec<i64> = std::iter::once(obs_dim).chain(hidden.iter().copied()).collect();
         let outputs = hidden.iter().copied().chain(std::iter::once(n_actions));
         let layers = widths
             .iter()
             .zip(outputs)
             .enumerate()
-            .map(|(i, (&from, to))| nn::linear(path / format!("layer{i}"), from, to, linear_init(init)))
-            .collect();
-        Self { layers }
+            .map(|(i, (&from, to))| linear(&(path / format!("layer{i}")), from, to, init, rng))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { layers })
     }
 
     /// Q-values of one observation, `[obs_dim]` → `[n_actions]`, as
@@ -103,33 +99,17 @@ impl Module for Mlp {
     }
 }
 
-/// PyTorch's default weight init for `nn.Linear` and `nn.Conv2d`
-/// (`kaiming_uniform_(a=√5)`): U(±1/√fan_in). tch's own default is
-/// Kaiming for ReLU, √6 ≈ 2.45 times wider; SB3's and CleanRL's numbers
-/// come from PyTorch's, so ours start where theirs do unless a config asks
-/// for `weight_init = "kaiming"`.
-const TORCH_DEFAULT_WEIGHT: nn::Init = nn::Init::Kaiming {
-    dist: nn::init::NormalOrUniform::Uniform,
-    fan: nn::init::FanInOut::FanIn,
-    non_linearity: nn::init::NonLinearity::ExplicitGain(0.577_350_269_189_625_8), // √(1/3)
-};
-
-/// A linear layer with weights drawn as `init` says; the bias is
-/// U(±1/√fan_in), as PyTorch's, in both.
-fn linear_init(init: WeightInit) -> nn::LinearConfig {
-    nn::LinearConfig {
-        ws_init: match init {
-            WeightInit::Pytorch => TORCH_DEFAULT_WEIGHT,
-            WeightInit::Kaiming => nn::init::DEFAULT_KAIMING_UNIFORM,
-        },
-        ..Default::default()
-    }
-}
-
 /// The conv Q-network of the 2013 DQN paper or the 2015 Nature paper on
 /// `stack` frames of `size` × `size`. Its input is `[B, stack·size²]` grey
 /// levels (u8 from the replay, f32 from the env), scaled to [0, 1] inside.
-pub fn conv(path: &nn::Path, network: Network, stack: i64, size: i64, n_actions: i64) -> nn::Sequential {
+pub fn conv(
+    path: &nn::Path,
+    network: Network,
+    stack: i64,
+    size: i64,
+    n_actions: i64,
+    rng: &mut InitRng,
+) -> Result<nn::Sequential, tch::TchError> {
     // (filters, kernel, stride) per conv layer, then the hidden FC width.
     let (layers, fc): (&[(i64, i64, i64)], i64) = match network {
         Network::Nature => (&[(32, 8, 4), (64, 4, 2), (64, 3, 1)], 512),
@@ -142,41 +122,37 @@ pub fn conv(path: &nn::Path, network: Network, stack: i64, size: i64, n_actions:
     });
     let (mut channels, mut side) = (stack, size);
     for (i, &(filters, kernel, stride)) in layers.iter().enumerate() {
-        let bound = 1.0 / ((channels * kernel * kernel) as f64).sqrt();
+        // Built with zeros, then filled from `rng`: bias first, as libtorch's
+        // `nn::conv2d` draws them.
         let config = nn::ConvConfig {
             stride,
-            ws_init: TORCH_DEFAULT_WEIGHT,
-            bs_init: nn::Init::Uniform {
-                lo: -bound,
-                up: bound,
-            },
+            ws_init: nn::Init::Const(0.0),
+            bs_init: nn::Init::Const(0.0),
             ..Default::default()
         };
-        seq = seq
-            .add(nn::conv2d(
-                path / format!("conv{i}"),
-                channels,
-                filters,
-                kernel,
-                config,
-            ))
-            .add_fn(|x| x.relu());
+        let layer = nn::conv2d(path / format!("conv{i}"), channels, filters, kernel, config);
+        let fan_in = channels * kernel * kernel;
+        let device = path.device();
+        tch::no_grad(|| -> Result<(), tch::TchError> {
+            if let Some(bs) = &layer.bs {
+                bs.shallow_clone()
+                    .f_copy_(&rng.uniform_tensor(&[filters], bias_bound(fan_in), device)?)?;
+            }
+            let bound = weight_bound(WeightInit::Pytorch, fan_in);
+            layer
+                .ws
+                .shallow_clone()
+                .f_copy_(&rng.uniform_tensor(&layer.ws.size(), bound, device)?)
+        })?;
+        seq = seq.add(layer).add_fn(|x| x.relu());
         (channels, side) = (filters, (side - kernel) / stride + 1);
     }
-    seq.add_fn(|x| x.flatten(1, -1))
-        .add(nn::linear(
-            path / "fc",
-            channels * side * side,
-            fc,
-            linear_init(WeightInit::Pytorch),
-        ))
+    let flat = channels * side * side;
+    Ok(seq
+        .add_fn(|x| x.flatten(1, -1))
+        .add(linear(&(path / "fc"), flat, fc, WeightInit::Pytorch, rng)?)
         .add_fn(|x| x.relu())
-        .add(nn::linear(
-            path / "out",
-            fc,
-            n_actions,
-            linear_init(WeightInit::Pytorch),
-        ))
+        .add(linear(&(path / "out"), fc, n_actions, WeightInit::Pytorch, rng)?))
 }
 
 /// What a Q-network reads and how it is built.
@@ -236,42 +212,55 @@ pub struct QNetwork {
 }
 
 impl QNetwork {
-    /// A freshly initialised MLP Q-network on the CPU, PyTorch's init.
-    pub fn new(obs_dim: usize, hidden: &[i64], n_actions: usize) -> Self {
+    /// A freshly initialised MLP Q-network on the CPU, PyTorch's init,
+    /// drawn from `rng`.
+    pub fn mlp(
+        obs_dim: usize,
+        hidden: &[i64],
+        n_actions: usize,
+        rng: &mut InitRng,
+    ) -> Result<Self, tch::TchError> {
         let arch = Architecture::Mlp {
             obs_dim,
             hidden: hidden.to_vec(),
             init: WeightInit::Pytorch,
         };
-        Self::build(&arch, n_actions, Device::Cpu)
+        Self::build(&arch, n_actions, Device::Cpu, rng)
     }
 
-    /// A freshly initialised Q-network of any architecture on `device`.
-    pub fn build(arch: &Architecture, n_actions: usize, device: Device) -> Self {
-        locked(|| {
-            let vs = nn::VarStore::new(device);
-            let body = match arch {
-                Architecture::Mlp {
-                    obs_dim,
-                    hidden,
-                    init,
-                } => Body::Mlp(Mlp::new(
-                    &vs.root(),
-                    *obs_dim as i64,
-                    hidden,
-                    n_actions as i64,
-                    *init,
-                )),
-                Architecture::Conv { network, stack, size } => Body::Conv(conv(
-                    &vs.root(),
-                    *network,
-                    *stack as i64,
-                    *size as i64,
-                    n_actions as i64,
-                )),
-            };
-            Self { vs, body }
-        })
+    /// A freshly initialised Q-network of any architecture on `device`, its
+    /// weights drawn from `rng` (so a build depends on its own seed alone,
+    /// whatever other threads are doing).
+    pub fn build(
+        arch: &Architecture,
+        n_actions: usize,
+        device: Device,
+        rng: &mut InitRng,
+    ) -> Result<Self, tch::TchError> {
+        let vs = nn::VarStore::new(device);
+        let body = match arch {
+            Architecture::Mlp {
+                obs_dim,
+                hidden,
+                init,
+            } => Body::Mlp(Mlp::new(
+                &vs.root(),
+                *obs_dim as i64,
+                hidden,
+                n_actions as i64,
+                *init,
+                rng,
+            )?),
+            Architecture::Conv { network, stack, size } => Body::Conv(conv(
+                &vs.root(),
+                *network,
+                *stack as i64,
+                *size as i64,
+                n_actions as i64,
+                rng,
+            )?),
+        };
+        Ok(Self { vs, body })
     }
 
     /// Q-values, shape `[batch, n_actions]`.
@@ -317,7 +306,7 @@ mod tests {
 
     #[test]
     fn mlp_shapes_and_parameter_count() {
-        let q = QNetwork::new(4, &[16, 64, 16], 2);
+        let q = QNetwork::mlp(4, &[16, 64, 16], 2, &mut InitRng::new(0)).expect("net");
         let out = q.forward(&Tensor::zeros([5, 4], (tch::Kind::Float, tch::Device::Cpu)));
         assert_eq!(out.size(), vec![5, 2]);
         let params: i64 = q.vs.trainable_variables().iter().map(|t| t.numel() as i64).sum();
@@ -350,7 +339,7 @@ mod tests {
                 stack: 4,
                 size: 84,
             };
-            let q = QNetwork::build(&arch, 3, Device::Cpu);
+            let q = QNetwork::build(&arch, 3, Device::Cpu, &mut InitRng::new(0)).expect("net");
             let frames = Tensor::zeros([5, 4 * 84 * 84], (Kind::Uint8, Device::Cpu));
             assert_eq!(q.forward(&frames).size(), vec![5, 3], "{network:?}");
             let count: usize = q.vs.trainable_variables().iter().map(|t| t.numel()).sum();
@@ -364,18 +353,13 @@ mod tests {
     fn weights_start_as_pytorchs_default_init() {
         // nn.Linear and nn.Conv2d: weight and bias U(±1/√fan_in). tch's
         // own default would put the weights out to √6/√fan_in.
-        let mlp = seeded(1, || QNetwork::new(4, &[16, 64, 16], 2));
-        let conv = seeded(2, || {
-            QNetwork::build(
-                &Architecture::Conv {
-                    network: Network::Nature,
-                    stack: 4,
-                    size: 84,
-                },
-                2,
-                Device::Cpu,
-            )
-        });
+        let mlp = QNetwork::mlp(4, &[16, 64, 16], 2, &mut InitRng::new(1)).expect("net");
+        let arch = Architecture::Conv {
+            network: Network::Nature,
+            stack: 4,
+            size: 84,
+        };
+        let conv = QNetwork::build(&arch, 2, Device::Cpu, &mut InitRng::new(2)).expect("net");
         for (name, t) in mlp.vs.variables().into_iter().chain(conv.vs.variables()) {
             let fan_in: i64 = if name.ends_with("bias") {
                 let weight = name.replace("bias", "weight");
@@ -407,7 +391,7 @@ mod tests {
             hidden: vec![256],
             init: WeightInit::Kaiming,
         };
-        let q = seeded(3, || QNetwork::build(&arch, 2, Device::Cpu));
+        let q = QNetwork::build(&arch, 2, Device::Cpu, &mut InitRng::new(3)).expect("net");
         let w = &q.vs.variables()["layer1.weight"]; // fan_in 256
         let (bound, largest) = ((6.0f64 / 256.0).sqrt(), w.abs().max().double_value(&[]));
         assert!(
@@ -418,10 +402,9 @@ mod tests {
 
     #[test]
     fn greedy_action_is_libtorch_argmax() {
-        let q = seeded(7, || QNetwork::new(6, &[32], 3));
-        let obs = seeded(8, || {
-            Tensor::randn([200, 6], (tch::Kind::Float, tch::Device::Cpu))
-        });
+        let mut rng = InitRng::new(7);
+        let q = QNetwork::mlp(6, &[32], 3, &mut rng).expect("net");
+        let obs = rng.uniform_tensor(&[200, 6], 2.0, Device::Cpu).expect("obs");
         let expected = Vec::<i64>::try_from(q.forward(&obs).argmax(1, false)).expect("i64s");
         let rows = Vec::<f32>::try_from(obs.reshape([-1])).expect("f32s");
         let ours: Vec<i64> = rows.chunks(6).map(|o| q.greedy_action(o) as i64).collect();
