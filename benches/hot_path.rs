@@ -36,7 +36,7 @@ fn median_us(calls: usize, mut f: impl FnMut()) -> f64 {
 
 /// A replay buffer filled with CartPole transitions under random actions.
 fn filled_buffer(n: usize) -> ReplayBuffer {
-    let mut env = env::make("cartpole", 0).expect("cartpole");
+    let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default());
     let mut buffer = ReplayBuffer::new(100_000, 4);
     let mut obs = env.reset();
     for i in 0..n {
@@ -82,7 +82,7 @@ fn main() {
         println!("greedy action, net {hidden}: {act_us:.2} µs");
     }
     conv_updates();
-    let mut env = env::make("cartpole", 0).expect("cartpole");
+    let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default());
     env.reset();
     let mut i = 0usize;
     let step_us = median_us(1_000_000, || {
@@ -102,7 +102,7 @@ fn main() {
 /// Pixel updates: a frame replay filled from `cartpole-pixels` under random
 /// actions, then Double DQN updates with each conv net.
 fn conv_updates() {
-    let mut env = env::make("cartpole-pixels", 0).expect("cartpole-pixels");
+    let mut env = env::make(env::EnvId::CartPolePixels, 0, env::PixelSettings::default());
     let mut replay = FrameReplay::new(2_000, 4, 84 * 84);
     let mut obs = env.reset();
     let mut t = 0usize;

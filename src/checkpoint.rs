@@ -1,6 +1,9 @@
-//! Saving and loading network weights as safetensors, written atomically:
-//! the weights go to a temporary file in the same folder, then a rename puts
-//! them in place, so a run killed mid-write never leaves a torn checkpoint.
+//! Saving and loading network weights and training state as safetensors,
+//! written atomically: the tensors go to a temporary file in the same
+//! folder, then a rename puts them in place, so a run killed mid-write never
+//! leaves a torn checkpoint. [`load_into`] is the one weight loader: every
+//! reader (eval, resume, the best weights) checks names and shapes through it.
+//! The training loop's counters are saved beside the weights ([`Counters`]).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -10,8 +13,19 @@ use tch::nn::VarStore;
 
 use crate::error::{Error, Result};
 
+/// Creates the folder `path` goes into, if need be.
+fn make_parent(path: &Path) -> Result<()> {
+    match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => {
+            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Writes `vs` to `path` (which should end in `.safetensors`) atomically.
 pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
+    make_parent(path)?;
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("weights");
     // The temporary name must end in .safetensors for tch to pick the format.
     if vs.device() != tch::Device::Cpu {
@@ -25,6 +39,7 @@ pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
 
 /// Writes named tensors to `path` (a `.safetensors`) atomically.
 pub fn save_named(named: &[(String, Tensor)], path: &Path) -> Result<()> {
+    make_parent(path)?;
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("state");
     let tmp = path.with_file_name(format!(".{name}.tmp.safetensors"));
     // Files hold CPU tensors, whatever device trained them.
@@ -55,20 +70,93 @@ pub fn load_named(path: &Path) -> Result<HashMap<String, Tensor>> {
     Ok(named.into_iter().collect())
 }
 
-/// Loads weights saved by [`save`] into `vs`, whose variables must match by
-/// name and shape.
-pub fn load(vs: &mut VarStore, path: &Path) -> Result<()> {
-    if !path.is_file() {
-        return Err(Error::Input(format!(
-            "checkpoint {} does not exist",
-            path.display()
+/// Copies the tensors named `prefix` + a variable's name from `named`
+/// (read from `path`) into `vs`, checking that each is there with the
+/// variable's shape. With an empty `prefix` the file must hold exactly
+/// `vs`'s variables. `network` describes `vs` for the message
+/// (`4 → [16, 64, 16] → 2`).
+pub fn load_into(
+    vs: &VarStore,
+    named: &HashMap<String, Tensor>,
+    prefix: &str,
+    path: &Path,
+    network: &str,
+) -> Result<()> {
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let bad = |m: String| Error::Input(format!("checkpoint {}: {m}", path.display()));
+    for (name, mut var) in vars {
+        let key = format!("{prefix}{name}");
+        let Some(saved) = named.get(&key) else {
+            return Err(bad(format!(
+                "no tensor '{key}', which the config's network {network} needs; it was saved for another network"
+            )));
+        };
+        if saved.size() != var.size() {
+            return Err(bad(format!(
+                "'{key}' has shape {:?}, but the config's network {network} needs {:?}",
+                saved.size(),
+                var.size()
+            )));
+        }
+        tch::no_grad(|| var.f_copy_(saved)).map_err(|e| bad(format!("'{key}': {e}")))?;
+    }
+    if prefix.is_empty() && named.len() != vs.variables().len() {
+        return Err(bad(format!(
+            "holds {} tensors, the config's network {network} has {}",
+            named.len(),
+            vs.variables().len()
         )));
     }
-    vs.load(path).map_err(|e| {
-        let msg = e.to_string();
-        let first = msg.lines().next().unwrap_or("unreadable");
-        Error::Input(format!("checkpoint {}: {first}", path.display()))
-    })
+    Ok(())
+}
+
+/// Loads weights saved by [`save`] into `vs` (see [`load_into`]).
+pub fn load(vs: &VarStore, path: &Path, network: &str) -> Result<()> {
+    load_into(vs, &load_named(path)?, "", path, network)
+}
+
+/// The training loop's counters, saved with the weights so that a resumed
+/// run continues the same step and episode numbering.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counters {
+    pub global_step: u64,
+    pub episodes: u64,
+    pub solved_at_episode: Option<u64>,
+    pub best_score: Option<f64>,
+    pub wall_seconds: f64,
+}
+
+impl Counters {
+    pub fn to_named(&self) -> Vec<(String, Tensor)> {
+        let ints = [
+            self.global_step as i64,
+            self.episodes as i64,
+            self.solved_at_episode.map_or(-1, |e| e as i64),
+        ];
+        let floats = [self.best_score.unwrap_or(f64::NAN), self.wall_seconds];
+        vec![
+            ("loop.counters".into(), Tensor::from_slice(&ints)),
+            ("loop.floats".into(), Tensor::from_slice(&floats)),
+        ]
+    }
+
+    /// Reads what [`Counters::to_named`] wrote; names the first missing or malformed entry.
+    pub fn from_named(named: &HashMap<String, Tensor>) -> std::result::Result<Self, String> {
+        let get = |k: &str| named.get(k).ok_or_else(|| format!("missing '{k}'"));
+        let ints = Vec::<i64>::try_from(get("loop.counters")?).map_err(|e| e.to_string())?;
+        let floats = Vec::<f64>::try_from(get("loop.floats")?).map_err(|e| e.to_string())?;
+        if ints.len() != 3 || floats.len() != 2 || ints.iter().take(2).any(|&v| v < 0) {
+            return Err("'loop.counters' or 'loop.floats' has the wrong length or a negative count".into());
+        }
+        Ok(Self {
+            global_step: ints[0] as u64,
+            episodes: ints[1] as u64,
+            solved_at_episode: (ints[2] >= 0).then_some(ints[2] as u64),
+            best_score: (!floats[0].is_nan()).then_some(floats[0]),
+            wall_seconds: floats[1],
+        })
+    }
 }
 
 #[cfg(test)]
@@ -83,8 +171,8 @@ mod tests {
         let path = dir.join("latest.safetensors");
         let a = QNetwork::mlp(4, &[8], 2, &mut InitRng::new(1)).expect("net");
         save(&a.vs, &path).expect("save");
-        let mut b = QNetwork::mlp(4, &[8], 2, &mut InitRng::new(2)).expect("net");
-        load(&mut b.vs, &path).expect("load");
+        let b = QNetwork::mlp(4, &[8], 2, &mut InitRng::new(2)).expect("net");
+        load(&b.vs, &path, "4 → [8] → 2").expect("load");
         let x = tch::Tensor::ones([1, 4], (tch::Kind::Float, tch::Device::Cpu));
         assert!(a.forward(&x).equal(&b.forward(&x)));
         let names: Vec<_> = std::fs::read_dir(&dir)
@@ -92,12 +180,29 @@ mod tests {
             .unwrap_or_default();
         assert_eq!(names, vec![std::ffi::OsString::from("latest.safetensors")]);
 
-        let mut wrong = QNetwork::mlp(4, &[9], 2, &mut InitRng::new(3)).expect("net");
-        let err = load(&mut wrong.vs, &path)
+        let wrong = QNetwork::mlp(4, &[9], 2, &mut InitRng::new(3)).expect("net");
+        let err = load(&wrong.vs, &path, "4 → [9] → 2")
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default();
         assert!(err.starts_with("checkpoint ") && !err.contains('\n'), "{err}");
+        assert!(err.contains("needs [9]"), "{err}");
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn counters_round_trip_through_named_tensors() {
+        let c = Counters {
+            global_step: 1234,
+            episodes: 56,
+            solved_at_episode: Some(40),
+            best_score: Some(321.5),
+            wall_seconds: 9.25,
+        };
+        let named = c.to_named().into_iter().collect();
+        assert_eq!(Counters::from_named(&named), Ok(c));
+        let none = Counters::default();
+        let named = none.to_named().into_iter().collect();
+        assert_eq!(Counters::from_named(&named), Ok(none));
     }
 }

@@ -13,6 +13,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::env::EnvId;
 use crate::env::discretize::Discretizer;
 use crate::shaping::Potential;
 
@@ -25,16 +26,17 @@ pub const SWEEP_DEFAULT_TOML: &str = include_str!("../configs/mountaincar_qlearn
 /// given: the one for that env and kind of learner (table or network), so
 /// `--env mountaincar --algo qlearning` gets MountainCar's bins and intervals
 /// rather than CartPole's DDQN settings. `--algo` then picks within the kind.
-pub fn builtin(env: Option<&str>, algo: Option<Algo>) -> &'static str {
+pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
     let tabular = algo.is_some_and(Algo::is_tabular);
-    match (env.unwrap_or("cartpole"), tabular) {
-        ("mountaincar" | "MountainCar-v0", true) => SWEEP_DEFAULT_TOML,
-        ("mountaincar" | "MountainCar-v0", false) => include_str!("../configs/mountaincar_dqn.toml"),
-        ("acrobot" | "Acrobot-v1", true) => include_str!("../configs/acrobot_qlearning.toml"),
-        ("acrobot" | "Acrobot-v1", false) => include_str!("../configs/acrobot_ddqn.toml"),
-        ("cartpole" | "CartPole-v1", true) => include_str!("../configs/cartpole_qlearning.toml"),
-        ("cartpole-pixels", false) => include_str!("../configs/cartpole_pixels_ddqn.toml"),
-        // CartPole with a network, and unknown envs (refused once `env` is set).
+    match (env.unwrap_or(EnvId::CartPole), tabular) {
+        (EnvId::MountainCar, true) => SWEEP_DEFAULT_TOML,
+        (EnvId::MountainCar, false) => include_str!("../configs/mountaincar_dqn.toml"),
+        (EnvId::Acrobot, true) => include_str!("../configs/acrobot_qlearning.toml"),
+        (EnvId::Acrobot, false) => include_str!("../configs/acrobot_ddqn.toml"),
+        (EnvId::CartPole, true) => include_str!("../configs/cartpole_qlearning.toml"),
+        (EnvId::CartPolePixels, false) => include_str!("../configs/cartpole_pixels_ddqn.toml"),
+        // CartPole with a network; the other pixel envs start from it too
+        // (and a table on pixels is refused by `validate`).
         _ => DEFAULT_TOML,
     }
 }
@@ -175,8 +177,10 @@ pub enum EpsilonSchedule {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
-    /// Environment name (`cartpole`).
-    pub env: String,
+    /// Environment: `cartpole`, `mountaincar`, `acrobot` (or Gymnasium's
+    /// ids `CartPole-v1`, `MountainCar-v0`, `Acrobot-v1`), or a pixel view
+    /// `cartpole-pixels`, `mountaincar-pixels`, `acrobot-pixels`.
+    pub env: EnvId,
     /// `dqn`, `ddqn` (networks) or `qlearning`, `sarsa` (a table over `bins`).
     pub algo: Algo,
     /// Seeds the env, exploration, replay sampling and network initialisation.
@@ -279,7 +283,7 @@ impl Default for Config {
     /// in `configs/`.
     fn default() -> Self {
         Self {
-            env: "cartpole".into(),
+            env: EnvId::CartPole,
             algo: Algo::Ddqn,
             seed: 0,
             total_timesteps: 100_000,
@@ -467,13 +471,6 @@ impl Config {
                 Ok(())
             }
         }
-        if !crate::env::ENV_NAMES.contains(&self.env.as_str()) {
-            return Err(format!(
-                "env = '{}' is unknown; allowed: {}",
-                self.env,
-                crate::env::ENV_NAMES.join(", ")
-            ));
-        }
         within("gamma", self.gamma, 0.0, 1.0, false)?;
         within("tau", self.tau, 0.0, 1.0, true)?;
         within("learning_rate", self.learning_rate, 0.0, f64::MAX, true)?;
@@ -530,8 +527,8 @@ impl Config {
         if !self.q_init.is_finite() {
             return Err(format!("q_init = {} must be a finite number", self.q_init));
         }
-        if !Potential::allowed(&self.env).contains(&self.shaping) {
-            let allowed: Vec<&str> = Potential::allowed(&self.env).iter().map(|p| p.name()).collect();
+        if !Potential::allowed(self.env).contains(&self.shaping) {
+            let allowed: Vec<&str> = Potential::allowed(self.env).iter().map(|p| p.name()).collect();
             return Err(format!(
                 "shaping = '{}' is not defined for {}; allowed: {}",
                 self.shaping.name(),
@@ -539,7 +536,7 @@ impl Config {
                 allowed.join(", ")
             ));
         }
-        let pixels = crate::env::pixels::is_pixel_env(&self.env);
+        let pixels = self.env.is_pixels();
         if pixels && self.algo.is_tabular() {
             return Err(format!(
                 "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn or ddqn",
@@ -556,7 +553,12 @@ impl Config {
             return Err(format!(
                 "network = '{}' reads stacked frames; use it with a pixel env ({}) or set network = 'mlp'",
                 self.network.name(),
-                crate::env::pixels::PIXEL_ENV_NAMES.join(", ")
+                EnvId::ALL
+                    .iter()
+                    .filter(|id| id.is_pixels())
+                    .map(|id| id.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ));
         }
         if !(36..=512).contains(&self.frame_size) {
@@ -592,7 +594,7 @@ impl Config {
     /// The table index map for the tabular algorithms: `bins` over
     /// `intervals` (or the env's default ranges).
     pub fn discretizer(&self) -> Result<Discretizer, String> {
-        let env = crate::env::make(&self.env, 0).map_err(|e| e.to_string())?;
+        let env = crate::env::make(self.env, 0, self.pixel_settings());
         let intervals = if self.intervals.is_empty() {
             env.observation_bounds()
         } else {
@@ -605,12 +607,13 @@ impl Config {
                 env.observation_dim()
             ));
         }
-        Discretizer::new(&self.env, env.observation_dim(), &self.bins, &intervals).map_err(|e| e.to_string())
+        Discretizer::new(self.env.name(), env.observation_dim(), &self.bins, &intervals)
+            .map_err(|e| e.to_string())
     }
 
     /// The pixel wrapper's settings, as the config gives them.
-    pub fn pixel_settings(&self) -> crate::env::pixels::PixelSettings {
-        crate::env::pixels::PixelSettings {
+    pub fn pixel_settings(&self) -> crate::env::PixelSettings {
+        crate::env::PixelSettings {
             frame_size: self.frame_size,
             frame_stack: self.frame_stack,
             action_repeat: self.action_repeat,
@@ -635,7 +638,7 @@ mod tests {
 
     #[test]
     fn the_builtin_config_matches_the_env_and_kind_of_learner() {
-        for env in ["cartpole", "mountaincar", "acrobot"] {
+        for env in [EnvId::CartPole, EnvId::MountainCar, EnvId::Acrobot] {
             for algo in [Algo::Dqn, Algo::Ddqn, Algo::Qlearning, Algo::Sarsa] {
                 let overrides = [format!("env={env}"), format!("algo={algo}")];
                 let cfg = load_or(None, builtin(Some(env), Some(algo)), &overrides).expect("builtin loads");
@@ -712,7 +715,7 @@ mod tests {
             ),
             (
                 "env=pong",
-                "env = 'pong' is unknown; allowed: cartpole, mountaincar, acrobot",
+                "--set env=pong: env: unknown env 'pong'; allowed: cartpole (CartPole-v1), mountaincar",
             ),
             (
                 "shaping=height",

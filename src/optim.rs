@@ -91,49 +91,51 @@ impl Optimizer {
         None
     }
 
-    /// Backpropagates `loss` into the gradient buffer, then steps.
+    /// Backpropagates `loss` into the gradient buffer (for [`Optimizer::step`]).
     /// Gradients are returned by autograd rather than accumulated into
     /// `.grad`, so nothing needs zeroing.
-    pub fn backward_step(&mut self, loss: &Tensor, max_grad_norm: f64) {
+    pub fn backward(&mut self, loss: &Tensor) {
         let inputs: Vec<&Tensor> = self.params.iter().map(|(_, p)| p).collect();
         let grads = Tensor::run_backward(&[loss], &inputs, false, false);
         tch::no_grad(|| {
             let flat_grads: Vec<Tensor> = grads.iter().map(|g| g.reshape([-1])).collect();
             let _ = Tensor::cat_out(&self.grad, &flat_grads, 0);
         });
+    }
+
+    /// [`Optimizer::backward`], then [`Optimizer::step`].
+    pub fn backward_step(&mut self, loss: &Tensor, max_grad_norm: f64) {
+        self.backward(loss);
         self.step(max_grad_norm);
     }
 
     /// Clips the gradient buffer's global L2 norm to `max_grad_norm` (0: no
-    /// clipping; as `clip_grad_norm_`) and updates the parameters from it.
+    /// clipping; as `clip_grad_norm_`) and updates the parameters from it:
+    /// one fused Rust loop on the CPU, tensor operations elsewhere (CUDA).
     pub fn step(&mut self, max_grad_norm: f64) {
         self.count += 1;
         tch::no_grad(|| {
-            if self.apply_fused(max_grad_norm) {
-                return;
+            if !self.apply_fused(max_grad_norm) {
+                self.apply_tensors(max_grad_norm);
             }
-            let mut g = self.grad.shallow_clone();
-            if max_grad_norm > 0.0 {
-                let norm = g.norm().double_value(&[]);
-                let scale = max_grad_norm / (norm + 1e-6);
-                if scale < 1.0 {
-                    g *= scale;
-                }
-            }
-            self.apply(&g);
         });
     }
 
-    /// One update of `flat` from the flat gradient `g`, in tensor operations.
-    fn apply(&mut self, g: &Tensor) {
+    /// The same update as [`Optimizer::apply_fused`], in tensor operations,
+    /// for buffers the fused loop cannot reach (a GPU's).
+    fn apply_tensors(&mut self, max_grad_norm: f64) {
+        let mut g = self.grad.shallow_clone();
+        if let Some(scale) = clip_scale(g.norm().double_value(&[]), max_grad_norm) {
+            g *= scale;
+        }
         let t = self.count as i32;
         match self.kind {
             OptimizerKind::Adam => {
-                let _ = self.m.lerp_(g, 1.0 - BETA1);
+                let _ = self.m.lerp_(&g, 1.0 - BETA1);
                 let _ = self
                     .v
                     .g_mul_scalar_(BETA2)
-                    .addcmul_(g, &g.g_mul_scalar(1.0 - BETA2));
+                    .addcmul_(&g, &g.g_mul_scalar(1.0 - BETA2));
                 let bias1 = 1.0 - BETA1.powi(t);
                 let bias2 = 1.0 - BETA2.powi(t);
                 let denom = (self.v.sqrt() / bias2.sqrt()) + ADAM_EPS;
@@ -143,7 +145,7 @@ impl Optimizer {
                 let _ = self
                     .v
                     .g_mul_scalar_(RMS_ALPHA)
-                    .addcmul_(g, &g.g_mul_scalar(1.0 - RMS_ALPHA));
+                    .addcmul_(&g, &g.g_mul_scalar(1.0 - RMS_ALPHA));
                 let denom = self.v.sqrt() + RMS_EPS;
                 let _ = self.flat.addcdiv_(&g.g_mul_scalar(-self.lr), &denom);
             }
@@ -179,8 +181,7 @@ impl Optimizer {
         };
         if max_grad_norm > 0.0 {
             let norm = g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>().sqrt();
-            let scale = max_grad_norm / (norm + 1e-6);
-            if scale < 1.0 {
+            if let Some(scale) = clip_scale(norm, max_grad_norm) {
                 g.iter_mut().for_each(|x| *x *= scale as f32);
             }
         }
@@ -233,13 +234,24 @@ impl Optimizer {
                 ));
             }
         }
-        self.count = get("optim.step")?.int64_value(&[0]);
+        let step = Vec::<i64>::try_from(get("optim.step")?).unwrap_or_default();
+        self.count = match step.as_slice() {
+            [n] if *n >= 0 => *n,
+            _ => return Err("'optim.step' is not one whole number ≥ 0".into()),
+        };
         tch::no_grad(|| {
             self.m.copy_(m);
             self.v.copy_(v);
         });
         Ok(())
     }
+}
+
+/// The factor `clip_grad_norm_` scales a gradient of L2 norm `norm` by to
+/// bring it within `max_grad_norm` (0: no clipping); `None` when it is within.
+fn clip_scale(norm: f64, max_grad_norm: f64) -> Option<f64> {
+    let scale = max_grad_norm / (norm + 1e-6);
+    (max_grad_norm > 0.0 && scale < 1.0).then_some(scale)
 }
 
 #[cfg(test)]
@@ -304,6 +316,55 @@ mod tests {
     #[test]
     fn rmsprop_matches_libtorch_rmsprop() {
         matches_builtin(OptimizerKind::Rmsprop);
+    }
+
+    #[test]
+    fn the_tensor_path_steps_as_the_fused_loop_does() {
+        // The tensor path runs where the fused loop cannot (CUDA); on the CPU
+        // both must give the same weights and state, with and without clipping.
+        for (kind, clip) in [
+            (OptimizerKind::Adam, 0.0),
+            (OptimizerKind::Adam, 0.3),
+            (OptimizerKind::Rmsprop, 0.3),
+        ] {
+            let params = || {
+                let p = Tensor::from_slice(&[3.0f32, -4.0, 0.5, 2.0]).set_requires_grad(true);
+                vec![("p".to_string(), p)]
+            };
+            let (mut fused, mut tensors) = (
+                Optimizer::new(kind, 0.05, params()),
+                Optimizer::new(kind, 0.05, params()),
+            );
+            for step in 0..25 {
+                let g = Tensor::from_slice(&[1.0f32, -2.0, 0.25, 3.0]) * (1.0 + step as f64 * 0.1);
+                for opt in [&mut fused, &mut tensors] {
+                    tch::no_grad(|| opt.grad.copy_(&g));
+                    opt.count += 1;
+                }
+                tch::no_grad(|| {
+                    assert!(fused.apply_fused(clip));
+                    tensors.apply_tensors(clip);
+                });
+            }
+            // Same formulas, other rounding (libtorch's vectorised sqrt and
+            // division against Rust's): equal to f32 noise over 25 steps; a
+            // wrong bias correction or clip is off by orders more.
+            for (a, b) in [
+                (&fused.flat, &tensors.flat),
+                (&fused.m, &tensors.m),
+                (&fused.v, &tensors.v),
+            ] {
+                assert!(
+                    a.allclose(b, 1e-4, 1e-6, false),
+                    "{kind:?} clip {clip}: {a:?} vs {b:?}"
+                );
+            }
+            assert!(
+                !fused
+                    .flat
+                    .allclose(&Tensor::from_slice(&[3.0f32, -4.0, 0.5, 2.0]), 1e-3, 1e-3, false)
+            );
+        }
     }
 
     #[test]

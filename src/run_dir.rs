@@ -20,7 +20,8 @@ pub struct RunDir {
 
 impl RunDir {
     /// Creates the run folder (`dir`, or a fresh name under `runs/`) and
-    /// writes the resolved config into it.
+    /// writes the resolved config into it; `checkpoints/` comes with the
+    /// first checkpoint (a sweep's folder never has one).
     pub fn create(dir: Option<&Path>, cfg: &Config, force: bool) -> Result<Self> {
         let root = match dir {
             Some(d) => d.to_path_buf(),
@@ -48,7 +49,7 @@ impl RunDir {
             )));
         }
         let run = Self { root };
-        std::fs::create_dir_all(run.checkpoints()).map_err(|e| Error::io(run.checkpoints(), e))?;
+        std::fs::create_dir_all(&run.root).map_err(|e| Error::io(&run.root, e))?;
         let config = run.config();
         std::fs::write(&config, cfg.to_toml()).map_err(|e| Error::io(config, e))?;
         Ok(run)
@@ -116,7 +117,10 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
         let cfg = Config::default();
         let run = RunDir::create(Some(&dir), &cfg, false).expect("fresh folder");
-        assert!(run.config().is_file() && run.checkpoints().is_dir());
+        assert!(
+            run.config().is_file() && !run.checkpoints().exists(),
+            "checkpoints/ comes with the first checkpoint"
+        );
         let err = RunDir::create(Some(&dir), &cfg, false)
             .err()
             .map(|e| e.to_string());

@@ -15,7 +15,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::{acrobot, cartpole, mountain_car};
+use crate::env::{EnvId, acrobot, cartpole, mountain_car};
 
 /// A named potential function.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -36,10 +36,10 @@ impl Potential {
     pub const NAMES: &'static str = "none, height, energy, angle";
 
     /// The potentials defined for `env`.
-    pub fn allowed(env: &str) -> &'static [Potential] {
+    pub fn allowed(env: EnvId) -> &'static [Potential] {
         match env {
-            "mountaincar" => &[Potential::None, Potential::Height, Potential::Energy],
-            "cartpole" | "acrobot" => &[Potential::None, Potential::Angle],
+            EnvId::MountainCar => &[Potential::None, Potential::Height, Potential::Energy],
+            EnvId::CartPole | EnvId::Acrobot => &[Potential::None, Potential::Angle],
             _ => &[Potential::None],
         }
     }
@@ -54,20 +54,24 @@ impl Potential {
     }
 
     /// Φ of a non-terminal internal state of `env`, before scaling.
-    pub fn value(self, env: &str, state: &[f64]) -> f64 {
+    pub fn value(self, env: EnvId, state: &[f64]) -> f64 {
         match (self, env) {
             (Potential::None, _) => 0.0,
-            (Potential::Height, "mountaincar") => {
+            (Potential::Height, EnvId::MountainCar) => {
                 ((3.0 * state[0]).sin() - (3.0 * mountain_car::GOAL_POSITION).sin()) / 2.0
             }
-            (Potential::Energy, "mountaincar") => {
+            (Potential::Energy, EnvId::MountainCar) => {
                 let energy = |x: f64, v: f64| 0.5 * v * v + mountain_car::GRAVITY * (3.0 * x).sin() / 3.0;
                 let goal = energy(mountain_car::GOAL_POSITION, 0.0);
                 let bottom = energy(-std::f64::consts::PI / 6.0, 0.0);
                 ((energy(state[0], state[1]) - goal) / (goal - bottom)).min(0.0)
             }
-            (Potential::Angle, "cartpole") => 1.0 - (state[2].abs() / cartpole::THETA_THRESHOLD).min(1.0),
-            (Potential::Angle, "acrobot") => ((acrobot::tip_height(state[0], state[1]) - 1.0) / 3.0).min(0.0),
+            (Potential::Angle, EnvId::CartPole) => {
+                1.0 - (state[2].abs() / cartpole::THETA_THRESHOLD).min(1.0)
+            }
+            (Potential::Angle, EnvId::Acrobot) => {
+                ((acrobot::tip_height(state[0], state[1]) - 1.0) / 3.0).min(0.0)
+            }
             _ => 0.0,
         }
     }
@@ -76,7 +80,7 @@ impl Potential {
 /// The shaping term for one env, potential, scale and discount.
 #[derive(Debug, Clone)]
 pub struct Shaper {
-    pub env: String,
+    pub env: EnvId,
     pub potential: Potential,
     pub scale: f64,
     pub gamma: f64,
@@ -88,7 +92,7 @@ impl Shaper {
         if self.potential == Potential::None {
             return 0.0;
         }
-        let phi = |s: &[f64]| self.scale * self.potential.value(&self.env, s);
+        let phi = |s: &[f64]| self.scale * self.potential.value(self.env, s);
         let next = if terminated { 0.0 } else { phi(next_state) };
         self.gamma * next - phi(state)
     }
@@ -176,15 +180,15 @@ mod tests {
 
     #[test]
     fn potentials_are_zero_at_the_terminal_boundary() {
-        let mc = |p: Potential, x, v| p.value("mountaincar", &[x, v]);
+        let mc = |p: Potential, x, v| p.value(EnvId::MountainCar, &[x, v]);
         assert!(mc(Potential::Height, mountain_car::GOAL_POSITION, 0.0).abs() < 1e-12);
         assert!(mc(Potential::Energy, mountain_car::GOAL_POSITION, 0.0).abs() < 1e-12);
         assert!((mc(Potential::Energy, -std::f64::consts::PI / 6.0, 0.0) + 1.0).abs() < 1e-12);
         assert!(mc(Potential::Height, -0.5, 0.0) < 0.0 && mc(Potential::Energy, -0.5, 0.03) <= 0.0);
-        let cp = |theta| Potential::Angle.value("cartpole", &[0.0, 0.0, theta, 0.0]);
+        let cp = |theta| Potential::Angle.value(EnvId::CartPole, &[0.0, 0.0, theta, 0.0]);
         assert_eq!(cp(0.0), 1.0);
         assert!(cp(cartpole::THETA_THRESHOLD).abs() < 1e-12);
-        let ac = |t1, t2| Potential::Angle.value("acrobot", &[t1, t2, 0.0, 0.0]);
+        let ac = |t1, t2| Potential::Angle.value(EnvId::Acrobot, &[t1, t2, 0.0, 0.0]);
         assert!((ac(0.0, 0.0) + 1.0).abs() < 1e-12, "hanging down");
         assert!(
             ac(std::f64::consts::PI, 0.0).abs() < 1e-12,
@@ -195,13 +199,13 @@ mod tests {
     #[test]
     fn the_terminal_step_uses_phi_zero_and_truncation_keeps_phi() {
         let s = Shaper {
-            env: "mountaincar".into(),
+            env: EnvId::MountainCar,
             potential: Potential::Height,
             scale: 10.0,
             gamma: 0.99,
         };
         let (a, b) = ([-0.5, 0.0], [0.45, 0.01]);
-        let phi = |x: &[f64]| 10.0 * Potential::Height.value("mountaincar", x);
+        let phi = |x: &[f64]| 10.0 * Potential::Height.value(EnvId::MountainCar, x);
         assert!((s.bonus(&a, &b, false) - (0.99 * phi(&b) - phi(&a))).abs() < 1e-12);
         assert!((s.bonus(&b, &[0.5, 0.01], true) - (-phi(&b))).abs() < 1e-12);
         // Entering the goal from just below it is (almost) free, not a penalty.

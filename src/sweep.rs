@@ -18,9 +18,9 @@ use crate::agent::tabular::{self, Flow};
 use crate::config::Config;
 use crate::env;
 use crate::error::{Error, Result};
-use crate::eval;
+use crate::greedy::{self, FINAL_EVAL_SEED_OFFSET};
+use crate::metrics::window::RollingWindow;
 use crate::shaping::Potential;
-use crate::train::FINAL_EVAL_SEED_OFFSET;
 
 /// Episodes in the rolling mean that must reach the threshold.
 pub const WINDOW: usize = 100;
@@ -132,25 +132,23 @@ fn cell_configs(grid: &Grid) -> Result<Vec<Config>> {
 /// Trains one cell.
 fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
     let started = Instant::now();
-    let threshold = env::make(&cfg.env, 0)?.reward_threshold();
-    let mut window = std::collections::VecDeque::with_capacity(WINDOW);
+    let threshold = env::make(cfg.env, 0, cfg.pixel_settings()).reward_threshold();
+    let mut window = RollingWindow::new(WINDOW);
     let mut reached = None;
     let mut on_episode = |end: &tabular::EpisodeEnd, _: &tabular::QTable| {
-        if window.len() == WINDOW {
-            window.pop_front();
-        }
-        window.push_back(end.episodic_return);
-        if reached.is_none()
-            && window.len() == WINDOW
-            && window.iter().sum::<f64>() / WINDOW as f64 >= threshold
-        {
+        window.push(end.episodic_return);
+        if reached.is_none() && window.is_full() && window.mean() >= threshold {
             reached = Some(end.episode);
         }
         Ok(Flow::Continue)
     };
     let run = tabular::train(cfg, &mut on_episode)?;
     let disc = cfg.discretizer().map_err(Error::Input)?;
-    let mut env = env::make(&cfg.env, cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET))?;
+    let mut env = env::make(
+        cfg.env,
+        cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
+        cfg.pixel_settings(),
+    );
     let greedy = tabular::greedy_returns(&run.table, &disc, env.as_mut(), eval_episodes, cfg.eval_max_steps);
     Ok(Cell {
         bins: cfg.bins.clone(),
@@ -158,7 +156,7 @@ fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
         scale: cfg.shaping_scale,
         seed: cfg.seed,
         episodes_to_threshold: reached,
-        greedy_mean: eval::mean_std(&greedy).0,
+        greedy_mean: greedy::mean_std(&greedy).0,
         wall_seconds: started.elapsed().as_secs_f64(),
         steps: run.steps,
         episodes: run.returns.len() as u64,
@@ -206,6 +204,7 @@ fn bins_label(bins: &[usize]) -> String {
 }
 
 /// Cells grouped by (bins, shaping), in grid order, with their summary.
+#[derive(Debug, Clone)]
 pub struct Summary {
     pub bins: Vec<usize>,
     pub potential: Potential,

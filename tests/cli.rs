@@ -136,9 +136,27 @@ fn train_refuses_a_run_folder_that_holds_files() {
 }
 
 #[test]
-fn device_cuda_without_a_gpu_is_a_one_line_error() {
+fn device_cuda_trains_on_a_gpu_and_is_a_one_line_error_without_one() {
     if tch::Cuda::is_available() {
-        return; // On a machine with a GPU, --device cuda is valid.
+        // A GPU machine: a short run on it must train and evaluate.
+        let dir = std::env::temp_dir().join(format!("trainer-cli-cuda-{}", std::process::id()));
+        std::fs::remove_dir_all(&dir).ok();
+        let run_dir = dir.to_string_lossy().to_string();
+        let args = [
+            "train",
+            "--device",
+            "cuda",
+            "--quiet",
+            "--run-dir",
+            &run_dir,
+            "--set",
+            "total_timesteps=1500",
+        ];
+        let out = trainer(&args, None);
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert!(dir.join("checkpoints/best.safetensors").is_file());
+        std::fs::remove_dir_all(&dir).ok();
+        return;
     }
     let out = trainer(&["train", "--device", "cuda"], None);
     let err = stderr(&out);

@@ -57,8 +57,13 @@ fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
         .expect("the step is reported");
 
     // What was saved is whole and loadable.
-    let mut net = QNetwork::mlp(4, &[16, 64, 16], 2, &mut InitRng::new(0)).expect("net");
-    checkpoint::load(&mut net.vs, &dir.join("checkpoints/latest.safetensors")).expect("latest loads");
+    let net = QNetwork::mlp(4, &[16, 64, 16], 2, &mut InitRng::new(0)).expect("net");
+    checkpoint::load(
+        &net.vs,
+        &dir.join("checkpoints/latest.safetensors"),
+        "4 → [16, 64, 16] → 2",
+    )
+    .expect("latest loads");
     assert!(dir.join("checkpoints/resume.safetensors").is_file());
     assert!(
         image::open(dir.join("rewards.png")).is_ok(),

@@ -6,8 +6,10 @@
 //! `cargo bench --bench hot_path` measured the whole Double DQN update at
 //! 197 µs with autograd and 88 µs with this. The chain rule below is the
 //! same mathematics in a dozen calls; the network, its variables and
-//! their checkpoint names stay as `model::mlp` builds them, and
+//! their checkpoint names stay as `model::Mlp` builds them, the forward
+//! pass is the network's own (`Mlp::forward_keeping`), and
 //! `matches_autograd` below checks every gradient against autograd's.
+//! [`Gradient`] is the one choice between this and autograd (conv nets).
 //!
 //! ```text
 //! forward:   h_0 = s,  z_l = h_{l-1} W_lᵀ + b_l,  h_l = relu(z_l),  Q = z_L
@@ -16,63 +18,112 @@
 //!            dz_{l-1} = (dz_l W_l) ⊙ [h_{l-1} > 0]
 //! ```
 
-use tch::{Kind, Tensor, nn};
+use tch::{Kind, Tensor};
 
 use crate::config::Loss;
+use crate::model::{Mlp, QNetwork};
+use crate::optim::Optimizer;
+use crate::replay::Batch;
+
+/// How the TD loss's gradient reaches the optimiser's gradient buffer.
+pub enum Gradient {
+    /// An MLP: the chain rule below, in a dozen libtorch calls.
+    WrittenOut(MlpGradient),
+    /// Anything else (the conv nets): recorded by autograd.
+    Autograd,
+}
+
+impl Gradient {
+    /// Written out for an MLP whose every variable the optimiser holds, else autograd.
+    pub fn for_network(net: &QNetwork, optimizer: &Optimizer) -> Self {
+        net.as_mlp()
+            .and_then(|mlp| MlpGradient::new(mlp, |name| optimizer.grad_of(name)))
+            .map_or(Gradient::Autograd, Gradient::WrittenOut)
+    }
+
+    /// Q(s, a) for the batch (detached), after writing ∂loss/∂θ of
+    /// `loss(Q(s, a), y)` into the optimiser's gradient buffer.
+    pub fn q_and_gradient(
+        &self,
+        net: &QNetwork,
+        batch: &Batch,
+        y: &Tensor,
+        loss: Loss,
+        optimizer: &mut Optimizer,
+    ) -> Tensor {
+        match self {
+            Gradient::WrittenOut(mlp) => {
+                let (q_all, inputs) = mlp.forward(&batch.obs);
+                let q = q_all.gather(1, &batch.actions, false).squeeze_dim(1);
+                let dq = loss_gradient(loss, &(&q - y)).unsqueeze(1);
+                mlp.backward(&inputs, q_all.zeros_like().scatter_(1, &batch.actions, &dq));
+                q
+            }
+            Gradient::Autograd => {
+                let q = net
+                    .forward(&batch.obs)
+                    .gather(1, &batch.actions, false)
+                    .squeeze_dim(1);
+                optimizer.backward(&td_loss(loss, &q, y));
+                q.detach()
+            }
+        }
+    }
+}
+
+/// The mean TD loss of Q(s, a) against the targets y, both `[B]`.
+pub fn td_loss(loss: Loss, q: &Tensor, y: &Tensor) -> Tensor {
+    match loss {
+        Loss::Mse => q.mse_loss(y, tch::Reduction::Mean),
+        Loss::Huber => q.huber_loss(y, tch::Reduction::Mean, 1.0),
+    }
+}
 
 /// One linear layer's weight `[out, in]` and bias `[out]`, and where its
 /// gradients go.
 struct Layer {
     weight: Tensor,
-    bias: Tensor,
     grad_weight: Tensor,
     grad_bias: Tensor,
 }
 
-/// The layers of a `model::mlp` network, input first, each paired with
-/// the gradient buffers the optimiser reads.
+/// An MLP's layers, each paired with the gradient buffers the optimiser reads.
 pub struct MlpGradient {
+    mlp: Mlp,
     layers: Vec<Layer>,
 }
 
 impl MlpGradient {
-    /// The layers `layer0`, `layer1`, … of `vs`, with gradient buffers
+    /// The layers `layer0`, `layer1`, … of `mlp`, with gradient buffers
     /// from `grad_of` (a variable's name to a tensor of its shape that the
-    /// optimiser steps from). `None` where `vs` is not such an MLP.
-    pub fn new(vs: &nn::VarStore, grad_of: impl Fn(&str) -> Option<Tensor>) -> Option<Self> {
-        let vars = vs.variables();
-        let mut layers = Vec::new();
-        for i in 0.. {
-            let (w, b) = (format!("layer{i}.weight"), format!("layer{i}.bias"));
-            match (vars.get(&w), vars.get(&b)) {
-                (Some(weight), Some(bias)) => layers.push(Layer {
-                    weight: weight.shallow_clone(),
-                    bias: bias.shallow_clone(),
-                    grad_weight: grad_of(&w)?,
-                    grad_bias: grad_of(&b)?,
-                }),
-                _ => break,
-            }
-        }
-        // Every variable must belong to a layer, or this is another network.
-        (!layers.is_empty() && vars.len() == 2 * layers.len()).then_some(Self { layers })
+    /// optimiser steps from). `None` where a layer has no bias or no buffer.
+    pub fn new(mlp: &Mlp, grad_of: impl Fn(&str) -> Option<Tensor>) -> Option<Self> {
+        let layers = mlp
+            .layers()
+            .iter()
+            .enumerate()
+            .map(|(i, layer)| {
+                layer.bs.as_ref()?;
+                Some(Layer {
+                    weight: layer.ws.shallow_clone(),
+                    grad_weight: grad_of(&format!("layer{i}.weight"))?,
+                    grad_bias: grad_of(&format!("layer{i}.bias"))?,
+                })
+            })
+            .collect::<Option<Vec<_>>>()?;
+        (!layers.is_empty()).then(|| Self {
+            mlp: mlp.shallow_clone(),
+            layers,
+        })
     }
 
     /// Q-values of `obs` and the input of every layer (`h_0 … h_{L-1}`),
-    /// which the backward pass needs.
+    /// which the backward pass needs: the network's own forward.
     pub fn forward(&self, obs: &Tensor) -> (Tensor, Vec<Tensor>) {
         tch::no_grad(|| {
             let mut inputs = Vec::with_capacity(self.layers.len());
-            let mut h = obs.shallow_clone();
-            let last = self.layers.len() - 1;
-            for (l, layer) in self.layers.iter().enumerate() {
-                let mut z = h.linear(&layer.weight, Some(&layer.bias));
-                if l < last {
-                    z = z.relu_();
-                }
-                inputs.push(std::mem::replace(&mut h, z));
-            }
-            (h, inputs)
+            let q = self.mlp.forward_keeping(obs, Some(&mut inputs));
+            (q, inputs)
         })
     }
 
@@ -125,8 +176,10 @@ mod tests {
             .into_iter()
             .map(|(k, v)| (k, v.zeros_like()))
             .collect();
-        let grad =
-            MlpGradient::new(&net.vs, |name| buffers.get(name).map(Tensor::shallow_clone)).expect("an mlp");
+        let grad = MlpGradient::new(net.as_mlp().expect("an mlp"), |name| {
+            buffers.get(name).map(Tensor::shallow_clone)
+        })
+        .expect("buffers for every layer");
         let actions = Tensor::from_slice(&[0i64, 1, 2, 0, 1, 2, 2, 1]).view([8, 1]);
 
         let q = net.forward(&obs).gather(1, &actions, false).squeeze_dim(1);
@@ -170,15 +223,36 @@ mod tests {
     }
 
     #[test]
-    fn only_layered_mlps_are_taken() {
-        let net = QNetwork::mlp(4, &[8], 2, &mut InitRng::new(0)).expect("net");
+    fn mlps_are_written_out_and_conv_nets_use_autograd() {
+        let mut rng = InitRng::new(0);
+        let net = QNetwork::mlp(4, &[8], 2, &mut rng).expect("net");
         let all = |_: &str| Some(Tensor::zeros([1], (Kind::Float, tch::Device::Cpu)));
-        assert!(MlpGradient::new(&net.vs, all).is_some());
+        let mlp = net.as_mlp().expect("an mlp");
+        assert!(MlpGradient::new(mlp, all).is_some());
         assert!(
-            MlpGradient::new(&net.vs, |_| None).is_none(),
+            MlpGradient::new(mlp, |_| None).is_none(),
             "no buffers, no gradient"
         );
-        let empty = nn::VarStore::new(tch::Device::Cpu);
-        assert!(MlpGradient::new(&empty, all).is_none());
+        let opt = Optimizer::new(
+            crate::config::OptimizerKind::Adam,
+            1e-3,
+            net.vs.variables().into_iter().collect(),
+        );
+        assert!(matches!(
+            Gradient::for_network(&net, &opt),
+            Gradient::WrittenOut(_)
+        ));
+        let arch = crate::model::Architecture::Conv {
+            network: crate::config::Network::Cnn2013,
+            stack: 2,
+            size: 36,
+        };
+        let conv = QNetwork::build(&arch, 2, tch::Device::Cpu, &mut rng).expect("conv");
+        let opt = Optimizer::new(
+            crate::config::OptimizerKind::Adam,
+            1e-3,
+            conv.vs.variables().into_iter().collect(),
+        );
+        assert!(matches!(Gradient::for_network(&conv, &opt), Gradient::Autograd));
     }
 }

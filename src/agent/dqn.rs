@@ -11,14 +11,16 @@
 //! Only `terminated` zeroes the bootstrap: a transition cut by the time limit
 //! still bootstraps from s'.
 //!
-//! An MLP's gradient is written out (`agent::backprop`), a conv net's comes
-//! from autograd; both land in the optimiser's flat gradient buffer.
+//! An MLP's gradient is written out, a conv net's comes from autograd
+//! (`agent::backprop::Gradient`); both land in the optimiser's flat
+//! gradient buffer.
 
 use std::collections::HashMap;
 
-use tch::{Kind, Reduction, Tensor, nn};
+use tch::{Kind, Tensor, nn};
 
-use crate::agent::backprop::{MlpGradient, loss_gradient};
+use crate::agent::backprop::{Gradient, td_loss};
+use crate::checkpoint;
 use crate::config::{Algo, Config, Loss};
 use crate::model::{Architecture, InitRng, QNetwork};
 use crate::optim::Optimizer;
@@ -63,14 +65,6 @@ pub fn polyak_update(pairs: &[(Tensor, Tensor)], tau: f64) {
     });
 }
 
-/// The mean TD loss of Q(s, a) against the targets y, both `[B]`.
-pub fn td_loss(loss: Loss, q: &Tensor, y: &Tensor) -> Tensor {
-    match loss {
-        Loss::Mse => q.mse_loss(y, Reduction::Mean),
-        Loss::Huber => q.huber_loss(y, Reduction::Mean, 1.0),
-    }
-}
-
 /// What one gradient step saw, before the step: Q(s, a) and the targets.
 /// The logged scalars are computed from them only when asked for, so a
 /// step that is not logged pays nothing for them.
@@ -97,8 +91,8 @@ pub struct DqnAgent {
     pub online: QNetwork,
     pub target: QNetwork,
     optimizer: Optimizer,
-    /// The online net's gradient written out, for an MLP; `None` (autograd) for a conv net.
-    mlp: Option<MlpGradient>,
+    /// How ∂loss/∂θ is computed: written out for an MLP, autograd for a conv net.
+    gradient: Gradient,
     /// (online, target) variables paired by name, for the target sync.
     pairs: Vec<(Tensor, Tensor)>,
     /// Double DQN's target (the online net picks a'), else DQN's.
@@ -129,12 +123,12 @@ impl DqnAgent {
             online.vs.variables().into_iter().collect(),
         );
         let pairs = pair_by_name(&online.vs, &target.vs);
-        let mlp = MlpGradient::new(&online.vs, |name| optimizer.grad_of(name));
+        let gradient = Gradient::for_network(&online, &optimizer);
         Ok(Self {
             online,
             target,
             optimizer,
-            mlp,
+            gradient,
             pairs,
             double: cfg.algo == Algo::Ddqn,
             gamma: cfg.gamma,
@@ -162,7 +156,9 @@ impl DqnAgent {
         })
     }
 
-    /// One gradient step on a batch (moved to the networks' device first).
+    /// One gradient step on a batch (moved to the networks' device first):
+    /// the target y, then Q(s, a) and the gradient of loss(Q(s, a), y),
+    /// then the optimiser's step.
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
         let moved;
         let device = self.online.vs.device();
@@ -173,23 +169,10 @@ impl DqnAgent {
             &moved
         };
         let target = self.td_target(batch);
-        let q = if let Some(mlp) = &self.mlp {
-            let (q_all, inputs) = mlp.forward(&batch.obs);
-            let q = q_all.gather(1, &batch.actions, false).squeeze_dim(1);
-            let dq = loss_gradient(self.loss, &(&q - &target)).unsqueeze(1);
-            mlp.backward(&inputs, q_all.zeros_like().scatter_(1, &batch.actions, &dq));
-            self.optimizer.step(self.max_grad_norm);
-            q
-        } else {
-            let q = self
-                .online
-                .forward(&batch.obs)
-                .gather(1, &batch.actions, false)
-                .squeeze_dim(1);
-            self.optimizer
-                .backward_step(&td_loss(self.loss, &q, &target), self.max_grad_norm);
-            q.detach()
-        };
+        let q = self
+            .gradient
+            .q_and_gradient(&self.online, batch, &target, self.loss, &mut self.optimizer);
+        self.optimizer.step(self.max_grad_norm);
         UpdateStats {
             q,
             target,
@@ -215,24 +198,19 @@ impl DqnAgent {
         out
     }
 
-    /// Restores what [`DqnAgent::training_state`] wrote; names the first
-    /// missing or mis-shaped tensor.
-    pub fn load_training_state(&mut self, named: &HashMap<String, Tensor>) -> Result<(), String> {
-        for (prefix, vs) in [("online", &self.online.vs), ("target", &self.target.vs)] {
-            for (name, mut t) in vs.variables() {
-                let key = format!("{prefix}.{name}");
-                let saved = named.get(&key).ok_or_else(|| format!("missing '{key}'"))?;
-                if saved.size() != t.size() {
-                    return Err(format!(
-                        "'{key}' has shape {:?}, the config's network {:?}",
-                        saved.size(),
-                        t.size()
-                    ));
-                }
-                tch::no_grad(|| t.copy_(saved));
-            }
-        }
-        self.optimizer.load_state(named)
+    /// Restores what [`DqnAgent::training_state`] wrote (read from `path`);
+    /// names the first missing or mis-shaped tensor.
+    pub fn load_training_state(
+        &mut self,
+        named: &HashMap<String, Tensor>,
+        path: &std::path::Path,
+        network: &str,
+    ) -> crate::Result<()> {
+        checkpoint::load_into(&self.online.vs, named, "online.", path, network)?;
+        checkpoint::load_into(&self.target.vs, named, "target.", path, network)?;
+        self.optimizer
+            .load_state(named)
+            .map_err(|m| crate::Error::Input(format!("checkpoint {}: {m}", path.display())))
     }
 }
 
@@ -369,8 +347,11 @@ mod tests {
             };
             let build = || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(5)).expect("agent");
             let (mut manual, mut autograd) = (build(), build());
-            autograd.mlp = None;
-            assert!(manual.mlp.is_some(), "an MLP takes the written-out path");
+            autograd.gradient = Gradient::Autograd;
+            assert!(
+                matches!(manual.gradient, Gradient::WrittenOut(_)),
+                "an MLP takes the written-out path"
+            );
             let batch = fixed_batch();
             for _ in 0..20 {
                 let (a, b) = (manual.update(&batch), autograd.update(&batch));

@@ -113,9 +113,9 @@ pub fn train(
     let disc = cfg
         .discretizer()
         .map_err(|m| Error::Input(format!("config: {m}")))?;
-    let mut env = env::make(&cfg.env, cfg.seed)?;
+    let mut env = env::make(cfg.env, cfg.seed, cfg.pixel_settings());
     let shaper = Shaper {
-        env: cfg.env.clone(),
+        env: cfg.env,
         potential: cfg.shaping,
         scale: cfg.shaping_scale,
         gamma: cfg.gamma,
@@ -200,7 +200,7 @@ pub fn greedy_returns(
     max_steps: usize,
 ) -> Vec<f64> {
     let policy = |obs: &[f32]| table.greedy(disc.index(obs));
-    crate::eval::episode_returns(env, &policy, episodes, max_steps)
+    crate::greedy::episode_returns(env, &policy, episodes, max_steps)
 }
 
 #[cfg(test)]

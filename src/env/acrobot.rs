@@ -26,6 +26,7 @@ const LINK_MOI: f64 = 1.0;
 pub const MAX_VEL_1: f64 = 4.0 * PI;
 pub const MAX_VEL_2: f64 = 9.0 * PI;
 const TORQUES: [f64; 3] = [-1.0, 0.0, 1.0];
+/// Gymnasium registers the env with this `TimeLimit` (`env::make` wraps it).
 pub const MAX_EPISODE_STEPS: usize = 500;
 pub const REWARD_THRESHOLD: f64 = -100.0;
 
@@ -34,14 +35,12 @@ pub fn tip_height(theta1: f64, theta2: f64) -> f64 {
     -theta1.cos() - (theta2 + theta1).cos()
 }
 
-/// The two-link pendulum with its time limit.
+/// The two-link pendulum (`env::make` adds its time limit).
 #[derive(Debug, Clone)]
 pub struct Acrobot {
     /// θ1, θ2, θ̇1, θ̇2.
     state: [f64; 4],
     rng: StdRng,
-    elapsed: usize,
-    max_episode_steps: usize,
 }
 
 /// Gymnasium's `_dsdt` for the "book" dynamics: the derivative of
@@ -99,8 +98,6 @@ impl Acrobot {
         Self {
             state: [0.0; 4],
             rng: StdRng::seed_from_u64(seed),
-            elapsed: 0,
-            max_episode_steps: MAX_EPISODE_STEPS,
         }
     }
 
@@ -123,9 +120,6 @@ impl Env for Acrobot {
     fn n_actions(&self) -> usize {
         3
     }
-    fn max_episode_steps(&self) -> usize {
-        self.max_episode_steps
-    }
     fn reward_threshold(&self) -> f64 {
         REWARD_THRESHOLD
     }
@@ -139,7 +133,6 @@ impl Env for Acrobot {
     fn reset(&mut self) -> Vec<f32> {
         // Gymnasium: uniform(-0.1, 0.1, size=4).astype(np.float32).
         self.state = std::array::from_fn(|_| self.rng.random_range(-0.1f64..0.1) as f32 as f64);
-        self.elapsed = 0;
         self.obs()
     }
 
@@ -153,13 +146,12 @@ impl Env for Acrobot {
             ns[2].clamp(-MAX_VEL_1, MAX_VEL_1),
             ns[3].clamp(-MAX_VEL_2, MAX_VEL_2),
         ];
-        self.elapsed += 1;
         let terminated = tip_height(self.state[0], self.state[1]) > 1.0;
         Step {
             obs: self.obs(),
             reward: if terminated { 0.0 } else { -1.0 },
             terminated,
-            truncated: self.elapsed >= self.max_episode_steps,
+            truncated: false,
         }
     }
 
@@ -170,7 +162,6 @@ impl Env for Acrobot {
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
         check_state("acrobot", "theta1,theta2,theta1_dot,theta2_dot", 4, state)?;
         self.state = [state[0], state[1], state[2], state[3]];
-        self.elapsed = 0;
         Ok(self.obs())
     }
 }

@@ -4,9 +4,9 @@
 //! State in f64 as Gymnasium computes it; observations cast to f32 as
 //! Gymnasium returns them. Explicit Euler integration, reward +1 on every step
 //! including the terminating one, `terminated` at |x| > 2.4 or
-//! |θ| > 12°, `truncated` once 500 steps have been taken (both can be true on
-//! the same step, as with Gymnasium's `TimeLimit`). Parity with Gymnasium is
-//! checked against recorded trajectories in `tests/cartpole_parity.rs`.
+//! |θ| > 12°; the 500-step limit is `env::TimeLimit`'s, as Gymnasium's
+//! `TimeLimit` wrapper. Parity with Gymnasium is checked against recorded
+//! trajectories in `tests/parity.rs`.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -26,18 +26,17 @@ const TAU: f64 = 0.02;
 /// 12 degrees, written the way Gymnasium writes it so the f64 is identical.
 pub const THETA_THRESHOLD: f64 = 12.0 * 2.0 * std::f64::consts::PI / 360.0;
 pub const X_THRESHOLD: f64 = 2.4;
+/// Gymnasium registers the env with this `TimeLimit` (`env::make` wraps it).
 pub const MAX_EPISODE_STEPS: usize = 500;
 pub const REWARD_THRESHOLD: f64 = 475.0;
 const STATE_NAMES: &str = "x,x_dot,theta,theta_dot";
 
-/// The cart-pole system with its time limit.
+/// The cart-pole system (`env::make` adds its time limit).
 #[derive(Debug, Clone)]
 pub struct CartPole {
     /// x, x_dot, theta, theta_dot.
     state: [f64; 4],
     rng: StdRng,
-    elapsed: usize,
-    max_episode_steps: usize,
     /// Set once a terminal state was reached; Gymnasium then pays 0 reward.
     terminated: bool,
 }
@@ -48,16 +47,8 @@ impl CartPole {
         Self {
             state: [0.0; 4],
             rng: StdRng::seed_from_u64(seed),
-            elapsed: 0,
-            max_episode_steps: MAX_EPISODE_STEPS,
             terminated: false,
         }
-    }
-
-    /// Overrides the 500-step time limit.
-    pub fn with_max_episode_steps(mut self, steps: usize) -> Self {
-        self.max_episode_steps = steps;
-        self
     }
 
     fn obs(&self) -> Vec<f32> {
@@ -66,7 +57,6 @@ impl CartPole {
 
     fn start(&mut self, state: [f64; 4]) -> Vec<f32> {
         self.state = state;
-        self.elapsed = 0;
         self.terminated = false;
         self.obs()
     }
@@ -83,10 +73,6 @@ impl Env for CartPole {
 
     fn n_actions(&self) -> usize {
         2
-    }
-
-    fn max_episode_steps(&self) -> usize {
-        self.max_episode_steps
     }
 
     fn reward_threshold(&self) -> f64 {
@@ -129,7 +115,6 @@ impl Env for CartPole {
             theta + TAU * theta_dot,
             theta_dot + TAU * theta_acc,
         ];
-        self.elapsed += 1;
 
         let [x, _, theta, _] = self.state;
         let terminated = !(-X_THRESHOLD..=X_THRESHOLD).contains(&x)
@@ -141,7 +126,7 @@ impl Env for CartPole {
             obs: self.obs(),
             reward,
             terminated,
-            truncated: self.elapsed >= self.max_episode_steps,
+            truncated: false,
         }
     }
 
@@ -187,17 +172,6 @@ mod tests {
         }
         // A step past the end pays nothing, as in Gymnasium.
         assert_eq!(env.step(1).reward, 0.0);
-    }
-
-    #[test]
-    fn time_limit_truncates_without_terminating() {
-        let mut env = CartPole::new(0).with_max_episode_steps(3);
-        env.set_state(&[0.0; 4]).ok();
-        let flags: Vec<_> = (0..3)
-            .map(|i| env.step(i % 2))
-            .map(|s| (s.terminated, s.truncated))
-            .collect();
-        assert_eq!(flags, vec![(false, false), (false, false), (false, true)]);
     }
 
     #[test]

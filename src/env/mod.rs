@@ -10,12 +10,17 @@
 pub mod acrobot;
 pub mod cartpole;
 pub mod discretize;
+pub mod id;
 pub mod mountain_car;
 pub mod pixels;
+pub mod time_limit;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
+pub use id::{EnvId, UnknownEnv};
 pub use mountain_car::MountainCar;
+pub use pixels::PixelSettings;
+pub use time_limit::TimeLimit;
 
 /// What one call of [`Env::step`] returns.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,8 +45,8 @@ impl Step {
 /// Errors an env reports for input a user controls.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum EnvError {
-    #[error("unknown env '{0}'; allowed: {allowed}", allowed = ENV_NAMES.join(", "))]
-    UnknownEnv(String),
+    #[error(transparent)]
+    UnknownEnv(#[from] UnknownEnv),
     #[error("{env} state needs {expected} values ({names}), got {got}")]
     StateLength {
         env: &'static str,
@@ -53,7 +58,7 @@ pub enum EnvError {
     StateNotFinite { env: &'static str, value: f64 },
 }
 
-/// A discrete-action environment with a Gymnasium-style time limit built in.
+/// A discrete-action environment; [`make`] adds Gymnasium's time limit.
 pub trait Env {
     /// Short name, as given on the command line.
     fn name(&self) -> &'static str;
@@ -61,8 +66,11 @@ pub trait Env {
     fn observation_dim(&self) -> usize;
     /// Number of discrete actions; valid actions are `0..n_actions()`.
     fn n_actions(&self) -> usize;
-    /// The time limit (steps) after which `truncated` is set.
-    fn max_episode_steps(&self) -> usize;
+    /// The time limit (steps) after which `truncated` is set, if any
+    /// (a [`TimeLimit`] wrapper sets it).
+    fn max_episode_steps(&self) -> Option<usize> {
+        None
+    }
     /// Gymnasium's `reward_threshold`: the mean return that counts as solved.
     fn reward_threshold(&self) -> f64;
     /// Per observation dimension, the range a discretisation spans by
@@ -81,39 +89,19 @@ pub trait Env {
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError>;
 }
 
-/// Every env name `make` accepts: the vector envs, then their pixel views.
-pub const ENV_NAMES: &[&str] = &[
-    "cartpole",
-    "mountaincar",
-    "acrobot",
-    "cartpole-pixels",
-    "mountaincar-pixels",
-    "acrobot-pixels",
-];
-
-/// Builds the env called `name`, its resets seeded by `seed`; a pixel env
-/// with the Atari defaults (84 × 84, 4 frames, action repeat 4).
-pub fn make(name: &str, seed: u64) -> Result<Box<dyn Env>, EnvError> {
-    make_with(name, seed, pixels::PixelSettings::default())
-}
-
-/// As [`make`], with a pixel env's settings from `cfg`.
-pub fn from_config(cfg: &crate::config::Config, seed: u64) -> Result<Box<dyn Env>, EnvError> {
-    make_with(&cfg.env, seed, cfg.pixel_settings())
-}
-
-fn make_with(name: &str, seed: u64, settings: pixels::PixelSettings) -> Result<Box<dyn Env>, EnvError> {
-    match name {
-        "cartpole" | "CartPole-v1" => Ok(Box::new(CartPole::new(seed))),
-        "mountaincar" | "MountainCar-v0" => Ok(Box::new(MountainCar::new(seed))),
-        "acrobot" | "Acrobot-v1" => Ok(Box::new(Acrobot::new(seed))),
-        other => match pixels::PIXEL_ENV_NAMES.iter().find(|&&n| n == other) {
-            Some(&pixel_name) => {
-                let inner = make_with(pixel_name.trim_end_matches("-pixels"), seed, settings)?;
-                Ok(Box::new(pixels::PixelEnv::new(inner, pixel_name, settings)?))
-            }
-            None => Err(EnvError::UnknownEnv(other.to_string())),
-        },
+/// Builds env `id` as Gymnasium registers it (with its time limit), its
+/// resets seeded by `seed`; a pixel env draws its state as `pixels` says.
+pub fn make(id: EnvId, seed: u64, pixels: PixelSettings) -> Box<dyn Env> {
+    let (env, limit): (Box<dyn Env>, usize) = match id.base() {
+        EnvId::MountainCar => (Box::new(MountainCar::new(seed)), mountain_car::MAX_EPISODE_STEPS),
+        EnvId::Acrobot => (Box::new(Acrobot::new(seed)), acrobot::MAX_EPISODE_STEPS),
+        _ => (Box::new(CartPole::new(seed)), cartpole::MAX_EPISODE_STEPS),
+    };
+    let env = Box::new(TimeLimit::new(env, limit));
+    if id.is_pixels() {
+        Box::new(pixels::PixelEnv::new(env, id, pixels))
+    } else {
+        env
     }
 }
 
@@ -143,20 +131,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn make_knows_cartpole_and_names_the_allowed_envs() {
-        assert_eq!(make("cartpole", 0).map(|e| e.name()).ok(), Some("cartpole"));
-        let pixels = make("acrobot-pixels", 0).expect("pixel env");
-        assert_eq!(
-            (pixels.name(), pixels.observation_dim()),
-            ("acrobot-pixels", 4 * 84 * 84)
-        );
-        let err = make("pong", 0).err().map(|e| e.to_string());
-        assert_eq!(
-            err.as_deref(),
-            Some(
-                "unknown env 'pong'; allowed: cartpole, mountaincar, acrobot, \
-                 cartpole-pixels, mountaincar-pixels, acrobot-pixels"
-            )
-        );
+    fn make_builds_every_id_with_its_time_limit() {
+        for id in EnvId::ALL {
+            let env = make(id, 0, PixelSettings::default());
+            assert_eq!(env.name(), id.name());
+            assert!(env.max_episode_steps().is_some(), "{id}");
+        }
+        let pixels = make(EnvId::AcrobotPixels, 0, PixelSettings::default());
+        assert_eq!(pixels.observation_dim(), 4 * 84 * 84);
+        assert_eq!(pixels.max_episode_steps(), Some(125));
     }
 }

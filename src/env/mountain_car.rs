@@ -19,6 +19,7 @@ pub const GOAL_POSITION: f64 = 0.5;
 const GOAL_VELOCITY: f64 = 0.0;
 const FORCE: f64 = 0.001;
 pub const GRAVITY: f64 = 0.0025;
+/// Gymnasium registers the env with this `TimeLimit` (`env::make` wraps it).
 pub const MAX_EPISODE_STEPS: usize = 200;
 pub const REWARD_THRESHOLD: f64 = -110.0;
 
@@ -27,14 +28,12 @@ pub fn height(position: f64) -> f64 {
     (3.0 * position).sin() * 0.45 + 0.55
 }
 
-/// The car on the hill with its time limit.
+/// The car on the hill (`env::make` adds its time limit).
 #[derive(Debug, Clone)]
 pub struct MountainCar {
     /// position, velocity.
     state: [f64; 2],
     rng: StdRng,
-    elapsed: usize,
-    max_episode_steps: usize,
 }
 
 impl MountainCar {
@@ -42,8 +41,6 @@ impl MountainCar {
         Self {
             state: [0.0; 2],
             rng: StdRng::seed_from_u64(seed),
-            elapsed: 0,
-            max_episode_steps: MAX_EPISODE_STEPS,
         }
     }
 
@@ -62,9 +59,6 @@ impl Env for MountainCar {
     fn n_actions(&self) -> usize {
         3
     }
-    fn max_episode_steps(&self) -> usize {
-        self.max_episode_steps
-    }
     fn reward_threshold(&self) -> f64 {
         REWARD_THRESHOLD
     }
@@ -74,7 +68,6 @@ impl Env for MountainCar {
 
     fn reset(&mut self) -> Vec<f32> {
         self.state = [self.rng.random_range(-0.6..-0.4), 0.0];
-        self.elapsed = 0;
         self.obs()
     }
 
@@ -90,12 +83,11 @@ impl Env for MountainCar {
             velocity = 0.0;
         }
         self.state = [position, velocity];
-        self.elapsed += 1;
         Step {
             obs: self.obs(),
             reward: -1.0,
             terminated: position >= GOAL_POSITION && velocity >= GOAL_VELOCITY,
-            truncated: self.elapsed >= self.max_episode_steps,
+            truncated: false,
         }
     }
 
@@ -106,7 +98,6 @@ impl Env for MountainCar {
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
         check_state("mountaincar", "position,velocity", 2, state)?;
         self.state = [state[0], state[1]];
-        self.elapsed = 0;
         Ok(self.obs())
     }
 }
@@ -135,7 +126,7 @@ mod tests {
 
     #[test]
     fn reaching_the_flag_terminates_and_the_limit_truncates() {
-        let mut env = MountainCar::new(0);
+        let mut env = crate::env::make(crate::env::EnvId::MountainCar, 0, Default::default());
         env.set_state(&[0.49, 0.02]).ok();
         assert!(env.step(2).terminated);
         env.reset();

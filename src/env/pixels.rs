@@ -14,16 +14,8 @@
 
 use std::collections::VecDeque;
 
-use super::{Env, EnvError, Step};
+use super::{Env, EnvError, EnvId, Step};
 use crate::render::{self, Canvas, Scene};
-
-/// Every pixel env name.
-pub const PIXEL_ENV_NAMES: &[&str] = &["cartpole-pixels", "mountaincar-pixels", "acrobot-pixels"];
-
-/// Whether `name` is a pixel env.
-pub fn is_pixel_env(name: &str) -> bool {
-    PIXEL_ENV_NAMES.contains(&name)
-}
 
 /// How the wrapper turns states into observations.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,9 +53,10 @@ pub struct PixelEnv {
 }
 
 impl PixelEnv {
-    /// Wraps `inner`, which must have a scene (every env here does).
-    pub fn new(inner: Box<dyn Env>, name: &'static str, settings: PixelSettings) -> Result<Self, EnvError> {
-        let scene = render::scene(inner.name()).ok_or_else(|| EnvError::UnknownEnv(name.to_string()))?;
+    /// `inner`, the env that `id` views, seen through its scene.
+    pub fn new(inner: Box<dyn Env>, id: EnvId, settings: PixelSettings) -> Self {
+        let scene = render::scene(id);
+        let name = id.name();
         let spans = |from: usize, to: usize| -> Vec<(usize, usize)> {
             (0..to)
                 .map(|i| {
@@ -73,7 +66,7 @@ impl PixelEnv {
                 })
                 .collect()
         };
-        Ok(Self {
+        Self {
             columns: spans(scene.width, settings.frame_size),
             rows: spans(scene.height, settings.frame_size),
             canvas: Canvas::new(scene.width, scene.height),
@@ -82,7 +75,7 @@ impl PixelEnv {
             name,
             scene,
             settings,
-        })
+        }
     }
 
     /// The newest frame: the scene drawn at full size, greyscale by ITU-R
@@ -141,10 +134,9 @@ impl Env for PixelEnv {
     }
 
     /// The inner limit in agent steps: each agent step is `action_repeat` env steps.
-    fn max_episode_steps(&self) -> usize {
-        self.inner
-            .max_episode_steps()
-            .div_ceil(self.settings.action_repeat)
+    fn max_episode_steps(&self) -> Option<usize> {
+        let limit = self.inner.max_episode_steps()?;
+        Some(limit.div_ceil(self.settings.action_repeat))
     }
 
     fn reward_threshold(&self) -> f64 {
@@ -205,6 +197,7 @@ impl Env for PixelEnv {
 mod tests {
     use super::*;
     use crate::env::CartPole;
+    use crate::env::TimeLimit;
 
     fn small() -> PixelSettings {
         PixelSettings {
@@ -216,7 +209,11 @@ mod tests {
     }
 
     fn wrapped(seed: u64, settings: PixelSettings) -> PixelEnv {
-        PixelEnv::new(Box::new(CartPole::new(seed)), "cartpole-pixels", settings).expect("scene")
+        let inner = TimeLimit::new(
+            Box::new(CartPole::new(seed)),
+            crate::env::cartpole::MAX_EPISODE_STEPS,
+        );
+        PixelEnv::new(Box::new(inner), EnvId::CartPolePixels, settings)
     }
 
     #[test]
@@ -311,7 +308,7 @@ mod tests {
             (inner_steps + 1usize).div_ceil(2),
             "the repeat stopped at the last step"
         );
-        assert_eq!(env.max_episode_steps(), 250);
+        assert_eq!(env.max_episode_steps(), Some(250));
     }
 
     #[test]

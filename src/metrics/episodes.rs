@@ -2,16 +2,14 @@
 //! the rolling window and solved check, `metrics.csv`, and the per-episode
 //! TensorBoard scalars.
 
-use std::collections::VecDeque;
-
+use super::window::RollingWindow;
 use super::{EpisodeRow, EventWriter, MetricsCsv};
 use crate::error::Result;
 
 /// Finished episodes of one run.
 pub struct EpisodeLog {
-    window_len: usize,
     threshold: f64,
-    window: VecDeque<f64>,
+    window: RollingWindow,
     /// Every episode's (unshaped) return, in order.
     pub returns: Vec<f64>,
     /// The episode at which the rolling mean first reached the threshold.
@@ -32,11 +30,11 @@ impl EpisodeLog {
         returns: Vec<f64>,
         solved_at: Option<u64>,
     ) -> Self {
-        let start = returns.len().saturating_sub(window_len);
+        let mut window = RollingWindow::new(window_len);
+        returns.iter().for_each(|&r| window.push(r));
         Self {
-            window_len,
             threshold,
-            window: returns[start..].iter().copied().collect(),
+            window,
             returns,
             solved_at,
             metrics,
@@ -50,12 +48,12 @@ impl EpisodeLog {
 
     /// Mean of the returns in the window (0 before the first episode).
     pub fn rolling_mean(&self) -> f64 {
-        self.window.iter().sum::<f64>() / self.window.len().max(1) as f64
+        self.window.mean()
     }
 
     /// Episodes in the window so far.
     pub fn window_filled(&self) -> usize {
-        self.window.len()
+        self.window.filled()
     }
 
     /// Records one finished episode. Returns the solved message the first
@@ -68,10 +66,7 @@ impl EpisodeLog {
         epsilon: f64,
         wall: f64,
     ) -> Result<Option<String>> {
-        if self.window.len() == self.window_len {
-            self.window.pop_front();
-        }
-        self.window.push_back(ret);
+        self.window.push(ret);
         self.returns.push(ret);
         let rolling_mean = self.rolling_mean();
         let episode = self.episodes();
@@ -90,12 +85,12 @@ impl EpisodeLog {
             tb.scalar("charts/epsilon", epsilon, step)?;
             tb.flush()?;
         }
-        if self.solved_at.is_none() && self.window.len() == self.window_len && rolling_mean >= self.threshold
-        {
+        if self.solved_at.is_none() && self.window.is_full() && rolling_mean >= self.threshold {
             self.solved_at = Some(episode);
             return Ok(Some(format!(
                 "solved: mean return {rolling_mean:.1} over the last {} episodes ≥ {} at episode {episode} (step {step})",
-                self.window_len, self.threshold
+                self.window.filled(),
+                self.threshold
             )));
         }
         Ok(None)

@@ -36,22 +36,6 @@ pub fn y_range(returns: &[f64], threshold: f64) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-/// Mean of the last `window` values at each index (fewer at the start).
-pub fn rolling_mean(values: &[f64], window: usize) -> Vec<f64> {
-    let mut sum = 0.0;
-    values
-        .iter()
-        .enumerate()
-        .map(|(i, v)| {
-            sum += v;
-            if i >= window {
-                sum -= values[i - window];
-            }
-            sum / (i + 1).min(window) as f64
-        })
-        .collect()
-}
-
 /// Draws the plot into `path` (a `.png`), replacing it atomically.
 pub fn write_rewards_png(
     path: &Path,
@@ -118,7 +102,7 @@ fn draw(
             .label("episode return")
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], light));
     }
-    let mean = rolling_mean(returns, window);
+    let mean = super::window::RollingWindow::means(returns, window);
     let series = chart.draw_series(LineSeries::new(points(&mean), dark.stroke_width(2)))?;
     if text {
         series
@@ -150,11 +134,6 @@ fn draw(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn rolling_mean_uses_fewer_values_at_the_start() {
-        assert_eq!(rolling_mean(&[2.0, 4.0, 6.0, 8.0], 2), vec![2.0, 3.0, 5.0, 7.0]);
-    }
 
     #[test]
     fn y_range_shows_returns_and_threshold() {

@@ -64,20 +64,48 @@ impl Mlp {
         Ok(Self { layers })
     }
 
-    /// Q-values of one observation, `[obs_dim]` → `[n_actions]`, as
-    /// matrix-vector products: MKL's one-row matrix product with a
-    /// transposed weight took about twice as long here (9.1 against 4.8 µs
-    /// for the 16-64-16 forward).
-    fn forward_one(&self, obs: &Tensor) -> Tensor {
+    /// Another handle on the same layers (the tensors are shared, not copied).
+    pub fn shallow_clone(&self) -> Self {
+        let layers = self
+            .layers
+            .iter()
+            .map(|l| nn::Linear {
+                ws: l.ws.shallow_clone(),
+                bs: l.bs.as_ref().map(Tensor::shallow_clone),
+            })
+            .collect();
+        Self { layers }
+    }
+
+    /// The linear layers, input first.
+    pub fn layers(&self) -> &[nn::Linear] {
+        &self.layers
+    }
+
+    /// Q-values of `xs`, `[B, obs_dim]` → `[B, n_actions]` or one observation
+    /// `[obs_dim]` → `[n_actions]`; with `keep`, the input of every layer
+    /// (`h_0 … h_{L-1}`) is pushed there for the written-out backward pass.
+    ///
+    /// One observation goes through matrix-vector products: MKL's one-row
+    /// matrix product with a transposed weight took about twice as long
+    /// here (9.1 against 4.8 µs for the 16-64-16 forward).
+    pub fn forward_keeping(&self, xs: &Tensor, mut keep: Option<&mut Vec<Tensor>>) -> Tensor {
         let last = self.layers.len() - 1;
-        let mut h = obs.shallow_clone();
+        let one = xs.dim() == 1;
+        let mut h = xs.shallow_clone();
         for (l, layer) in self.layers.iter().enumerate() {
-            h = match &layer.bs {
-                Some(b) => b.addmv(&layer.ws, &h),
-                None => layer.ws.mv(&h),
+            let mut z = match (&layer.bs, one) {
+                (Some(b), true) => b.addmv(&layer.ws, &h),
+                (None, true) => layer.ws.mv(&h),
+                (bias, false) => h.linear(&layer.ws, bias.as_ref()),
             };
             if l < last {
-                h = h.relu_();
+                // In place: the linear output is this loop's own temporary.
+                z = z.relu_();
+            }
+            let input = std::mem::replace(&mut h, z);
+            if let Some(kept) = keep.as_deref_mut() {
+                kept.push(input);
             }
         }
         h
@@ -86,16 +114,7 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, xs: &Tensor) -> Tensor {
-        let last = self.layers.len() - 1;
-        let mut h = xs.shallow_clone();
-        for (l, layer) in self.layers.iter().enumerate() {
-            h = h.linear(&layer.ws, layer.bs.as_ref());
-            if l < last {
-                // In place: the linear output is this loop's own temporary.
-                h = h.relu_();
-            }
-        }
-        h
+        self.forward_keeping(xs, None)
     }
 }
 
@@ -263,6 +282,14 @@ impl QNetwork {
         Ok(Self { vs, body })
     }
 
+    /// The MLP's layers, when this is an MLP (the written-out gradient needs them).
+    pub fn as_mlp(&self) -> Option<&Mlp> {
+        match &self.body {
+            Body::Mlp(mlp) => Some(mlp),
+            Body::Conv(_) => None,
+        }
+    }
+
     /// Q-values, shape `[batch, n_actions]`.
     pub fn forward(&self, obs: &Tensor) -> Tensor {
         match &self.body {
@@ -279,7 +306,7 @@ impl QNetwork {
         tch::no_grad(|| {
             let device = self.vs.device();
             let q = match &self.body {
-                Body::Mlp(mlp) if device == Device::Cpu => mlp.forward_one(&Tensor::from_slice(obs)),
+                Body::Mlp(mlp) if device == Device::Cpu => mlp.forward(&Tensor::from_slice(obs)),
                 _ => {
                     let input = Tensor::from_slice(obs).view([1, obs.len() as i64]);
                     self.forward(&input.to_device(device)).to_device(Device::Cpu)

@@ -10,6 +10,8 @@ pub mod mountain_car;
 
 pub use canvas::{Canvas, Rgb};
 
+use crate::env::EnvId;
+
 /// How one env is drawn.
 #[derive(Clone, Copy)]
 pub struct Scene {
@@ -23,30 +25,29 @@ pub struct Scene {
     pub draw: fn(&[f64], &mut Canvas),
 }
 
-/// The scene of the env called `name`, if it has one.
-pub fn scene(name: &str) -> Option<Scene> {
-    match name {
-        "cartpole" => Some(Scene {
+/// The scene of env `id` (a pixel view is drawn as the env it observes).
+pub fn scene(id: EnvId) -> Scene {
+    match id.base() {
+        EnvId::CartPole | EnvId::CartPolePixels => Scene {
             width: cartpole::WIDTH,
             height: cartpole::HEIGHT,
             fps: cartpole::FPS,
             colors: cartpole::COLORS,
             draw: cartpole::draw,
-        }),
-        "mountaincar" => Some(Scene {
+        },
+        EnvId::MountainCar | EnvId::MountainCarPixels => Scene {
             width: mountain_car::WIDTH,
             height: mountain_car::HEIGHT,
             fps: mountain_car::FPS,
             colors: mountain_car::COLORS,
             draw: mountain_car::draw,
-        }),
-        "acrobot" => Some(Scene {
+        },
+        EnvId::Acrobot | EnvId::AcrobotPixels => Scene {
             width: acrobot::SIZE,
             height: acrobot::SIZE,
             fps: acrobot::FPS,
             colors: acrobot::COLORS,
             draw: acrobot::draw,
-        }),
-        _ => None,
+        },
     }
 }

@@ -79,11 +79,6 @@ impl FrameReplay {
         self.transitions == 0
     }
 
-    /// Bytes held for frames and per-transition fields, allocated up front.
-    pub fn allocated_bytes(&self) -> usize {
-        self.frames.len() + self.capacity * (8 + 1 + 8 + 4 + 4)
-    }
-
     /// Writes the newest frame of `stacked` into the next slot.
     fn write_frame(&mut self, stacked: &[f32], start: u64, transition: Option<(usize, f64, bool)>) {
         let n = self.written;
@@ -260,12 +255,5 @@ mod tests {
             // The reward pushed with a transition is its step t, the newest frame's offset.
             assert_eq!(r as u8, n[2] % 20, "reward of {n:?}");
         }
-    }
-
-    #[test]
-    fn memory_is_about_one_frame_a_transition() {
-        let buffer = FrameReplay::new(1000, 4, 84 * 84);
-        let per_transition = buffer.allocated_bytes() as f64 / 1000.0;
-        assert!(per_transition < 84.0 * 84.0 + 32.0, "{per_transition} bytes");
     }
 }

@@ -77,16 +77,22 @@ pub fn points(tb: &serde_json::Value, tag: &str) -> Vec<(u64, f64)> {
 /// metrics.csv rows as (episode, step, return, length).
 pub fn metrics_rows(run_dir: &Path) -> Vec<(u64, u64, f64, u64)> {
     let text = std::fs::read_to_string(run_dir.join("metrics.csv")).unwrap_or_default();
-    text.lines()
+    // Only whole rows: a run killed mid-write may leave a last line without
+    // its newline or its columns.
+    text.split_inclusive('\n')
         .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (
-                f[0].parse().unwrap_or(0),
-                f[1].parse().unwrap_or(0),
-                f[2].parse().unwrap_or(f64::NAN),
-                f[3].parse().unwrap_or(0),
-            )
+        .filter(|l| l.ends_with('\n'))
+        .filter_map(|l| {
+            let f: Vec<&str> = l.trim_end().split(',').collect();
+            if f.len() != 7 {
+                return None;
+            }
+            Some((
+                f[0].parse().ok()?,
+                f[1].parse().ok()?,
+                f[2].parse().ok()?,
+                f[3].parse().ok()?,
+            ))
         })
         .collect()
 }

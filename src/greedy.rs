@@ -1,7 +1,21 @@
-//! Greedy evaluation: run a fixed policy (no exploration) for whole episodes
-//! and report the undiscounted returns.
+//! Greedy episodes: run a fixed policy (no exploration) for whole episodes,
+//! report the undiscounted returns, and write them to `eval.json`. Training
+//! (during and after) and `trainer eval` all evaluate through here, each on
+//! start states of its own (the seed offsets below).
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
 
 use crate::env::Env;
+use crate::error::{Error, Result};
+
+/// Added to the run's seed for the evaluations during training, so they
+/// start from other states than training's episodes.
+pub const EVAL_SEED_OFFSET: u64 = 1_000_003;
+/// Added to the run's seed for the final evaluation (and `trainer eval`'s
+/// default), so it sees start states neither training nor its evaluations saw.
+pub const FINAL_EVAL_SEED_OFFSET: u64 = 2_000_003;
 
 /// Where an episode is, handed to the observer of [`episode_returns_with`]
 /// after the reset (`t` = 0) and after every step.
@@ -27,14 +41,47 @@ pub fn episode_returns(
     episode_returns_with(env, policy, episodes, max_steps, &mut ignore).unwrap_or_default()
 }
 
+/// What `eval.json` holds, whoever wrote it (the end of training or `trainer eval`).
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalSummary {
+    /// The weights evaluated.
+    pub checkpoint: PathBuf,
+    /// Seed of the evaluation episodes' resets.
+    pub seed: u64,
+    pub episodes: usize,
+    pub returns: Vec<f64>,
+    pub mean: f64,
+    pub std: f64,
+}
+
+impl EvalSummary {
+    pub fn new(checkpoint: PathBuf, seed: u64, returns: Vec<f64>) -> Self {
+        let (mean, std) = mean_std(&returns);
+        Self {
+            checkpoint,
+            seed,
+            episodes: returns.len(),
+            returns,
+            mean,
+            std,
+        }
+    }
+
+    /// Writes the summary as pretty JSON to `path` (a run folder's `eval.json`).
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let json = serde_json::to_string_pretty(self).map_err(|e| Error::Input(e.to_string()))?;
+        std::fs::write(path, json + "\n").map_err(|e| Error::io(path, e))
+    }
+}
+
 /// As [`episode_returns`], calling `observe` at every moment (to render it).
 pub fn episode_returns_with(
     env: &mut dyn Env,
     policy: &dyn Fn(&[f32]) -> usize,
     episodes: usize,
     max_steps: usize,
-    observe: &mut dyn FnMut(Moment) -> crate::Result<()>,
-) -> crate::Result<Vec<f64>> {
+    observe: &mut dyn FnMut(Moment) -> Result<()>,
+) -> Result<Vec<f64>> {
     let mut returns = Vec::with_capacity(episodes);
     for episode in 0..episodes {
         let mut obs = env.reset();

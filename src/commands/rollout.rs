@@ -2,13 +2,14 @@
 //! random actions and print every step as one JSON object. This is how a
 //! person compares our dynamics with Gymnasium's by eye or by script.
 
-use std::io::Write;
+use std::io::{Read, Write};
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use crate::env::{self, Env};
+use crate::cli::{Policy, RolloutArgs};
+use crate::env::{self, Env, EnvId, PixelSettings};
 use crate::error::{Error, Result};
 
 /// One printed line.
@@ -29,6 +30,44 @@ pub enum Actions {
     Random,
     /// Exactly these, in order; the rollout stops when they run out.
     Scripted(Vec<usize>),
+}
+
+/// `trainer rollout`: parses the state and actions, then prints one JSON line per step.
+pub fn run(args: RolloutArgs) -> Result<()> {
+    let state = args.state.as_deref().map(parse_state).transpose()?;
+    let actions = match args.actions.as_deref() {
+        None => match args.policy {
+            Policy::Random => Actions::Random,
+        },
+        Some(source) => {
+            let text = read_source(source)?;
+            let n_actions = env::make(args.env, args.seed, PixelSettings::default()).n_actions();
+            Actions::Scripted(parse_actions(source, &text, n_actions)?)
+        }
+    };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    rollout(
+        args.env,
+        state.as_deref(),
+        actions,
+        args.seed,
+        args.max_steps,
+        &mut out,
+    )?;
+    Ok(())
+}
+
+fn read_source(source: &str) -> Result<String> {
+    let mut text = String::new();
+    if source == "-" {
+        std::io::stdin()
+            .read_to_string(&mut text)
+            .map_err(|e| Error::io("stdin", e))?;
+    } else {
+        text = std::fs::read_to_string(source).map_err(|e| Error::io(source, e))?;
+    }
+    Ok(text)
 }
 
 /// Parses `x,x_dot,...` into numbers.
@@ -59,15 +98,15 @@ pub fn parse_actions(source: &str, text: &str, n_actions: usize) -> Result<Vec<u
 
 /// Runs one episode (or up to `max_steps`, or until scripted actions run out)
 /// and writes a JSON line per step to `out`.
-pub fn run(
-    env_name: &str,
+pub fn rollout(
+    env_id: EnvId,
     state: Option<&[f64]>,
     actions: Actions,
     seed: u64,
     max_steps: Option<usize>,
     out: &mut dyn Write,
 ) -> Result<usize> {
-    let mut env: Box<dyn Env> = env::make(env_name, seed)?;
+    let mut env: Box<dyn Env> = env::make(env_id, seed, PixelSettings::default());
     match state {
         Some(s) => env.set_state(s)?,
         None => env.reset(),
@@ -133,8 +172,8 @@ mod tests {
     #[test]
     fn scripted_rollout_prints_one_line_per_step_and_stops_when_actions_run_out() {
         let mut out = Vec::new();
-        let n = run(
-            "cartpole",
+        let n = rollout(
+            EnvId::CartPole,
             Some(&[0.0; 4]),
             Actions::Scripted(vec![0, 1, 0]),
             0,
@@ -157,7 +196,7 @@ mod tests {
     fn random_rollout_ends_with_the_episode_and_is_seeded() {
         let go = |seed| {
             let mut out = Vec::new();
-            run("cartpole", None, Actions::Random, seed, None, &mut out).ok();
+            rollout(EnvId::CartPole, None, Actions::Random, seed, None, &mut out).ok();
             String::from_utf8(out).unwrap_or_default()
         };
         let a = go(3);

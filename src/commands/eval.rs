@@ -9,15 +9,15 @@ use serde::Serialize;
 
 use crate::agent::tabular::QTable;
 use crate::checkpoint;
+use crate::cli::EvalArgs;
 use crate::config::{self, Config};
-use crate::env;
+use crate::env::{self, EnvId};
 use crate::error::{Error, Result};
-use crate::eval::{self, Moment};
+use crate::greedy::{self, EvalSummary, FINAL_EVAL_SEED_OFFSET, Moment};
 use crate::metrics::{EventWriter, MetricsCsv};
 use crate::model::{Architecture, InitRng, QNetwork};
 use crate::render::{self, Canvas, canvas::BLACK, gif::GifWriter};
 use crate::run_dir::RunDir;
-use crate::train::FINAL_EVAL_SEED_OFFSET;
 
 /// Which weights to evaluate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -59,16 +59,68 @@ pub struct GifReport {
     pub encode_us_per_frame: f64,
 }
 
-/// What an evaluation found.
+/// What an evaluation found: `eval.json`'s fields, the run and the GIF.
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
     pub run: PathBuf,
-    pub checkpoint: PathBuf,
-    pub seed: u64,
-    pub returns: Vec<f64>,
-    pub mean: f64,
-    pub std: f64,
+    #[serde(flatten)]
+    pub summary: EvalSummary,
     pub gif: Option<GifReport>,
+}
+
+/// `trainer eval`: evaluates a run folder and prints the report (text or JSON).
+pub fn run(args: EvalArgs) -> Result<()> {
+    let run = match args.run {
+        Some(dir) => dir,
+        None => {
+            let newest = newest_run(Path::new("runs"))?;
+            eprintln!(
+                "eval: no --run given; using the newest run folder, {}",
+                newest.display()
+            );
+            newest
+        }
+    };
+    let opts = EvalOptions {
+        run,
+        checkpoint: args.checkpoint,
+        episodes: args.episodes as usize,
+        max_steps: args.max_steps as usize,
+        seed: args.seed,
+        gif: args.gif,
+        gif_episodes: args.gif_episodes.map(|n| n as usize),
+        gif_every: args.gif_every as usize,
+    };
+    let report = evaluate(&opts)?;
+    if args.json {
+        let json = serde_json::to_string(&report).map_err(|e| Error::Input(e.to_string()))?;
+        println!("{json}");
+        return Ok(());
+    }
+    println!(
+        "{} ({} episodes, seed {})",
+        report.summary.checkpoint.display(),
+        report.summary.episodes,
+        report.summary.seed
+    );
+    for (i, r) in report.summary.returns.iter().enumerate() {
+        println!("episode {:>3}: return {r}", i + 1);
+    }
+    println!("mean {:.1} ± {:.1}", report.summary.mean, report.summary.std);
+    if let Some(gif) = &report.gif {
+        println!(
+            "gif: {} ({} frames, {}×{}, {:.1} MB; {:.0} µs to draw and {:.0} µs to encode a frame); copy in {}",
+            gif.path.display(),
+            gif.frames,
+            gif.width,
+            gif.height,
+            gif.bytes as f64 / 1e6,
+            gif.draw_us_per_frame,
+            gif.encode_us_per_frame,
+            gif.copy.display()
+        );
+    }
+    Ok(())
 }
 
 /// The newest run folder (by its config.toml's modification time) under `root`.
@@ -95,42 +147,13 @@ pub fn newest_run(root: &Path) -> Result<PathBuf> {
         })
 }
 
-/// Loads a run's weights into a network shaped by its config, naming the
-/// first tensor whose shape the config's network does not have.
+/// Loads a run's weights into a network shaped by its config.
 pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
-    let probe = env::from_config(cfg, 0)?;
+    let probe = env::make(cfg.env, 0, cfg.pixel_settings());
     let arch = Architecture::from_config(cfg, probe.observation_dim());
     // The weights are overwritten from the file; the draw only shapes them.
     let net = QNetwork::build(&arch, probe.n_actions(), tch::Device::Cpu, &mut InitRng::new(0))?;
-    let saved = checkpoint::load_named(path)?;
-    let shape = arch.describe(probe.n_actions());
-    let mut vars: Vec<(String, tch::Tensor)> = net.vs.variables().into_iter().collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    for (name, mut var) in vars {
-        let Some(t) = saved.get(&name) else {
-            return Err(Error::Input(format!(
-                "checkpoint {} has no tensor '{name}' that the config's network {shape} needs; it was saved for another network",
-                path.display()
-            )));
-        };
-        if t.size() != var.size() {
-            return Err(Error::Input(format!(
-                "checkpoint {}: '{name}' has shape {:?}, but the config's network {shape} needs {:?}",
-                path.display(),
-                t.size(),
-                var.size()
-            )));
-        }
-        tch::no_grad(|| var.copy_(t));
-    }
-    if saved.len() != net.vs.variables().len() {
-        return Err(Error::Input(format!(
-            "checkpoint {} holds {} tensors, the config's network {shape} has {}",
-            path.display(),
-            saved.len(),
-            net.vs.variables().len()
-        )));
-    }
+    checkpoint::load(&net.vs, path, &arch.describe(probe.n_actions()))?;
     Ok(net)
 }
 
@@ -181,17 +204,13 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         )));
     }
     let seed = opts.seed.unwrap_or(cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
-    let mut env = env::from_config(&cfg, seed)?;
+    let mut env = env::make(cfg.env, seed, cfg.pixel_settings());
     let policy = load_policy(&cfg, &weights, env.n_actions())?;
 
     let mut recorder = match &opts.gif {
         Some(path) => {
-            let repeat = if env::pixels::is_pixel_env(&cfg.env) {
-                cfg.action_repeat
-            } else {
-                1
-            };
-            Some(Recorder::new(path, &cfg.env, repeat, opts)?)
+            let repeat = if cfg.env.is_pixels() { cfg.action_repeat } else { 1 };
+            Some(Recorder::new(path, cfg.env, repeat, opts)?)
         }
         None => None,
     };
@@ -200,28 +219,22 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         None => Ok(()),
     };
     let returns =
-        eval::episode_returns_with(env.as_mut(), &policy, opts.episodes, opts.max_steps, &mut observe)?;
+        greedy::episode_returns_with(env.as_mut(), &policy, opts.episodes, opts.max_steps, &mut observe)?;
     let gif = match recorder {
         Some(r) => Some(r.finish(&run)?),
         None => None,
     };
-    let (mean, std) = eval::mean_std(&returns);
-    let report = EvalReport {
-        run: opts.run.clone(),
-        checkpoint: weights,
-        seed,
-        returns,
-        mean,
-        std,
-        gif,
-    };
-    let json = serde_json::to_string_pretty(&report).map_err(|e| Error::Input(e.to_string()))?;
-    std::fs::write(run.eval_json(), json + "\n").map_err(|e| Error::io(run.eval_json(), e))?;
+    let summary = EvalSummary::new(weights, seed, returns);
+    summary.write(&run.eval_json())?;
     let step = MetricsCsv::last_step(&run.metrics_csv()).unwrap_or(0);
     let mut events = EventWriter::create(&run.root)?;
-    events.scalar("eval/episodic_return", mean, step)?;
+    events.scalar("eval/episodic_return", summary.mean, step)?;
     events.flush()?;
-    Ok(report)
+    Ok(EvalReport {
+        run: opts.run.clone(),
+        summary,
+        gif,
+    })
 }
 
 /// Draws the chosen frames and feeds them to the GIF.
@@ -241,10 +254,9 @@ struct Recorder {
 impl Recorder {
     /// `steps_per_frame`: env steps between two recorded moments (a pixel
     /// env's action repeat), so the GIF plays at the env's real speed.
-    fn new(path: &Path, env_name: &str, steps_per_frame: usize, opts: &EvalOptions) -> Result<Self> {
+    fn new(path: &Path, env: EnvId, steps_per_frame: usize, opts: &EvalOptions) -> Result<Self> {
         // A pixel env is drawn as the env it wraps, at full size.
-        let scene = render::scene(env_name.trim_end_matches("-pixels"))
-            .ok_or_else(|| Error::Input(format!("--gif: env '{env_name}' has no scene to draw")))?;
+        let scene = render::scene(env);
         let delay_cs = ((100.0 * (opts.gif_every * steps_per_frame) as f64) / scene.fps as f64)
             .round()
             .max(1.0) as u16;

@@ -1,0 +1,91 @@
+//! `trainer sweep`: a grid of tabular runs (bins × shaping × seeds) from one
+//! base config, in parallel, summarised in `sweep.csv`, `sweep.md` and
+//! `heatmap.png` in one folder. The grid, the cells and the summaries are
+//! `crate::sweep`'s; this file runs them and prints the report.
+
+use std::path::PathBuf;
+
+use crate::cli::SweepArgs;
+use crate::config;
+use crate::env;
+use crate::error::{Error, Result};
+use crate::run_dir::RunDir;
+use crate::sweep;
+
+/// `trainer sweep`: trains every cell of the grid and writes the CSV, the
+/// Markdown table and the heatmap, then prints the table.
+pub fn run(args: SweepArgs) -> Result<()> {
+    let mut overrides = args.overrides.clone();
+    if let Some(n) = args.episodes {
+        overrides.push(format!("max_episodes={n}"));
+    }
+    let base = config::load_or(args.config.as_deref(), config::SWEEP_DEFAULT_TOML, &overrides)?;
+    if !base.algo.is_tabular() {
+        return Err(Error::Input(format!(
+            "sweep trains tabular learners; the config's algo = '{}' (allowed: qlearning, sarsa)",
+            base.algo
+        )));
+    }
+    let jobs = args
+        .jobs
+        .map(|j| j as usize)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let grid = sweep::Grid {
+        bins: sweep::parse_bins(&args.bins)?,
+        shapings: sweep::parse_shapings(&args.shaping)?,
+        seeds: sweep::parse_seeds(&args.seeds)?,
+        eval_episodes: args.eval_episodes as usize,
+        jobs,
+        base: base.clone(),
+    };
+    let out = match &args.out {
+        Some(dir) => dir.clone(),
+        None => {
+            let secs = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs());
+            PathBuf::from("runs").join(format!("sweep__{}__{}__{secs}", base.env, base.algo))
+        }
+    };
+    let dir = RunDir::create(Some(&out), &base, args.force)?;
+    let threshold = env::make(base.env, 0, base.pixel_settings()).reward_threshold();
+    let started = std::time::Instant::now();
+    let quiet = args.quiet;
+    let report = move |done: usize, total: usize| {
+        if !quiet && (done == total || done.is_multiple_of(10)) {
+            eprintln!(
+                "sweep: {done}/{total} runs ({:.1} s)",
+                started.elapsed().as_secs_f64()
+            );
+        }
+    };
+    let cells = sweep::run(&grid, &report)?;
+    let wall = started.elapsed().as_secs_f64();
+    let summaries = sweep::summarise(&cells);
+    let labels = sweep::TableLabels {
+        threshold,
+        max_episodes: base.max_episodes,
+        eval_episodes: grid.eval_episodes,
+    };
+    let table = sweep::markdown(&sweep::ranked(summaries.clone()), &labels);
+    let csv = dir.root.join("sweep.csv");
+    let md = dir.root.join("sweep.md");
+    let png = dir.root.join("heatmap.png");
+    sweep::write_csv(&csv, &cells)?;
+    std::fs::write(&md, &table).map_err(|e| Error::io(&md, e))?;
+    let title = format!(
+        "{} {}: median episodes to {threshold} (seeds reaching)",
+        base.env, base.algo
+    );
+    sweep::write_heatmap(&png, &title, &summaries, base.max_episodes)?;
+    let steps: u64 = cells.iter().map(|c| c.steps).sum();
+    print!("{table}");
+    println!(
+        "{} runs, {steps} steps in {wall:.1} s on {jobs} threads; wrote {}, {} and {}",
+        cells.len(),
+        csv.display(),
+        md.display(),
+        png.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,348 @@
+//! One DQN or Double DQN training run as an object: what the loop in
+//! `train::train` steps through, and what a checkpoint saves.
+
+use std::time::Instant;
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use super::{Outcome, open_log, status_line, write_plot};
+use crate::agent::DqnAgent;
+use crate::checkpoint::{self, Counters};
+use crate::config::Config;
+use crate::env::{self, Env};
+use crate::error::{Error, Result};
+use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
+use crate::metrics::MetricsCsv;
+use crate::metrics::episodes::EpisodeLog;
+use crate::metrics::progress::{Progress, Verbosity};
+use crate::model::{Architecture, InitRng, QNetwork};
+use crate::replay::{FrameReplay, Replay, ReplayBuffer};
+use crate::run_dir::RunDir;
+use crate::schedule;
+
+/// Everything one run needs between two environment steps.
+pub struct DqnRun<'a> {
+    cfg: &'a Config,
+    run: &'a RunDir,
+    env: Box<dyn Env>,
+    agent: DqnAgent,
+    /// The weights of the best greedy evaluation so far.
+    best: QNetwork,
+    buffer: Replay,
+    /// Exploration and replay sampling.
+    rng: StdRng,
+    counters: Counters,
+    log: EpisodeLog,
+    progress: Progress,
+    /// When this process started training, and the steps and wall seconds
+    /// done before it (by the run it resumed).
+    started: Instant,
+    start_step: u64,
+    wall_before: f64,
+    /// The episode under way.
+    obs: Vec<f32>,
+    episode_return: f64,
+    episode_length: u64,
+    /// Transitions in the buffer since this process started.
+    collected: u64,
+    epsilon: f64,
+    /// The step that ended training has been taken (step budget, early stop, eval_stop_at).
+    last_step: bool,
+    last_td_loss: Option<f64>,
+}
+
+impl<'a> DqnRun<'a> {
+    /// A fresh run: networks drawn from `cfg.seed`, an empty replay buffer,
+    /// a new `metrics.csv`.
+    pub fn new(cfg: &'a Config, run: &'a RunDir, verbosity: Verbosity) -> Result<Self> {
+        Self::start(cfg, run, verbosity, false)
+    }
+
+    /// Continues the run saved in `run` (weights, optimiser, counters; the
+    /// replay buffer starts empty and a new episode begins).
+    pub fn resume(cfg: &'a Config, run: &'a RunDir, verbosity: Verbosity) -> Result<Self> {
+        Self::start(cfg, run, verbosity, true)
+    }
+
+    fn start(cfg: &'a Config, run: &'a RunDir, verbosity: Verbosity, resume: bool) -> Result<Self> {
+        let started = Instant::now();
+        crate::float_mode::flush_denormals();
+        tch::set_num_threads(cfg.torch_threads);
+        let device = cfg
+            .device
+            .resolve()
+            .map_err(|m| Error::Input(format!("config: {m}")))?;
+        let mut env = env::make(cfg.env, cfg.seed, cfg.pixel_settings());
+        let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
+        let arch = Architecture::from_config(cfg, obs_dim);
+        let mut init = InitRng::new(cfg.seed);
+        let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
+        let best = QNetwork::build(&arch, n_actions, device, &mut init)?;
+        let buffer = if cfg.env.is_pixels() {
+            let frame = cfg.frame_size * cfg.frame_size;
+            Replay::Frames(FrameReplay::new(cfg.buffer_size, cfg.frame_stack, frame))
+        } else {
+            Replay::Vectors(ReplayBuffer::new(cfg.buffer_size, obs_dim))
+        };
+
+        let mut counters = Counters::default();
+        let mut returns = Vec::new();
+        let mut rng = StdRng::seed_from_u64(cfg.seed);
+        let metrics = if resume {
+            let path = run.resume_state();
+            let state = checkpoint::load_named(&path)?;
+            let network = arch.describe(n_actions);
+            agent.load_training_state(&state, &path, &network)?;
+            counters = Counters::from_named(&state)
+                .map_err(|m| Error::Input(format!("checkpoint {}: {m}", path.display())))?;
+            if counters.best_score.is_some() {
+                checkpoint::load(&best.vs, &run.best(), &network)?;
+            }
+            returns = MetricsCsv::returns(&run.metrics_csv(), counters.episodes)?;
+            // A new stream of randomness: the interrupted run's generator state is not saved.
+            rng = StdRng::seed_from_u64(cfg.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            env = env::make(
+                cfg.env,
+                cfg.seed.wrapping_add(counters.global_step),
+                cfg.pixel_settings(),
+            );
+            MetricsCsv::rewrite(&run.metrics_csv(), counters.episodes)?
+        } else {
+            MetricsCsv::create(&run.metrics_csv())?
+        };
+        let log = open_log(
+            cfg,
+            run,
+            metrics,
+            returns,
+            counters.solved_at_episode,
+            counters.global_step,
+        )?;
+        let start_step = counters.global_step;
+        let obs = env.reset();
+        Ok(Self {
+            cfg,
+            run,
+            env,
+            agent,
+            best,
+            buffer,
+            rng,
+            progress: Progress::new(verbosity, cfg.total_timesteps, start_step),
+            wall_before: counters.wall_seconds,
+            counters,
+            log,
+            started,
+            start_step,
+            obs,
+            episode_return: 0.0,
+            episode_length: 0,
+            collected: 0,
+            epsilon: cfg.start_e,
+            last_step: false,
+            last_td_loss: None,
+        })
+    }
+
+    /// The step budget is spent, or a stopping rule fired.
+    pub fn finished(&self) -> bool {
+        self.last_step || self.counters.global_step >= self.cfg.total_timesteps
+    }
+
+    fn wall(&self) -> f64 {
+        self.wall_before + self.started.elapsed().as_secs_f64()
+    }
+
+    fn sps(&self) -> f64 {
+        (self.counters.global_step - self.start_step) as f64 / self.started.elapsed().as_secs_f64()
+    }
+
+    /// One environment step: act ε-greedily, step the env, store the
+    /// transition, learn every `train_frequency` steps, sync the target
+    /// every `target_network_frequency` steps.
+    pub fn step(&mut self) -> Result<()> {
+        let cfg = self.cfg;
+        self.counters.global_step += 1;
+        let global_step = self.counters.global_step;
+        self.epsilon = schedule::epsilon(cfg, global_step, self.log.episodes());
+        let action = if self.rng.random::<f64>() < self.epsilon {
+            self.rng.random_range(0..self.env.n_actions())
+        } else {
+            self.agent.online.greedy_action(&self.obs)
+        };
+
+        let step = self.env.step(action);
+        self.buffer.push(
+            &self.obs,
+            action,
+            step.reward,
+            &step.obs,
+            step.terminated,
+            step.done(),
+        );
+        self.collected += 1;
+        self.episode_return += step.reward;
+        self.episode_length += 1;
+        if step.done() {
+            let wall = self.wall();
+            let ended = (self.episode_return, self.episode_length);
+            if let Some(message) = self
+                .log
+                .record(global_step, ended.0, ended.1, self.epsilon, wall)?
+            {
+                self.progress.note(&message);
+            }
+            (self.episode_return, self.episode_length) = (0.0, 0);
+            self.obs = self.env.reset();
+        } else {
+            self.obs = step.obs;
+        }
+
+        if self.collected > cfg.learning_starts {
+            if global_step.is_multiple_of(cfg.train_frequency) {
+                for _ in 0..cfg.gradient_steps {
+                    self.learn(global_step)?;
+                }
+            }
+            if global_step.is_multiple_of(cfg.target_network_frequency) {
+                self.agent.sync_target(cfg.tau);
+            }
+        }
+        self.last_step =
+            global_step == cfg.total_timesteps || (cfg.early_stop && self.log.solved_at.is_some());
+        Ok(())
+    }
+
+    /// One gradient step on a sampled batch, logged every `log_frequency` steps.
+    fn learn(&mut self, global_step: u64) -> Result<()> {
+        let batch = self.buffer.sample(self.cfg.batch_size, &mut self.rng);
+        let stats = self.agent.update(&batch);
+        if global_step.is_multiple_of(self.cfg.log_frequency) {
+            let td_loss = stats.td_loss();
+            self.last_td_loss = Some(td_loss);
+            if self.log.events.is_some() {
+                self.log.scalar("losses/td_loss", td_loss, global_step)?;
+                self.log.scalar("losses/q_values", stats.q_mean(), global_step)?;
+                let sps = self.sps();
+                self.log.scalar("charts/SPS", sps, global_step)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Every `eval_frequency` steps and at the last: greedy episodes on
+    /// start states of their own; the best weights so far are kept.
+    pub fn evaluate_if_due(&mut self) -> Result<()> {
+        let (cfg, step) = (self.cfg, self.counters.global_step);
+        if cfg.eval_frequency == 0 || !(step.is_multiple_of(cfg.eval_frequency) || self.last_step) {
+            return Ok(());
+        }
+        let returns = greedy_returns(
+            cfg,
+            &self.agent.online,
+            EVAL_SEED_OFFSET,
+            cfg.eval_during_episodes,
+        );
+        let score = greedy::mean_std(&returns).0;
+        self.log.scalar("eval/episodic_return", score, step)?;
+        if self.counters.best_score.is_none_or(|b| score > b) {
+            self.progress.note(&format!(
+                "eval at step {step}: greedy mean {score:.1} (new best, kept)"
+            ));
+            self.counters.best_score = Some(score);
+            self.best.vs.copy(&self.agent.online.vs)?;
+            checkpoint::save(&self.best.vs, &self.run.best())?;
+        }
+        if score >= cfg.eval_stop_at {
+            self.progress.note(&format!(
+                "eval at step {step}: greedy mean {score:.1} ≥ eval_stop_at {}, stopping",
+                cfg.eval_stop_at
+            ));
+            self.last_step = true;
+        }
+        Ok(())
+    }
+
+    /// Every `checkpoint_frequency` steps: latest weights, resume state, rewards.png.
+    pub fn checkpoint_if_due(&mut self) -> Result<()> {
+        if self
+            .counters
+            .global_step
+            .is_multiple_of(self.cfg.checkpoint_frequency)
+        {
+            self.save_state()?;
+        }
+        Ok(())
+    }
+
+    /// The progress bar, redrawn when due.
+    pub fn show_progress(&mut self) {
+        let step = self.counters.global_step;
+        let sps = self.sps();
+        let (log, epsilon) = (&self.log, self.epsilon);
+        let best = self
+            .counters
+            .best_score
+            .map_or("-".to_string(), |b| format!("{b:.1}"));
+        self.progress.update(step, || {
+            status_line(log, epsilon, sps, &format!("  best greedy {best}"))
+        });
+    }
+
+    /// Writes `latest.safetensors`, `resume.safetensors` and `rewards.png`,
+    /// with the counters as they are now.
+    fn save_state(&mut self) -> Result<()> {
+        self.counters.episodes = self.log.episodes();
+        self.counters.solved_at_episode = self.log.solved_at;
+        self.counters.wall_seconds = self.wall();
+        checkpoint::save(&self.agent.online.vs, &self.run.latest())?;
+        let mut state = self.agent.training_state();
+        state.extend(self.counters.to_named());
+        checkpoint::save_named(&state, &self.run.resume_state())?;
+        write_plot(self.cfg, self.run, &self.log.returns)
+    }
+
+    /// Saves the state, evaluates the kept weights (the best, or the latest
+    /// when none was evaluated) unless `interrupted`, and reports.
+    pub fn finish(mut self, interrupted: bool) -> Result<Outcome> {
+        self.progress.finish();
+        self.save_state()?;
+        let cfg = self.cfg;
+        let (kept, evaluated) = if self.counters.best_score.is_some() {
+            (&self.best, "best")
+        } else {
+            checkpoint::save(&self.agent.online.vs, &self.run.best())?;
+            (&self.agent.online, "latest")
+        };
+        let eval_returns = if interrupted {
+            Vec::new()
+        } else {
+            let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval_episodes);
+            let mean = greedy::mean_std(&returns).0;
+            self.log
+                .scalar("eval/episodic_return", mean, self.counters.global_step)?;
+            returns
+        };
+        self.log.flush()?;
+        Ok(Outcome {
+            steps: self.counters.global_step,
+            episodes: self.log.episodes(),
+            wall_seconds: self.counters.wall_seconds,
+            solved_at_episode: self.log.solved_at,
+            eval_returns,
+            eval_seed: cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
+            evaluated,
+            episode_returns: self.log.returns,
+            interrupted,
+            last_td_loss: self.last_td_loss,
+        })
+    }
+}
+
+/// Greedy returns of `net` on fresh envs seeded `seed + seed_offset`.
+fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Vec<f64> {
+    let mut env = env::make(cfg.env, cfg.seed.wrapping_add(seed_offset), cfg.pixel_settings());
+    let policy = |obs: &[f32]| net.greedy_action(obs);
+    greedy::episode_returns(env.as_mut(), &policy, episodes, cfg.eval_max_steps)
+}
