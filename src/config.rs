@@ -274,7 +274,8 @@ pub struct Config {
     pub frame_stack: usize,
     /// Pixel envs: environment steps each action is repeated for, rewards summed.
     pub action_repeat: usize,
-    /// Pixel envs: clip each summed reward to its sign (−1, 0 or 1) for learning.
+    /// Pixel envs: clip each summed reward to its sign (−1, 0 or 1). The env
+    /// returns the clipped reward, so the reported returns are clipped too.
     pub clip_rewards: bool,
 }
 

@@ -1,6 +1,6 @@
 //! A 5 × 7 bitmap font for the overlay (episode, step, return): digits, the
 //! capital letters and a little punctuation. Each glyph is seven rows, the
-//! high five bits of each row from left to right.
+//! low five bits of each row, the leftmost pixel in bit 4.
 
 pub const WIDTH: usize = 5;
 pub const HEIGHT: usize = 7;

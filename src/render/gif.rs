@@ -56,7 +56,6 @@ pub struct GifWriter {
     width: usize,
     height: usize,
     previous: Option<Vec<u8>>,
-    frames: usize,
 }
 
 impl GifWriter {
@@ -87,13 +86,7 @@ impl GifWriter {
             width,
             height,
             previous: None,
-            frames: 0,
         })
-    }
-
-    /// Frames written so far.
-    pub fn frames(&self) -> usize {
-        self.frames
     }
 
     fn index_of(&mut self, c: Rgb) -> u8 {
@@ -167,7 +160,6 @@ impl GifWriter {
             .write_frame(&frame)
             .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
         self.previous = Some(indices);
-        self.frames += 1;
         Ok(())
     }
 }
