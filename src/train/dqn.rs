@@ -278,14 +278,12 @@ impl<'a> DqnRun<'a> {
 
     /// The progress bar, redrawn when due.
     pub fn show_progress(&mut self) {
-        let step = self.counters.global_step;
-        let sps = self.sps();
-        let (log, epsilon) = (&self.log, self.epsilon);
-        let best = self
-            .counters
-            .best_score
-            .map_or("-".to_string(), |b| format!("{b:.1}"));
-        self.progress.update(step, || {
+        let (log, counters, epsilon) = (&self.log, &self.counters, self.epsilon);
+        let (start_step, started) = (self.start_step, self.started);
+        // The line is formatted only when the bar redraws, not every step.
+        self.progress.update(counters.global_step, || {
+            let sps = (counters.global_step - start_step) as f64 / started.elapsed().as_secs_f64();
+            let best = counters.best_score.map_or("-".to_string(), |b| format!("{b:.1}"));
             status_line(log, epsilon, sps, &format!("  best greedy {best}"))
         });
     }
