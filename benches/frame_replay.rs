@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use rand::SeedableRng;
 use rand::rngs::StdRng;
-use trainer::replay::FrameReplay;
+use trainer::replay::{FrameReplay, Transition};
 
 const FRAME: usize = 84 * 84;
 const STACK: usize = 4;
@@ -36,7 +36,14 @@ fn main() {
     let (mut obs, mut next) = (stack_at(0), stack_at(1));
     for t in 0..capacity {
         let over = t % 200 == 199;
-        replay.push(&obs, t % 2, 1.0, &next, false, over);
+        replay.push(&Transition {
+            obs: &obs,
+            action: t % 2,
+            reward: 1.0,
+            next_obs: &next,
+            terminated: false,
+            episode_over: over,
+        });
         std::mem::swap(&mut obs, &mut next);
         next = stack_at(t + 2);
     }

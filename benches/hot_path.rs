@@ -15,8 +15,8 @@ use trainer::agent::dqn::DqnAgent;
 use trainer::config;
 use trainer::env;
 use trainer::model::InitRng;
-use trainer::replay::FrameReplay;
 use trainer::replay::uniform::ReplayBuffer;
+use trainer::replay::{FrameReplay, Transition};
 
 /// Median microseconds per call of `f`, `calls` calls a round.
 fn median_us(calls: usize, mut f: impl FnMut()) -> f64 {
@@ -42,7 +42,14 @@ fn filled_buffer(n: usize) -> ReplayBuffer {
     for i in 0..n {
         let action = i % 2;
         let step = env.step(action);
-        buffer.push(&obs, action, step.reward, &step.obs, step.terminated);
+        buffer.push(&Transition {
+            obs: &obs,
+            action,
+            reward: step.reward,
+            next_obs: &step.obs,
+            terminated: step.terminated,
+            episode_over: step.done(),
+        });
         obs = if step.terminated || step.truncated {
             env.reset()
         } else {
@@ -109,7 +116,14 @@ fn conv_updates() {
     let step_us = median_us(400, || {
         t += 1;
         let step = env.step(t % 2);
-        replay.push(&obs, t % 2, step.reward, &step.obs, step.terminated, step.done());
+        replay.push(&Transition {
+            obs: &obs,
+            action: t % 2,
+            reward: step.reward,
+            next_obs: &step.obs,
+            terminated: step.terminated,
+            episode_over: step.done(),
+        });
         obs = if step.done() { env.reset() } else { step.obs };
     });
     println!("cartpole-pixels step (4 env steps, one 84×84 frame drawn): {step_us:.0} µs");

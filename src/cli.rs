@@ -9,7 +9,6 @@ use clap::{Parser, Subcommand, ValueEnum};
 use crate::commands::{self, eval::Which};
 use crate::config::{Algo, DeviceChoice};
 use crate::env::EnvId;
-use crate::error::Result;
 
 /// Deep Q-learning on Gymnasium-faithful environments, on libtorch.
 #[derive(Debug, Parser)]
@@ -166,11 +165,23 @@ pub struct RolloutArgs {
 }
 
 /// Runs the parsed command and returns the process's exit code.
-pub fn run(cli: Cli) -> Result<u8> {
+/// The commands add context with `anyhow`; the library's `Error` inside
+/// decides the exit code (see [`exit_code`]).
+pub fn run(cli: Cli) -> anyhow::Result<u8> {
     match cli.command {
         Command::Train(args) => commands::train::run(args),
         Command::Eval(args) => commands::eval::run(args).map(|()| 0),
         Command::Rollout(args) => commands::rollout::run(args).map(|()| 0),
         Command::Sweep(args) => commands::sweep::run(args).map(|()| 0),
+    }
+}
+
+/// 2 when the error (under any context) is bad input, else 1.
+pub fn exit_code(e: &anyhow::Error) -> u8 {
+    use crate::{config::ConfigError, env::EnvError, error::Error};
+    match e.downcast_ref::<Error>() {
+        Some(e) => e.exit_code(),
+        None if e.is::<ConfigError>() || e.is::<EnvError>() => 2,
+        None => 1,
     }
 }

@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use crate::env::Env;
 use crate::error::{Error, Result};
+use crate::interrupt;
 
 /// Added to the run's seed for the evaluations during training, so they
 /// start from other states than training's episodes.
@@ -75,6 +76,8 @@ impl EvalSummary {
 }
 
 /// As [`episode_returns`], calling `observe` at every moment (to render it).
+/// Ctrl-C (`interrupt::requested`) ends it early, with the returns of the
+/// episodes finished so far.
 pub fn episode_returns_with(
     env: &mut dyn Env,
     policy: &dyn Fn(&[f32]) -> usize,
@@ -84,6 +87,9 @@ pub fn episode_returns_with(
 ) -> Result<Vec<f64>> {
     let mut returns = Vec::with_capacity(episodes);
     for episode in 0..episodes {
+        if interrupt::requested() {
+            break;
+        }
         let mut obs = env.reset();
         let mut total = 0.0;
         observe(Moment {

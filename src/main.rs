@@ -23,8 +23,9 @@ fn main() -> ExitCode {
     match cli::run(cli) {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::from(e.exit_code())
+            // `{:#}`: the context and its cause on one line, ripgrep's way.
+            eprintln!("error: {e:#}");
+            ExitCode::from(cli::exit_code(&e))
         }
     }
 }

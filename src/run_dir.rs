@@ -30,7 +30,10 @@ impl RunDir {
                     .duration_since(UNIX_EPOCH)
                     .map(|d| d.as_secs())
                     .unwrap_or(0);
-                PathBuf::from("runs").join(format!("{}__{}__{}__{}", cfg.env, cfg.algo, cfg.seed, secs))
+                PathBuf::from("runs").join(format!(
+                    "{}__{}__{}__{}",
+                    cfg.common.env, cfg.common.algo, cfg.common.seed, secs
+                ))
             }
         };
         if root.exists() && !root.is_dir() {

@@ -24,14 +24,19 @@ pub fn exponential(start: f64, end: f64, decay: f64, episodes: u64) -> f64 {
 
 /// ε for the config's schedule at a given global step and episode count.
 pub fn epsilon(cfg: &Config, step: u64, episodes: u64) -> f64 {
-    match cfg.epsilon_schedule {
+    match cfg.exploration.epsilon_schedule {
         EpsilonSchedule::Linear => linear(
-            cfg.start_e,
-            cfg.end_e,
-            cfg.exploration_fraction * cfg.total_timesteps as f64,
+            cfg.exploration.start_e,
+            cfg.exploration.end_e,
+            cfg.exploration.exploration_fraction * cfg.common.total_timesteps as f64,
             step,
         ),
-        EpsilonSchedule::Exponential => exponential(cfg.start_e, cfg.end_e, cfg.epsilon_decay, episodes),
+        EpsilonSchedule::Exponential => exponential(
+            cfg.exploration.start_e,
+            cfg.exploration.end_e,
+            cfg.exploration.epsilon_decay,
+            episodes,
+        ),
     }
 }
 

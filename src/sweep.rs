@@ -13,12 +13,14 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use plotters::prelude::*;
+use serde::Serialize;
 
 use crate::agent::tabular::{self, Flow};
 use crate::config::Config;
 use crate::env;
 use crate::error::{Error, Result};
 use crate::greedy::{self, FINAL_EVAL_SEED_OFFSET};
+use crate::metrics::csv as csv_format;
 use crate::metrics::window::RollingWindow;
 use crate::shaping::Potential;
 
@@ -108,14 +110,10 @@ fn cell_configs(grid: &Grid) -> Result<Vec<Config>> {
     for bins in &grid.bins {
         for &(potential, scale) in &grid.shapings {
             for &seed in &grid.seeds {
-                let cfg = Config {
-                    bins: bins.clone(),
-                    shaping: potential,
-                    shaping_scale: scale,
-                    seed,
-                    early_stop: false,
-                    ..grid.base.clone()
-                };
+                let mut cfg = grid.base.clone();
+                cfg.tabular.bins = bins.clone();
+                (cfg.common.shaping, cfg.common.shaping_scale) = (potential, scale);
+                (cfg.common.seed, cfg.common.early_stop) = (seed, false);
                 cfg.validate().map_err(|m| {
                     Error::Input(format!(
                         "sweep cell bins {bins:?}, shaping {}: {m}",
@@ -132,7 +130,7 @@ fn cell_configs(grid: &Grid) -> Result<Vec<Config>> {
 /// Trains one cell.
 fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
     let started = Instant::now();
-    let threshold = env::make(cfg.env, 0, cfg.pixel_settings()).reward_threshold();
+    let threshold = env::make(cfg.common.env, 0, cfg.pixel_settings()).reward_threshold();
     let mut window = RollingWindow::new(WINDOW);
     let mut reached = None;
     let mut on_episode = |end: &tabular::EpisodeEnd, _: &tabular::QTable| {
@@ -145,16 +143,22 @@ fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
     let run = tabular::train(cfg, &mut on_episode)?;
     let disc = cfg.discretizer().map_err(Error::Input)?;
     let mut env = env::make(
-        cfg.env,
-        cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
+        cfg.common.env,
+        cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
         cfg.pixel_settings(),
     );
-    let greedy = tabular::greedy_returns(&run.table, &disc, env.as_mut(), eval_episodes, cfg.eval_max_steps);
+    let greedy = tabular::greedy_returns(
+        &run.table,
+        &disc,
+        env.as_mut(),
+        eval_episodes,
+        cfg.eval.eval_max_steps,
+    );
     Ok(Cell {
-        bins: cfg.bins.clone(),
-        potential: cfg.shaping,
-        scale: cfg.shaping_scale,
-        seed: cfg.seed,
+        bins: cfg.tabular.bins.clone(),
+        potential: cfg.common.shaping,
+        scale: cfg.common.shaping_scale,
+        seed: cfg.common.seed,
         episodes_to_threshold: reached,
         greedy_mean: greedy::mean_std(&greedy).0,
         wall_seconds: started.elapsed().as_secs_f64(),
@@ -278,26 +282,42 @@ pub fn ranked(mut groups: Vec<Summary>) -> Vec<Summary> {
     groups
 }
 
+/// One row of `sweep.csv`: a cell of the grid (an empty
+/// `episodes_to_threshold` when the run never got there).
+#[derive(Serialize)]
+struct SweepRow<'a> {
+    bins: String,
+    shaping: &'a str,
+    #[serde(serialize_with = "csv_format::shortest")]
+    scale: f64,
+    seed: u64,
+    episodes_to_threshold: Option<u64>,
+    #[serde(serialize_with = "csv_format::places2")]
+    greedy_mean: f64,
+    #[serde(serialize_with = "csv_format::places3")]
+    wall_seconds: f64,
+    steps: u64,
+    episodes: u64,
+}
+
+/// Writes `sweep.csv`: one row per cell, with a header.
 pub fn write_csv(path: &Path, cells: &[Cell]) -> Result<()> {
-    let mut out = String::from(
-        "bins,shaping,scale,seed,episodes_to_threshold,greedy_mean,wall_seconds,steps,episodes\n",
-    );
+    let mut out = ::csv::Writer::from_path(path).map_err(|e| csv_format::csv_error(path, e))?;
     for c in cells {
-        let reached = c.episodes_to_threshold.map(|e| e.to_string()).unwrap_or_default();
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{reached},{:.2},{:.3},{},{}",
-            bins_label(&c.bins),
-            c.potential.name(),
-            c.scale,
-            c.seed,
-            c.greedy_mean,
-            c.wall_seconds,
-            c.steps,
-            c.episodes
-        );
+        let row = SweepRow {
+            bins: bins_label(&c.bins),
+            shaping: c.potential.name(),
+            scale: c.scale,
+            seed: c.seed,
+            episodes_to_threshold: c.episodes_to_threshold,
+            greedy_mean: c.greedy_mean,
+            wall_seconds: c.wall_seconds,
+            steps: c.steps,
+            episodes: c.episodes,
+        };
+        out.serialize(row).map_err(|e| csv_format::csv_error(path, e))?;
     }
-    std::fs::write(path, out).map_err(|e| Error::io(path, e))
+    out.flush().map_err(|e| Error::io(path, e))
 }
 
 /// What the Markdown table's headers say: the threshold, the episode budget

@@ -117,8 +117,10 @@ fn bad_run_folders_and_checkpoints_are_one_line_errors() {
     let corrupt_s = corrupt.to_string_lossy().into_owned();
 
     let missing = dir.join("nope").to_string_lossy().into_owned();
+    let file = run.join("config.toml").to_string_lossy().into_owned();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (vec!["eval", "--run", &missing], "does not exist"),
+        (vec!["eval", "--run", &file], "is a file; give the run folder"),
         (vec!["eval", "--run", &empty_s], "has no config.toml"),
         (vec!["eval", "--run", &no_ckpt_s], "has no checkpoint"),
         (
@@ -143,5 +145,37 @@ fn bad_run_folders_and_checkpoints_are_one_line_errors() {
         assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A run folder eval cannot write to (here: `eval.json` is a folder, which
+/// root cannot write over either) still gets its returns printed, then a
+/// one-line error that says they were not recorded.
+#[test]
+fn eval_prints_the_returns_when_it_cannot_record_them() {
+    let dir = common::temp_dir("eval-unwritable");
+    let run = dir.join("run");
+    train_short(&run);
+    std::fs::remove_file(run.join("eval.json")).ok();
+    std::fs::create_dir_all(run.join("eval.json")).ok();
+    let out = common::trainer()
+        .args(["eval", "--episodes", "2", "--run"])
+        .arg(&run)
+        .output()
+        .expect("eval runs");
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(
+        stdout.contains("episode   2: return") && stdout.contains("mean"),
+        "{stdout}"
+    );
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.starts_with("error: the evaluation above was printed but not recorded in the run folder: "),
+        "{stderr}"
+    );
+    assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
     std::fs::remove_dir_all(&dir).ok();
 }

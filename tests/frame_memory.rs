@@ -4,7 +4,7 @@
 //! /proc/self/status (Linux), in a test process of its own so no other test
 //! allocates meanwhile.
 
-use trainer::replay::FrameReplay;
+use trainer::replay::{FrameReplay, Transition};
 
 const FRAME: usize = 84 * 84;
 const STACK: usize = 4;
@@ -29,7 +29,14 @@ fn resident_memory_grows_by_about_one_frame_a_transition() {
     let mut replay = FrameReplay::new(capacity, STACK, FRAME);
     let (mut obs, mut next) = (stack_at(0), stack_at(1));
     for t in 0..capacity {
-        replay.push(&obs, t % 2, 1.0, &next, false, t % 200 == 199);
+        replay.push(&Transition {
+            obs: &obs,
+            action: t % 2,
+            reward: 1.0,
+            next_obs: &next,
+            terminated: false,
+            episode_over: t % 200 == 199,
+        });
         std::mem::swap(&mut obs, &mut next);
         next = stack_at(t + 2);
     }

@@ -58,3 +58,35 @@ fn tensorboard_reads_every_tag_and_one_return_per_episode() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// TD-loss points come once per `log_frequency` steps even when gradient
+/// steps fall on other steps (`train_frequency` 4, `log_frequency` 10: at
+/// 12, 20, 32, 40, ..., the first gradient step from each multiple of 10 on).
+#[test]
+fn td_loss_is_logged_once_per_log_frequency_whatever_the_train_frequency() {
+    let dir = common::temp_dir("tb-freq");
+    let out = common::trainer()
+        .args(["train", "--quiet", "--force", "--run-dir"])
+        .arg(&dir)
+        .args([
+            "--set",
+            "total_timesteps=1056",
+            "--set",
+            "train_frequency=4",
+            "--set",
+            "log_frequency=10",
+        ])
+        .output()
+        .expect("trainer runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let tb = common::read_tensorboard(&dir);
+    let steps: Vec<u64> = common::points(&tb, "losses/td_loss")
+        .iter()
+        .map(|p| p.0)
+        .collect();
+    // Learning starts after 64 steps: the first point is at 68, then one per ten steps.
+    assert_eq!(steps.len(), 100, "{steps:?}");
+    assert_eq!(&steps[..4], &[68, 72, 80, 92]);
+    assert!(steps.windows(2).all(|w| w[1] / 10 == w[0] / 10 + 1), "{steps:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -118,8 +118,8 @@ impl DqnAgent {
         target.vs.copy(&online.vs)?;
         target.vs.freeze();
         let optimizer = Optimizer::new(
-            cfg.optimizer,
-            cfg.learning_rate,
+            cfg.dqn.optimizer,
+            cfg.common.learning_rate,
             online.vs.variables().into_iter().collect(),
         );
         let pairs = pair_by_name(&online.vs, &target.vs);
@@ -130,10 +130,10 @@ impl DqnAgent {
             optimizer,
             gradient,
             pairs,
-            double: cfg.algo == Algo::Ddqn,
-            gamma: cfg.gamma,
-            loss: cfg.loss,
-            max_grad_norm: cfg.max_grad_norm,
+            double: cfg.common.algo == Algo::Ddqn,
+            gamma: cfg.common.gamma,
+            loss: cfg.dqn.loss,
+            max_grad_norm: cfg.dqn.max_grad_norm,
         })
     }
 
@@ -273,10 +273,8 @@ mod tests {
     }
 
     fn agent(tau: f64) -> DqnAgent {
-        let cfg = Config {
-            tau,
-            ..Config::default()
-        };
+        let mut cfg = Config::default();
+        cfg.dqn.tau = tau;
         DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent")
     }
 
@@ -338,13 +336,9 @@ mod tests {
     #[test]
     fn the_written_out_gradient_steps_as_autograd_does() {
         for (algo, loss, max_grad_norm) in [(Algo::Ddqn, Loss::Mse, 0.0), (Algo::Dqn, Loss::Huber, 0.5)] {
-            let cfg = Config {
-                algo,
-                loss,
-                max_grad_norm,
-                learning_rate: 1e-2,
-                ..Config::default()
-            };
+            let mut cfg = Config::default();
+            (cfg.common.algo, cfg.common.learning_rate) = (algo, 1e-2);
+            (cfg.dqn.loss, cfg.dqn.max_grad_norm) = (loss, max_grad_norm);
             let build = || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(5)).expect("agent");
             let (mut manual, mut autograd) = (build(), build());
             autograd.gradient = Gradient::Autograd;
@@ -371,10 +365,8 @@ mod tests {
 
     #[test]
     fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
-        let cfg = Config {
-            learning_rate: 1e-2,
-            ..Config::default()
-        };
+        let mut cfg = Config::default();
+        cfg.common.learning_rate = 1e-2;
         let mut a = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
         let batch = Batch {
             obs: t2(&[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4], 4),

@@ -103,7 +103,7 @@ pub struct TabularRun {
     pub returns: Vec<f64>,
 }
 
-/// Learns a table as `cfg` says (`cfg.algo` is Q-learning or SARSA), calling
+/// Learns a table as `cfg` says (`cfg.common.algo` is Q-learning or SARSA), calling
 /// `on_episode` after every episode; stops at `total_timesteps`,
 /// `max_episodes`, or when `on_episode` says so.
 pub fn train(
@@ -113,28 +113,28 @@ pub fn train(
     let disc = cfg
         .discretizer()
         .map_err(|m| Error::Input(format!("config: {m}")))?;
-    let mut env = env::make(cfg.env, cfg.seed, cfg.pixel_settings());
+    let mut env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings());
     let shaper = Shaper {
-        env: cfg.env,
-        potential: cfg.shaping,
-        scale: cfg.shaping_scale,
-        gamma: cfg.gamma,
+        env: cfg.common.env,
+        potential: cfg.common.shaping,
+        scale: cfg.common.shaping_scale,
+        gamma: cfg.common.gamma,
     };
-    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let mut rng = StdRng::seed_from_u64(cfg.common.seed);
     let n_actions = env.n_actions();
-    let mut table = QTable::new(disc.n_states(), n_actions, cfg.q_init);
-    let (alpha, gamma) = (cfg.learning_rate, cfg.gamma);
-    let sarsa = cfg.algo == Algo::Sarsa;
+    let mut table = QTable::new(disc.n_states(), n_actions, cfg.tabular.q_init);
+    let (alpha, gamma) = (cfg.common.learning_rate, cfg.common.gamma);
+    let sarsa = cfg.common.algo == Algo::Sarsa;
     let shaping = shaper.potential != crate::shaping::Potential::None;
-    let max_episodes = if cfg.max_episodes == 0 {
+    let max_episodes = if cfg.common.max_episodes == 0 {
         u64::MAX
     } else {
-        cfg.max_episodes
+        cfg.common.max_episodes
     };
 
     let mut returns = Vec::new();
     let mut step = 0u64;
-    'episodes: while step < cfg.total_timesteps && (returns.len() as u64) < max_episodes {
+    'episodes: while step < cfg.common.total_timesteps && (returns.len() as u64) < max_episodes {
         let epsilon = schedule::epsilon(cfg, step, returns.len() as u64);
         let act = |table: &QTable, s: usize, rng: &mut StdRng| {
             if rng.random::<f64>() < epsilon {
@@ -167,7 +167,7 @@ pub fn train(
             };
             let q = &mut table.values[s * n_actions + a];
             *q += alpha * (reward + gamma * bootstrap - *q);
-            if result.done() || step >= cfg.total_timesteps {
+            if result.done() || step >= cfg.common.total_timesteps {
                 break;
             }
             (s, a, obs_state) = (s2, a2, next_state);
@@ -222,7 +222,8 @@ mod tests {
         ];
         o.extend_from_slice(overrides);
         let o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
-        crate::config::load(None, &o).expect("config")
+        // Every other key at its default (an empty file).
+        crate::config::load_or(None, "", &o).expect("config")
     }
 
     #[test]

@@ -12,6 +12,8 @@ use crate::checkpoint;
 use crate::cli::EvalArgs;
 use crate::config::{self, Config};
 use crate::env::{self, EnvId};
+use anyhow::Context as _;
+
 use crate::error::{Error, Result};
 use crate::greedy::{self, EvalSummary, FINAL_EVAL_SEED_OFFSET, Moment};
 use crate::metrics::{EventWriter, MetricsCsv};
@@ -68,8 +70,10 @@ pub struct EvalReport {
     pub gif: Option<GifReport>,
 }
 
-/// `trainer eval`: evaluates a run folder and prints the report (text or JSON).
-pub fn run(args: EvalArgs) -> Result<()> {
+/// `trainer eval`: evaluates a run folder, prints the report (text or
+/// JSON), then records it in the run folder (`eval.json`, a TensorBoard
+/// point). A folder it cannot write still gets its returns printed.
+pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     let run = match args.run {
         Some(dir) => dir,
         None => {
@@ -92,8 +96,14 @@ pub fn run(args: EvalArgs) -> Result<()> {
         gif_every: args.gif_every as usize,
     };
     let report = evaluate(&opts)?;
-    if args.json {
-        let json = serde_json::to_string(&report).map_err(|e| Error::Input(e.to_string()))?;
+    print_report(&report, args.json)?;
+    record(&report).context("the evaluation above was printed but not recorded in the run folder")
+}
+
+/// The report on stdout: JSON on one line, or a line per episode.
+fn print_report(report: &EvalReport, json: bool) -> Result<()> {
+    if json {
+        let json = serde_json::to_string(report).map_err(|e| Error::Input(e.to_string()))?;
         println!("{json}");
         return Ok(());
     }
@@ -149,7 +159,7 @@ pub fn newest_run(root: &Path) -> Result<PathBuf> {
 
 /// Loads a run's weights into a network shaped by its config.
 pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
-    let probe = env::make(cfg.env, 0, cfg.pixel_settings());
+    let probe = env::make(cfg.common.env, 0, cfg.pixel_settings());
     let arch = Architecture::from_config(cfg, probe.observation_dim());
     // The weights are overwritten from the file; the draw only shapes them.
     let net = QNetwork::build(&arch, probe.n_actions(), tch::Device::Cpu, &mut InitRng::new(0))?;
@@ -162,7 +172,7 @@ type Policy = Box<dyn Fn(&[f32]) -> usize>;
 
 /// The greedy policy of a saved network or table.
 fn load_policy(cfg: &Config, weights: &Path, n_actions: usize) -> Result<Policy> {
-    if cfg.algo.is_tabular() {
+    if cfg.common.algo.is_tabular() {
         let disc = cfg
             .discretizer()
             .map_err(|m| Error::Input(format!("config: {m}")))?;
@@ -176,6 +186,12 @@ fn load_policy(cfg: &Config, weights: &Path, n_actions: usize) -> Result<Policy>
 
 /// Runs the evaluation `opts` describes.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
+    if opts.run.is_file() {
+        return Err(Error::Input(format!(
+            "--run {} is a file; give the run folder that holds its config.toml",
+            opts.run.display()
+        )));
+    }
     if !opts.run.is_dir() {
         return Err(Error::Input(format!(
             "run folder {} does not exist",
@@ -191,7 +207,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             opts.run.display()
         )));
     }
-    let cfg = config::load(Some(&run.config()), &[])?;
+    let cfg = config::load_run(&run.config(), &[])?;
     let weights = match opts.checkpoint {
         Which::Best => run.best(),
         Which::Latest => run.latest(),
@@ -203,14 +219,20 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             weights.display()
         )));
     }
-    let seed = opts.seed.unwrap_or(cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
-    let mut env = env::make(cfg.env, seed, cfg.pixel_settings());
+    let seed = opts
+        .seed
+        .unwrap_or(cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
+    let mut env = env::make(cfg.common.env, seed, cfg.pixel_settings());
     let policy = load_policy(&cfg, &weights, env.n_actions())?;
 
     let mut recorder = match &opts.gif {
         Some(path) => {
-            let repeat = if cfg.env.is_pixels() { cfg.action_repeat } else { 1 };
-            Some(Recorder::new(path, cfg.env, repeat, opts)?)
+            let repeat = if cfg.common.env.is_pixels() {
+                cfg.pixels.action_repeat
+            } else {
+                1
+            };
+            Some(Recorder::new(path, cfg.common.env, repeat, opts)?)
         }
         None => None,
     };
@@ -224,17 +246,24 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         Some(r) => Some(r.finish(&run)?),
         None => None,
     };
-    let summary = EvalSummary::new(weights, seed, returns);
-    summary.write(&run.eval_json())?;
-    let step = MetricsCsv::last_step(&run.metrics_csv()).unwrap_or(0);
-    let mut events = EventWriter::create(&run.root)?;
-    events.scalar("eval/episodic_return", summary.mean, step)?;
-    events.flush()?;
     Ok(EvalReport {
         run: opts.run.clone(),
-        summary,
+        summary: EvalSummary::new(weights, seed, returns),
         gif,
     })
+}
+
+/// Writes the report's `eval.json` into its run folder, and its mean as an
+/// `eval/episodic_return` point at the run's last step.
+pub fn record(report: &EvalReport) -> Result<()> {
+    let run = RunDir {
+        root: report.run.clone(),
+    };
+    report.summary.write(&run.eval_json())?;
+    let step = MetricsCsv::last_step(&run.metrics_csv()).unwrap_or(0);
+    let mut events = EventWriter::create(&run.root)?;
+    events.scalar("eval/episodic_return", report.summary.mean, step)?;
+    events.flush()
 }
 
 /// Draws the chosen frames and feeds them to the GIF.

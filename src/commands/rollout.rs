@@ -33,7 +33,7 @@ pub enum Actions {
 }
 
 /// `trainer rollout`: parses the state and actions, then prints one JSON line per step.
-pub fn run(args: RolloutArgs) -> Result<()> {
+pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
     let state = args.state.as_deref().map(parse_state).transpose()?;
     let actions = match args.actions.as_deref() {
         None => match args.policy {

@@ -8,23 +8,29 @@ use std::path::PathBuf;
 use crate::cli::SweepArgs;
 use crate::config;
 use crate::env;
-use crate::error::{Error, Result};
+use crate::error::Error;
 use crate::run_dir::RunDir;
 use crate::sweep;
 
 /// `trainer sweep`: trains every cell of the grid and writes the CSV, the
 /// Markdown table and the heatmap, then prints the table.
-pub fn run(args: SweepArgs) -> Result<()> {
+pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     let mut overrides = args.overrides.clone();
     if let Some(n) = args.episodes {
+        if n == 0 {
+            return Err(
+                Error::Input("--episodes 0: a sweep run needs at least 1 episode".to_string()).into(),
+            );
+        }
         overrides.push(format!("max_episodes={n}"));
     }
     let base = config::load_or(args.config.as_deref(), config::SWEEP_DEFAULT_TOML, &overrides)?;
-    if !base.algo.is_tabular() {
+    if !base.common.algo.is_tabular() {
         return Err(Error::Input(format!(
             "sweep trains tabular learners; the config's algo = '{}' (allowed: qlearning, sarsa)",
-            base.algo
-        )));
+            base.common.algo
+        ))
+        .into());
     }
     let jobs = args
         .jobs
@@ -44,11 +50,14 @@ pub fn run(args: SweepArgs) -> Result<()> {
             let secs = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs());
-            PathBuf::from("runs").join(format!("sweep__{}__{}__{secs}", base.env, base.algo))
+            PathBuf::from("runs").join(format!(
+                "sweep__{}__{}__{secs}",
+                base.common.env, base.common.algo
+            ))
         }
     };
     let dir = RunDir::create(Some(&out), &base, args.force)?;
-    let threshold = env::make(base.env, 0, base.pixel_settings()).reward_threshold();
+    let threshold = env::make(base.common.env, 0, base.pixel_settings()).reward_threshold();
     let started = std::time::Instant::now();
     let quiet = args.quiet;
     let report = move |done: usize, total: usize| {
@@ -64,7 +73,7 @@ pub fn run(args: SweepArgs) -> Result<()> {
     let summaries = sweep::summarise(&cells);
     let labels = sweep::TableLabels {
         threshold,
-        max_episodes: base.max_episodes,
+        max_episodes: base.common.max_episodes,
         eval_episodes: grid.eval_episodes,
     };
     let table = sweep::markdown(&sweep::ranked(summaries.clone()), &labels);
@@ -75,9 +84,9 @@ pub fn run(args: SweepArgs) -> Result<()> {
     std::fs::write(&md, &table).map_err(|e| Error::io(&md, e))?;
     let title = format!(
         "{} {}: median episodes to {threshold} (seeds reaching)",
-        base.env, base.algo
+        base.common.env, base.common.algo
     );
-    sweep::write_heatmap(&png, &title, &summaries, base.max_episodes)?;
+    sweep::write_heatmap(&png, &title, &summaries, base.common.max_episodes)?;
     let steps: u64 = cells.iter().map(|c| c.steps).sum();
     print!("{table}");
     println!(

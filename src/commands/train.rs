@@ -4,7 +4,8 @@
 
 use crate::cli::TrainArgs;
 use crate::config;
-use crate::error::Result;
+use anyhow::Context as _;
+
 use crate::greedy::EvalSummary;
 use crate::interrupt;
 use crate::metrics::progress::Verbosity;
@@ -16,7 +17,7 @@ pub const EXIT_INTERRUPTED: u8 = 130;
 
 /// `trainer train`: resolves the config, trains, writes `eval.json` and
 /// prints the report; the exit code is 130 when Ctrl-C stopped the run.
-pub fn run(args: TrainArgs) -> Result<u8> {
+pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     let mut overrides = Vec::new();
     if let Some(algo) = args.algo {
         overrides.push(format!("algo={algo}"));
@@ -37,7 +38,7 @@ pub fn run(args: TrainArgs) -> Result<u8> {
     let (cfg, run) = match &args.resume {
         Some(dir) => {
             let run = RunDir::open(dir)?;
-            (config::load(Some(&run.config()), &overrides)?, run)
+            (config::load_run(&run.config(), &overrides)?, run)
         }
         None => {
             let builtin = config::builtin(args.env, args.algo);
@@ -60,10 +61,10 @@ pub fn run(args: TrainArgs) -> Result<u8> {
             } else {
                 "training"
             },
-            cfg.algo,
-            cfg.env,
-            cfg.seed,
-            cfg.total_timesteps,
+            cfg.common.algo,
+            cfg.common.env,
+            cfg.common.seed,
+            cfg.common.total_timesteps,
             run.root.display()
         );
     }
@@ -86,7 +87,6 @@ pub fn run(args: TrainArgs) -> Result<u8> {
         run.latest()
     };
     let summary = EvalSummary::new(weights, outcome.eval_seed, outcome.eval_returns.clone());
-    summary.write(&run.eval_json())?;
     let (mean, std) = (summary.mean, summary.std);
     println!(
         "trained {} steps, {} episodes in {:.1} s{}",
@@ -99,10 +99,14 @@ pub fn run(args: TrainArgs) -> Result<u8> {
         }
     );
     println!(
-        "greedy evaluation ({} weights, {} episodes): mean {mean:.1} ± {std:.1}",
+        "greedy evaluation ({} {}, {} episodes): mean {mean:.1} ± {std:.1}",
         outcome.evaluated,
+        outcome.kept,
         outcome.eval_returns.len()
     );
     println!("run folder: {}", run.root.display());
+    summary
+        .write(&run.eval_json())
+        .context("trained and evaluated as printed above, but eval.json was not written")?;
     Ok(0)
 }

@@ -2,7 +2,8 @@
 //! prepares them: draw the state with our rasteriser, convert to greyscale,
 //! shrink to `frame_size` × `frame_size`, stack the last `frame_stack`
 //! frames, repeat each action `action_repeat` times summing the rewards,
-//! and optionally clip the summed reward to its sign.
+//! and pass the summed reward on as it is (clipping, when asked for, is the
+//! learner's: `train::dqn` clips what it stores, the reported returns stay raw).
 //!
 //! `cartpole-pixels` is `cartpole` seen this way (likewise `mountaincar-pixels`,
 //! `acrobot-pixels`). The observation is the stack, oldest frame first, as
@@ -23,17 +24,15 @@ pub struct PixelSettings {
     pub frame_size: usize,
     pub frame_stack: usize,
     pub action_repeat: usize,
-    pub clip_rewards: bool,
 }
 
 impl Default for PixelSettings {
-    /// The Atari DQN values: 84 × 84, 4 frames, each action 4 times, rewards as they are.
+    /// The Atari DQN values: 84 × 84, 4 frames, each action 4 times.
     fn default() -> Self {
         Self {
             frame_size: 84,
             frame_stack: 4,
             action_repeat: 4,
-            clip_rewards: false,
         }
     }
 }
@@ -166,15 +165,6 @@ impl Env for PixelEnv {
         let frame = self.render_frame();
         self.frames.pop_front();
         self.frames.push_back(frame);
-        if self.settings.clip_rewards {
-            reward = if reward > 0.0 {
-                1.0
-            } else if reward < 0.0 {
-                -1.0
-            } else {
-                0.0
-            };
-        }
         Step {
             obs: self.observation(),
             reward,
@@ -204,7 +194,6 @@ mod tests {
             frame_size: 42,
             frame_stack: 3,
             action_repeat: 2,
-            clip_rewards: false,
         }
     }
 
@@ -309,18 +298,5 @@ mod tests {
             "the repeat stopped at the last step"
         );
         assert_eq!(env.max_episode_steps(), Some(250));
-    }
-
-    #[test]
-    fn clipped_rewards_are_signs() {
-        let mut env = wrapped(
-            0,
-            PixelSettings {
-                clip_rewards: true,
-                ..small()
-            },
-        );
-        env.reset();
-        assert_eq!(env.step(0).reward, 1.0, "two +1 rewards clip to 1");
     }
 }

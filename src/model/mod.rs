@@ -192,17 +192,17 @@ pub enum Architecture {
 impl Architecture {
     /// The network `cfg` asks for, on observations of `obs_dim` values.
     pub fn from_config(cfg: &Config, obs_dim: usize) -> Self {
-        if cfg.network.is_conv() {
+        if cfg.dqn.network.is_conv() {
             Architecture::Conv {
-                network: cfg.network,
-                stack: cfg.frame_stack,
-                size: cfg.frame_size,
+                network: cfg.dqn.network,
+                stack: cfg.pixels.frame_stack,
+                size: cfg.pixels.frame_size,
             }
         } else {
             Architecture::Mlp {
                 obs_dim,
-                hidden: cfg.hidden.clone(),
-                init: cfg.weight_init,
+                hidden: cfg.dqn.hidden.clone(),
+                init: cfg.dqn.weight_init,
             }
         }
     }

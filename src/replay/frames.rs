@@ -15,7 +15,7 @@
 use rand::Rng;
 use tch::Tensor;
 
-use super::Batch;
+use super::{Batch, Transition};
 
 /// Fixed-capacity ring of frames, with the transition that led to each.
 pub struct FrameReplay {
@@ -106,25 +106,17 @@ impl FrameReplay {
     /// that the next push starts a new episode, whose `obs` frame is then
     /// stored first. Observations are the pixel wrapper's: `stack` frames,
     /// oldest first, grey levels in [0, 255].
-    pub fn push(
-        &mut self,
-        obs: &[f32],
-        action: usize,
-        reward: f64,
-        next_obs: &[f32],
-        terminated: bool,
-        episode_over: bool,
-    ) {
+    pub fn push(&mut self, t: &Transition) {
         let start = match self.current_episode {
             Some(start) => start,
             None => {
                 let start = self.written;
-                self.write_frame(obs, start, None);
+                self.write_frame(t.obs, start, None);
                 start
             }
         };
-        self.write_frame(next_obs, start, Some((action, reward, terminated)));
-        self.current_episode = (!episode_over).then_some(start);
+        self.write_frame(t.next_obs, start, Some((t.action, t.reward, t.terminated)));
+        self.current_episode = (!t.episode_over).then_some(start);
     }
 
     /// Appends the `stack` frames that end at frame number `end` to `out`,
@@ -208,14 +200,14 @@ mod tests {
                 let mut next = stack[1..].to_vec();
                 next.push(frame(t));
                 let over = t == len;
-                buffer.push(
-                    &stacked(&stack),
-                    t % 2,
-                    t as f64,
-                    &stacked(&next),
-                    over && e % 2 == 0,
-                    over,
-                );
+                buffer.push(&Transition {
+                    obs: &stacked(&stack),
+                    action: t % 2,
+                    reward: t as f64,
+                    next_obs: &stacked(&next),
+                    terminated: over && e % 2 == 0,
+                    episode_over: over,
+                });
                 pushed.push((stack.clone(), next.clone()));
                 stack = next;
             }

@@ -10,6 +10,21 @@ use rand::Rng;
 pub use frames::FrameReplay;
 pub use uniform::{Batch, ReplayBuffer};
 
+/// One environment step, as both buffers store it.
+#[derive(Debug, Clone, Copy)]
+pub struct Transition<'a> {
+    pub obs: &'a [f32],
+    pub action: usize,
+    /// The reward learnt from (clipped or shaped where the config says so).
+    pub reward: f64,
+    /// The observation the step led to (the true final one at an episode's end).
+    pub next_obs: &'a [f32],
+    /// The MDP ended: no bootstrap from `next_obs`.
+    pub terminated: bool,
+    /// Terminated or truncated: the next transition starts a new episode.
+    pub episode_over: bool,
+}
+
 /// The replay a run uses: frames for pixel envs, vectors otherwise.
 pub enum Replay {
     Vectors(ReplayBuffer),
@@ -17,20 +32,11 @@ pub enum Replay {
 }
 
 impl Replay {
-    /// Stores one transition; `episode_over` (terminated or truncated)
-    /// marks the last of an episode.
-    pub fn push(
-        &mut self,
-        obs: &[f32],
-        action: usize,
-        reward: f64,
-        next_obs: &[f32],
-        terminated: bool,
-        episode_over: bool,
-    ) {
+    /// Stores one transition.
+    pub fn push(&mut self, t: &Transition) {
         match self {
-            Replay::Vectors(b) => b.push(obs, action, reward, next_obs, terminated),
-            Replay::Frames(b) => b.push(obs, action, reward, next_obs, terminated, episode_over),
+            Replay::Vectors(b) => b.push(t),
+            Replay::Frames(b) => b.push(t),
         }
     }
 

@@ -9,6 +9,8 @@
 use rand::Rng;
 use tch::Tensor;
 
+use super::Transition;
+
 /// A minibatch as tensors: `obs`/`next_obs` `[B, D]` (f32 vectors, or u8
 /// frames from the frame replay), `actions` `[B, 1]` i64,
 /// `rewards`/`terminated` `[B]` f32.
@@ -85,14 +87,15 @@ impl ReplayBuffer {
     }
 
     /// Stores one transition, overwriting the oldest once full.
-    pub fn push(&mut self, obs: &[f32], action: usize, reward: f64, next_obs: &[f32], terminated: bool) {
+    /// (`episode_over` is not needed here: each transition keeps its own `next_obs`.)
+    pub fn push(&mut self, t: &Transition) {
         let d = self.obs_dim;
         let at = self.pos * d;
-        self.obs[at..at + d].copy_from_slice(obs);
-        self.next_obs[at..at + d].copy_from_slice(next_obs);
-        self.actions[self.pos] = action as i64;
-        self.rewards[self.pos] = reward as f32;
-        self.terminated[self.pos] = if terminated { 1.0 } else { 0.0 };
+        self.obs[at..at + d].copy_from_slice(t.obs);
+        self.next_obs[at..at + d].copy_from_slice(t.next_obs);
+        self.actions[self.pos] = t.action as i64;
+        self.rewards[self.pos] = t.reward as f32;
+        self.terminated[self.pos] = if t.terminated { 1.0 } else { 0.0 };
         self.pos = (self.pos + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -147,7 +150,14 @@ mod tests {
         let mut buf = ReplayBuffer::new(capacity, 2);
         for t in 0..n {
             let v = t as f32;
-            buf.push(&[v, -v], t % 2, t as f64, &[v + 1.0, -v - 1.0], t % 3 == 0);
+            buf.push(&Transition {
+                obs: &[v, -v],
+                action: t % 2,
+                reward: t as f64,
+                next_obs: &[v + 1.0, -v - 1.0],
+                terminated: t % 3 == 0,
+                episode_over: t % 3 == 0,
+            });
         }
         buf
     }

@@ -13,13 +13,15 @@ use crate::config::Config;
 use crate::env::{self, Env};
 use crate::error::{Error, Result};
 use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
+use crate::interrupt;
 use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::model::{Architecture, InitRng, QNetwork};
-use crate::replay::{FrameReplay, Replay, ReplayBuffer};
+use crate::replay::{FrameReplay, Replay, ReplayBuffer, Transition};
 use crate::run_dir::RunDir;
 use crate::schedule;
+use crate::shaping::{Potential, Shaper};
 
 /// Everything one run needs between two environment steps.
 pub struct DqnRun<'a> {
@@ -50,10 +52,14 @@ pub struct DqnRun<'a> {
     /// The step that ended training has been taken (step budget, early stop, eval_stop_at).
     last_step: bool,
     last_td_loss: Option<f64>,
+    /// The first step at which the next TD loss point is due.
+    next_log_step: u64,
+    /// The shaping term added to the stored reward (`shaping = "none"`: nothing).
+    shaper: Shaper,
 }
 
 impl<'a> DqnRun<'a> {
-    /// A fresh run: networks drawn from `cfg.seed`, an empty replay buffer,
+    /// A fresh run: networks drawn from `cfg.common.seed`, an empty replay buffer,
     /// a new `metrics.csv`.
     pub fn new(cfg: &'a Config, run: &'a RunDir, verbosity: Verbosity) -> Result<Self> {
         Self::start(cfg, run, verbosity, false)
@@ -68,27 +74,32 @@ impl<'a> DqnRun<'a> {
     fn start(cfg: &'a Config, run: &'a RunDir, verbosity: Verbosity, resume: bool) -> Result<Self> {
         let started = Instant::now();
         crate::float_mode::flush_denormals();
-        tch::set_num_threads(cfg.torch_threads);
+        tch::set_num_threads(cfg.dqn.torch_threads);
         let device = cfg
+            .dqn
             .device
             .resolve()
             .map_err(|m| Error::Input(format!("config: {m}")))?;
-        let mut env = env::make(cfg.env, cfg.seed, cfg.pixel_settings());
+        let mut env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings());
         let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
         let arch = Architecture::from_config(cfg, obs_dim);
-        let mut init = InitRng::new(cfg.seed);
+        let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
         let best = QNetwork::build(&arch, n_actions, device, &mut init)?;
-        let buffer = if cfg.env.is_pixels() {
-            let frame = cfg.frame_size * cfg.frame_size;
-            Replay::Frames(FrameReplay::new(cfg.buffer_size, cfg.frame_stack, frame))
+        let buffer = if cfg.common.env.is_pixels() {
+            let frame = cfg.pixels.frame_size * cfg.pixels.frame_size;
+            Replay::Frames(FrameReplay::new(
+                cfg.dqn.buffer_size,
+                cfg.pixels.frame_stack,
+                frame,
+            ))
         } else {
-            Replay::Vectors(ReplayBuffer::new(cfg.buffer_size, obs_dim))
+            Replay::Vectors(ReplayBuffer::new(cfg.dqn.buffer_size, obs_dim))
         };
 
         let mut counters = Counters::default();
         let mut returns = Vec::new();
-        let mut rng = StdRng::seed_from_u64(cfg.seed);
+        let mut rng = StdRng::seed_from_u64(cfg.common.seed);
         let metrics = if resume {
             let path = run.resume_state();
             let state = checkpoint::load_named(&path)?;
@@ -101,10 +112,12 @@ impl<'a> DqnRun<'a> {
             }
             returns = MetricsCsv::returns(&run.metrics_csv(), counters.episodes)?;
             // A new stream of randomness: the interrupted run's generator state is not saved.
-            rng = StdRng::seed_from_u64(cfg.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            rng = StdRng::seed_from_u64(
+                cfg.common.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
             env = env::make(
-                cfg.env,
-                cfg.seed.wrapping_add(counters.global_step),
+                cfg.common.env,
+                cfg.common.seed.wrapping_add(counters.global_step),
                 cfg.pixel_settings(),
             );
             MetricsCsv::rewrite(&run.metrics_csv(), counters.episodes)?
@@ -129,7 +142,7 @@ impl<'a> DqnRun<'a> {
             best,
             buffer,
             rng,
-            progress: Progress::new(verbosity, cfg.total_timesteps, start_step),
+            progress: Progress::new(verbosity, cfg.common.total_timesteps, start_step),
             wall_before: counters.wall_seconds,
             counters,
             log,
@@ -139,15 +152,25 @@ impl<'a> DqnRun<'a> {
             episode_return: 0.0,
             episode_length: 0,
             collected: 0,
-            epsilon: cfg.start_e,
+            epsilon: cfg.exploration.start_e,
             last_step: false,
             last_td_loss: None,
+            next_log_step: next_multiple(start_step, cfg.log.log_frequency),
+            shaper: Shaper {
+                env: cfg.common.env,
+                potential: cfg.common.shaping,
+                scale: cfg.common.shaping_scale,
+                gamma: cfg.common.gamma,
+            },
         })
     }
 
-    /// The step budget is spent, or a stopping rule fired.
+    /// The step budget or `max_episodes` is spent, or a stopping rule fired.
     pub fn finished(&self) -> bool {
-        self.last_step || self.counters.global_step >= self.cfg.total_timesteps
+        let max_episodes = self.cfg.common.max_episodes;
+        self.last_step
+            || self.counters.global_step >= self.cfg.common.total_timesteps
+            || (max_episodes > 0 && self.log.episodes() >= max_episodes)
     }
 
     fn wall(&self) -> f64 {
@@ -172,15 +195,22 @@ impl<'a> DqnRun<'a> {
             self.agent.online.greedy_action(&self.obs)
         };
 
+        let shaping = self.shaper.potential != Potential::None;
+        let state = if shaping { self.env.state() } else { Vec::new() };
         let step = self.env.step(action);
-        self.buffer.push(
-            &self.obs,
+        let bonus = if shaping {
+            self.shaper.bonus(&state, &self.env.state(), step.terminated)
+        } else {
+            0.0
+        };
+        self.buffer.push(&Transition {
+            obs: &self.obs,
             action,
-            step.reward,
-            &step.obs,
-            step.terminated,
-            step.done(),
-        );
+            reward: learnt_reward(step.reward, cfg.pixels.clip_rewards, bonus),
+            next_obs: &step.obs,
+            terminated: step.terminated,
+            episode_over: step.done(),
+        });
         self.collected += 1;
         self.episode_return += step.reward;
         self.episode_length += 1;
@@ -199,26 +229,32 @@ impl<'a> DqnRun<'a> {
             self.obs = step.obs;
         }
 
-        if self.collected > cfg.learning_starts {
-            if global_step.is_multiple_of(cfg.train_frequency) {
-                for _ in 0..cfg.gradient_steps {
+        if self.collected > cfg.dqn.learning_starts {
+            if global_step.is_multiple_of(cfg.dqn.train_frequency) {
+                for _ in 0..cfg.dqn.gradient_steps {
                     self.learn(global_step)?;
+                    if interrupt::requested() {
+                        break;
+                    }
                 }
             }
-            if global_step.is_multiple_of(cfg.target_network_frequency) {
-                self.agent.sync_target(cfg.tau);
+            if global_step.is_multiple_of(cfg.dqn.target_network_frequency) {
+                self.agent.sync_target(cfg.dqn.tau);
             }
         }
-        self.last_step =
-            global_step == cfg.total_timesteps || (cfg.early_stop && self.log.solved_at.is_some());
+        self.last_step = global_step == cfg.common.total_timesteps
+            || (cfg.common.early_stop && self.log.solved_at.is_some());
         Ok(())
     }
 
-    /// One gradient step on a sampled batch, logged every `log_frequency` steps.
+    /// One gradient step on a sampled batch, logged once every
+    /// `log_frequency` steps (the first gradient step from each multiple on,
+    /// whatever `train_frequency` is).
     fn learn(&mut self, global_step: u64) -> Result<()> {
-        let batch = self.buffer.sample(self.cfg.batch_size, &mut self.rng);
+        let batch = self.buffer.sample(self.cfg.dqn.batch_size, &mut self.rng);
         let stats = self.agent.update(&batch);
-        if global_step.is_multiple_of(self.cfg.log_frequency) {
+        if global_step >= self.next_log_step {
+            self.next_log_step = next_multiple(global_step, self.cfg.log.log_frequency);
             let td_loss = stats.td_loss();
             self.last_td_loss = Some(td_loss);
             if self.log.events.is_some() {
@@ -235,15 +271,18 @@ impl<'a> DqnRun<'a> {
     /// start states of their own; the best weights so far are kept.
     pub fn evaluate_if_due(&mut self) -> Result<()> {
         let (cfg, step) = (self.cfg, self.counters.global_step);
-        if cfg.eval_frequency == 0 || !(step.is_multiple_of(cfg.eval_frequency) || self.last_step) {
+        if cfg.eval.eval_frequency == 0 || !(step.is_multiple_of(cfg.eval.eval_frequency) || self.last_step) {
             return Ok(());
         }
         let returns = greedy_returns(
             cfg,
             &self.agent.online,
             EVAL_SEED_OFFSET,
-            cfg.eval_during_episodes,
+            cfg.eval.eval_during_episodes,
         );
+        if interrupt::requested() {
+            return Ok(()); // cut short: not a score to keep weights by
+        }
         let score = greedy::mean_std(&returns).0;
         self.log.scalar("eval/episodic_return", score, step)?;
         if self.counters.best_score.is_none_or(|b| score > b) {
@@ -254,10 +293,10 @@ impl<'a> DqnRun<'a> {
             self.best.vs.copy(&self.agent.online.vs)?;
             checkpoint::save(&self.best.vs, &self.run.best())?;
         }
-        if score >= cfg.eval_stop_at {
+        if score >= cfg.eval.eval_stop_at {
             self.progress.note(&format!(
                 "eval at step {step}: greedy mean {score:.1} ≥ eval_stop_at {}, stopping",
-                cfg.eval_stop_at
+                cfg.eval.eval_stop_at
             ));
             self.last_step = true;
         }
@@ -269,7 +308,7 @@ impl<'a> DqnRun<'a> {
         if self
             .counters
             .global_step
-            .is_multiple_of(self.cfg.checkpoint_frequency)
+            .is_multiple_of(self.cfg.log.checkpoint_frequency)
         {
             self.save_state()?;
         }
@@ -316,7 +355,7 @@ impl<'a> DqnRun<'a> {
         let eval_returns = if interrupted {
             Vec::new()
         } else {
-            let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval_episodes);
+            let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes);
             let mean = greedy::mean_std(&returns).0;
             self.log
                 .scalar("eval/episodic_return", mean, self.counters.global_step)?;
@@ -329,8 +368,9 @@ impl<'a> DqnRun<'a> {
             wall_seconds: self.counters.wall_seconds,
             solved_at_episode: self.log.solved_at,
             eval_returns,
-            eval_seed: cfg.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
+            eval_seed: cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
             evaluated,
+            kept: "weights",
             episode_returns: self.log.returns,
             interrupted,
             last_td_loss: self.last_td_loss,
@@ -340,7 +380,43 @@ impl<'a> DqnRun<'a> {
 
 /// Greedy returns of `net` on fresh envs seeded `seed + seed_offset`.
 fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Vec<f64> {
-    let mut env = env::make(cfg.env, cfg.seed.wrapping_add(seed_offset), cfg.pixel_settings());
+    let mut env = env::make(
+        cfg.common.env,
+        cfg.common.seed.wrapping_add(seed_offset),
+        cfg.pixel_settings(),
+    );
     let policy = |obs: &[f32]| net.greedy_action(obs);
-    greedy::episode_returns(env.as_mut(), &policy, episodes, cfg.eval_max_steps)
+    greedy::episode_returns(env.as_mut(), &policy, episodes, cfg.eval.eval_max_steps)
+}
+
+/// The first multiple of `every` after `step`.
+fn next_multiple(step: u64, every: u64) -> u64 {
+    (step / every + 1) * every
+}
+
+/// The reward the learner stores: the env's, clipped to its sign when
+/// `clip` (the Atari DQN's rule), plus the shaping term. Reported returns
+/// are the env's, unclipped and unshaped.
+fn learnt_reward(reward: f64, clip: bool, shaping_bonus: f64) -> f64 {
+    let reward = match clip {
+        false => reward,
+        true if reward > 0.0 => 1.0,
+        true if reward < 0.0 => -1.0,
+        true => 0.0,
+    };
+    reward + shaping_bonus
+}
+
+#[cfg(test)]
+mod tests {
+    use super::learnt_reward;
+
+    #[test]
+    fn the_learnt_reward_is_clipped_to_its_sign_and_shaped() {
+        assert_eq!(learnt_reward(2.0, true, 0.0), 1.0);
+        assert_eq!(learnt_reward(-3.5, true, 0.0), -1.0);
+        assert_eq!(learnt_reward(0.0, true, 0.0), 0.0);
+        assert_eq!(learnt_reward(2.0, false, 0.0), 2.0);
+        assert_eq!(learnt_reward(-1.0, false, 0.25), -0.75);
+    }
 }

@@ -53,6 +53,8 @@ pub struct Outcome {
     pub eval_seed: u64,
     /// Which weights were evaluated: `best` or `latest`.
     pub evaluated: &'static str,
+    /// What was kept and evaluated: `weights` (a network) or `table`.
+    pub kept: &'static str,
     /// Training episode returns, in order, across resumes.
     pub episode_returns: Vec<f64>,
     /// Ctrl-C stopped the run before `total_timesteps`.
@@ -65,11 +67,11 @@ pub struct Outcome {
 /// Trains an agent as `cfg` says, writing into `run`. With `resume`, the
 /// run folder's saved state is loaded first and training continues from it.
 pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> Result<Outcome> {
-    if cfg.algo.is_tabular() {
+    if cfg.common.algo.is_tabular() {
         if resume {
             return Err(Error::Input(format!(
                 "--resume continues dqn and ddqn runs; {} runs train in seconds and restart instead",
-                cfg.algo
+                cfg.common.algo
             )));
         }
         return tabular::train(cfg, run, verbosity);
@@ -103,7 +105,7 @@ fn open_log(
     solved_at: Option<u64>,
     step: u64,
 ) -> Result<EpisodeLog> {
-    let mut events = if cfg.tensorboard {
+    let mut events = if cfg.log.tensorboard {
         Some(EventWriter::create(&run.root)?)
     } else {
         None
@@ -113,8 +115,8 @@ fn open_log(
         tb.flush()?;
     }
     Ok(EpisodeLog::new(
-        cfg.solved_window,
-        cfg.solved_threshold,
+        cfg.common.solved_window,
+        cfg.common.solved_threshold,
         metrics,
         events,
         returns,
@@ -134,13 +136,13 @@ fn status_line(log: &EpisodeLog, epsilon: f64, sps: f64, extra: &str) -> String 
 
 /// `rewards.png`: the returns so far, titled with env, algo and seed.
 fn write_plot(cfg: &Config, run: &RunDir, returns: &[f64]) -> Result<()> {
-    let title = format!("{} {} seed {}", cfg.env, cfg.algo, cfg.seed);
+    let title = format!("{} {} seed {}", cfg.common.env, cfg.common.algo, cfg.common.seed);
     plot::write_rewards_png(
         &run.rewards_png(),
         &title,
         returns,
-        cfg.solved_window,
-        cfg.solved_threshold,
+        cfg.common.solved_window,
+        cfg.common.solved_threshold,
     )
 }
 
@@ -148,7 +150,7 @@ fn write_plot(cfg: &Config, run: &RunDir, returns: &[f64]) -> Result<()> {
 /// (CleanRL logs its hyperparameters the same way).
 fn hyperparameter_table(cfg: &Config) -> String {
     let mut out = String::from("|param|value|\n|-|-|\n");
-    if let Ok(table) = toml::Table::try_from(cfg) {
+    if let Ok(table) = cfg.to_toml().parse::<toml::Table>() {
         for (key, value) in table {
             out.push_str(&format!("|{key}|{value}|\n"));
         }

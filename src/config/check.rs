@@ -1,0 +1,90 @@
+//! The range checks every group of keys uses, each with the one-line message
+//! that names the key, its value and what is allowed.
+
+/// `key` must lie in [lo, hi].
+pub fn within(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
+    if v.is_finite() && lo <= v && v <= hi {
+        Ok(())
+    } else {
+        Err(format!("{key} = {v} is outside [{lo}, {hi}]"))
+    }
+}
+
+/// `key` must lie in (lo, hi].
+pub fn within_open_low(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
+    if v.is_finite() && lo < v && v <= hi {
+        Ok(())
+    } else {
+        Err(format!("{key} = {v} is outside ({lo}, {hi}]"))
+    }
+}
+
+/// `key` must be a finite number above 0.
+pub fn above_zero(key: &str, v: f64) -> Result<(), String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(format!("{key} = {v} must be a finite number > 0"))
+    }
+}
+
+/// `key` must be a finite number, 0 or more.
+pub fn non_negative(key: &str, v: f64) -> Result<(), String> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(format!("{key} = {v} must be a finite number ≥ 0"))
+    }
+}
+
+/// `key` must be a finite number.
+pub fn finite(key: &str, v: f64) -> Result<(), String> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(format!("{key} = {v} must be a finite number"))
+    }
+}
+
+/// `key` must be a whole number in [lo, hi].
+pub fn count(key: &str, v: u64, lo: u64, hi: u64) -> Result<(), String> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else if hi == u64::MAX {
+        Err(format!("{key} = {v} must be at least {lo}"))
+    } else {
+        Err(format!("{key} = {v} is outside [{lo}, {hi}]"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn messages_name_the_key_and_the_allowed_range_in_short_numbers() {
+        assert_eq!(
+            within("gamma", 1.5, 0.0, 1.0).err().as_deref(),
+            Some("gamma = 1.5 is outside [0, 1]")
+        );
+        assert_eq!(
+            within_open_low("tau", 0.0, 0.0, 1.0).err().as_deref(),
+            Some("tau = 0 is outside (0, 1]")
+        );
+        assert_eq!(
+            above_zero("learning_rate", 0.0).err().as_deref(),
+            Some("learning_rate = 0 must be a finite number > 0")
+        );
+        assert!(above_zero("learning_rate", f64::INFINITY).is_err());
+        assert!(non_negative("max_grad_norm", -1.0).is_err() && non_negative("max_grad_norm", 0.0).is_ok());
+        assert!(finite("q_init", f64::NAN).is_err());
+        assert_eq!(
+            count("batch_size", 0, 1, u64::MAX).err().as_deref(),
+            Some("batch_size = 0 must be at least 1")
+        );
+        assert_eq!(
+            count("frame_stack", 17, 1, 16).err().as_deref(),
+            Some("frame_stack = 17 is outside [1, 16]")
+        );
+    }
+}

@@ -1,0 +1,124 @@
+//! The keys every run has, whatever learns: the env, the algorithm, the seed,
+//! the budget, the learning rate and discount, reward shaping and the
+//! solved check.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use super::check;
+use crate::env::EnvId;
+use crate::shaping::Potential;
+
+/// Which value-based algorithm computes the TD target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    /// DQN: bootstrap from max_a' Q_target(s', a').
+    Dqn,
+    /// Double DQN: the online net picks a', the target net values it.
+    Ddqn,
+    /// Tabular Q-learning over discretised observations (off-policy max target).
+    Qlearning,
+    /// Tabular SARSA over discretised observations (on-policy target).
+    Sarsa,
+}
+
+impl Algo {
+    /// Q-learning and SARSA keep a table instead of a network.
+    pub fn is_tabular(self) -> bool {
+        matches!(self, Algo::Qlearning | Algo::Sarsa)
+    }
+}
+
+impl fmt::Display for Algo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Algo::Dqn => "dqn",
+            Algo::Ddqn => "ddqn",
+            Algo::Qlearning => "qlearning",
+            Algo::Sarsa => "sarsa",
+        })
+    }
+}
+
+/// The keys of every run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommonKeys {
+    /// Environment: `cartpole`, `mountaincar`, `acrobot` (or Gymnasium's
+    /// ids `CartPole-v1`, `MountainCar-v0`, `Acrobot-v1`), or a pixel view
+    /// `cartpole-pixels`, `mountaincar-pixels`, `acrobot-pixels`.
+    pub env: EnvId,
+    /// `dqn`, `ddqn` (networks) or `qlearning`, `sarsa` (a table over `bins`).
+    pub algo: Algo,
+    /// Seeds the env, exploration, replay sampling and network initialisation.
+    pub seed: u64,
+    /// Environment steps to train for (an upper bound when `early_stop` or
+    /// `max_episodes` ends the run first).
+    pub total_timesteps: u64,
+    /// Stop after this many episodes (0: no limit besides `total_timesteps`).
+    pub max_episodes: u64,
+    /// Optimiser learning rate; for the tabular algorithms, the step size α.
+    pub learning_rate: f64,
+    /// Discount factor, in [0, 1].
+    pub gamma: f64,
+    /// Potential-based shaping of the reward learnt from: `none`, `height`,
+    /// `energy` (MountainCar), `angle` (CartPole, Acrobot). Reported returns stay unshaped.
+    pub shaping: Potential,
+    /// Multiplies the potential.
+    pub shaping_scale: f64,
+    /// Episodes in the rolling mean of training returns used by the solved check.
+    pub solved_window: usize,
+    /// Rolling mean (return) that counts as solved.
+    pub solved_threshold: f64,
+    /// Stop training once the rolling mean reaches `solved_threshold`.
+    pub early_stop: bool,
+}
+
+impl Default for CommonKeys {
+    fn default() -> Self {
+        Self {
+            env: EnvId::CartPole,
+            algo: Algo::Ddqn,
+            seed: 0,
+            total_timesteps: 100_000,
+            max_episodes: 0,
+            learning_rate: 5e-4,
+            gamma: 0.99,
+            shaping: Potential::None,
+            shaping_scale: 1.0,
+            solved_window: 40,
+            solved_threshold: 200.0,
+            early_stop: false,
+        }
+    }
+}
+
+impl CommonKeys {
+    /// The checks these keys need, given each other.
+    pub fn validate(&self) -> Result<(), String> {
+        check::count("total_timesteps", self.total_timesteps, 1, u64::MAX)?;
+        check::above_zero("learning_rate", self.learning_rate)?;
+        check::within("gamma", self.gamma, 0.0, 1.0)?;
+        check::finite("shaping_scale", self.shaping_scale)?;
+        check::count("solved_window", self.solved_window as u64, 1, u64::MAX)?;
+        check::finite("solved_threshold", self.solved_threshold)?;
+        if !Potential::allowed(self.env).contains(&self.shaping) {
+            let allowed: Vec<&str> = Potential::allowed(self.env).iter().map(|p| p.name()).collect();
+            return Err(format!(
+                "shaping = '{}' is not defined for {}; allowed: {}",
+                self.shaping.name(),
+                self.env,
+                allowed.join(", ")
+            ));
+        }
+        if self.env.is_pixels() && self.algo.is_tabular() {
+            return Err(format!(
+                "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn or ddqn",
+                self.algo, self.env
+            ));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,230 @@
+//! The keys of the network learners (`dqn`, `ddqn`): replay, target network,
+//! Q-network, loss, optimiser, training cadence and where it all runs.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+use super::check;
+use super::common::CommonKeys;
+use crate::env::EnvId;
+
+/// TD loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Loss {
+    /// Mean squared error.
+    Mse,
+    /// Huber (smooth L1 with δ = 1), as in SB3 and the Nature DQN.
+    Huber,
+}
+
+/// How an MLP's weights are drawn at the start (biases are U(±1/√fan_in) either way).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WeightInit {
+    /// PyTorch's `nn.Linear` default, U(±1/√fan_in): where SB3 and CleanRL start.
+    Pytorch,
+    /// He (Kaiming) uniform for ReLU, U(±√(6/fan_in)): tch's default, √6 times wider.
+    Kaiming,
+}
+
+/// The Q-network's architecture.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Network {
+    /// An MLP over the observation vector, hidden widths from `hidden`.
+    Mlp,
+    /// The 2013 DQN paper's conv net on stacked frames: 16 8×8 stride 4,
+    /// 32 4×4 stride 2, FC 256.
+    Cnn2013,
+    /// The 2015 Nature DQN conv net (SB3's NatureCNN): 32 8×8 stride 4,
+    /// 64 4×4 stride 2, 64 3×3 stride 1, FC 512.
+    Nature,
+}
+
+impl Network {
+    pub fn is_conv(self) -> bool {
+        self != Network::Mlp
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Network::Mlp => "mlp",
+            Network::Cnn2013 => "cnn2013",
+            Network::Nature => "nature",
+        }
+    }
+}
+
+/// Where the networks live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceChoice {
+    /// CUDA when libtorch sees a GPU, else the CPU.
+    Auto,
+    Cpu,
+    Cuda,
+}
+
+impl DeviceChoice {
+    /// The libtorch device; `cuda` without a GPU is an error naming what libtorch sees.
+    pub fn resolve(self) -> Result<tch::Device, String> {
+        match self {
+            DeviceChoice::Cpu => Ok(tch::Device::Cpu),
+            DeviceChoice::Auto => Ok(tch::Device::cuda_if_available()),
+            DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
+            DeviceChoice::Cuda => {
+                Err("device = 'cuda' but libtorch sees no CUDA device; allowed here: cpu, auto".to_string())
+            }
+        }
+    }
+}
+
+impl fmt::Display for DeviceChoice {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            DeviceChoice::Auto => "auto",
+            DeviceChoice::Cpu => "cpu",
+            DeviceChoice::Cuda => "cuda",
+        })
+    }
+}
+
+/// Gradient optimiser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerKind {
+    Adam,
+    Rmsprop,
+}
+
+/// The keys of `dqn` and `ddqn`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DqnKeys {
+    /// Replay capacity (transitions).
+    pub buffer_size: usize,
+    /// Transitions per gradient step.
+    pub batch_size: usize,
+    /// Target update rate in (0, 1]: 1 copies the online net, less is Polyak averaging.
+    pub tau: f64,
+    /// Environment steps between target updates.
+    pub target_network_frequency: u64,
+    /// `mlp`, or on pixel envs `cnn2013` or `nature` (conv nets on stacked frames).
+    pub network: Network,
+    /// Hidden layer widths of the MLP Q-network (ReLU between layers).
+    pub hidden: Vec<i64>,
+    /// The MLP's initial weights: `pytorch` (U(±1/√fan_in), as SB3) or `kaiming` (U(±√(6/fan_in))).
+    pub weight_init: WeightInit,
+    /// `mse` or `huber`.
+    pub loss: Loss,
+    /// `adam` or `rmsprop`.
+    pub optimizer: OptimizerKind,
+    /// Clip the gradient's global norm to this; 0 turns clipping off.
+    pub max_grad_norm: f64,
+    /// Environment steps of pure collection before the first gradient step.
+    pub learning_starts: u64,
+    /// Environment steps between training rounds.
+    pub train_frequency: u64,
+    /// Gradient steps per training round.
+    pub gradient_steps: u64,
+    /// libtorch intra-op threads.
+    pub torch_threads: i32,
+    /// `auto` (CUDA when libtorch sees a GPU), `cpu` or `cuda`.
+    pub device: DeviceChoice,
+}
+
+impl Default for DqnKeys {
+    fn default() -> Self {
+        Self {
+            buffer_size: 100_000,
+            batch_size: 64,
+            tau: 0.05,
+            target_network_frequency: 15,
+            network: Network::Mlp,
+            hidden: vec![16, 64, 16],
+            weight_init: WeightInit::Pytorch,
+            loss: Loss::Mse,
+            optimizer: OptimizerKind::Adam,
+            max_grad_norm: 0.0,
+            learning_starts: 1_000,
+            train_frequency: 1,
+            gradient_steps: 1,
+            torch_threads: 1,
+            device: DeviceChoice::Auto,
+        }
+    }
+}
+
+impl DqnKeys {
+    /// These keys mean something only to the network learners.
+    pub fn applies(common: &CommonKeys) -> Result<(), String> {
+        if common.algo.is_tabular() {
+            Err(format!("applies to dqn and ddqn, not algo = '{}'", common.algo))
+        } else {
+            Ok(())
+        }
+    }
+
+    pub fn validate(&self, common: &CommonKeys) -> Result<(), String> {
+        check::count("buffer_size", self.buffer_size as u64, 1, u64::MAX)?;
+        check::count("batch_size", self.batch_size as u64, 1, u64::MAX)?;
+        if self.buffer_size < self.batch_size {
+            return Err(format!(
+                "buffer_size = {} is smaller than batch_size = {}",
+                self.buffer_size, self.batch_size
+            ));
+        }
+        check::within_open_low("tau", self.tau, 0.0, 1.0)?;
+        check::count(
+            "target_network_frequency",
+            self.target_network_frequency,
+            1,
+            u64::MAX,
+        )?;
+        check::non_negative("max_grad_norm", self.max_grad_norm)?;
+        check::count("train_frequency", self.train_frequency, 1, u64::MAX)?;
+        check::count("gradient_steps", self.gradient_steps, 1, u64::MAX)?;
+        if !(1..=256).contains(&self.torch_threads) {
+            return Err(format!(
+                "torch_threads = {} is outside [1, 256]",
+                self.torch_threads
+            ));
+        }
+        if let Some(w) = self.hidden.iter().find(|&&w| w <= 0) {
+            return Err(format!(
+                "hidden = {:?} has width {w}; every width must be at least 1",
+                self.hidden
+            ));
+        }
+        let pixels = common.env.is_pixels();
+        if self.network.is_conv() && !pixels {
+            return Err(format!(
+                "network = '{}' reads stacked frames; use it with a pixel env ({}) or set network = 'mlp'",
+                self.network.name(),
+                pixel_envs()
+            ));
+        }
+        if !self.network.is_conv() && pixels {
+            return Err(format!(
+                "network = 'mlp' reads an observation vector, but {} observes frames; allowed there: cnn2013, nature",
+                common.env
+            ));
+        }
+        if self.device == DeviceChoice::Cuda {
+            self.device.resolve()?;
+        }
+        Ok(())
+    }
+}
+
+/// The pixel envs' names, for messages.
+pub(super) fn pixel_envs() -> String {
+    EnvId::ALL
+        .iter()
+        .filter(|id| id.is_pixels())
+        .map(|id| id.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}

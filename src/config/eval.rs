@@ -1,0 +1,58 @@
+//! The keys of greedy evaluation: during training (which keeps the best
+//! weights or table) and at the end.
+
+use serde::{Deserialize, Serialize};
+
+use super::check;
+
+/// The keys of greedy evaluation, for every algo.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalKeys {
+    /// Environment steps between greedy evaluations during training (0: none).
+    /// The weights (or table) with the best greedy mean are kept as the result.
+    pub eval_frequency: u64,
+    /// Greedy episodes per evaluation during training.
+    pub eval_during_episodes: usize,
+    /// Stop training once an evaluation during training scores at least
+    /// this (`inf`: never).
+    pub eval_stop_at: f64,
+    /// Greedy episodes in the final evaluation.
+    pub eval_episodes: usize,
+    /// Step cap per evaluation episode.
+    pub eval_max_steps: usize,
+}
+
+impl Default for EvalKeys {
+    fn default() -> Self {
+        Self {
+            eval_frequency: 0,
+            eval_during_episodes: 5,
+            eval_stop_at: f64::INFINITY,
+            eval_episodes: 10,
+            eval_max_steps: 500,
+        }
+    }
+}
+
+impl EvalKeys {
+    pub fn validate(&self) -> Result<(), String> {
+        if self.eval_stop_at.is_nan() {
+            return Err("eval_stop_at = nan must be a number or inf".to_string());
+        }
+        if self.eval_stop_at.is_finite() && self.eval_frequency == 0 {
+            return Err(format!(
+                "eval_stop_at = {} needs evaluations during training; set eval_frequency to at least 1",
+                self.eval_stop_at
+            ));
+        }
+        check::count(
+            "eval_during_episodes",
+            self.eval_during_episodes as u64,
+            1,
+            u64::MAX,
+        )?;
+        check::count("eval_episodes", self.eval_episodes as u64, 1, u64::MAX)?;
+        check::count("eval_max_steps", self.eval_max_steps as u64, 1, u64::MAX)
+    }
+}

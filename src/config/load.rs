@@ -1,0 +1,242 @@
+//! From TOML text and `--set key=value` items to a checked [`Config`]: parse,
+//! apply the overrides in order, hand each group its keys (refusing keys of a
+//! group that does not apply to the chosen env and algo), validate, and blame
+//! every bad value on where it came from, in one line.
+
+use std::path::Path;
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use super::{CommonKeys, Config, DqnKeys, EvalKeys, ExplorationKeys, LogKeys, PixelKeys, TabularKeys};
+
+/// A config that could not be read or is out of range. The message is one line.
+#[derive(Debug, thiserror::Error)]
+#[error("{source_name}: {message}")]
+pub struct ConfigError {
+    /// Where the bad value came from: `config FILE`, `--set k=v`, `built-in default config`.
+    pub source_name: String,
+    pub message: String,
+}
+
+impl ConfigError {
+    fn new(source_name: impl Into<String>, message: impl Into<String>) -> Self {
+        Self {
+            source_name: source_name.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Keys of a group that does not apply to the run: refused, or (in a run
+/// folder's `config.toml`, which versions before the groups wrote in full)
+/// dropped when they hold their default value.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Inapplicable {
+    Refuse,
+    DropDefaults,
+}
+
+/// Reads `path` (or the built-in default), applies `overrides` (`key=value`)
+/// in order, and validates the result.
+pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config, ConfigError> {
+    load_or(path, super::DEFAULT_TOML, overrides)
+}
+
+/// As [`load`], with `default_text` standing in when there is no `path`.
+pub fn load_or(path: Option<&Path>, default_text: &str, overrides: &[String]) -> Result<Config, ConfigError> {
+    load_with(path, default_text, overrides, Inapplicable::Refuse)
+}
+
+/// The `config.toml` of a run folder, with `overrides`: as [`load`], except
+/// that keys the run does not use are let through when they hold their
+/// default value (older versions wrote every key).
+pub fn load_run(path: &Path, overrides: &[String]) -> Result<Config, ConfigError> {
+    load_with(
+        Some(path),
+        super::DEFAULT_TOML,
+        overrides,
+        Inapplicable::DropDefaults,
+    )
+}
+
+fn load_with(
+    path: Option<&Path>,
+    default_text: &str,
+    overrides: &[String],
+    inapplicable: Inapplicable,
+) -> Result<Config, ConfigError> {
+    let file = match path {
+        Some(p) => format!("config {}", p.display()),
+        None => "built-in default config".to_string(),
+    };
+    let text = match path {
+        Some(p) => std::fs::read_to_string(p)
+            .map_err(|e| ConfigError::new(file.clone(), format!("cannot read: {e}")))?,
+        None => default_text.to_string(),
+    };
+    let mut table = parse_table(&file, &text)?;
+    if let Some(key) = table.keys().find(|k| !known_keys().contains(k)) {
+        return Err(ConfigError::new(file, unknown_key(key)));
+    }
+    for item in overrides {
+        apply_override(&mut table, item)?;
+    }
+    let sources = Sources {
+        file,
+        overrides,
+        inapplicable,
+    };
+    let common: CommonKeys = sources.take(&mut table, Ok(()))?;
+    // Env and algo first: whether the other groups apply depends on them.
+    common.validate().map_err(|m| sources.blame_message(m))?;
+    let config = Config {
+        exploration: sources.take(&mut table, Ok(()))?,
+        dqn: sources.take(&mut table, DqnKeys::applies(&common))?,
+        tabular: sources.take(&mut table, TabularKeys::applies(&common))?,
+        pixels: sources.take(&mut table, PixelKeys::applies(&common))?,
+        eval: sources.take(&mut table, Ok(()))?,
+        log: sources.take(&mut table, Ok(()))?,
+        common,
+    };
+    config.validate().map_err(|m| sources.blame_message(m))?;
+    Ok(config)
+}
+
+/// Where each key's value came from.
+struct Sources<'a> {
+    file: String,
+    overrides: &'a [String],
+    inapplicable: Inapplicable,
+}
+
+impl Sources<'_> {
+    /// The last `--set` of `key`, else the file.
+    fn set_of(&self, key: &str) -> Option<&String> {
+        self.overrides
+            .iter()
+            .rev()
+            .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+    }
+
+    /// Where a message about `key` (or `key[i]`, `key.field`) points.
+    fn blame(&self, key: &str) -> String {
+        let key = key.split(['[', '.']).next().unwrap_or(key);
+        self.set_of(key)
+            .map(|o| format!("--set {o}"))
+            .unwrap_or_else(|| self.file.clone())
+    }
+
+    /// A validation message (which starts with its key), blamed.
+    fn blame_message(&self, message: String) -> ConfigError {
+        let key = message.split([' ', '[']).next().unwrap_or_default();
+        ConfigError::new(self.blame(key), message)
+    }
+
+    /// Takes group `G`'s keys out of `table` and reads them into a `G`;
+    /// `applies` says whether the group means anything for this run.
+    fn take<G: Serialize + DeserializeOwned + Default>(
+        &self,
+        table: &mut toml::Table,
+        applies: Result<(), String>,
+    ) -> Result<G, ConfigError> {
+        let defaults = group_keys(&G::default());
+        let mut mine = toml::Table::new();
+        for (key, default) in &defaults {
+            let Some(value) = table.remove(key) else { continue };
+            if let Err(why) = &applies {
+                let from_file = self.set_of(key).is_none();
+                let stale_default =
+                    from_file && self.inapplicable == Inapplicable::DropDefaults && &value == default;
+                if stale_default {
+                    continue;
+                }
+                return Err(ConfigError::new(
+                    self.blame(key),
+                    format!("{key} {why}; remove it or change that"),
+                ));
+            }
+            mine.insert(key.clone(), value);
+        }
+        serde_path_to_error::deserialize(toml::Value::Table(mine)).map_err(|e| {
+            let key = e.path().to_string();
+            let inner = e.into_inner().to_string();
+            let message = inner.lines().next().unwrap_or("invalid value").to_string();
+            ConfigError::new(self.blame(&key), format!("{key}: {message}"))
+        })
+    }
+}
+
+/// A group's keys with their default values.
+pub(super) fn group_keys<G: Serialize>(group: &G) -> toml::Table {
+    toml::Table::try_from(group).unwrap_or_default()
+}
+
+/// Every key any group knows, in the order of `config.toml`.
+fn known_keys() -> Vec<String> {
+    let groups = [
+        group_keys(&CommonKeys::default()),
+        group_keys(&ExplorationKeys::default()),
+        group_keys(&DqnKeys::default()),
+        group_keys(&TabularKeys::default()),
+        group_keys(&PixelKeys::default()),
+        group_keys(&EvalKeys::default()),
+        group_keys(&LogKeys::default()),
+    ];
+    groups.iter().flat_map(|g| g.keys().cloned()).collect()
+}
+
+fn unknown_key(key: &str) -> String {
+    format!("unknown key '{key}'; allowed: {}", known_keys().join(", "))
+}
+
+fn parse_table(source_name: &str, text: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>().map_err(|e| {
+        let line = e
+            .span()
+            .map(|s| format!(" at line {}", text[..s.start].lines().count().max(1)))
+            .unwrap_or_default();
+        ConfigError::new(
+            source_name,
+            format!("TOML syntax error{line}: {}", e.message().trim()),
+        )
+    })
+}
+
+/// `key=value`: the value is read as a TOML value (`0.5`, `true`, `[64, 64]`,
+/// `"adam"`), and as a bare string when it is not one (`adam`).
+fn apply_override(table: &mut toml::Table, item: &str) -> Result<(), ConfigError> {
+    let source_name = format!("--set {}", item.escape_debug());
+    let Some((key, value)) = item.split_once('=') else {
+        return Err(ConfigError::new(source_name, "expected key=value"));
+    };
+    let key = key.trim();
+    if !known_keys().iter().any(|k| k == key) {
+        return Err(ConfigError::new(source_name, unknown_key(key)));
+    }
+    let value = value.trim();
+    if value.contains(['\n', '\r']) {
+        return Err(ConfigError::new(
+            source_name,
+            format!("the value of {key} spans lines; give one key=value per --set"),
+        ));
+    }
+    let parsed = format!("v = {value}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"));
+    let parsed = match parsed {
+        Some(v) => v,
+        None if value.starts_with(|c: char| c.is_ascii_digit() || c == '-' || c == '+') => {
+            return Err(ConfigError::new(
+                source_name,
+                format!(
+                    "{key} = {value} is not a number TOML can hold (whole numbers fit in 64 bits, others in an f64)"
+                ),
+            ));
+        }
+        None => toml::Value::String(value.to_string()),
+    };
+    table.insert(key.to_string(), parsed);
+    Ok(())
+}

@@ -1,0 +1,477 @@
+//! Training configuration: flat TOML keys (what users type with `--set`),
+//! read into one group per concern. Each group documents its keys, holds
+//! their defaults, validates itself and says which runs it applies to:
+//!
+//! - `common.rs`: env, algo, seed, budget, learning rate, discount, shaping, solved check
+//! - `exploration.rs`: the ε schedule
+//! - `dqn.rs`: replay, target net, Q-network, loss, optimiser (dqn, ddqn only)
+//! - `tabular.rs`: bins, intervals, initial Q (qlearning, sarsa only)
+//! - `pixels.rs`: frame size, stack, action repeat, reward clipping (pixel envs only)
+//! - `eval.rs`: greedy evaluation during and after training
+//! - `log.rs`: TensorBoard, logging and checkpoint cadence
+//!
+//! `load.rs` reads files and `--set` items, and refuses in one line a key of
+//! a group that does not apply (`bins` with `algo = "ddqn"`). Names follow
+//! CleanRL's `dqn.py` where CleanRL has one. The built-in default *is*
+//! `configs/cartpole_ddqn.toml` (compiled in), so `trainer train` with no
+//! flags and `trainer train --config configs/cartpole_ddqn.toml` cannot drift.
+
+mod check;
+mod common;
+mod dqn;
+mod eval;
+mod exploration;
+mod load;
+mod log;
+mod pixels;
+mod tabular;
+
+pub use common::{Algo, CommonKeys};
+pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, WeightInit};
+pub use eval::EvalKeys;
+pub use exploration::{EpsilonSchedule, ExplorationKeys};
+pub use load::{ConfigError, load, load_or, load_run};
+pub use log::LogKeys;
+pub use pixels::PixelKeys;
+pub use tabular::TabularKeys;
+
+use crate::env::EnvId;
+use crate::env::discretize::Discretizer;
+
+/// The text of `configs/cartpole_ddqn.toml`, the default configuration.
+pub const DEFAULT_TOML: &str = include_str!("../../configs/cartpole_ddqn.toml");
+/// The text of `configs/mountaincar_qlearning.toml`, the default base of `trainer sweep`.
+pub const SWEEP_DEFAULT_TOML: &str = include_str!("../../configs/mountaincar_qlearning.toml");
+
+/// The shipped config `trainer train` starts from when no `--config` is
+/// given: the one for that env and kind of learner (table or network), so
+/// `--env mountaincar --algo qlearning` gets MountainCar's bins and intervals
+/// rather than CartPole's DDQN settings. `--algo` then picks within the kind.
+pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
+    let tabular = algo.is_some_and(Algo::is_tabular);
+    match (env.unwrap_or(EnvId::CartPole), tabular) {
+        (EnvId::MountainCar, true) => SWEEP_DEFAULT_TOML,
+        (EnvId::MountainCar, false) => include_str!("../../configs/mountaincar_dqn.toml"),
+        (EnvId::Acrobot, true) => include_str!("../../configs/acrobot_qlearning.toml"),
+        (EnvId::Acrobot, false) => include_str!("../../configs/acrobot_ddqn.toml"),
+        (EnvId::CartPole, true) => include_str!("../../configs/cartpole_qlearning.toml"),
+        (EnvId::CartPolePixels, false) => include_str!("../../configs/cartpole_pixels_ddqn.toml"),
+        (EnvId::MountainCarPixels, false) => include_str!("../../configs/mountaincar_pixels_ddqn.toml"),
+        (EnvId::AcrobotPixels, false) => include_str!("../../configs/acrobot_pixels_ddqn.toml"),
+        // CartPole with a network (a table on pixels is refused by `validate`).
+        _ => DEFAULT_TOML,
+    }
+}
+
+/// Every hyperparameter of a run, by group. The TOML keys are the groups'
+/// field names, flat: `gamma`, `batch_size`, `bins`, ...
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Config {
+    pub common: CommonKeys,
+    pub exploration: ExplorationKeys,
+    /// Defaults unless `algo` is dqn or ddqn.
+    pub dqn: DqnKeys,
+    /// Defaults unless `algo` is qlearning or sarsa.
+    pub tabular: TabularKeys,
+    /// Defaults unless `env` is a pixel env.
+    pub pixels: PixelKeys,
+    pub eval: EvalKeys,
+    pub log: LogKeys,
+}
+
+impl Config {
+    /// Every group's checks, then those across groups. Returns the one-line
+    /// reason, starting with the key it is about.
+    pub fn validate(&self) -> Result<(), String> {
+        let common = &self.common;
+        common.validate()?;
+        self.exploration.validate()?;
+        self.eval.validate()?;
+        self.log.validate()?;
+        if DqnKeys::applies(common).is_ok() {
+            self.dqn.validate(common)?;
+        }
+        if TabularKeys::applies(common).is_ok() {
+            self.tabular.validate()?;
+            self.discretizer()?;
+        }
+        if PixelKeys::applies(common).is_ok() {
+            self.pixels.validate()?;
+            if self.dqn.buffer_size <= self.pixels.frame_stack {
+                return Err(format!(
+                    "buffer_size = {} must exceed frame_stack = {}: a pixel transition needs its stack of frames in the buffer",
+                    self.dqn.buffer_size, self.pixels.frame_stack
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The table index map for the tabular algorithms: `bins` over
+    /// `intervals` (or the env's default ranges).
+    pub fn discretizer(&self) -> Result<Discretizer, String> {
+        let env = crate::env::make(self.common.env, 0, self.pixel_settings());
+        let tabular = &self.tabular;
+        let intervals = if tabular.intervals.is_empty() {
+            env.observation_bounds()
+        } else {
+            tabular.intervals.clone()
+        };
+        if tabular.bins.is_empty() {
+            return Err(format!(
+                "bins is empty; {} needs one bin count per observation dimension ({} of them)",
+                self.common.algo,
+                env.observation_dim()
+            ));
+        }
+        Discretizer::new(
+            self.common.env.name(),
+            env.observation_dim(),
+            &tabular.bins,
+            &intervals,
+        )
+        .map_err(|e| e.to_string())
+    }
+
+    /// The pixel wrapper's settings, as the config gives them.
+    pub fn pixel_settings(&self) -> crate::env::PixelSettings {
+        self.pixels.settings()
+    }
+
+    /// The config as TOML, for the run folder's `config.toml`: the keys of
+    /// every group that applies to this run, group by group.
+    pub fn to_toml(&self) -> String {
+        fn group<G: serde::Serialize>(title: &str, keys: &G) -> String {
+            match toml::to_string(keys) {
+                Ok(text) => format!("# {title}\n{text}\n"),
+                Err(e) => format!("# could not serialise the {title} keys: {e}\n"),
+            }
+        }
+        let common = &self.common;
+        let mut out = group("every run", common);
+        out += &group("exploration", &self.exploration);
+        if DqnKeys::applies(common).is_ok() {
+            out += &group("dqn and ddqn", &self.dqn);
+        }
+        if TabularKeys::applies(common).is_ok() {
+            out += &group("qlearning and sarsa", &self.tabular);
+        }
+        if PixelKeys::applies(common).is_ok() {
+            out += &group("pixel envs", &self.pixels);
+        }
+        out += &group("evaluation", &self.eval);
+        out += &group("logging", &self.log);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    use super::*;
+
+    fn with(overrides: &[&str]) -> Result<Config, String> {
+        on(DEFAULT_TOML, overrides)
+    }
+
+    /// `overrides` on the config text `base`.
+    fn on(base: &str, overrides: &[&str]) -> Result<Config, String> {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        load_or(None, base, &o).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_builtin_config_matches_the_env_and_kind_of_learner() {
+        for env in [EnvId::CartPole, EnvId::MountainCar, EnvId::Acrobot] {
+            for algo in [Algo::Dqn, Algo::Ddqn, Algo::Qlearning, Algo::Sarsa] {
+                let overrides = [format!("env={env}"), format!("algo={algo}")];
+                let cfg = load_or(None, builtin(Some(env), Some(algo)), &overrides).expect("builtin loads");
+                let text = builtin(Some(env), Some(algo));
+                assert!(text.contains(&format!("env = \"{env}\"")), "{env} {algo}");
+                assert_eq!(cfg.common.algo.is_tabular(), algo.is_tabular());
+                if algo.is_tabular() {
+                    assert!(
+                        cfg.discretizer().is_ok(),
+                        "{env} {algo}: bins fit the observation"
+                    );
+                }
+            }
+        }
+        assert_eq!(builtin(None, None), DEFAULT_TOML);
+    }
+
+    #[test]
+    fn shipped_configs_load_and_the_default_is_cartpole_ddqn() {
+        let default = with(&[]).expect("default config");
+        assert_eq!(default.common.algo, Algo::Ddqn);
+        for name in [
+            "cartpole_ddqn",
+            "cartpole_dqn",
+            "course_ddqn",
+            "mountaincar_dqn",
+            "acrobot_ddqn",
+            "mountaincar_qlearning",
+            "cartpole_qlearning",
+            "acrobot_qlearning",
+            "cartpole_pixels_ddqn",
+            "mountaincar_pixels_ddqn",
+            "acrobot_pixels_ddqn",
+            "cartpole_ddqn_fast",
+            "../bench/zoo_cartpole_dqn",
+            "../bench/course_cartpole_dqn",
+        ] {
+            let path = format!("{}/configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+            let cfg = load(Some(Path::new(&path)), &[]).map_err(|e| e.to_string());
+            assert!(cfg.is_ok(), "{name}: {cfg:?}");
+        }
+        let file = load(
+            Some(Path::new(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/configs/cartpole_ddqn.toml"
+            ))),
+            &[],
+        );
+        assert_eq!(file.ok(), Some(default));
+    }
+
+    #[test]
+    fn overrides_apply_in_order_and_accept_bare_strings() {
+        let cfg = with(&["gamma=0.5", "optimizer=rmsprop", "hidden=[8, 8]", "gamma = 0.25"]).expect("valid");
+        assert_eq!(cfg.common.gamma, 0.25);
+        assert_eq!(cfg.dqn.optimizer, OptimizerKind::Rmsprop);
+        assert_eq!(cfg.dqn.hidden, vec![8, 8]);
+    }
+
+    #[test]
+    fn bad_values_name_the_key_and_what_is_allowed() {
+        let cases = [
+            ("gamma=1.5", "--set gamma=1.5: gamma = 1.5 is outside [0, 1]"),
+            ("tau=0", "--set tau=0: tau = 0 is outside (0, 1]"),
+            ("batch_size=0", "batch_size = 0 must be at least 1"),
+            (
+                "buffer_size=10",
+                "buffer_size = 10 is smaller than batch_size = 64",
+            ),
+            ("gamma=abc", "gamma: invalid type: string \"abc\", expected f64"),
+            ("lr=0.1", "--set lr=0.1: unknown key 'lr'; allowed: "),
+            ("loss=l1", "loss: unknown variant `l1`, expected `mse` or `huber`"),
+            (
+                "weight_init=xavier",
+                "weight_init: unknown variant `xavier`, expected `pytorch` or `kaiming`",
+            ),
+            (
+                "env=pong",
+                "--set env=pong: env: unknown env 'pong'; allowed: cartpole (CartPole-v1), mountaincar",
+            ),
+            (
+                "shaping=height",
+                "shaping = 'height' is not defined for cartpole; allowed: none, angle",
+            ),
+            ("gamma", "--set gamma: expected key=value"),
+        ];
+        for (set, want) in cases {
+            let err = with(&[set]).err().unwrap_or_default();
+            assert!(err.contains(want), "{set}: got '{err}', want '{want}'");
+            assert!(!err.contains('\n'), "{set}: not one line: {err}");
+        }
+    }
+
+    #[test]
+    fn tabular_bins_are_checked_against_the_observation() {
+        let base = ["env=mountaincar", "algo=qlearning"];
+        let with_bins = |extra: &[&str]| {
+            let mut o: Vec<&str> = base.to_vec();
+            o.extend_from_slice(extra);
+            on("", &o)
+        };
+        assert!(with_bins(&["bins=[20, 20]"]).is_ok());
+        let cases = [
+            (
+                vec!["bins=[20]"],
+                "--set bins=[20]: bins has 1 entries but the mountaincar observation has 2 dimensions",
+            ),
+            (
+                vec!["bins=[20, 0]"],
+                "bins[1] = 0; every dimension needs at least one bin",
+            ),
+            (
+                vec!["bins=[5, 5]", "intervals=[[0.0, 1.0], [0.5, 0.5]]"],
+                "intervals[1] = [0.5, 0.5] needs low < high",
+            ),
+            (
+                vec![],
+                "bins is empty; qlearning needs one bin count per observation dimension (2 of them)",
+            ),
+        ];
+        for (extra, want) in cases {
+            let err = with_bins(&extra).err().unwrap_or_default();
+            assert!(err.contains(want), "{extra:?}: got '{err}'");
+        }
+    }
+
+    #[test]
+    fn file_errors_are_one_line_and_name_the_file() {
+        let dir = std::env::temp_dir().join(format!("trainer-config-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok();
+        let cases = [
+            ("syntax.toml", "gamma = = 1\n", "TOML syntax error at line 1"),
+            (
+                "unknown.toml",
+                "gamma = 0.9\nepsilon = 0.1\n",
+                "unknown key 'epsilon'",
+            ),
+            (
+                "type.toml",
+                "batch_size = \"big\"\n",
+                "batch_size: invalid type: string \"big\"",
+            ),
+        ];
+        for (file, text, want) in cases {
+            let path = dir.join(file);
+            std::fs::write(&path, text).ok();
+            let err = load(Some(&path), &[])
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default();
+            assert!(err.starts_with(&format!("config {}", path.display())), "{err}");
+            assert!(err.contains(want) && !err.contains('\n'), "{file}: {err}");
+        }
+        let missing = load(Some(&dir.join("nope.toml")), &[])
+            .err()
+            .map(|e| e.to_string());
+        assert!(missing.unwrap_or_default().contains("cannot read"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn resolved_config_round_trips_through_toml() {
+        let cfg = with(&["seed=3", "algo=dqn"]).expect("valid");
+        let dir = std::env::temp_dir().join(format!("trainer-config-rt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok();
+        let path = dir.join("config.toml");
+        std::fs::write(&path, cfg.to_toml()).ok();
+        assert_eq!(load(Some(&path), &[]).ok(), Some(cfg));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_key_the_run_does_not_use_is_refused_in_one_line() {
+        let cases: [(&str, &[&str], &str); 6] = [
+            (
+                DEFAULT_TOML,
+                &["bins=[20, 20]"],
+                "--set bins=[20, 20]: bins applies to qlearning and sarsa, not algo = 'ddqn'; remove it or change that",
+            ),
+            (
+                DEFAULT_TOML,
+                &["q_init=1"],
+                "--set q_init=1: q_init applies to qlearning and sarsa, not algo = 'ddqn'",
+            ),
+            (
+                DEFAULT_TOML,
+                &["algo=qlearning", "bins=[5, 5, 5, 5]"],
+                "built-in default config: batch_size applies to dqn and ddqn, not algo = 'qlearning'",
+            ),
+            (
+                SWEEP_DEFAULT_TOML,
+                &["buffer_size=1000"],
+                "--set buffer_size=1000: buffer_size applies to dqn and ddqn, not algo = 'qlearning'",
+            ),
+            (
+                DEFAULT_TOML,
+                &["frame_size=64"],
+                "--set frame_size=64: frame_size applies to the pixel envs (cartpole-pixels, mountaincar-pixels, acrobot-pixels), not env = 'cartpole'",
+            ),
+            (
+                include_str!("../../configs/cartpole_pixels_ddqn.toml"),
+                &["network=mlp"],
+                "--set network=mlp: network = 'mlp' reads an observation vector, but cartpole-pixels observes frames; allowed there: cnn2013, nature",
+            ),
+        ];
+        for (base, set, want) in cases {
+            let err = on(base, set).err().unwrap_or_default();
+            assert!(err.starts_with(want), "{set:?}: got '{err}', want '{want}'");
+            assert!(!err.contains('\n'), "{set:?}: not one line");
+        }
+        assert!(on(SWEEP_DEFAULT_TOML, &["eval_frequency=1000", "log_frequency=10"]).is_ok());
+    }
+
+    #[test]
+    fn config_toml_holds_the_keys_the_run_uses_and_a_run_folder_loads_older_ones() {
+        let tabular = on(SWEEP_DEFAULT_TOML, &[]).expect("qlearning");
+        let text = tabular.to_toml();
+        assert!(
+            text.contains("bins = [20, 20]") && text.contains("eval_episodes = 100"),
+            "{text}"
+        );
+        assert!(
+            !text.contains("buffer_size") && !text.contains("frame_size"),
+            "{text}"
+        );
+        let pixels = on(include_str!("../../configs/cartpole_pixels_ddqn.toml"), &[]).expect("pixels");
+        assert!(pixels.to_toml().contains("frame_stack = 4") && !pixels.to_toml().contains("q_init"));
+
+        // A config.toml written before the groups: every key, the unused ones at their defaults.
+        let dir = std::env::temp_dir().join(format!("trainer-config-old-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok();
+        let path = dir.join("config.toml");
+        let old = format!("{text}buffer_size = 100000\nframe_size = 84\n");
+        std::fs::write(&path, &old).ok();
+        assert_eq!(load_run(&path, &[]).ok(), Some(tabular.clone()));
+        assert!(
+            load(Some(&path), &[]).is_err(),
+            "a file the user wrote is held to every key"
+        );
+        std::fs::write(&path, format!("{text}buffer_size = 5\n")).ok();
+        let err = load_run(&path, &[])
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(err.contains("buffer_size applies to dqn and ddqn"), "{err}");
+        std::fs::write(&path, &text).ok();
+        let set = load_run(&path, &["frame_size=84".to_string()])
+            .err()
+            .map(|e| e.to_string());
+        assert!(
+            set.unwrap_or_default()
+                .starts_with("--set frame_size=84: frame_size applies to the pixel envs")
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn set_values_are_one_value_and_blamed_on_their_set() {
+        let cases = [
+            (
+                "gamma=0.5\nbatch_size=0",
+                "--set gamma=0.5\\nbatch_size=0: the value of gamma spans lines; give one key=value per --set",
+            ),
+            (
+                "seed=99999999999999999999",
+                "--set seed=99999999999999999999: seed = 99999999999999999999 is not a number TOML can hold",
+            ),
+            (
+                "hidden=[1.5]",
+                "--set hidden=[1.5]: hidden[0]: invalid type: floating point `1.5`, expected i64",
+            ),
+            (
+                "learning_rate=1e400",
+                "--set learning_rate=1e400: learning_rate = 1e400 is not a number TOML can hold",
+            ),
+            (
+                "learning_rate=inf",
+                "--set learning_rate=inf: learning_rate = inf must be a finite number > 0",
+            ),
+            (
+                "learning_rate=0",
+                "--set learning_rate=0: learning_rate = 0 must be a finite number > 0",
+            ),
+        ];
+        for (set, want) in cases {
+            let err = with(&[set]).err().unwrap_or_default();
+            assert!(err.starts_with(want), "{set}: got '{err}', want '{want}'");
+            assert!(!err.contains('\n'), "{set}: not one line");
+        }
+    }
+}

@@ -1,0 +1,71 @@
+//! The keys of the pixel envs (`cartpole-pixels`, ...): the frame the
+//! rasteriser draws, how many are stacked, action repeat and reward clipping.
+
+use serde::{Deserialize, Serialize};
+
+use super::check;
+use super::common::CommonKeys;
+use super::dqn::pixel_envs;
+use crate::env::PixelSettings;
+
+/// The keys of the pixel envs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PixelKeys {
+    /// Side of the square greyscale frame, in pixels.
+    pub frame_size: usize,
+    /// Frames stacked into one observation.
+    pub frame_stack: usize,
+    /// Environment steps each action is repeated for, rewards summed.
+    pub action_repeat: usize,
+    /// Clip the reward the learner stores to its sign (−1, 0 or 1), as the
+    /// Atari DQN does; the returns reported, evaluated and used to keep the
+    /// best weights stay raw.
+    pub clip_rewards: bool,
+}
+
+impl Default for PixelKeys {
+    fn default() -> Self {
+        Self {
+            frame_size: 84,
+            frame_stack: 4,
+            action_repeat: 4,
+            clip_rewards: false,
+        }
+    }
+}
+
+impl PixelKeys {
+    /// These keys mean something only where the observation is frames.
+    pub fn applies(common: &CommonKeys) -> Result<(), String> {
+        if common.env.is_pixels() {
+            Ok(())
+        } else {
+            Err(format!(
+                "applies to the pixel envs ({}), not env = '{}'",
+                pixel_envs(),
+                common.env
+            ))
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        if !(36..=512).contains(&self.frame_size) {
+            return Err(format!(
+                "frame_size = {} is outside [36, 512] (the conv nets need at least 36 pixels)",
+                self.frame_size
+            ));
+        }
+        check::count("frame_stack", self.frame_stack as u64, 1, 16)?;
+        check::count("action_repeat", self.action_repeat as u64, 1, 100)
+    }
+
+    /// The pixel wrapper's settings.
+    pub fn settings(&self) -> PixelSettings {
+        PixelSettings {
+            frame_size: self.frame_size,
+            frame_stack: self.frame_stack,
+            action_repeat: self.action_repeat,
+        }
+    }
+}
