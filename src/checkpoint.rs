@@ -59,12 +59,13 @@ pub fn load_named(path: &Path) -> Result<HashMap<String, Tensor>> {
             path.display()
         )));
     }
-    let named = Tensor::read_safetensors(path).map_err(|e| {
-        let msg = e.to_string();
+    // An I/O error in plain words first; what libtorch then refuses is the
+    // file's contents (its messages name the path again, in Debug text).
+    std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let named = Tensor::read_safetensors(path).map_err(|_| {
         Error::Input(format!(
-            "checkpoint {}: {}",
-            path.display(),
-            msg.lines().next().unwrap_or("unreadable")
+            "checkpoint {} is not a safetensors file (or is truncated)",
+            path.display()
         ))
     })?;
     Ok(named.into_iter().collect())
@@ -92,6 +93,13 @@ pub fn load_into(
                 "no tensor '{key}', which the config's network {network} needs; it was saved for another network"
             )));
         };
+        if saved.kind() != var.kind() {
+            return Err(bad(format!(
+                "'{key}' holds {:?}, but the config's network {network} has {:?} weights",
+                saved.kind(),
+                var.kind()
+            )));
+        }
         if saved.size() != var.size() {
             return Err(bad(format!(
                 "'{key}' has shape {:?}, but the config's network {network} needs {:?}",
@@ -143,9 +151,19 @@ impl Counters {
 
     /// Reads what [`Counters::to_named`] wrote; names the first missing or malformed entry.
     pub fn from_named(named: &HashMap<String, Tensor>) -> std::result::Result<Self, String> {
-        let get = |k: &str| named.get(k).ok_or_else(|| format!("missing '{k}'"));
-        let ints = Vec::<i64>::try_from(get("loop.counters")?).map_err(|e| e.to_string())?;
-        let floats = Vec::<f64>::try_from(get("loop.floats")?).map_err(|e| e.to_string())?;
+        let get = |k: &str, kind: tch::Kind| match named.get(k) {
+            None => Err(format!("missing '{k}'")),
+            Some(t) if t.kind() != kind || t.dim() != 1 => Err(format!(
+                "'{k}' holds {:?} of shape {:?}, expected one row of {kind:?}",
+                t.kind(),
+                t.size()
+            )),
+            Some(t) => Ok(t),
+        };
+        let ints =
+            Vec::<i64>::try_from(get("loop.counters", tch::Kind::Int64)?).map_err(|e| e.to_string())?;
+        let floats =
+            Vec::<f64>::try_from(get("loop.floats", tch::Kind::Double)?).map_err(|e| e.to_string())?;
         if ints.len() != 3 || floats.len() != 2 || ints.iter().take(2).any(|&v| v < 0) {
             return Err("'loop.counters' or 'loop.floats' has the wrong length or a negative count".into());
         }

@@ -31,6 +31,7 @@ pub enum Command {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct SweepArgs {
     /// Base config (default: the built-in configs/mountaincar_qlearning.toml).
     #[arg(long, value_name = "FILE")]
@@ -68,6 +69,7 @@ pub struct SweepArgs {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct EvalArgs {
     /// Run folder (default: the newest under runs/).
     #[arg(long, value_name = "DIR")]
@@ -99,6 +101,7 @@ pub struct EvalArgs {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct TrainArgs {
     /// TOML config file (default: the shipped config for --env and --algo, configs/cartpole_ddqn.toml without them).
     #[arg(long, value_name = "FILE")]
@@ -128,7 +131,7 @@ pub struct TrainArgs {
     /// Continue the interrupted run in DIR with its config.toml (plus any --set).
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "seed", "env", "bins"])]
     pub resume: Option<PathBuf>,
-    /// Allow writing into a run folder that already holds files.
+    /// Replace the run in a run folder that already holds one (its other files are kept).
     #[arg(long)]
     pub force: bool,
     /// No progress lines on stderr.
@@ -143,6 +146,7 @@ pub enum Policy {
 }
 
 #[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
 pub struct RolloutArgs {
     /// Environment (cartpole, mountaincar, acrobot, or Gymnasium's ids).
     #[arg(long, default_value = "cartpole")]

@@ -24,6 +24,9 @@ pub enum Error {
     },
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// The loss or the weights stopped being finite numbers.
+    #[error("{0}")]
+    Diverged(String),
 }
 
 impl Error {
@@ -39,7 +42,7 @@ impl Error {
     pub fn exit_code(&self) -> u8 {
         match self {
             Error::Config(_) | Error::Env(_) | Error::Input(_) => 2,
-            Error::Io { .. } | Error::Torch(_) => 1,
+            Error::Io { .. } | Error::Torch(_) | Error::Diverged(_) => 1,
         }
     }
 }

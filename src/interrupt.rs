@@ -1,19 +1,51 @@
-//! Ctrl-C (SIGINT) as a request, not a kill: the handler only sets a flag,
-//! and the training loop stops at the next step boundary, saves what it
-//! learnt and exits 130.
+//! Ctrl-C (SIGINT) and SIGTERM as a request, not a kill: the handler only
+//! records which signal came, and the training loop stops at the next step
+//! boundary, saves what it learnt and exits 128 + the signal (130 for
+//! Ctrl-C, 143 for SIGTERM), as shells report a process those signals ended.
+//!
+//! `signal-hook` rather than `ctrlc`: it tells the two signals apart, so a
+//! run stopped by a scheduler's SIGTERM says so in its exit code.
 
+use std::sync::Arc;
 use std::sync::OnceLock;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
-static REQUESTED: AtomicBool = AtomicBool::new(false);
+use signal_hook::consts::{SIGINT, SIGTERM};
+
+/// The signal received (0: none yet).
+static RECEIVED: OnceLock<Arc<AtomicUsize>> = OnceLock::new();
 static INSTALLED: OnceLock<bool> = OnceLock::new();
 
-/// Installs the handler (once per process). Returns whether it is in place.
-pub fn install() -> bool {
-    *INSTALLED.get_or_init(|| ctrlc::set_handler(|| REQUESTED.store(true, Ordering::SeqCst)).is_ok())
+fn received() -> &'static Arc<AtomicUsize> {
+    RECEIVED.get_or_init(|| Arc::new(AtomicUsize::new(0)))
 }
 
-/// Whether Ctrl-C was pressed since the process started.
+/// Installs the handlers (once per process). Returns whether they are in place.
+pub fn install() -> bool {
+    *INSTALLED.get_or_init(|| {
+        [SIGINT, SIGTERM].iter().all(|&signal| {
+            signal_hook::flag::register_usize(signal, Arc::clone(received()), signal as usize).is_ok()
+        })
+    })
+}
+
+/// Whether Ctrl-C or SIGTERM came since the process started.
 pub fn requested() -> bool {
-    REQUESTED.load(Ordering::SeqCst)
+    received().load(Ordering::SeqCst) != 0
+}
+
+/// The name of the signal that came: `Ctrl-C`, `SIGTERM`.
+pub fn signal_name() -> &'static str {
+    match received().load(Ordering::SeqCst) as i32 {
+        SIGTERM => "SIGTERM",
+        _ => "Ctrl-C",
+    }
+}
+
+/// The exit code of a run a signal stopped: 128 + the signal.
+pub fn exit_code() -> u8 {
+    match received().load(Ordering::SeqCst) as i32 {
+        0 => 0,
+        signal => (128 + signal).clamp(0, 255) as u8,
+    }
 }

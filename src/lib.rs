@@ -16,6 +16,7 @@ pub mod error;
 pub mod float_mode;
 pub mod greedy;
 pub mod interrupt;
+pub mod memory;
 pub mod metrics;
 pub mod model;
 pub mod optim;

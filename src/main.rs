@@ -1,6 +1,6 @@
 //! The `trainer` binary: parse, dispatch, print the error chain as one line,
 //! exit 2 for bad input, 1 for failures while running, 130 when Ctrl-C
-//! stopped a training run (after it saved its state).
+//! (143 when SIGTERM) stopped a training run (after it saved its state).
 
 use std::process::ExitCode;
 

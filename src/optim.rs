@@ -226,6 +226,13 @@ impl Optimizer {
         let get = |key: &str| named.get(key).ok_or_else(|| format!("missing '{key}'"));
         let (m, v) = (get("optim.m")?, get("optim.v")?);
         for (key, t) in [("optim.m", m), ("optim.v", v)] {
+            if t.kind() != self.m.kind() {
+                return Err(format!(
+                    "'{key}' holds {:?}, expected {:?}",
+                    t.kind(),
+                    self.m.kind()
+                ));
+            }
             if t.size() != self.flat.size() {
                 return Err(format!(
                     "'{key}' has shape {:?}, expected {:?}",
@@ -234,7 +241,11 @@ impl Optimizer {
                 ));
             }
         }
-        let step = Vec::<i64>::try_from(get("optim.step")?).unwrap_or_default();
+        let step = get("optim.step")?;
+        let step = match step.kind() {
+            tch::Kind::Int64 => Vec::<i64>::try_from(step).unwrap_or_default(),
+            _ => Vec::new(),
+        };
         self.count = match step.as_slice() {
             [n] if *n >= 0 => *n,
             _ => return Err("'optim.step' is not one whole number ≥ 0".into()),

@@ -3,8 +3,9 @@
 //! `eval.json`.
 //!
 //! `runs/<env>__<algo>__<seed>__<unix time>/` by default. A folder that
-//! already holds files is never reused without `--force`, so no earlier run
-//! is overwritten by accident.
+//! holds a run (a checkpoint, a finished episode) or files of its own is
+//! never reused without `--force`, so no earlier run is overwritten by
+//! accident; `--force` replaces the run's files, not the others.
 
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -22,19 +23,16 @@ impl RunDir {
     /// Creates the run folder (`dir`, or a fresh name under `runs/`) and
     /// writes the resolved config into it; `checkpoints/` comes with the
     /// first checkpoint (a sweep's folder never has one).
+    ///
+    /// A folder that holds a run is refused unless `force`, which first
+    /// removes what a run writes (config, metrics, event files, plots,
+    /// checkpoints, eval.json, GIFs, a sweep's tables) and leaves other
+    /// files alone. A folder holding only what a failed start left (no
+    /// checkpoint, no finished episode) is reused without `force`.
     pub fn create(dir: Option<&Path>, cfg: &Config, force: bool) -> Result<Self> {
         let root = match dir {
             Some(d) => d.to_path_buf(),
-            None => {
-                let secs = SystemTime::now()
-                    .duration_since(UNIX_EPOCH)
-                    .map(|d| d.as_secs())
-                    .unwrap_or(0);
-                PathBuf::from("runs").join(format!(
-                    "{}__{}__{}__{}",
-                    cfg.common.env, cfg.common.algo, cfg.common.seed, secs
-                ))
-            }
+            None => default_root(cfg),
         };
         if root.exists() && !root.is_dir() {
             return Err(Error::Input(format!(
@@ -42,20 +40,60 @@ impl RunDir {
                 root.display()
             )));
         }
-        let has_files = std::fs::read_dir(&root)
-            .map(|mut d| d.next().is_some())
-            .unwrap_or(false);
-        if has_files && !force {
-            return Err(Error::Input(format!(
-                "run folder {} already holds files; choose another --run-dir or pass --force to overwrite",
-                root.display()
-            )));
-        }
         let run = Self { root };
+        let entries = run.entries()?;
+        if !entries.is_empty() {
+            let others: Vec<&String> = entries.iter().filter(|n| !is_run_output(n)).collect();
+            let reusable = others.is_empty() && !run.checkpoints().exists() && run.finished_episodes() == 0;
+            if !force && !reusable {
+                let what = match others.first() {
+                    Some(name) => format!("files of its own ({name})"),
+                    None => "a run".to_string(),
+                };
+                return Err(Error::Input(format!(
+                    "run folder {} already holds {what}; pass --force to replace the run's files, or choose another --run-dir",
+                    run.root.display()
+                )));
+            }
+            run.remove_outputs(&entries)?;
+        }
         std::fs::create_dir_all(&run.root).map_err(|e| Error::io(&run.root, e))?;
         let config = run.config();
         std::fs::write(&config, cfg.to_toml()).map_err(|e| Error::io(config, e))?;
         Ok(run)
+    }
+
+    /// The names in the folder (none when it does not exist yet).
+    fn entries(&self) -> Result<Vec<String>> {
+        match std::fs::read_dir(&self.root) {
+            Ok(dir) => Ok(dir
+                .filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+            Err(e) => Err(Error::io(&self.root, e)),
+        }
+    }
+
+    /// Rows of `metrics.csv` (0 when it is missing or holds only the header).
+    fn finished_episodes(&self) -> usize {
+        std::fs::read_to_string(self.metrics_csv())
+            .map(|t| t.lines().skip(1).filter(|l| !l.trim().is_empty()).count())
+            .unwrap_or(0)
+    }
+
+    /// Removes what an earlier run wrote among `entries`.
+    fn remove_outputs(&self, entries: &[String]) -> Result<()> {
+        for name in entries.iter().filter(|n| is_run_output(n)) {
+            let path = self.root.join(name);
+            let removed = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            removed.map_err(|e| Error::io(&path, e))?;
+        }
+        Ok(())
     }
 
     /// An existing run folder to resume: it must hold `config.toml` and
@@ -110,12 +148,50 @@ impl RunDir {
     }
 }
 
+/// `runs/<env>__<algo>__<seed>__<unix time>`, with `__2`, `__3`, ... when
+/// a run of the same second already took the name.
+fn default_root(cfg: &Config) -> PathBuf {
+    let secs = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let name = format!(
+        "{}__{}__{}__{}",
+        cfg.common.env, cfg.common.algo, cfg.common.seed, secs
+    );
+    let base = PathBuf::from("runs").join(&name);
+    if !base.exists() {
+        return base;
+    }
+    (2..1000)
+        .map(|n| PathBuf::from("runs").join(format!("{name}__{n}")))
+        .find(|p| !p.exists())
+        .unwrap_or(base)
+}
+
+/// What a training run, `eval` or `sweep` writes at the top of a run folder.
+fn is_run_output(name: &str) -> bool {
+    matches!(
+        name,
+        "config.toml"
+            | "metrics.csv"
+            | "rewards.png"
+            | "eval.json"
+            | "checkpoints"
+            | "sweep.csv"
+            | "sweep.md"
+            | "heatmap.png"
+    ) || name.starts_with("events.out.tfevents.")
+        || name.ends_with(".gif")
+        || (name.starts_with('.') && name.contains(".tmp."))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
-    fn refuses_a_folder_with_files_unless_forced() {
+    fn a_failed_start_is_reused_a_run_needs_force_and_force_clears_only_the_runs_files() {
         let dir = std::env::temp_dir().join(format!("trainer-rundir-{}", std::process::id()));
         std::fs::remove_dir_all(&dir).ok();
         let cfg = Config::default();
@@ -124,11 +200,53 @@ mod tests {
             run.config().is_file() && !run.checkpoints().exists(),
             "checkpoints/ comes with the first checkpoint"
         );
+        // What a start that failed before its first episode leaves: reused.
+        std::fs::write(run.metrics_csv(), format!("{}\n", crate::metrics::csv::HEADER)).ok();
+        std::fs::write(dir.join("events.out.tfevents.1.host.1.0"), b"").ok();
+        assert!(RunDir::create(Some(&dir), &cfg, false).is_ok());
+        assert!(
+            !dir.join("events.out.tfevents.1.host.1.0").exists(),
+            "the old event file is gone"
+        );
+
+        // A run with a finished episode and a checkpoint: refused, then replaced with --force.
+        std::fs::write(
+            run.metrics_csv(),
+            format!("{}\n1,10,10,10,1.0,10.0,0.1\n", crate::metrics::csv::HEADER),
+        )
+        .ok();
+        std::fs::create_dir_all(run.checkpoints()).ok();
+        std::fs::write(run.resume_state(), b"old").ok();
+        std::fs::write(dir.join("events.out.tfevents.2.host.1.0"), b"old").ok();
+        std::fs::write(dir.join("CARTPOLE.gif"), b"old").ok();
+        std::fs::write(dir.join("notes.txt"), b"mine").ok();
         let err = RunDir::create(Some(&dir), &cfg, false)
             .err()
             .map(|e| e.to_string());
-        assert!(err.unwrap_or_default().contains("already holds files"));
+        assert!(
+            err.unwrap_or_default()
+                .contains("already holds files of its own (notes.txt); pass --force"),
+            "user files are named"
+        );
+        std::fs::remove_file(dir.join("notes.txt")).ok();
+        let err = RunDir::create(Some(&dir), &cfg, false)
+            .err()
+            .map(|e| e.to_string());
+        assert!(
+            err.unwrap_or_default()
+                .contains("already holds a run; pass --force to replace the run's files")
+        );
+        std::fs::write(dir.join("notes.txt"), b"mine").ok();
         assert!(RunDir::create(Some(&dir), &cfg, true).is_ok());
+        for gone in ["checkpoints", "events.out.tfevents.2.host.1.0", "CARTPOLE.gif"] {
+            assert!(!dir.join(gone).exists(), "{gone} left behind by --force");
+        }
+        assert!(dir.join("notes.txt").is_file() && run.config().is_file());
+        assert_eq!(
+            std::fs::read_to_string(run.metrics_csv()).ok(),
+            None,
+            "the old metrics are gone"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -86,6 +86,11 @@ pub fn parse_shapings(text: &str) -> Result<Vec<(Potential, f64)>> {
 }
 
 /// Parses `0-9` or `0,3,5`.
+/// The most seeds one sweep runs (per bins × shaping cell).
+pub const MAX_SEEDS: u64 = 100_000;
+/// The most runs a sweep trains at once.
+pub const MAX_JOBS: usize = 1024;
+
 pub fn parse_seeds(text: &str) -> Result<Vec<u64>> {
     let bad = || {
         Error::Input(format!(
@@ -97,6 +102,12 @@ pub fn parse_seeds(text: &str) -> Result<Vec<u64>> {
             a.trim().parse().map_err(|_| bad())?,
             b.trim().parse().map_err(|_| bad())?,
         );
+        if b.saturating_sub(a) >= MAX_SEEDS {
+            return Err(Error::Input(format!(
+                "--seeds '{text}' is {} seeds; a sweep takes at most {MAX_SEEDS}",
+                (b - a).saturating_add(1)
+            )));
+        }
         return if a <= b { Ok((a..=b).collect()) } else { Err(bad()) };
     }
     text.split(',')

@@ -167,3 +167,74 @@ fn device_cuda_trains_on_a_gpu_and_is_a_one_line_error_without_one() {
     );
     assert_eq!(err.trim_end().lines().count(), 1, "{err}");
 }
+
+/// A learning rate that blows the weights up stops the run with one line
+/// (exit 1), and the checkpoint on disk is the last finite one.
+#[test]
+fn a_diverging_run_stops_and_keeps_its_last_finite_checkpoint() {
+    let dir = std::env::temp_dir().join(format!("trainer-cli-nan-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let dir_s = dir.to_string_lossy().into_owned();
+    let out = trainer(
+        &[
+            "train",
+            "--quiet",
+            "--run-dir",
+            &dir_s,
+            "--set",
+            "learning_rate=1e300",
+            "--set",
+            "checkpoint_frequency=50",
+        ],
+        None,
+    );
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.starts_with(
+            "error: training diverged at step 100: the TD loss is NaN (is learning_rate = 1e300 too large?); "
+        ),
+        "{err}"
+    );
+    assert!(
+        err.contains("latest.safetensors holds the weights of step 50"),
+        "{err}"
+    );
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    let latest =
+        trainer::checkpoint::load_named(&dir.join("checkpoints/latest.safetensors")).expect("latest");
+    for (name, t) in &latest {
+        assert!(t.isfinite().all().int64_value(&[]) != 0, "{name} is not finite");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Inputs that used to hang: an Acrobot angle of 1e30 (the wrap looped for
+/// ever) finishes at once; a velocity of 1e8, beyond what Acrobot-v1 can
+/// reach, is a one-line error.
+#[test]
+fn absurd_acrobot_states_do_not_hang() {
+    let out = trainer(&["rollout", "--env", "acrobot", "--state", "0,0,1e8,0"], None);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("theta1_dot = 1e8 is outside [-12.5664, 12.5664]"),
+        "{}",
+        stderr(&out)
+    );
+    for state in ["1e30,0,0,0", "-1e300,1e300,0,0"] {
+        let out = trainer(
+            &[
+                "rollout",
+                "--env",
+                "acrobot",
+                "--state",
+                state,
+                "--max-steps",
+                "1",
+            ],
+            None,
+        );
+        assert!(out.status.success(), "{state}: {}", stderr(&out));
+        assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 1, "{state}");
+    }
+}

@@ -1,4 +1,4 @@
-//! Ctrl-C during training: the run stops at a step boundary, exits 130 and
+//! Ctrl-C (and SIGTERM) during training: the run stops at a step boundary, exits 130 (143) and
 //! leaves a loadable checkpoint, a complete metrics.csv, complete event
 //! files and a plot; `--resume` then continues the same step and episode
 //! numbering.
@@ -50,7 +50,7 @@ fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
         "{stderr}"
     );
     let stopped_at: u64 = stderr
-        .split("interrupted at step ")
+        .split("interrupted (Ctrl-C) at step ")
         .nth(1)
         .and_then(|s| s.split_whitespace().next())
         .and_then(|s| s.parse().ok())
@@ -115,5 +115,36 @@ fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
     );
     let losses = common::points(&tb, "losses/td_loss");
     assert!(losses.last().is_some_and(|p| p.0 <= total && p.0 > stopped_at));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// SIGTERM, as a scheduler or `timeout` sends it, is treated as Ctrl-C:
+/// the run saves its resume state and exits 143 (128 + 15).
+#[test]
+fn sigterm_saves_a_resumable_run_and_exits_143() {
+    let dir = common::temp_dir("sigterm");
+    let child = common::trainer()
+        .args(["train", "--quiet", "--force", "--run-dir"])
+        .arg(&dir)
+        .args([
+            "--set",
+            "total_timesteps=500000",
+            "--set",
+            "checkpoint_frequency=400000",
+        ])
+        .stderr(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("trainer starts");
+    wait_for_rows(&dir, 10, Duration::from_secs(60));
+    let killed = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    assert!(killed.is_ok_and(|s| s.success()));
+    let out = child.wait_with_output().expect("trainer exits");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(143), "{stderr}");
+    assert!(stderr.contains("interrupted (SIGTERM) at step "), "{stderr}");
+    assert!(dir.join("checkpoints/resume.safetensors").is_file());
     std::fs::remove_dir_all(&dir).ok();
 }

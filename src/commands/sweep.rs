@@ -9,6 +9,7 @@ use crate::cli::SweepArgs;
 use crate::config;
 use crate::env;
 use crate::error::Error;
+use crate::memory;
 use crate::run_dir::RunDir;
 use crate::sweep;
 
@@ -36,6 +37,10 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
         .jobs
         .map(|j| j as usize)
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if jobs > sweep::MAX_JOBS {
+        return Err(Error::Input(format!("--jobs {jobs}: at most {} runs at once", sweep::MAX_JOBS)).into());
+    }
+    let n_actions = env::make(base.common.env, 0, base.pixel_settings()).n_actions();
     let grid = sweep::Grid {
         bins: sweep::parse_bins(&args.bins)?,
         shapings: sweep::parse_shapings(&args.shaping)?,
@@ -44,6 +49,10 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
         jobs,
         base: base.clone(),
     };
+    for bins in &grid.bins {
+        let needs = memory::table_needs(bins, n_actions, jobs);
+        memory::check(&needs, memory::available_bytes()).map_err(Error::Input)?;
+    }
     let out = match &args.out {
         Some(dir) => dir.clone(),
         None => {

@@ -3,7 +3,10 @@
 //! itself (`train::train`), and the report: `eval.json` and three lines.
 
 use crate::cli::TrainArgs;
-use crate::config;
+use crate::config::{self, Config};
+use crate::env;
+use crate::error::{Error, Result};
+use crate::memory;
 use anyhow::Context as _;
 
 use crate::greedy::EvalSummary;
@@ -12,11 +15,9 @@ use crate::metrics::progress::Verbosity;
 use crate::run_dir::RunDir;
 use crate::train;
 
-/// Exit code of a run that Ctrl-C stopped (128 + SIGINT), as shells use.
-pub const EXIT_INTERRUPTED: u8 = 130;
-
 /// `trainer train`: resolves the config, trains, writes `eval.json` and
-/// prints the report; the exit code is 130 when Ctrl-C stopped the run.
+/// prints the report; the exit code is 130 when Ctrl-C stopped the run,
+/// 143 when SIGTERM did.
 pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     let mut overrides = Vec::new();
     if let Some(algo) = args.algo {
@@ -38,11 +39,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     let (cfg, run) = match &args.resume {
         Some(dir) => {
             let run = RunDir::open(dir)?;
-            (config::load_run(&run.config(), &overrides)?, run)
+            let cfg = config::load_run(&run.config(), &overrides)?;
+            preflight(&cfg)?;
+            (cfg, run)
         }
         None => {
             let builtin = config::builtin(args.env, args.algo);
             let cfg = config::load_or(args.config.as_deref(), builtin, &overrides)?;
+            preflight(&cfg)?;
             let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
             (cfg, run)
         }
@@ -71,7 +75,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     let outcome = train::train(&cfg, &run, verbosity, args.resume.is_some())?;
     if outcome.interrupted {
         eprintln!(
-            "interrupted at step {} (episode {}); saved {}, {} and {}; continue with: trainer train --resume {}",
+            "interrupted ({}) at step {} (episode {}); saved {}, {} and {}; continue with: trainer train --resume {}",
+            interrupt::signal_name(),
             outcome.steps,
             outcome.episodes,
             run.latest().display(),
@@ -79,7 +84,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
             run.rewards_png().display(),
             run.root.display()
         );
-        return Ok(EXIT_INTERRUPTED);
+        return Ok(interrupt::exit_code());
     }
     let weights = if outcome.evaluated == "best" {
         run.best()
@@ -109,4 +114,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
         .write(&run.eval_json())
         .context("trained and evaluated as printed above, but eval.json was not written")?;
     Ok(0)
+}
+
+/// What can still be wrong once the config reads well, checked before the
+/// run folder is touched: the device, and whether what the run allocates
+/// fits in the memory free here.
+fn preflight(cfg: &Config) -> Result<()> {
+    let env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings());
+    let needs = if cfg.common.algo.is_tabular() {
+        memory::table_needs(&cfg.tabular.bins, env.n_actions(), 1)
+    } else {
+        cfg.dqn.device.resolve().map_err(Error::Input)?;
+        memory::dqn_needs(cfg, env.observation_dim(), env.n_actions())
+    };
+    memory::check(&needs, memory::available_bytes()).map_err(Error::Input)
 }

@@ -1,12 +1,23 @@
 //! The range checks every group of keys uses, each with the one-line message
 //! that names the key, its value and what is allowed.
 
+/// `v` as a message shows it: as Rust writes it when that is short (`0.99`,
+/// `5000`), else in exponent form (`1e300`, not 301 digits).
+pub fn short(v: f64) -> String {
+    let plain = v.to_string();
+    if plain.len() <= 12 {
+        plain
+    } else {
+        format!("{v:e}")
+    }
+}
+
 /// `key` must lie in [lo, hi].
 pub fn within(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), String> {
     if v.is_finite() && lo <= v && v <= hi {
         Ok(())
     } else {
-        Err(format!("{key} = {v} is outside [{lo}, {hi}]"))
+        Err(format!("{key} = {} is outside [{lo}, {hi}]", short(v)))
     }
 }
 
@@ -15,7 +26,7 @@ pub fn within_open_low(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), String
     if v.is_finite() && lo < v && v <= hi {
         Ok(())
     } else {
-        Err(format!("{key} = {v} is outside ({lo}, {hi}]"))
+        Err(format!("{key} = {} is outside ({lo}, {hi}]", short(v)))
     }
 }
 
@@ -24,7 +35,7 @@ pub fn above_zero(key: &str, v: f64) -> Result<(), String> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(format!("{key} = {v} must be a finite number > 0"))
+        Err(format!("{key} = {} must be a finite number > 0", short(v)))
     }
 }
 
@@ -33,7 +44,7 @@ pub fn non_negative(key: &str, v: f64) -> Result<(), String> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
-        Err(format!("{key} = {v} must be a finite number ≥ 0"))
+        Err(format!("{key} = {} must be a finite number ≥ 0", short(v)))
     }
 }
 
@@ -42,7 +53,7 @@ pub fn finite(key: &str, v: f64) -> Result<(), String> {
     if v.is_finite() {
         Ok(())
     } else {
-        Err(format!("{key} = {v} must be a finite number"))
+        Err(format!("{key} = {} must be a finite number", short(v)))
     }
 }
 

@@ -43,7 +43,7 @@ impl EvalKeys {
         if self.eval_stop_at.is_finite() && self.eval_frequency == 0 {
             return Err(format!(
                 "eval_stop_at = {} needs evaluations during training; set eval_frequency to at least 1",
-                self.eval_stop_at
+                check::short(self.eval_stop_at)
             ));
         }
         check::count(

@@ -26,6 +26,7 @@ mod log;
 mod pixels;
 mod tabular;
 
+pub use check::short as short_number;
 pub use common::{Algo, CommonKeys};
 pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, WeightInit};
 pub use eval::EvalKeys;
@@ -92,6 +93,13 @@ impl Config {
             self.dqn.validate(common)?;
         }
         if TabularKeys::applies(common).is_ok() {
+            if common.learning_rate > 1.0 {
+                return Err(format!(
+                    "learning_rate = {} is the step size α of {}; it must be in (0, 1]",
+                    check::short(common.learning_rate),
+                    common.algo
+                ));
+            }
             self.tabular.validate()?;
             self.discretizer()?;
         }

@@ -81,9 +81,15 @@ fn rk4(y0: &[f64; 5], dt: f64) -> [f64; 5] {
     std::array::from_fn(|i| y0[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
 }
 
-/// Gymnasium's `wrap`: shifts x by whole periods into [lo, hi].
+/// Gymnasium's `wrap`: shifts x by whole periods into [lo, hi]. A step moves
+/// an angle by less than two periods, and there the loop is Gymnasium's, to
+/// the last bit; an angle many periods out (a `set_state` of 1e30) is brought
+/// back in one remainder instead of a loop that would never end.
 fn wrap(mut x: f64, lo: f64, hi: f64) -> f64 {
     let diff = hi - lo;
+    if x - hi > 8.0 * diff || lo - x > 8.0 * diff {
+        return (lo + (x - lo).rem_euclid(diff)).clamp(lo, hi);
+    }
     while x > hi {
         x -= diff;
     }
@@ -161,6 +167,19 @@ impl Env for Acrobot {
 
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
         check_state("acrobot", "theta1,theta2,theta1_dot,theta2_dot", 4, state)?;
+        // The velocities Acrobot-v1 can reach (its observation space); the
+        // angles may be anything, a step wraps them.
+        for (i, name, max) in [(2, "theta1_dot", MAX_VEL_1), (3, "theta2_dot", MAX_VEL_2)] {
+            if state[i].abs() > max {
+                return Err(EnvError::StateOutOfRange {
+                    env: "acrobot",
+                    name,
+                    value: state[i],
+                    lo: -max,
+                    hi: max,
+                });
+            }
+        }
         self.state = [state[0], state[1], state[2], state[3]];
         Ok(self.obs())
     }
@@ -183,10 +202,28 @@ mod tests {
     fn wrap_and_bounds() {
         assert!((wrap(3.5, -PI, PI) - (3.5 - 2.0 * PI)).abs() < 1e-12);
         assert!((wrap(-7.0, -PI, PI) - (-7.0 + 2.0 * PI)).abs() < 1e-12);
+        for far in [1e30, -1e30, 2e7, -55.0, f64::MAX] {
+            let w = wrap(far, -PI, PI);
+            assert!((-PI..=PI).contains(&w), "{far} wraps to {w}");
+        }
         let mut env = Acrobot::new(0);
-        env.set_state(&[0.0, 0.0, 100.0, -100.0]).ok();
-        env.step(0);
-        assert!(env.state()[2].abs() <= MAX_VEL_1 && env.state()[3].abs() <= MAX_VEL_2);
+        for start in [[1e30, 0.0, 0.0, 0.0], [0.0, -1e300, MAX_VEL_1, -MAX_VEL_2]] {
+            assert!(env.set_state(&start).is_ok(), "{start:?}");
+            let s = env.step(1);
+            assert!(s.obs.iter().all(|v| v.is_finite()), "{start:?}: {:?}", s.obs);
+        }
+        let err = env.set_state(&[0.0, 0.0, 1e8, 0.0]).err().map(|e| e.to_string());
+        assert_eq!(
+            err.as_deref(),
+            Some("acrobot state: theta1_dot = 1e8 is outside [-12.5664, 12.5664]")
+        );
+        // At the bounds, a step that would speed up further is clipped back.
+        let mut env = Acrobot::new(0);
+        assert!(env.set_state(&[0.0, 0.0, MAX_VEL_1, -MAX_VEL_2]).is_ok());
+        for _ in 0..5 {
+            env.step(0);
+            assert!(env.state()[2].abs() <= MAX_VEL_1 && env.state()[3].abs() <= MAX_VEL_2);
+        }
     }
 
     #[test]

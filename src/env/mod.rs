@@ -56,6 +56,14 @@ pub enum EnvError {
     },
     #[error("{env} state value {value} is not a finite number")]
     StateNotFinite { env: &'static str, value: f64 },
+    #[error("{env} state: {name} = {value:e} is outside [{lo:.4}, {hi:.4}]")]
+    StateOutOfRange {
+        env: &'static str,
+        name: &'static str,
+        value: f64,
+        lo: f64,
+        hi: f64,
+    },
 }
 
 /// A discrete-action environment; [`make`] adds Gymnasium's time limit.

@@ -231,6 +231,16 @@ pub struct QNetwork {
 }
 
 impl QNetwork {
+    /// Every weight is a finite number (no NaN, no ±inf).
+    pub fn is_finite(&self) -> bool {
+        self.vs
+            .trainable_variables()
+            .iter()
+            .all(|t| t.isfinite().all().int64_value(&[]) != 0)
+    }
+}
+
+impl QNetwork {
     /// A freshly initialised MLP Q-network on the CPU, PyTorch's init,
     /// drawn from `rng`.
     pub fn mlp(

@@ -56,6 +56,8 @@ pub struct DqnRun<'a> {
     next_log_step: u64,
     /// The shaping term added to the stored reward (`shaping = "none"`: nothing).
     shaper: Shaper,
+    /// The step of the last checkpoint written, if any.
+    saved_at: Option<u64>,
 }
 
 impl<'a> DqnRun<'a> {
@@ -162,6 +164,7 @@ impl<'a> DqnRun<'a> {
                 scale: cfg.common.shaping_scale,
                 gamma: cfg.common.gamma,
             },
+            saved_at: resume.then_some(start_step),
         })
     }
 
@@ -256,6 +259,9 @@ impl<'a> DqnRun<'a> {
         if global_step >= self.next_log_step {
             self.next_log_step = next_multiple(global_step, self.cfg.log.log_frequency);
             let td_loss = stats.td_loss();
+            if !td_loss.is_finite() {
+                return Err(self.diverged(&format!("the TD loss is {td_loss}")));
+            }
             self.last_td_loss = Some(td_loss);
             if self.log.events.is_some() {
                 self.log.scalar("losses/td_loss", td_loss, global_step)?;
@@ -267,12 +273,29 @@ impl<'a> DqnRun<'a> {
         Ok(())
     }
 
+    /// The error that stops a run whose numbers stopped being finite; the
+    /// checkpoints on disk are the last finite ones.
+    fn diverged(&self, what: &str) -> Error {
+        let kept = match self.saved_at {
+            Some(step) => format!("{} holds the weights of step {step}", self.run.latest().display()),
+            None => "no checkpoint was written".to_string(),
+        };
+        Error::Diverged(format!(
+            "training diverged at step {}: {what} (is learning_rate = {} too large?); {kept}",
+            self.counters.global_step,
+            crate::config::short_number(self.cfg.common.learning_rate)
+        ))
+    }
+
     /// Every `eval_frequency` steps and at the last: greedy episodes on
     /// start states of their own; the best weights so far are kept.
     pub fn evaluate_if_due(&mut self) -> Result<()> {
         let (cfg, step) = (self.cfg, self.counters.global_step);
         if cfg.eval.eval_frequency == 0 || !(step.is_multiple_of(cfg.eval.eval_frequency) || self.last_step) {
             return Ok(());
+        }
+        if !self.agent.online.is_finite() {
+            return Err(self.diverged("the weights hold NaN or infinite values"));
         }
         let returns = greedy_returns(
             cfg,
@@ -330,10 +353,14 @@ impl<'a> DqnRun<'a> {
     /// Writes `latest.safetensors`, `resume.safetensors` and `rewards.png`,
     /// with the counters as they are now.
     fn save_state(&mut self) -> Result<()> {
+        if !self.agent.online.is_finite() {
+            return Err(self.diverged("the weights hold NaN or infinite values"));
+        }
         self.counters.episodes = self.log.episodes();
         self.counters.solved_at_episode = self.log.solved_at;
         self.counters.wall_seconds = self.wall();
         checkpoint::save(&self.agent.online.vs, &self.run.latest())?;
+        self.saved_at = Some(self.counters.global_step);
         let mut state = self.agent.training_state();
         state.extend(self.counters.to_named());
         checkpoint::save_named(&state, &self.run.resume_state())?;

@@ -1,0 +1,246 @@
+//! What a run will allocate, estimated from its config and checked against
+//! the memory this machine has free, before anything is allocated: a
+//! `buffer_size` of 10^14 is a one-line error naming the key, not an abort
+//! inside the allocator minutes later.
+//!
+//! The estimates are upper-bound sketches (each replay slot, each weight
+//! with its copies, each batch's activations), not an accounting to the
+//! byte; they only have to tell "fits" from "cannot possibly fit".
+
+use crate::config::{Config, Network};
+
+/// One thing a run allocates, and the key that sizes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Need {
+    /// The key (or flag) to name in a message, with its value: `buffer_size = 1000000`.
+    pub setting: String,
+    /// What it is for: `the replay buffer`.
+    pub what: &'static str,
+    pub bytes: f64,
+}
+
+/// The bytes of free memory: Linux's `MemAvailable`; `None` where it
+/// cannot be read (then nothing is refused).
+pub fn available_bytes() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024.0)
+}
+
+/// Refuses the first need (or all of them together) that is larger than
+/// `available`, in one line.
+pub fn check(needs: &[Need], available: Option<f64>) -> Result<(), String> {
+    let Some(free) = available else { return Ok(()) };
+    if let Some(n) = needs.iter().find(|n| n.bytes > free) {
+        return Err(format!(
+            "{} needs about {} for {}, more than the {} of memory free here",
+            n.setting,
+            human(n.bytes),
+            n.what,
+            human(free)
+        ));
+    }
+    let total: f64 = needs.iter().map(|n| n.bytes).sum();
+    if total > free {
+        let settings: Vec<&str> = needs.iter().map(|n| n.setting.as_str()).collect();
+        return Err(format!(
+            "{} together need about {}, more than the {} of memory free here",
+            settings.join(", "),
+            human(total),
+            human(free)
+        ));
+    }
+    Ok(())
+}
+
+/// What a DQN/DDQN run allocates, for an env with `obs_dim` values (or
+/// frames) and `n_actions` actions.
+pub fn dqn_needs(cfg: &Config, obs_dim: usize, n_actions: usize) -> Vec<Need> {
+    let dqn = &cfg.dqn;
+    let buffer = dqn.buffer_size as f64;
+    let replay = if cfg.common.env.is_pixels() {
+        // One u8 frame a transition plus its action, reward, flags and episode start.
+        let frame = (cfg.pixels.frame_size * cfg.pixels.frame_size) as f64;
+        buffer * (frame + 32.0)
+    } else {
+        // obs and next_obs as f32, action i64, reward and terminated f32.
+        buffer * (8.0 * obs_dim as f64 + 16.0)
+    };
+    let (params, widest) = parameters(cfg, obs_dim, n_actions);
+    let batch = dqn.batch_size as f64;
+    // Online, target and best nets, the gradient, Adam's two moments and
+    // the flat copies the optimiser keeps: about eight copies of each weight.
+    let networks = params * 4.0 * 8.0;
+    // obs and next_obs of a batch, and each layer's activations kept for the
+    // backward pass (online and target forwards).
+    let batch_bytes = batch * (8.0 * obs_dim as f64 + 4.0 * 4.0 * widest);
+    vec![
+        Need {
+            setting: format!("buffer_size = {}", dqn.buffer_size),
+            what: "the replay buffer",
+            bytes: replay,
+        },
+        Need {
+            setting: match dqn.network {
+                Network::Mlp => format!("hidden = {:?}", dqn.hidden),
+                net => format!(
+                    "network = '{}' on frame_size = {}",
+                    net.name(),
+                    cfg.pixels.frame_size
+                ),
+            },
+            what: "the networks and their optimiser state",
+            bytes: networks,
+        },
+        Need {
+            setting: format!("batch_size = {} (layers up to {widest} wide)", dqn.batch_size),
+            what: "one batch and its activations",
+            bytes: batch_bytes,
+        },
+    ]
+}
+
+/// What `jobs` table learners at once allocate: each its table (one f64
+/// per bin combination and action) and the best table it keeps.
+pub fn table_needs(bins: &[usize], n_actions: usize, jobs: usize) -> Vec<Need> {
+    let states: f64 = bins.iter().map(|&b| b as f64).product();
+    let setting = match jobs {
+        1 => format!("bins = {bins:?}"),
+        _ => format!("bins = {bins:?} in {jobs} runs at once (--jobs)"),
+    };
+    vec![Need {
+        setting,
+        what: "the Q-tables and the best tables kept",
+        bytes: 2.0 * 8.0 * states * n_actions as f64 * jobs as f64,
+    }]
+}
+
+/// The network's weight count, and the widest layer's width.
+fn parameters(cfg: &Config, obs_dim: usize, n_actions: usize) -> (f64, f64) {
+    let size = cfg.pixels.frame_size as f64;
+    let stack = cfg.pixels.frame_stack as f64;
+    let conv = |k: f64, s: f64, x: f64| ((x - k) / s).floor() + 1.0;
+    let n = n_actions as f64;
+    match cfg.dqn.network {
+        Network::Mlp => {
+            let widths: Vec<f64> = std::iter::once(obs_dim as f64)
+                .chain(cfg.dqn.hidden.iter().map(|&w| w as f64))
+                .chain(std::iter::once(n))
+                .collect();
+            let params = widths.windows(2).map(|w| w[0] * w[1] + w[1]).sum();
+            (params, widths.iter().copied().fold(0.0, f64::max))
+        }
+        Network::Cnn2013 => {
+            let side = conv(4.0, 2.0, conv(8.0, 4.0, size));
+            let flat = 32.0 * side * side;
+            let params = 16.0 * stack * 64.0 + 32.0 * 16.0 * 16.0 + flat * 256.0 + 256.0 * n;
+            (params, stack * size * size)
+        }
+        Network::Nature => {
+            let side = conv(3.0, 1.0, conv(4.0, 2.0, conv(8.0, 4.0, size)));
+            let flat = 64.0 * side * side;
+            let params =
+                32.0 * stack * 64.0 + 64.0 * 32.0 * 16.0 + 64.0 * 64.0 * 9.0 + flat * 512.0 + 512.0 * n;
+            (params, stack * size * size)
+        }
+    }
+}
+
+/// Bytes as `512 B`, `3.2 MB`, `21.3 GB`, `3.6 PB`.
+pub fn human(bytes: f64) -> String {
+    let units = ["B", "kB", "MB", "GB", "TB", "PB", "EB"];
+    let mut value = bytes;
+    let mut unit = 0;
+    while value >= 1000.0 && unit + 1 < units.len() {
+        value /= 1000.0;
+        unit += 1;
+    }
+    if unit == 0 {
+        format!("{value:.0} B")
+    } else {
+        format!("{value:.1} {}", units[unit])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg(overrides: &[&str]) -> Config {
+        let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+        crate::config::load(None, &o).expect("config")
+    }
+
+    #[test]
+    fn the_default_run_fits_and_absurd_sizes_name_their_key() {
+        let free = Some(8e9);
+        assert_eq!(check(&dqn_needs(&cfg(&[]), 4, 2), free), Ok(()));
+        let cases = [
+            (
+                vec!["buffer_size=100000000000000"],
+                "buffer_size = 100000000000000 needs about 4.8 PB for the replay buffer, more than the 8.0 GB of memory free here",
+            ),
+            (
+                vec!["hidden=[100000000]"],
+                "hidden = [100000000] needs about 22.4 GB for the networks and their optimiser state",
+            ),
+            (
+                vec!["buffer_size=1000000000", "batch_size=1000000000"],
+                "buffer_size = 1000000000 needs about 48.0 GB",
+            ),
+            (
+                vec!["buffer_size=100000000", "batch_size=100000000"],
+                "batch_size = 100000000 (layers up to 64 wide) needs about 105.6 GB for one batch",
+            ),
+        ];
+        for (set, want) in cases {
+            let err = check(&dqn_needs(&cfg(&set), 4, 2), free)
+                .err()
+                .unwrap_or_default();
+            assert!(err.starts_with(want), "{set:?}: got '{err}', want '{want}'");
+        }
+        let err = check(&table_needs(&[1000, 1000, 1000], 3, 1), free).err();
+        assert!(
+            err.unwrap_or_default()
+                .starts_with("bins = [1000, 1000, 1000] needs about 48.0 GB for the Q-tables")
+        );
+        assert!(check(&table_needs(&[100, 100, 100], 3, 1), free).is_ok());
+        assert!(
+            check(&table_needs(&[100, 100, 100], 3, 1000), free).is_err(),
+            "a thousand at once do not fit"
+        );
+        assert_eq!(
+            check(&dqn_needs(&cfg(&["buffer_size=100000000000000"]), 4, 2), None),
+            Ok(())
+        );
+    }
+
+    #[test]
+    fn parameter_counts_match_the_built_networks() {
+        use crate::model::{Architecture, InitRng, QNetwork};
+        let pixels = include_str!("../configs/cartpole_pixels_ddqn.toml");
+        for (base, set, obs_dim) in [
+            (crate::config::DEFAULT_TOML, "hidden=[16, 64, 16]", 4),
+            (pixels, "network=nature", 4 * 84 * 84),
+            (pixels, "network=cnn2013", 4 * 84 * 84),
+        ] {
+            let cfg = crate::config::load_or(None, base, &[set.to_string()]).expect("config");
+            let arch = Architecture::from_config(&cfg, obs_dim);
+            let net = QNetwork::build(&arch, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("net");
+            let built: i64 = net
+                .vs
+                .trainable_variables()
+                .iter()
+                .map(|t| t.numel() as i64)
+                .sum();
+            let (estimate, _) = parameters(&cfg, obs_dim, 2);
+            assert!(
+                (estimate - built as f64).abs() / (built as f64) < 0.001,
+                "{set}: {estimate} vs {built}"
+            );
+        }
+        assert_eq!(human(21.3e9), "21.3 GB");
+        assert_eq!(human(512.0), "512 B");
+    }
+}
