@@ -36,7 +36,7 @@ fn main() {
         writer.add(&canvas, 2).expect("frame");
     }
     let both_us = start.elapsed().as_secs_f64() * 1e6 / states.len() as f64;
-    drop(writer);
+    writer.finish().expect("gif finished");
     let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     std::fs::remove_file(&path).ok();
 

@@ -1,7 +1,6 @@
 //! Saving and loading network weights and training state as safetensors,
-//! written atomically: the tensors go to a temporary file in the same
-//! folder, then a rename puts them in place, so a run killed mid-write never
-//! leaves a torn checkpoint. [`load_into`] is the one weight loader: every
+//! written whole or not at all (`crate::files`), so a run killed mid-write
+//! or a full disk never leaves a torn checkpoint. [`load_into`] is the one weight loader: every
 //! reader (eval, resume, the best weights) checks names and shapes through it.
 //! The training loop's counters are saved beside the weights ([`Counters`]).
 
@@ -12,43 +11,60 @@ use tch::Tensor;
 use tch::nn::VarStore;
 
 use crate::error::{Error, Result};
+use crate::files;
 
-/// Creates the folder `path` goes into, if need be.
-fn make_parent(path: &Path) -> Result<()> {
-    match path.parent() {
-        Some(dir) if !dir.as_os_str().is_empty() => {
-            std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
-        }
-        _ => Ok(()),
-    }
-}
-
-/// Writes `vs` to `path` (which should end in `.safetensors`) atomically.
+/// Writes `vs` to `path` (a `.safetensors`) atomically.
 pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
-    make_parent(path)?;
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("weights");
-    // The temporary name must end in .safetensors for tch to pick the format.
-    if vs.device() != tch::Device::Cpu {
-        let named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-        return save_named(&named, path);
-    }
-    let tmp = path.with_file_name(format!(".{name}.tmp.safetensors"));
-    vs.save(&tmp)?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    let named: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    save_named(&named, path)
 }
 
-/// Writes named tensors to `path` (a `.safetensors`) atomically.
+/// Writes named tensors to `path` (a `.safetensors`) atomically, on the CPU
+/// whatever device trained them.
 pub fn save_named(named: &[(String, Tensor)], path: &Path) -> Result<()> {
-    make_parent(path)?;
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("state");
-    let tmp = path.with_file_name(format!(".{name}.tmp.safetensors"));
-    // Files hold CPU tensors, whatever device trained them.
-    let on_cpu: Vec<(String, Tensor)> = named
-        .iter()
-        .map(|(n, t)| (n.clone(), t.to_device(tch::Device::Cpu)))
-        .collect();
-    Tensor::write_safetensors(&on_cpu, &tmp)?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    files::write_whole(path, &safetensors_bytes(named)?)
+}
+
+/// The safetensors file for `named`, in memory: an 8-byte little-endian
+/// header length, the JSON header (dtype, shape and byte range of each
+/// tensor, by name), padded with spaces to 8 bytes, then the data. We
+/// write it ourselves so that the file is written in one piece and a full
+/// disk is a plain I/O error (tch's writer reports it in Debug text and
+/// leaves the file cut).
+fn safetensors_bytes(named: &[(String, Tensor)]) -> Result<Vec<u8>> {
+    let mut sorted: Vec<&(String, Tensor)> = named.iter().collect();
+    sorted.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut header = serde_json::Map::new();
+    let mut data = Vec::new();
+    for (name, tensor) in sorted {
+        let t = tensor.to_device(tch::Device::Cpu).contiguous();
+        let (dtype, width) = match t.kind() {
+            tch::Kind::Float => ("F32", 4),
+            tch::Kind::Double => ("F64", 8),
+            tch::Kind::Int64 => ("I64", 8),
+            kind => {
+                return Err(Error::Input(format!(
+                    "cannot save '{name}': {kind:?} tensors are not saved"
+                )));
+            }
+        };
+        let numel = t.numel();
+        let mut bytes = vec![0u8; numel * width];
+        t.f_copy_data_u8(&mut bytes, numel)?;
+        let begin = data.len();
+        data.extend_from_slice(&bytes);
+        header.insert(
+            name.clone(),
+            serde_json::json!({"dtype": dtype, "shape": t.size(), "data_offsets": [begin, data.len()]}),
+        );
+    }
+    let mut json = serde_json::to_vec(&header).map_err(|e| Error::Input(e.to_string()))?;
+    json.resize(json.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + json.len() + data.len());
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&json);
+    out.extend_from_slice(&data);
+    Ok(out)
 }
 
 /// Reads every tensor of a `.safetensors` file, by name.
@@ -205,6 +221,33 @@ mod tests {
             .unwrap_or_default();
         assert!(err.starts_with("checkpoint ") && !err.contains('\n'), "{err}");
         assert!(err.contains("needs [9]"), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn our_safetensors_read_back_with_every_dtype_we_write() {
+        let dir = std::env::temp_dir().join(format!("trainer-ckpt-st-{}", std::process::id()));
+        let path = dir.join("state.safetensors");
+        let named = vec![
+            (
+                "b.f32".to_string(),
+                Tensor::from_slice(&[1.5f32, -2.0, 3.25]).view([3, 1]),
+            ),
+            ("a.f64".to_string(), Tensor::from_slice(&[f64::MAX, 0.1])),
+            ("c.i64".to_string(), Tensor::from_slice(&[i64::MIN, 7])),
+            ("d.empty".to_string(), Tensor::from_slice::<f32>(&[])),
+        ];
+        save_named(&named, &path).expect("save");
+        let back = load_named(&path).expect("load");
+        assert_eq!(back.len(), named.len());
+        for (name, t) in &named {
+            let got = &back[name];
+            assert_eq!((got.kind(), got.size()), (t.kind(), t.size()), "{name}");
+            assert!(got.equal(t), "{name}");
+        }
+        let bytes = std::fs::read(&path).unwrap_or_default();
+        let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap_or_default()) as usize;
+        assert_eq!(header_len % 8, 0, "the header is padded to 8 bytes");
         std::fs::remove_dir_all(&dir).ok();
     }
 

@@ -71,7 +71,7 @@ impl EvalSummary {
     /// Writes the summary as pretty JSON to `path` (a run folder's `eval.json`).
     pub fn write(&self, path: &Path) -> Result<()> {
         let json = serde_json::to_string_pretty(self).map_err(|e| Error::Input(e.to_string()))?;
-        std::fs::write(path, json + "\n").map_err(|e| Error::io(path, e))
+        crate::files::write_whole(path, (json + "\n").as_bytes())
     }
 }
 

@@ -13,6 +13,7 @@ pub mod commands;
 pub mod config;
 pub mod env;
 pub mod error;
+pub mod files;
 pub mod float_mode;
 pub mod greedy;
 pub mod interrupt;

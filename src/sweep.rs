@@ -21,6 +21,7 @@ use crate::env;
 use crate::error::{Error, Result};
 use crate::greedy::{self, FINAL_EVAL_SEED_OFFSET};
 use crate::metrics::csv as csv_format;
+use crate::metrics::plot;
 use crate::metrics::window::RollingWindow;
 use crate::shaping::Potential;
 
@@ -371,22 +372,21 @@ pub fn markdown(groups: &[Summary], labels: &TableLabels) -> String {
 /// threshold (green fast, red slow, grey when half the seeds or more never
 /// got there), the number and the seeds that reached it in each cell.
 pub fn write_heatmap(path: &Path, title: &str, groups: &[Summary], max_episodes: u64) -> Result<()> {
-    let draw = || -> std::result::Result<(), Box<dyn std::error::Error>> {
-        let text = crate::metrics::plot::register_font();
-        let mut rows: Vec<Vec<usize>> = Vec::new();
-        let mut cols: Vec<(Potential, f64)> = Vec::new();
-        for g in groups {
-            if !rows.contains(&g.bins) {
-                rows.push(g.bins.clone());
-            }
-            if !cols.contains(&(g.potential, g.scale)) {
-                cols.push((g.potential, g.scale));
-            }
+    let mut rows: Vec<Vec<usize>> = Vec::new();
+    let mut cols: Vec<(Potential, f64)> = Vec::new();
+    for g in groups {
+        if !rows.contains(&g.bins) {
+            rows.push(g.bins.clone());
         }
-        let (cell_w, cell_h, left, top) = (110i32, 44i32, 90i32, 60i32);
-        let width = (left + cell_w * cols.len() as i32 + 20) as u32;
-        let height = (top + cell_h * rows.len() as i32 + 30) as u32;
-        let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+        if !cols.contains(&(g.potential, g.scale)) {
+            cols.push((g.potential, g.scale));
+        }
+    }
+    let (cell_w, cell_h, left, top) = (110i32, 44i32, 90i32, 60i32);
+    let width = (left + cell_w * cols.len() as i32 + 20) as u32;
+    let height = (top + cell_h * rows.len() as i32 + 30) as u32;
+    plot::write_png(path, (width, height), "the heatmap", |root| {
+        let text = plot::register_font();
         root.fill(&WHITE)?;
         let font = |size| ("sans-serif", size).into_font();
         if text {
@@ -433,14 +433,7 @@ pub fn write_heatmap(path: &Path, title: &str, groups: &[Summary], max_episodes:
                 }
             }
         }
-        root.present()?;
         Ok(())
-    };
-    draw().map_err(|e| {
-        Error::io(
-            path,
-            std::io::Error::other(format!("cannot draw the heatmap: {e}")),
-        )
     })
 }
 

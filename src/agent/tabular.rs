@@ -135,9 +135,11 @@ pub fn train(
     let mut returns = Vec::new();
     let mut step = 0u64;
     'episodes: while step < cfg.common.total_timesteps && (returns.len() as u64) < max_episodes {
-        let epsilon = schedule::epsilon(cfg, step, returns.len() as u64);
-        let act = |table: &QTable, s: usize, rng: &mut StdRng| {
-            if rng.random::<f64>() < epsilon {
+        let episodes = returns.len() as u64;
+        // ε-greedy with ε of the step the action is taken at, `taken` + 1
+        // (the linear schedule moves within an episode, as DQN's does).
+        let act = |table: &QTable, s: usize, taken: u64, rng: &mut StdRng| {
+            if rng.random::<f64>() < schedule::epsilon(cfg, taken + 1, episodes) {
                 rng.random_range(0..n_actions)
             } else {
                 table.greedy(s)
@@ -147,7 +149,7 @@ pub fn train(
         // The internal state, which the potential reads (kept only when shaping).
         let internal = |env: &dyn Env| if shaping { env.state() } else { Vec::new() };
         let mut obs_state = internal(env.as_ref());
-        let mut a = act(&table, s, &mut rng);
+        let mut a = act(&table, s, step, &mut rng);
         let (mut total, mut length) = (0.0, 0u64);
         loop {
             let result = env.step(a);
@@ -157,21 +159,25 @@ pub fn train(
             let s2 = disc.index(&result.obs);
             let next_state = internal(env.as_ref());
             let reward = result.reward + shaper.bonus(&obs_state, &next_state, result.terminated);
-            let a2 = act(&table, s2, &mut rng);
-            let bootstrap = if result.terminated {
-                0.0
-            } else if sarsa {
-                table.row(s2)[a2]
-            } else {
-                table.row(s2)[table.greedy(s2)]
+            // SARSA's target is Q(s′, a′), so it picks a′ before updating;
+            // Q-learning picks its next action after the update, from the
+            // table as it is then (it matters when s′ is in the same bin as s).
+            let sarsa_next = sarsa.then(|| act(&table, s2, step, &mut rng));
+            let bootstrap = match (result.terminated, sarsa_next) {
+                (true, _) => 0.0,
+                (false, Some(a2)) => table.row(s2)[a2],
+                (false, None) => table.row(s2)[table.greedy(s2)],
             };
             let q = &mut table.values[s * n_actions + a];
             *q += alpha * (reward + gamma * bootstrap - *q);
             if result.done() || step >= cfg.common.total_timesteps {
                 break;
             }
-            (s, a, obs_state) = (s2, a2, next_state);
+            a = sarsa_next.unwrap_or_else(|| act(&table, s2, step, &mut rng));
+            (s, obs_state) = (s2, next_state);
         }
+        // ε of the episode's last action.
+        let epsilon = schedule::epsilon(cfg, step, episodes);
         returns.push(total);
         let end = EpisodeEnd {
             episode: returns.len() as u64,
@@ -261,5 +267,41 @@ mod tests {
                 .iter()
                 .all(|&r| (-200.0..=-1.0).contains(&r) && r.fract() == 0.0)
         );
+    }
+
+    #[test]
+    fn q_learning_acts_on_the_row_it_just_updated() {
+        // One bin: every state is the same row. Greedy from a zero table,
+        // each −1 update makes the action just taken the worst, so the
+        // next greedy pick, made after the update, is another action: three
+        // steps try all three. (Picking a′ before the update repeats action 0.)
+        let cfg = mountaincar(&["bins=[1, 1]", "start_e=0", "end_e=0", "total_timesteps=3"]);
+        let mut go = |_: &EpisodeEnd, _: &QTable| Ok(Flow::Continue);
+        let run = train(&cfg, &mut go).expect("runs");
+        assert!(
+            run.table.values.iter().all(|&q| q < 0.0),
+            "{:?}",
+            run.table.values
+        );
+    }
+
+    #[test]
+    fn the_linear_epsilon_moves_within_an_episode() {
+        // ε from 1 to 0 over 400 steps: MountainCar's first episode (200
+        // steps, never at the flag this early) ends with ε at 0.5, not at
+        // the 1.0 it started with.
+        let cfg = mountaincar(&[
+            "total_timesteps=400",
+            "exploration_fraction=1",
+            "start_e=1",
+            "end_e=0",
+        ]);
+        let mut ends = Vec::new();
+        let mut record = |end: &EpisodeEnd, _: &QTable| {
+            ends.push((end.length, end.epsilon));
+            Ok(Flow::Continue)
+        };
+        train(&cfg, &mut record).expect("runs");
+        assert_eq!(ends.first().copied(), Some((200, 0.5)), "{ends:?}");
     }
 }

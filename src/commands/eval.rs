@@ -321,7 +321,7 @@ impl Recorder {
 
     fn finish(self, run: &RunDir) -> Result<GifReport> {
         let frames = self.frame_count;
-        drop(self.writer);
+        self.writer.finish()?;
         let name = self
             .path
             .file_name()

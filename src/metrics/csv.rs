@@ -92,13 +92,16 @@ impl MetricsCsv {
     /// appends.
     pub fn rewrite(path: &Path, episodes: u64) -> Result<Self> {
         let kept = Self::rows(path, episodes)?;
-        let tmp = path.with_file_name(".metrics.tmp.csv");
-        let mut csv = Self::create(&tmp)?;
+        let mut text = csv::WriterBuilder::new()
+            .has_headers(false)
+            .from_writer(Vec::new());
+        text.write_record(HEADER.split(','))
+            .map_err(|e| csv_error(path, e))?;
         for row in &kept {
-            csv.write(row)?;
+            text.serialize(row).map_err(|e| csv_error(path, e))?;
         }
-        drop(csv);
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
+        let bytes = text.into_inner().map_err(|e| Error::io(path, e.into_error()))?;
+        crate::files::write_whole(path, &bytes)?;
         let file = std::fs::OpenOptions::new()
             .append(true)
             .open(path)

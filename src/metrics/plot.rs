@@ -3,16 +3,45 @@
 //!
 //! Text needs a font, and a fresh machine may have none installed, so the
 //! DejaVu Sans file in `assets/fonts/` is compiled in and registered with
-//! plotters once. The image is written to a temporary file and renamed, so a
-//! reader never sees half a PNG.
+//! plotters once. Pictures are drawn in memory, encoded as PNG and written
+//! whole or not at all ([`write_png`], `crate::files`), so a reader never
+//! sees half a PNG and a full disk leaves no temporary behind.
 
 use std::path::Path;
 use std::sync::OnceLock;
 
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
 use crate::error::{Error, Result};
+use crate::files;
+
+/// What a drawing step fails with.
+pub type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
+
+/// Draws a `width` × `height` picture with `draw` in memory and writes it
+/// to `path` as a PNG; `what` names it in an error ("the heatmap").
+pub fn write_png(
+    path: &Path,
+    (width, height): (u32, u32),
+    what: &str,
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> DrawResult,
+) -> Result<()> {
+    let mut pixels = vec![0u8; width as usize * height as usize * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area();
+        draw(&root)
+            .and_then(|()| root.present().map_err(|e| e.into()))
+            .map_err(|e| Error::Input(format!("{}: cannot draw {what}: {e}", path.display())))?;
+    }
+    let mut png = Vec::new();
+    use image::ImageEncoder as _;
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(&pixels, width, height, image::ColorType::Rgb8)
+        .map_err(|e| Error::Input(format!("{}: cannot encode {what} as PNG: {e}", path.display())))?;
+    files::write_whole(path, &png)
+}
 
 pub const WIDTH: u32 = 960;
 pub const HEIGHT: u32 = 540;
@@ -44,25 +73,23 @@ pub fn write_rewards_png(
     window: usize,
     threshold: f64,
 ) -> Result<()> {
-    let tmp = path.with_file_name(".rewards.tmp.png");
-    draw(&tmp, title, returns, window, threshold)
-        .map_err(|e| Error::io(path, std::io::Error::other(format!("cannot draw the plot: {e}"))))?;
-    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    write_png(path, (WIDTH, HEIGHT), "the rewards plot", |root| {
+        draw(root, title, returns, window, threshold)
+    })
 }
 
 fn draw(
-    path: &Path,
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
     title: &str,
     returns: &[f64],
     window: usize,
     threshold: f64,
-) -> std::result::Result<(), Box<dyn std::error::Error>> {
+) -> DrawResult {
     let text = register_font();
-    let root = BitMapBackend::new(path, (WIDTH, HEIGHT)).into_drawing_area();
     root.fill(&WHITE)?;
     let episodes = returns.len().max(2) as f64;
     let (y0, y1) = y_range(returns, threshold);
-    let mut builder = ChartBuilder::on(&root);
+    let mut builder = ChartBuilder::on(root);
     builder.margin(20);
     if text {
         builder
@@ -127,7 +154,6 @@ fn draw(
             .label_font(("sans-serif", 14))
             .draw()?;
     }
-    root.present()?;
     Ok(())
 }
 

@@ -12,7 +12,7 @@
 //! plugin's string tensor, which `add_text` would do if it were implemented.
 
 use std::fs::{File, OpenOptions};
-use std::io::BufWriter;
+use std::io::{Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -26,11 +26,20 @@ use tensorboard_rs::record_writer::RecordWriter;
 
 use crate::error::{Error, Result};
 
-/// One event file in a run folder.
+/// One event file in a run folder. Events are framed into `pending` and
+/// written whole by [`EventWriter::flush`]; a write that fails (a full
+/// disk) is cut back to the last whole record, and a file that never got
+/// one is removed, so TensorBoard never reads a torn record.
 pub struct EventWriter {
     path: PathBuf,
-    out: RecordWriter<BufWriter<File>>,
+    file: File,
+    pending: Vec<u8>,
+    /// Bytes of whole records in the file.
+    committed: u64,
 }
+
+/// Pending bytes past which an event is written through at once.
+const PENDING_LIMIT: usize = 64 * 1024;
 
 fn now() -> f64 {
     SystemTime::now()
@@ -61,7 +70,9 @@ impl EventWriter {
         };
         let mut writer = Self {
             path,
-            out: RecordWriter::new(BufWriter::new(file)),
+            file,
+            pending: Vec::new(),
+            committed: 0,
         };
         let mut version = Event::new();
         version.set_wall_time(now());
@@ -118,13 +129,43 @@ impl EventWriter {
     fn write_event(&mut self, event: &Event) -> Result<()> {
         let bytes = event
             .write_to_bytes()
-            .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
-        self.out.write(&bytes).map_err(|e| Error::io(&self.path, e))
+            .map_err(|e| Error::Input(format!("{}: cannot encode an event: {e}", self.path.display())))?;
+        RecordWriter::new(&mut self.pending)
+            .write(&bytes)
+            .map_err(|e| Error::io(&self.path, e))?;
+        if self.pending.len() > PENDING_LIMIT {
+            self.flush()?;
+        }
+        Ok(())
     }
 
     /// Puts everything written so far into the file before returning.
     pub fn flush(&mut self) -> Result<()> {
-        self.out.flush().map_err(|e| Error::io(&self.path, e))
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let written = self
+            .file
+            .write_all(&self.pending)
+            .and_then(|()| self.file.flush());
+        match written {
+            Ok(()) => {
+                self.committed += self.pending.len() as u64;
+                self.pending.clear();
+                Ok(())
+            }
+            Err(e) => {
+                // Nothing half-written stays: back to the last whole record.
+                self.pending.clear();
+                if self.committed == 0 {
+                    let _ = std::fs::remove_file(&self.path);
+                } else {
+                    let _ = self.file.set_len(self.committed);
+                    let _ = self.file.seek(SeekFrom::Start(self.committed));
+                }
+                Err(Error::io(&self.path, e))
+            }
+        }
     }
 }
 

@@ -16,6 +16,7 @@ use gif::{DisposalMethod, Encoder, Frame, Repeat};
 
 use super::canvas::{Canvas, Rgb};
 use crate::error::{Error, Result};
+use crate::files::Partial;
 
 /// The palette index kept free to mean "unchanged from the last frame".
 const TRANSPARENT: u8 = 255;
@@ -46,9 +47,12 @@ pub fn palette(colors: &[Rgb]) -> Vec<Rgb> {
     out
 }
 
-/// Writes frames to an animated, looping GIF.
+/// Writes frames to an animated, looping GIF: under a temporary name until
+/// [`GifWriter::finish`], so a GIF cut short (a full disk, an error, Ctrl-C)
+/// is removed rather than left truncated.
 pub struct GifWriter {
     path: PathBuf,
+    partial: Partial,
     encoder: Encoder<BufWriter<File>>,
     palette: Vec<Rgb>,
     /// Palette index + 1 for each 24-bit colour seen so far (0: not yet looked up).
@@ -74,12 +78,13 @@ impl GifWriter {
         let palette = palette(colors);
         let mut flat: Vec<u8> = palette.iter().flatten().copied().collect();
         flat.resize(256 * 3, 0);
-        let file = File::create(path).map_err(|e| Error::io(path, e))?;
-        let gif_error = |e: gif::EncodingError| Error::io(path, std::io::Error::other(e.to_string()));
+        let (partial, file) = Partial::create(path)?;
+        let gif_error = |e: gif::EncodingError| gif_error(path, e);
         let mut encoder = Encoder::new(BufWriter::new(file), w, h, &flat).map_err(gif_error)?;
         encoder.set_repeat(Repeat::Infinite).map_err(gif_error)?;
         Ok(Self {
             path: path.to_path_buf(),
+            partial,
             encoder,
             palette,
             lookup: vec![0; 1 << 24],
@@ -158,9 +163,28 @@ impl GifWriter {
         frame.dispose = DisposalMethod::Keep;
         self.encoder
             .write_frame(&frame)
-            .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
+            .map_err(|e| gif_error(&self.path, e))?;
         self.previous = Some(indices);
         Ok(())
+    }
+
+    /// Ends the GIF (its trailer) and puts the file in place.
+    pub fn finish(self) -> Result<()> {
+        let path = self.path;
+        let buffered = self.encoder.into_inner().map_err(|e| Error::io(&path, e))?;
+        let file = buffered
+            .into_inner()
+            .map_err(|e| Error::io(&path, e.into_error()))?;
+        self.partial.commit(file)
+    }
+}
+
+/// An encoder error as one line: an I/O error in the operating system's
+/// words, else the encoder's.
+fn gif_error(path: &Path, e: gif::EncodingError) -> Error {
+    match e {
+        gif::EncodingError::Io(io) => Error::io(path, io),
+        other => Error::Input(format!("{}: {other}", path.display())),
     }
 }
 
@@ -192,7 +216,7 @@ mod tests {
         c.fill_rect(3.0, 3.0, 6.0, 6.0, BLACK);
         w.add(&c, 2).ok();
         w.add(&c, 4).ok(); // unchanged frame
-        drop(w);
+        w.finish().expect("finish");
 
         let mut options = gif::DecodeOptions::new();
         options.set_color_output(gif::ColorOutput::RGBA);
