@@ -108,6 +108,48 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
             vec!["train", "--env", "cartpole-pixels", "--set", "frame_size=20"],
             "frame_size = 20 is outside [36, 512]",
         ),
+        // Issue 12's classes, one case each (more in the unit tests beside the code).
+        (
+            vec!["train", "--env", "mountaincar-pixels", "--set", "network=mlp"],
+            "network = 'mlp' reads an observation vector, but mountaincar-pixels observes frames",
+        ),
+        (
+            vec!["train", "--set", "buffer_size=100000000000000"],
+            "buffer_size = 100000000000000 needs about 4.8 PB for the replay buffer, more than the",
+        ),
+        (
+            vec!["sweep", "--seeds", "0-100000000000"],
+            "--seeds '0-100000000000' is 100000000001 seeds; a sweep takes at most 100000",
+        ),
+        (vec!["sweep", "--jobs", "100000000"], "--jobs 100000000: at most 1024 runs at once"),
+        (vec!["sweep", "--episodes", "0"], "--episodes 0: a sweep run needs at least 1 episode"),
+        (
+            vec!["train", "--set", "gamma=0.5\nbatch_size=0"],
+            "the value of gamma spans lines; give one key=value per --set",
+        ),
+        (
+            vec!["train", "--set", "bins=[20, 20]"],
+            "bins applies to qlearning and sarsa, not algo = 'ddqn'; remove it or change that",
+        ),
+        (
+            vec!["train", "--algo", "qlearning", "--env", "mountaincar", "--set", "buffer_size=10"],
+            "buffer_size applies to dqn and ddqn, not algo = 'qlearning'",
+        ),
+        (
+            vec!["train", "--set", "learning_rate=1e309"],
+            "learning_rate = 1e309 is not a number TOML can hold",
+        ),
+        (
+            vec!["train", "--set", "gamma=1e300"],
+            "gamma = 1e300 is outside [0, 1]",
+        ),
+        (
+            vec!["train", "--set", "seed=18446744073709551616"],
+            "seed = 18446744073709551616 is not a number TOML can hold",
+        ),
+        (vec!["train", "--set", "hidden=[1.5]"], "--set hidden=[1.5]: hidden[0]: invalid type"),
+        (vec!["train", "--seed", "-1"], "invalid value '-1' for '--seed <SEED>'"),
+        (vec!["eval", "--episodes", "-3"], "invalid value '-3' for '--episodes <EPISODES>'"),
     ];
     for (args, want) in cases {
         let out = trainer(&args, None);

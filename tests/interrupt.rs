@@ -148,3 +148,48 @@ fn sigterm_saves_a_resumable_run_and_exits_143() {
     assert!(dir.join("checkpoints/resume.safetensors").is_file());
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Ctrl-C reaches into the loops that can run for hours: a billion gradient
+/// steps per training round, a hundred million greedy episodes per
+/// evaluation. Each run stops and exits 130 (the bound below only catches a
+/// hang: the old code needed hours for either).
+#[test]
+fn ctrl_c_cuts_long_inner_loops_short() {
+    let cases: [(&[&str], usize); 2] = [
+        (&["gradient_steps=1000000000"], 1),
+        (&["eval_frequency=300", "eval_during_episodes=100000000"], 5),
+    ];
+    for (sets, rows) in cases {
+        let dir = common::temp_dir("interrupt-long");
+        let mut cmd = common::trainer();
+        cmd.args(["train", "--quiet", "--force", "--run-dir"]).arg(&dir);
+        for set in sets {
+            cmd.args(["--set", set]);
+        }
+        let mut child = cmd
+            .stderr(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("trainer starts");
+        wait_for_rows(&dir, rows, Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(500));
+        let killed = std::process::Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status();
+        assert!(killed.is_ok_and(|s| s.success()));
+        let signalled = Instant::now();
+        let status = loop {
+            if let Ok(Some(status)) = child.try_wait() {
+                break status;
+            }
+            if signalled.elapsed() > Duration::from_secs(60) {
+                let _ = child.kill();
+                panic!("{sets:?}: still running 60 s after Ctrl-C");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        assert_eq!(status.code(), Some(130), "{sets:?}");
+        assert!(dir.join("checkpoints/resume.safetensors").is_file(), "{sets:?}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,6 +1,7 @@
 //! Learning from pixels end to end: Double DQN with the 2013 conv net on
 //! `cartpole-pixels` trains for a few thousand steps on the CPU without
-//! error, its TD loss stays finite, and `trainer eval` plays the result.
+//! error, its TD loss stays finite, its reported returns are the env's own
+//! (unclipped), and `trainer eval` plays the result.
 
 mod common;
 
@@ -19,6 +20,7 @@ fn ddqn_on_cartpole_pixels_trains_with_a_finite_td_loss() {
         "eval_frequency=0",
         "eval_episodes=2",
         "device=cpu",
+        "clip_rewards=true",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -40,6 +42,13 @@ fn ddqn_on_cartpole_pixels_trains_with_a_finite_td_loss() {
     assert!(loss.is_finite(), "TD loss {loss}");
     assert_eq!(outcome.eval_returns.len(), 2);
     assert!(outcome.eval_returns.iter().all(|r| (1.0..=500.0).contains(r)));
+    // clip_rewards clips what the learner stores, not what is reported: an
+    // agent step of 4 env steps reports its 4 (clipped, it would be 1).
+    let rows = common::metrics_rows(&dir);
+    assert!(!rows.is_empty());
+    for (episode, _, ret, length) in rows.iter().filter(|r| r.3 >= 2) {
+        assert!(*ret > *length as f64, "episode {episode}: return {ret} over {length} agent steps");
+    }
 
     let out = common::trainer()
         .args(["eval", "--json", "--episodes", "1", "--run"])
