@@ -121,8 +121,14 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
             vec!["sweep", "--seeds", "0-100000000000"],
             "--seeds '0-100000000000' is 100000000001 seeds; a sweep takes at most 100000",
         ),
-        (vec!["sweep", "--jobs", "100000000"], "--jobs 100000000: at most 1024 runs at once"),
-        (vec!["sweep", "--episodes", "0"], "--episodes 0: a sweep run needs at least 1 episode"),
+        (
+            vec!["sweep", "--jobs", "100000000"],
+            "--jobs 100000000: at most 1024 runs at once",
+        ),
+        (
+            vec!["sweep", "--episodes", "0"],
+            "--episodes 0: a sweep run needs at least 1 episode",
+        ),
         (
             vec!["train", "--set", "gamma=0.5\nbatch_size=0"],
             "the value of gamma spans lines; give one key=value per --set",
@@ -132,7 +138,15 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
             "bins applies to qlearning and sarsa, not algo = 'ddqn'; remove it or change that",
         ),
         (
-            vec!["train", "--algo", "qlearning", "--env", "mountaincar", "--set", "buffer_size=10"],
+            vec![
+                "train",
+                "--algo",
+                "qlearning",
+                "--env",
+                "mountaincar",
+                "--set",
+                "buffer_size=10",
+            ],
             "buffer_size applies to dqn and ddqn, not algo = 'qlearning'",
         ),
         (
@@ -147,9 +161,18 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
             vec!["train", "--set", "seed=18446744073709551616"],
             "seed = 18446744073709551616 is not a number TOML can hold",
         ),
-        (vec!["train", "--set", "hidden=[1.5]"], "--set hidden=[1.5]: hidden[0]: invalid type"),
-        (vec!["train", "--seed", "-1"], "invalid value '-1' for '--seed <SEED>'"),
-        (vec!["eval", "--episodes", "-3"], "invalid value '-3' for '--episodes <EPISODES>'"),
+        (
+            vec!["train", "--set", "hidden=[1.5]"],
+            "--set hidden=[1.5]: hidden[0]: invalid type",
+        ),
+        (
+            vec!["train", "--seed", "-1"],
+            "invalid value '-1' for '--seed <SEED>'",
+        ),
+        (
+            vec!["eval", "--episodes", "-3"],
+            "invalid value '-3' for '--episodes <EPISODES>'",
+        ),
     ];
     for (args, want) in cases {
         let out = trainer(&args, None);

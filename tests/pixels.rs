@@ -47,7 +47,10 @@ fn ddqn_on_cartpole_pixels_trains_with_a_finite_td_loss() {
     let rows = common::metrics_rows(&dir);
     assert!(!rows.is_empty());
     for (episode, _, ret, length) in rows.iter().filter(|r| r.3 >= 2) {
-        assert!(*ret > *length as f64, "episode {episode}: return {ret} over {length} agent steps");
+        assert!(
+            *ret > *length as f64,
+            "episode {episode}: return {ret} over {length} agent steps"
+        );
     }
 
     let out = common::trainer()

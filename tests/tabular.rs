@@ -41,12 +41,23 @@ fn qlearning_on_mountaincar_reaches_the_flag_and_evaluates() {
     // The shipped config evaluates during training: the kept table is the
     // best evaluated one, saved apart from the final table, and so labelled.
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("greedy evaluation (best table, 100 episodes)"), "{stdout}");
-    let (best, latest) = (run.join("checkpoints/best.safetensors"), run.join("checkpoints/latest.safetensors"));
+    assert!(
+        stdout.contains("greedy evaluation (best table, 100 episodes)"),
+        "{stdout}"
+    );
+    let (best, latest) = (
+        run.join("checkpoints/best.safetensors"),
+        run.join("checkpoints/latest.safetensors"),
+    );
     assert!(best.is_file() && latest.is_file());
     let eval_json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap_or_default()).expect("eval.json");
-    assert!(eval_json["checkpoint"].as_str().is_some_and(|c| c.ends_with("best.safetensors")));
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap_or_default())
+            .expect("eval.json");
+    assert!(
+        eval_json["checkpoint"]
+            .as_str()
+            .is_some_and(|c| c.ends_with("best.safetensors"))
+    );
 
     let gif = dir.join("mc.gif");
     let out = common::trainer()

@@ -436,7 +436,45 @@ fn learnt_reward(reward: f64, clip: bool, shaping_bonus: f64) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::learnt_reward;
+    use super::*;
+    use crate::metrics::progress::Verbosity;
+
+    #[test]
+    fn shaping_reaches_the_stored_reward_and_max_episodes_ends_the_run() {
+        let set: Vec<String> = [
+            "shaping=angle",
+            "shaping_scale=2",
+            "max_episodes=3",
+            "eval_frequency=0",
+            "tensorboard=false",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let cfg = crate::config::load(None, &set).expect("config");
+        let dir = std::env::temp_dir().join(format!("trainer-dqnrun-{}", std::process::id()));
+        let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
+        let mut dqn = DqnRun::new(&cfg, &run, Verbosity::Quiet).expect("run");
+        let before = dqn.env.state();
+        dqn.step().expect("step");
+        let after = dqn.env.state();
+        let bonus = dqn.shaper.bonus(&before, &after, false);
+        assert!(bonus.abs() > 1e-6, "the angle potential moved");
+        let stored = dqn.buffer.sample(1, &mut dqn.rng).rewards.double_value(&[0]);
+        assert!(
+            (stored - (1.0 + bonus)).abs() < 1e-5,
+            "stored {stored}, want 1 + {bonus}"
+        );
+        while !dqn.finished() {
+            dqn.step().expect("step");
+        }
+        assert_eq!(dqn.log.episodes(), 3);
+        assert!(
+            dqn.log.returns.iter().all(|r| r.fract() == 0.0),
+            "reported returns are unshaped"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn the_learnt_reward_is_clipped_to_its_sign_and_shaped() {
