@@ -20,13 +20,12 @@ fn wait_for_rows(dir: &Path, rows: usize, limit: Duration) {
     }
 }
 
-#[test]
-fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
-    let dir = common::temp_dir("interrupt");
-    // No periodic checkpoint before the interrupt: whatever is saved, Ctrl-C saved.
-    let child = common::trainer()
+/// A 500 000-step run with no periodic checkpoint before 400 000 steps:
+/// whatever is saved when it is stopped, the signal handler saved.
+fn start_long_run(dir: &Path) -> std::process::Child {
+    common::trainer()
         .args(["train", "--quiet", "--force", "--run-dir"])
-        .arg(&dir)
+        .arg(dir)
         .args([
             "--set",
             "total_timesteps=500000",
@@ -36,12 +35,23 @@ fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
         .stderr(Stdio::piped())
         .stdout(Stdio::piped())
         .spawn()
-        .expect("trainer starts");
-    wait_for_rows(&dir, 40, Duration::from_secs(60));
-    let killed = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .expect("trainer starts")
+}
+
+/// Sends `signal` (`-INT`, `-TERM`) to `child`.
+fn signal(child: &std::process::Child, signal: &str) {
+    let sent = std::process::Command::new("kill")
+        .args([signal, &child.id().to_string()])
         .status();
-    assert!(killed.is_ok_and(|s| s.success()));
+    assert!(sent.is_ok_and(|s| s.success()));
+}
+
+#[test]
+fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
+    let dir = common::temp_dir("interrupt");
+    let child = start_long_run(&dir);
+    wait_for_rows(&dir, 40, Duration::from_secs(60));
+    signal(&child, "-INT");
     let out = child.wait_with_output().expect("trainer exits");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(130), "{stderr}");
@@ -123,24 +133,9 @@ fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
 #[test]
 fn sigterm_saves_a_resumable_run_and_exits_143() {
     let dir = common::temp_dir("sigterm");
-    let child = common::trainer()
-        .args(["train", "--quiet", "--force", "--run-dir"])
-        .arg(&dir)
-        .args([
-            "--set",
-            "total_timesteps=500000",
-            "--set",
-            "checkpoint_frequency=400000",
-        ])
-        .stderr(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("trainer starts");
+    let child = start_long_run(&dir);
     wait_for_rows(&dir, 10, Duration::from_secs(60));
-    let killed = std::process::Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status();
-    assert!(killed.is_ok_and(|s| s.success()));
+    signal(&child, "-TERM");
     let out = child.wait_with_output().expect("trainer exits");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(143), "{stderr}");
@@ -173,10 +168,7 @@ fn ctrl_c_cuts_long_inner_loops_short() {
             .expect("trainer starts");
         wait_for_rows(&dir, rows, Duration::from_secs(60));
         std::thread::sleep(Duration::from_millis(500));
-        let killed = std::process::Command::new("kill")
-            .args(["-INT", &child.id().to_string()])
-            .status();
-        assert!(killed.is_ok_and(|s| s.success()));
+        signal(&child, "-INT");
         let signalled = Instant::now();
         let status = loop {
             if let Ok(Some(status)) = child.try_wait() {
