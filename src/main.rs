@@ -8,6 +8,18 @@ use clap::Parser;
 use trainer::cli::{self, Cli};
 
 fn main() -> ExitCode {
+    // A panic (libtorch failing to allocate, a bug) still ends in one line
+    // that says what happened, not a backtrace; exit code 101 as Rust's.
+    std::panic::set_hook(Box::new(|info| {
+        let message = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("unknown cause");
+        let first = message.lines().next().unwrap_or_default();
+        eprintln!("error: internal failure: {first} (please report it with the command that led here)");
+    }));
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) if !e.use_stderr() => {

@@ -61,3 +61,41 @@ fn ddqn_on_cartpole_pixels_trains_with_a_finite_td_loss() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Every pixel env has a built-in config that trains (MountainCar and
+/// Acrobot seen as frames used to crash on an MLP fed bytes).
+#[test]
+fn every_pixel_env_trains_from_its_built_in_config() {
+    for env in ["mountaincar-pixels", "acrobot-pixels"] {
+        let dir = common::temp_dir(env);
+        let out = common::trainer()
+            .args(["train", "--quiet", "--force", "--env", env, "--run-dir"])
+            .arg(&dir)
+            .args([
+                "--set",
+                "total_timesteps=300",
+                "--set",
+                "learning_starts=100",
+                "--set",
+                "buffer_size=500",
+            ])
+            .args([
+                "--set",
+                "eval_frequency=0",
+                "--set",
+                "eval_episodes=1",
+                "--set",
+                "device=cpu",
+            ])
+            .output()
+            .expect("trainer runs");
+        assert!(
+            out.status.success(),
+            "{env}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let config = std::fs::read_to_string(dir.join("config.toml")).unwrap_or_default();
+        assert!(config.contains("network = \"cnn2013\""), "{env}: {config}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
