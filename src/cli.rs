@@ -28,6 +28,18 @@ pub enum Command {
     Rollout(RolloutArgs),
     /// Train a tabular learner over a grid of bins × shaping × seeds, in parallel.
     Sweep(SweepArgs),
+    /// Compare groups of seeds (trainer train --seeds): a table and their curves on one plot.
+    Compare(CompareArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// Group folders written by `trainer train --seeds`.
+    #[arg(required = true, value_name = "GROUP")]
+    pub groups: Vec<PathBuf>,
+    /// Where the curves go (default: compare.png in the current folder).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -115,6 +127,14 @@ pub struct TrainArgs {
     /// Seed; overrides the config's `seed`.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Train one run per seed (a range like 0-9 or a list like 0,3,5) in a
+    /// group folder, with the group's report (IQM and mean with 95 %
+    /// intervals, curves.png). --run-dir names the group folder.
+    #[arg(long, value_name = "SEEDS", conflicts_with_all = ["seed", "resume"])]
+    pub seeds: Option<String>,
+    /// With --seeds: runs trained at once, one thread each (default: the CPU's cores).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1024))]
+    pub jobs: Option<u64>,
     /// Environment; overrides the config's `env` (cartpole, mountaincar,
     /// acrobot, or a pixel view: cartpole-pixels, mountaincar-pixels, acrobot-pixels).
     #[arg(long)]
@@ -128,7 +148,8 @@ pub struct TrainArgs {
     /// Run folder (default: runs/<env>__<algo>__<seed>__<unix time>).
     #[arg(long, value_name = "DIR", conflicts_with = "resume")]
     pub run_dir: Option<PathBuf>,
-    /// Continue the interrupted run in DIR with its config.toml (plus any --set).
+    /// Continue the interrupted run in DIR with its config.toml (plus any
+    /// --set); a group folder continues every seed that has not finished.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "seed", "env", "bins"])]
     pub resume: Option<PathBuf>,
     /// Replace the run in a run folder that already holds one (its other files are kept).
@@ -177,6 +198,7 @@ pub fn run(cli: Cli) -> anyhow::Result<u8> {
         Command::Eval(args) => commands::eval::run(args).map(|()| 0),
         Command::Rollout(args) => commands::rollout::run(args).map(|()| 0),
         Command::Sweep(args) => commands::sweep::run(args).map(|()| 0),
+        Command::Compare(args) => commands::compare::run(args).map(|()| 0),
     }
 }
 

@@ -22,9 +22,10 @@ pub enum Error {
     Io { path: PathBuf, cause: std::io::Error },
     #[error("libtorch: {0}")]
     Torch(tch::TchError),
-    /// The loss or the weights stopped being finite numbers.
+    /// A failure while running, in words: training diverged, seeds of a
+    /// group failed.
     #[error("{0}")]
-    Diverged(String),
+    Failed(String),
 }
 
 impl From<tch::TchError> for Error {
@@ -46,7 +47,7 @@ impl Error {
     pub fn exit_code(&self) -> u8 {
         match self {
             Error::Config(_) | Error::Env(_) | Error::Input(_) => 2,
-            Error::Io { .. } | Error::Torch(_) | Error::Diverged(_) => 1,
+            Error::Io { .. } | Error::Torch(_) | Error::Failed(_) => 1,
         }
     }
 }

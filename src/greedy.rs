@@ -43,7 +43,7 @@ pub fn episode_returns(
 }
 
 /// What `eval.json` holds, whoever wrote it (the end of training or `trainer eval`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct EvalSummary {
     /// The weights evaluated.
     pub checkpoint: PathBuf,
@@ -66,6 +66,13 @@ impl EvalSummary {
             mean,
             std,
         }
+    }
+
+    /// Reads a run folder's `eval.json`.
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        serde_json::from_str(&text)
+            .map_err(|e| Error::Input(format!("{}: not an eval.json: {e}", path.display())))
     }
 
     /// Writes the summary as pretty JSON to `path` (a run folder's `eval.json`).

@@ -16,6 +16,7 @@ pub mod error;
 pub mod files;
 pub mod float_mode;
 pub mod greedy;
+pub mod group;
 pub mod interrupt;
 pub mod memory;
 pub mod metrics;

@@ -1,6 +1,7 @@
 //! One file per subcommand: each turns its parsed flags into library calls
 //! and prints its report. `cli` holds the flags and dispatches here.
 
+pub mod compare;
 pub mod eval;
 pub mod rollout;
 pub mod sweep;

@@ -2,14 +2,17 @@
 //! and learner), flags and `--set` overrides, a run folder, the training run
 //! itself (`train::train`), and the report: `eval.json` and three lines.
 
+use std::path::Path;
+
 use crate::cli::TrainArgs;
 use crate::config::{self, Config};
 use crate::env;
 use crate::error::{Error, Result};
+use crate::group::{self, Group, Job};
 use crate::memory;
+use crate::sweep;
 use anyhow::Context as _;
 
-use crate::greedy::EvalSummary;
 use crate::interrupt;
 use crate::metrics::progress::Verbosity;
 use crate::run_dir::RunDir;
@@ -35,28 +38,30 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     if let Some(device) = args.device {
         overrides.push(format!("device={device}"));
     }
-    overrides.extend(args.overrides);
+    overrides.extend(args.overrides.iter().cloned());
+    if let Some(dir) = args.resume.as_deref().filter(|d| Group::is_group(d)) {
+        return resume_group(dir, &overrides, &args);
+    }
+    if let Some(seeds) = &args.seeds {
+        return train_group(seeds, &overrides, &args);
+    }
     let (cfg, run) = match &args.resume {
         Some(dir) => {
             let run = RunDir::open(dir)?;
             let cfg = config::load_run(&run.config(), &overrides)?;
-            preflight(&cfg)?;
+            preflight(&cfg, 1)?;
             (cfg, run)
         }
         None => {
             let builtin = config::builtin(args.env, args.algo);
             let cfg = config::load_or(args.config.as_deref(), builtin, &overrides)?;
-            preflight(&cfg)?;
+            preflight(&cfg, 1)?;
             let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
             (cfg, run)
         }
     };
     interrupt::install();
-    let verbosity = if args.quiet {
-        Verbosity::Quiet
-    } else {
-        Verbosity::Progress
-    };
+    let verbosity = verbosity(&args);
     if !args.quiet {
         eprintln!(
             "{} {} on {} (seed {}) for up to {} steps in {}",
@@ -86,12 +91,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
         );
         return Ok(interrupt::exit_code());
     }
-    let weights = if outcome.evaluated == "best" {
-        run.best()
-    } else {
-        run.latest()
-    };
-    let summary = EvalSummary::new(weights, outcome.eval_seed, outcome.eval_returns.clone());
+    let summary = outcome.eval_summary(&run);
     let (mean, std) = (summary.mean, summary.std);
     println!(
         "trained {} steps, {} episodes in {:.1} s{}",
@@ -119,13 +119,127 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
 /// What can still be wrong once the config reads well, checked before the
 /// run folder is touched: the device, and whether what the run allocates
 /// fits in the memory free here.
-fn preflight(cfg: &Config) -> Result<()> {
+fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
     let env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings());
-    let needs = if cfg.common.algo.is_tabular() {
+    let mut needs = if cfg.common.algo.is_tabular() {
         memory::table_needs(&cfg.tabular.bins, env.n_actions(), 1)
     } else {
         cfg.dqn.device.resolve().map_err(Error::Input)?;
         memory::dqn_needs(cfg, env.observation_dim(), env.n_actions())
     };
+    if at_once > 1 {
+        for need in needs.iter_mut() {
+            need.bytes *= at_once as f64;
+            need.setting = format!("{} in {at_once} runs at once (--jobs)", need.setting);
+        }
+    }
     memory::check(&needs, memory::available_bytes()).map_err(Error::Input)
+}
+
+/// `--seeds`: one run per seed in a new group folder, then the report.
+fn train_group(spec: &str, overrides: &[String], args: &TrainArgs) -> anyhow::Result<u8> {
+    let seeds = sweep::parse_seeds(spec)?;
+    let builtin = config::builtin(args.env, args.algo);
+    let cfg = config::load_or(args.config.as_deref(), builtin, overrides)?;
+    let threads = threads(args.jobs, seeds.len());
+    preflight(&cfg, threads)?;
+    let group = Group::create(args.run_dir.as_deref(), &cfg, &seeds, args.force)?;
+    let jobs = group
+        .runs()
+        .into_iter()
+        .map(|(seed, run)| Job {
+            cfg: group::with_seed(&cfg, seed),
+            run,
+            resume: false,
+        })
+        .collect();
+    run_jobs(&group, &cfg, jobs, threads, args, "training")
+}
+
+/// `--resume GROUP`: every seed that has not finished continues (from its
+/// resume state, or from the start when it never saved one).
+fn resume_group(dir: &Path, overrides: &[String], args: &TrainArgs) -> anyhow::Result<u8> {
+    let group = Group::open(dir)?;
+    let mut jobs = Vec::new();
+    let mut first = None;
+    for (_, run) in group.runs() {
+        let cfg = config::load_run(&run.config(), overrides)?;
+        first.get_or_insert_with(|| cfg.clone());
+        if run.eval_json().is_file() {
+            continue; // finished
+        }
+        let resume = run.resume_state().is_file();
+        if !resume {
+            RunDir::create(Some(&run.root), &cfg, false)?;
+        }
+        jobs.push(Job { cfg, run, resume });
+    }
+    let Some(cfg) = first else {
+        return Err(Error::Input(format!("group folder {} lists no seeds", dir.display())).into());
+    };
+    let threads = threads(args.jobs, jobs.len());
+    preflight(&cfg, threads)?;
+    run_jobs(&group, &cfg, jobs, threads, args, "resuming")
+}
+
+/// Progress on stderr, unless `--quiet`.
+fn verbosity(args: &TrainArgs) -> Verbosity {
+    if args.quiet {
+        Verbosity::Quiet
+    } else {
+        Verbosity::Progress
+    }
+}
+
+/// `--jobs`, else the CPU's cores, at most one per seed.
+fn threads(jobs: Option<u64>, seeds: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (jobs.map_or(cores, |j| j as usize)).clamp(1, seeds.max(1))
+}
+
+/// Trains the group's `jobs`, writes its report and prints it.
+fn run_jobs(
+    group: &Group,
+    cfg: &Config,
+    jobs: Vec<Job>,
+    threads: usize,
+    args: &TrainArgs,
+    verb: &str,
+) -> anyhow::Result<u8> {
+    interrupt::install();
+    let verbosity = verbosity(args);
+    if !args.quiet {
+        eprintln!(
+            "{verb} {} on {}: {} seeds, {threads} at a time (each on its own thread, as `trainer train --seed S` alone), up to {} steps each, in {}",
+            cfg.common.algo,
+            cfg.common.env,
+            jobs.len(),
+            cfg.common.total_timesteps,
+            group.root.display()
+        );
+    }
+    let outcome = group::train_all(jobs, threads, verbosity);
+    for (seed, message) in &outcome.failed {
+        eprintln!("error: seed {seed}: {message}");
+    }
+    let summary = group::report(group, cfg)?;
+    if outcome.interrupted {
+        eprintln!(
+            "interrupted ({}); every seed under way saved its state; continue with: trainer train --resume {}",
+            interrupt::signal_name(),
+            group.root.display()
+        );
+        return Ok(interrupt::exit_code());
+    }
+    print!("{}", summary.markdown());
+    println!("group folder: {}", group.root.display());
+    if !outcome.failed.is_empty() {
+        return Err(Error::Failed(format!(
+            "{} of {} seeds failed (above); the report covers the others",
+            outcome.failed.len(),
+            summary.seeds.len()
+        ))
+        .into());
+    }
+    Ok(0)
 }

@@ -137,6 +137,15 @@ impl MetricsCsv {
         Ok(rows)
     }
 
+    /// Every whole row of `path`.
+    pub fn all_rows(path: &Path) -> Result<Vec<EpisodeRow>> {
+        let mut reader = csv::Reader::from_path(path).map_err(|e| csv_error(path, e))?;
+        reader
+            .deserialize()
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|e| csv_error(path, e))
+    }
+
     /// The `return` column of the first `episodes` rows of `path`.
     pub fn returns(path: &Path, episodes: u64) -> Result<Vec<f64>> {
         Ok(Self::rows(path, episodes)?

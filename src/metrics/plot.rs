@@ -11,6 +11,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -78,71 +79,83 @@ pub fn write_rewards_png(
     })
 }
 
-fn draw(
-    root: &DrawingArea<BitMapBackend<'_>, Shift>,
-    title: &str,
-    returns: &[f64],
-    window: usize,
-    threshold: f64,
-) -> DrawResult {
+/// A line chart over f64 axes, as `rewards.png` and a group's `curves.png` draw it.
+pub type Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The text of a chart's axes: the title and the two descriptions.
+pub struct Labels<'t> {
+    pub title: &'t str,
+    pub x: &'t str,
+    pub y: &'t str,
+}
+
+/// A white chart on `root` over `x` × `y`, with its title and axes (text
+/// only when the font registered) and a black frame.
+pub fn line_chart<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    labels: &Labels,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> std::result::Result<Chart<'a, 'b>, Box<dyn std::error::Error>> {
     let text = register_font();
     root.fill(&WHITE)?;
-    let episodes = returns.len().max(2) as f64;
-    let (y0, y1) = y_range(returns, threshold);
     let mut builder = ChartBuilder::on(root);
     builder.margin(20);
     if text {
         builder
-            .caption(title, ("sans-serif", 22))
+            .caption(labels.title, ("sans-serif", 22))
             .x_label_area_size(40)
             .y_label_area_size(60);
     }
-    let mut chart = builder.build_cartesian_2d(1.0..episodes, y0..y1)?;
+    let mut chart = builder.build_cartesian_2d(x.clone(), y.clone())?;
     if text {
         chart
             .configure_mesh()
             .disable_mesh()
-            .x_desc("episode")
-            .y_desc("return")
+            .x_desc(labels.x)
+            .y_desc(labels.y)
             .label_style(("sans-serif", 14))
             .x_label_formatter(&|x| format!("{x:.0}"))
             .y_label_formatter(&|y| format!("{y:.0}"))
             .draw()?;
     }
     chart.draw_series(std::iter::once(Rectangle::new(
-        [(1.0, y0), (episodes, y1)],
+        [(x.start, y.start), (x.end, y.end)],
         BLACK,
     )))?;
+    Ok(chart)
+}
 
-    let light = RGBColor(120, 160, 230);
-    let dark = RGBColor(0, 0, 140);
+/// A line with its legend entry (the entry only when the font registered).
+pub fn labelled_line(
+    chart: &mut Chart,
+    points: impl IntoIterator<Item = (f64, f64)>,
+    style: ShapeStyle,
+    label: &str,
+) -> DrawResult {
+    let series = chart.draw_series(LineSeries::new(points, style))?;
+    if register_font() {
+        series
+            .label(label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], style));
+    }
+    Ok(())
+}
+
+/// The red dashed line at `threshold` across `x`, then the legend box.
+pub fn finish_chart<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    x: std::ops::Range<f64>,
+    threshold: f64,
+) -> DrawResult {
     let red = RGBColor(THRESHOLD_RGB.0, THRESHOLD_RGB.1, THRESHOLD_RGB.2);
-    let points = |v: &[f64]| {
-        v.iter()
-            .enumerate()
-            .map(|(i, &r)| (i as f64 + 1.0, r))
-            .collect::<Vec<_>>()
-    };
-    let series = chart.draw_series(LineSeries::new(points(returns), light.stroke_width(1)))?;
-    if text {
-        series
-            .label("episode return")
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], light));
-    }
-    let mean = super::window::RollingWindow::means(returns, window);
-    let series = chart.draw_series(LineSeries::new(points(&mean), dark.stroke_width(2)))?;
-    if text {
-        series
-            .label(format!("mean of last {window}"))
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], dark.stroke_width(2)));
-    }
     let series = chart.draw_series(DashedLineSeries::new(
-        [(1.0, threshold), (episodes, threshold)],
+        [(x.start, threshold), (x.end, threshold)],
         12,
         8,
         red.stroke_width(2),
     ))?;
-    if text {
+    if register_font() {
         series
             .label(format!("solved at {threshold}"))
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], red.stroke_width(2)));
@@ -155,6 +168,35 @@ fn draw(
             .draw()?;
     }
     Ok(())
+}
+
+fn draw(
+    root: &DrawingArea<BitMapBackend<'_>, Shift>,
+    title: &str,
+    returns: &[f64],
+    window: usize,
+    threshold: f64,
+) -> DrawResult {
+    let episodes = returns.len().max(2) as f64;
+    let (y0, y1) = y_range(returns, threshold);
+    let labels = Labels {
+        title,
+        x: "episode",
+        y: "return",
+    };
+    let mut chart = line_chart(root, &labels, 1.0..episodes, y0..y1)?;
+    let points = |v: &[f64]| {
+        v.iter()
+            .enumerate()
+            .map(|(i, &r)| (i as f64 + 1.0, r))
+            .collect::<Vec<_>>()
+    };
+    let light = RGBColor(120, 160, 230).stroke_width(1);
+    labelled_line(&mut chart, points(returns), light, "episode return")?;
+    let mean = super::window::RollingWindow::means(returns, window);
+    let dark = RGBColor(0, 0, 140).stroke_width(2);
+    labelled_line(&mut chart, points(&mean), dark, &format!("mean of last {window}"))?;
+    finish_chart(&mut chart, 1.0..episodes, threshold)
 }
 
 #[cfg(test)]

@@ -280,7 +280,7 @@ impl<'a> DqnRun<'a> {
             Some(step) => format!("{} holds the weights of step {step}", self.run.latest().display()),
             None => "no checkpoint was written".to_string(),
         };
-        Error::Diverged(format!(
+        Error::Failed(format!(
             "training diverged at step {}: {what} (is learning_rate = {} too large?); {kept}",
             self.counters.global_step,
             crate::config::short_number(self.cfg.common.learning_rate)
@@ -336,6 +336,15 @@ impl<'a> DqnRun<'a> {
             self.save_state()?;
         }
         Ok(())
+    }
+
+    /// Where the run is.
+    pub fn status(&self) -> super::RunStatus {
+        super::RunStatus {
+            step: self.counters.global_step,
+            episodes: self.log.episodes(),
+            rolling_mean: self.log.rolling_mean(),
+        }
     }
 
     /// The progress bar, redrawn when due.

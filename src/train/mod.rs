@@ -30,6 +30,7 @@ pub use dqn::DqnRun;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
+use crate::greedy::EvalSummary;
 use crate::interrupt;
 use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::plot;
@@ -64,9 +65,44 @@ pub struct Outcome {
     pub last_td_loss: Option<f64>,
 }
 
+impl Outcome {
+    /// The final evaluation as `eval.json` holds it: the kept weights' path,
+    /// the seed of the resets and the returns.
+    pub fn eval_summary(&self, run: &RunDir) -> EvalSummary {
+        let weights = if self.evaluated == "best" {
+            run.best()
+        } else {
+            run.latest()
+        };
+        EvalSummary::new(weights, self.eval_seed, self.eval_returns.clone())
+    }
+}
+
+/// Where a run is, for a caller that shows several at once (a group's
+/// progress line).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RunStatus {
+    pub step: u64,
+    pub episodes: u64,
+    /// Mean return over the solved window (fewer episodes at the start).
+    pub rolling_mean: f64,
+}
+
 /// Trains an agent as `cfg` says, writing into `run`. With `resume`, the
 /// run folder's saved state is loaded first and training continues from it.
 pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> Result<Outcome> {
+    train_observed(cfg, run, verbosity, resume, &mut |_| {})
+}
+
+/// As [`train`], calling `observe` after every step of a network learner
+/// (and once at the end of a table learner).
+pub fn train_observed(
+    cfg: &Config,
+    run: &RunDir,
+    verbosity: Verbosity,
+    resume: bool,
+    observe: &mut dyn FnMut(&RunStatus),
+) -> Result<Outcome> {
     if cfg.common.algo.is_tabular() {
         if resume {
             return Err(Error::Input(format!(
@@ -74,7 +110,19 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
                 cfg.common.algo
             )));
         }
-        return tabular::train(cfg, run, verbosity);
+        let outcome = tabular::train(cfg, run, verbosity)?;
+        observe(&RunStatus {
+            step: outcome.steps,
+            episodes: outcome.episodes,
+            rolling_mean: crate::metrics::window::RollingWindow::means(
+                &outcome.episode_returns,
+                cfg.common.solved_window,
+            )
+            .last()
+            .copied()
+            .unwrap_or(0.0),
+        });
+        return Ok(outcome);
     }
     let mut dqn = if resume {
         DqnRun::resume(cfg, run, verbosity)?
@@ -91,6 +139,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity, resume: bool) -> 
         dqn.evaluate_if_due()?;
         dqn.checkpoint_if_due()?;
         dqn.show_progress();
+        observe(&dqn.status());
     }
     dqn.finish(interrupted)
 }

@@ -1,0 +1,288 @@
+//! Many seeds in one command: `trainer train --seeds 0-9` trains one
+//! ordinary run per seed (its own env, replay buffer, ε schedule, random
+//! stream and run folder, loadable by `eval` and resumable alone) inside a
+//! group folder, `jobs` at a time on threads, and writes the group's report
+//! (`report.rs`: IQM and mean with bootstrap intervals, curves).
+//!
+//! Each seed runs exactly the code a single `trainer train --seed S` runs,
+//! so a seed's returns in a group are those of the seed alone, bit for bit
+//! (tested). The seeds share nothing but the CPU. (Training K small MLPs in
+//! one set of batched tensors, which would share libtorch's per-op cost
+//! among them, is not built yet; every network takes this path.)
+
+pub mod report;
+pub mod stats;
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Config;
+use crate::error::{Error, Result};
+use crate::interrupt;
+use crate::metrics::progress::{Progress, Verbosity};
+use crate::run_dir::RunDir;
+use crate::train::{self, RunStatus};
+use report::{SeedResult, Summary};
+
+/// What `group.json` holds: the seeds and their run folders (relative).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Members {
+    pub seeds: Vec<Member>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Member {
+    pub seed: u64,
+    pub dir: String,
+}
+
+/// A group folder: `group.json`, `summary.json`, `summary.md`,
+/// `curves.png`, and one run folder per seed.
+#[derive(Debug, Clone)]
+pub struct Group {
+    pub root: PathBuf,
+    pub members: Members,
+}
+
+impl Group {
+    pub fn members_file(root: &Path) -> PathBuf {
+        root.join("group.json")
+    }
+
+    /// Whether `dir` is a group folder (it has a `group.json`).
+    pub fn is_group(dir: &Path) -> bool {
+        Self::members_file(dir).is_file()
+    }
+
+    /// Creates the group folder (`dir`, or `runs/<env>__<algo>__seeds<first>-<last>__<time>`)
+    /// and one run folder per seed, each with its config.
+    pub fn create(dir: Option<&Path>, cfg: &Config, seeds: &[u64], force: bool) -> Result<Self> {
+        let secs = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let (first, last) = (
+            seeds.first().copied().unwrap_or(0),
+            seeds.last().copied().unwrap_or(0),
+        );
+        let root = dir.map(Path::to_path_buf).unwrap_or_else(|| {
+            PathBuf::from("runs").join(format!(
+                "{}__{}__seeds{first}-{last}__{secs}",
+                cfg.common.env, cfg.common.algo
+            ))
+        });
+        let held = std::fs::read_dir(&root)
+            .map(|mut d| d.next().is_some())
+            .unwrap_or(false);
+        if held && !force {
+            return Err(Error::Input(format!(
+                "group folder {} already holds files; pass --force to replace the group, or choose another --run-dir",
+                root.display()
+            )));
+        }
+        if held && Self::is_group(&root) {
+            // --force: the earlier group's report and seed folders go.
+            let old = Self::open(&root)?;
+            for m in &old.members.seeds {
+                let path = root.join(&m.dir);
+                std::fs::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?;
+            }
+            for name in ["group.json", "summary.json", "summary.md", "curves.png"] {
+                let _ = std::fs::remove_file(root.join(name));
+            }
+        }
+        std::fs::create_dir_all(&root).map_err(|e| Error::io(&root, e))?;
+        let members = Members {
+            seeds: seeds
+                .iter()
+                .map(|&seed| Member {
+                    seed,
+                    dir: format!("{}__{}__{seed}__{secs}", cfg.common.env, cfg.common.algo),
+                })
+                .collect(),
+        };
+        for m in &members.seeds {
+            RunDir::create(Some(&root.join(&m.dir)), &with_seed(cfg, m.seed), force)?;
+        }
+        let json = serde_json::to_string_pretty(&members).map_err(|e| Error::Input(e.to_string()))?;
+        crate::files::write_whole(&Self::members_file(&root), (json + "\n").as_bytes())?;
+        Ok(Self { root, members })
+    }
+
+    /// An existing group folder.
+    pub fn open(root: &Path) -> Result<Self> {
+        let path = Self::members_file(root);
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let members: Members = serde_json::from_str(&text)
+            .map_err(|e| Error::Input(format!("{}: not a group.json: {e}", path.display())))?;
+        Ok(Self {
+            root: root.to_path_buf(),
+            members,
+        })
+    }
+
+    /// The run folder of each seed.
+    pub fn runs(&self) -> Vec<(u64, RunDir)> {
+        self.members
+            .seeds
+            .iter()
+            .map(|m| {
+                (
+                    m.seed,
+                    RunDir {
+                        root: self.root.join(&m.dir),
+                    },
+                )
+            })
+            .collect()
+    }
+}
+
+/// `cfg` with `seed`.
+pub fn with_seed(cfg: &Config, seed: u64) -> Config {
+    let mut cfg = cfg.clone();
+    cfg.common.seed = seed;
+    cfg
+}
+
+/// One seed to train: its config and folder, and whether it continues a
+/// saved state (else it starts fresh; a finished seed is not listed).
+pub struct Job {
+    pub cfg: Config,
+    pub run: RunDir,
+    pub resume: bool,
+}
+
+/// What a group's training did.
+pub struct GroupOutcome {
+    pub interrupted: bool,
+    /// Seeds that failed, with their one-line reason.
+    pub failed: Vec<(u64, String)>,
+}
+
+/// Trains `jobs` on `threads` threads, each seed as `trainer train` alone
+/// would, writing its `eval.json` when it finishes; shows one progress line
+/// for all of them.
+pub fn train_all(jobs: Vec<Job>, threads: usize, verbosity: Verbosity) -> GroupOutcome {
+    let total: u64 = jobs.iter().map(|j| j.cfg.common.total_timesteps).sum();
+    let statuses: Vec<Mutex<(RunStatus, bool)>> =
+        jobs.iter().map(|_| Mutex::new(Default::default())).collect();
+    let failed = Mutex::new(Vec::new());
+    let next = AtomicUsize::new(0);
+    let finished = AtomicUsize::new(0);
+    let interrupted = std::sync::atomic::AtomicBool::new(false);
+    let workers = threads.clamp(1, jobs.len().max(1));
+    let workers_done = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                while !interrupt::requested() {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(job) = jobs.get(i) else { break };
+                    let mut observe = |s: &RunStatus| {
+                        if let Ok(mut slot) = statuses[i].lock() {
+                            *slot = (*s, true);
+                        }
+                    };
+                    let trained =
+                        train::train_observed(&job.cfg, &job.run, Verbosity::Quiet, job.resume, &mut observe);
+                    let result = trained.and_then(|outcome| {
+                        if outcome.interrupted {
+                            interrupted.store(true, Ordering::SeqCst);
+                            Ok(())
+                        } else {
+                            outcome.eval_summary(&job.run).write(&job.run.eval_json())
+                        }
+                    });
+                    if let Err(e) = result
+                        && let Ok(mut f) = failed.lock()
+                    {
+                        f.push((job.cfg.common.seed, e.to_string()));
+                    }
+                    if let Ok(mut slot) = statuses[i].lock() {
+                        slot.1 = false;
+                    }
+                    finished.fetch_add(1, Ordering::SeqCst);
+                }
+                workers_done.fetch_add(1, Ordering::SeqCst);
+            });
+        }
+        let mut progress = Progress::new(verbosity, total, 0);
+        while workers_done.load(Ordering::SeqCst) < workers {
+            std::thread::sleep(Duration::from_millis(100));
+            let snapshot: Vec<(RunStatus, bool)> = statuses
+                .iter()
+                .map(|s| s.lock().map(|s| *s).unwrap_or_default())
+                .collect();
+            let done: u64 = snapshot.iter().map(|s| s.0.step).sum();
+            progress.update(done, || {
+                status_line(&jobs, &snapshot, finished.load(Ordering::SeqCst))
+            });
+        }
+        progress.finish();
+    });
+    GroupOutcome {
+        interrupted: interrupted.load(Ordering::SeqCst) || interrupt::requested(),
+        failed: failed.into_inner().unwrap_or_default(),
+    }
+}
+
+/// `seeds 3/10 done  s4 mean(40) 212.4  s5 mean(40) 96.0`.
+fn status_line(jobs: &[Job], snapshot: &[(RunStatus, bool)], finished: usize) -> String {
+    let running: Vec<String> = jobs
+        .iter()
+        .zip(snapshot)
+        .filter(|(_, s)| s.1)
+        .map(|(j, s)| {
+            format!(
+                "s{} mean({}) {:.1}",
+                j.cfg.common.seed, j.cfg.common.solved_window, s.0.rolling_mean
+            )
+        })
+        .collect();
+    format!("seeds {finished}/{} done  {}", jobs.len(), running.join("  "))
+}
+
+/// The group's summary, read from every seed's folder (nothing written).
+pub fn summarize(group: &Group, cfg: &Config) -> Result<Summary> {
+    let seeds: Vec<SeedResult> = group
+        .runs()
+        .iter()
+        .map(|(seed, run)| SeedResult::read(*seed, run, cfg))
+        .collect::<Result<_>>()?;
+    Ok(Summary::new(cfg, seeds))
+}
+
+/// The config the group's first seed ran with (the group's, but its seed).
+pub fn config_of(group: &Group) -> Result<Config> {
+    let (_, run) = group
+        .runs()
+        .into_iter()
+        .next()
+        .ok_or_else(|| Error::Input(format!("group folder {} lists no seeds", group.root.display())))?;
+    Ok(crate::config::load_run(&run.config(), &[])?)
+}
+
+/// Reads every seed's folder and writes the group's `summary.json`,
+/// `summary.md` and `curves.png`.
+pub fn report(group: &Group, cfg: &Config) -> Result<Summary> {
+    let summary = summarize(group, cfg)?;
+    summary.write(&group.root)?;
+    let curve = report::iqm_curve(&summary.seeds);
+    let label = format!(
+        "{} {} ({} seeds)",
+        cfg.common.env,
+        cfg.common.algo,
+        summary.seeds.len()
+    );
+    report::write_curves(
+        &group.root.join("curves.png"),
+        &format!("{label}: IQM of the rolling mean, 95 % band"),
+        &[(label.clone(), curve)],
+        cfg.common.solved_threshold,
+    )?;
+    Ok(summary)
+}

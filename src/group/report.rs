@@ -1,0 +1,300 @@
+//! What a group of seeds reports: per seed, the final greedy score and the
+//! episodes and steps until the rolling mean first reached the solved
+//! threshold (read back from each run folder, so a resumed or re-read group
+//! reports the same); over seeds, their IQM and mean with 95 % bootstrap
+//! intervals, in `summary.json` and `summary.md`, and the learning curves'
+//! IQM with its band in `curves.png`.
+
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+use serde::Serialize;
+
+use super::stats::{self, Estimate};
+use crate::config::Config;
+use crate::error::{Error, Result};
+use crate::greedy::EvalSummary;
+use crate::metrics::window::RollingWindow;
+use crate::metrics::{MetricsCsv, plot};
+use crate::run_dir::RunDir;
+
+/// One seed's run, as its folder tells it.
+#[derive(Debug, Clone, Serialize)]
+pub struct SeedResult {
+    pub seed: u64,
+    pub run: PathBuf,
+    /// The final greedy evaluation's mean (None: the run did not finish).
+    pub final_greedy: Option<f64>,
+    /// The first episode (and its last step) at which the full window's
+    /// mean reached the threshold.
+    pub episodes_to_solved: Option<u64>,
+    pub steps_to_solved: Option<u64>,
+    pub steps: u64,
+    pub episodes: u64,
+    /// (step, rolling mean) after each episode, for the curves.
+    #[serde(skip)]
+    pub curve: Vec<(u64, f64)>,
+}
+
+impl SeedResult {
+    /// Reads `run`'s metrics.csv and eval.json under `cfg`'s solved check.
+    pub fn read(seed: u64, run: &RunDir, cfg: &Config) -> Result<Self> {
+        // A seed that has not started yet has no metrics.csv: no episodes.
+        let rows = if run.metrics_csv().is_file() {
+            MetricsCsv::all_rows(&run.metrics_csv())?
+        } else {
+            Vec::new()
+        };
+        let (window, threshold) = (cfg.common.solved_window, cfg.common.solved_threshold);
+        let mut rolling = RollingWindow::new(window);
+        let mut solved = None;
+        let mut curve = Vec::with_capacity(rows.len());
+        for row in &rows {
+            rolling.push(row.episodic_return);
+            curve.push((row.step, rolling.mean()));
+            if solved.is_none() && rolling.is_full() && rolling.mean() >= threshold {
+                solved = Some((row.episode, row.step));
+            }
+        }
+        let final_greedy = if run.eval_json().is_file() {
+            Some(EvalSummary::read(&run.eval_json())?.mean)
+        } else {
+            None
+        };
+        Ok(Self {
+            seed,
+            run: run.root.clone(),
+            final_greedy,
+            episodes_to_solved: solved.map(|s| s.0),
+            steps_to_solved: solved.map(|s| s.1),
+            steps: rows.last().map_or(0, |r| r.step),
+            episodes: rows.len() as u64,
+            curve,
+        })
+    }
+}
+
+/// One aggregated metric.
+#[derive(Debug, Clone, Serialize)]
+pub struct Metric {
+    pub name: String,
+    /// Seeds it was computed over.
+    pub seeds: usize,
+    pub iqm: Estimate,
+    pub mean: Estimate,
+}
+
+impl Metric {
+    fn of(name: &str, values: &[f64]) -> Self {
+        Self {
+            name: name.to_string(),
+            seeds: values.len(),
+            iqm: stats::bootstrap(values, stats::iqm),
+            mean: stats::bootstrap(values, stats::mean),
+        }
+    }
+}
+
+/// What `summary.json` holds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub env: String,
+    pub algo: String,
+    pub solved_threshold: f64,
+    pub solved_window: usize,
+    /// Seeds whose rolling mean reached the threshold.
+    pub solved: usize,
+    pub metrics: Vec<Metric>,
+    pub seeds: Vec<SeedResult>,
+}
+
+impl Summary {
+    /// Aggregates `seeds` (runs that did not finish count only in their curves).
+    pub fn new(cfg: &Config, seeds: Vec<SeedResult>) -> Self {
+        let finished: Vec<&SeedResult> = seeds.iter().filter(|s| s.final_greedy.is_some()).collect();
+        let greedy: Vec<f64> = finished.iter().filter_map(|s| s.final_greedy).collect();
+        // A seed that never got there counts at the budget it had: a lower bound.
+        let episodes: Vec<f64> = finished
+            .iter()
+            .map(|s| s.episodes_to_solved.unwrap_or(s.episodes) as f64)
+            .collect();
+        let steps: Vec<f64> = finished
+            .iter()
+            .map(|s| s.steps_to_solved.unwrap_or(s.steps) as f64)
+            .collect();
+        Self {
+            env: cfg.common.env.to_string(),
+            algo: cfg.common.algo.to_string(),
+            solved_threshold: cfg.common.solved_threshold,
+            solved_window: cfg.common.solved_window,
+            solved: finished.iter().filter(|s| s.episodes_to_solved.is_some()).count(),
+            metrics: vec![
+                Metric::of("final greedy score", &greedy),
+                Metric::of("episodes to solved", &episodes),
+                Metric::of("steps to solved", &steps),
+            ],
+            seeds,
+        }
+    }
+
+    /// The Markdown table: one row per metric, then the seeds.
+    pub fn markdown(&self) -> String {
+        let finished = self.seeds.iter().filter(|s| s.final_greedy.is_some()).count();
+        let mut out = format!(
+            "{} {}, {} seeds ({} finished), solved (mean of {} episodes ≥ {}) on {}/{finished}\n\n",
+            self.env,
+            self.algo,
+            self.seeds.len(),
+            finished,
+            self.solved_window,
+            self.solved_threshold,
+            self.solved
+        );
+        out += "| metric | IQM [95 % CI] | mean [95 % CI] |\n|---|---|---|\n";
+        for m in &self.metrics {
+            out += &format!("| {} | {} | {} |\n", m.name, interval(&m.iqm), interval(&m.mean));
+        }
+        out += "\n(episodes and steps to solved count a seed that never solved at its whole budget: a lower bound)\n\n";
+        out +=
+            "| seed | final greedy | episodes to solved | steps to solved | run |\n|---|---|---|---|---|\n";
+        for s in &self.seeds {
+            let or_dash = |v: Option<u64>| v.map_or("-".to_string(), |v| v.to_string());
+            out += &format!(
+                "| {} | {} | {} | {} | {} |\n",
+                s.seed,
+                s.final_greedy.map_or("-".to_string(), |g| format!("{g:.1}")),
+                or_dash(s.episodes_to_solved),
+                or_dash(s.steps_to_solved),
+                s.run
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            );
+        }
+        out
+    }
+
+    /// Writes `summary.json` and `summary.md` into `dir`.
+    pub fn write(&self, dir: &Path) -> Result<()> {
+        let json = serde_json::to_string_pretty(self).map_err(|e| Error::Input(e.to_string()))?;
+        crate::files::write_whole(&dir.join("summary.json"), (json + "\n").as_bytes())?;
+        crate::files::write_whole(&dir.join("summary.md"), self.markdown().as_bytes())
+    }
+}
+
+/// `500.0 [480.2, 500.0]`.
+pub fn interval(e: &Estimate) -> String {
+    let digits = if e.value.abs() >= 1000.0 { 0 } else { 1 };
+    format!("{:.digits$} [{:.digits$}, {:.digits$}]", e.value, e.low, e.high)
+}
+
+/// Points on the step axis where the curves are compared.
+const CURVE_POINTS: usize = 100;
+
+/// The IQM of the seeds' rolling means at `CURVE_POINTS` steps up to the
+/// longest run, with its 95 % interval: (step, estimate). A seed counts at
+/// a step once it has finished an episode there; its value is the rolling
+/// mean after its last episode up to that step.
+pub fn iqm_curve(seeds: &[SeedResult]) -> Vec<(f64, Estimate)> {
+    let last = seeds.iter().map(|s| s.steps).max().unwrap_or(0);
+    (1..=CURVE_POINTS)
+        .filter_map(|i| {
+            let step = (last as f64 * i as f64 / CURVE_POINTS as f64) as u64;
+            let values: Vec<f64> = seeds
+                .iter()
+                .filter_map(|s| s.curve.iter().take_while(|p| p.0 <= step).last().map(|p| p.1))
+                .collect();
+            (!values.is_empty()).then(|| (step as f64, stats::bootstrap(&values, stats::iqm)))
+        })
+        .collect()
+}
+
+/// Draws each group's IQM curve with its band into `path`: `groups` are
+/// (label, curve) pairs; `threshold` gets the red dashed line.
+pub fn write_curves(
+    path: &Path,
+    title: &str,
+    groups: &[(String, Vec<(f64, Estimate)>)],
+    threshold: f64,
+) -> Result<()> {
+    let palette = [
+        RGBColor(0, 0, 140),
+        RGBColor(200, 90, 0),
+        RGBColor(0, 130, 60),
+        RGBColor(140, 0, 140),
+        RGBColor(90, 90, 90),
+    ];
+    let all = groups.iter().flat_map(|g| g.1.iter());
+    let x1 = all.clone().map(|p| p.0).fold(1.0, f64::max);
+    let values: Vec<f64> = all.flat_map(|p| [p.1.low, p.1.high]).collect();
+    let (y0, y1) = plot::y_range(&values, threshold);
+    plot::write_png(path, (plot::WIDTH, plot::HEIGHT), "the curves", |root| {
+        let labels = plot::Labels {
+            title,
+            x: "environment steps",
+            y: "rolling mean return (IQM over seeds)",
+        };
+        let mut chart = plot::line_chart(root, &labels, 0.0..x1, y0..y1)?;
+        for (i, (label, curve)) in groups.iter().enumerate() {
+            let color = palette[i % palette.len()];
+            let mut band: Vec<(f64, f64)> = curve.iter().map(|p| (p.0, p.1.high)).collect();
+            band.extend(curve.iter().rev().map(|p| (p.0, p.1.low)));
+            chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled())))?;
+            let line = curve.iter().map(|p| (p.0, p.1.value));
+            plot::labelled_line(&mut chart, line, color.stroke_width(2), label)?;
+        }
+        plot::finish_chart(&mut chart, 0.0..x1, threshold)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn seed(seed: u64, greedy: f64, solved: Option<(u64, u64)>, curve: Vec<(u64, f64)>) -> SeedResult {
+        SeedResult {
+            seed,
+            run: PathBuf::from(format!("runs/x__{seed}")),
+            final_greedy: Some(greedy),
+            episodes_to_solved: solved.map(|s| s.0),
+            steps_to_solved: solved.map(|s| s.1),
+            steps: curve.last().map_or(0, |p| p.0),
+            episodes: curve.len() as u64,
+            curve,
+        }
+    }
+
+    #[test]
+    fn the_summary_aggregates_known_numbers() {
+        let cfg = crate::config::load(None, &[]).expect("config");
+        let seeds = vec![
+            seed(0, 500.0, Some((100, 9000)), vec![(100, 10.0), (10000, 400.0)]),
+            seed(1, 500.0, Some((120, 11000)), vec![(100, 20.0), (10000, 300.0)]),
+            seed(2, 136.0, None, vec![(100, 5.0), (10000, 100.0)]),
+            seed(3, 500.0, Some((80, 7000)), vec![(100, 30.0), (10000, 450.0)]),
+        ];
+        let summary = Summary::new(&cfg, seeds);
+        assert_eq!(summary.solved, 3);
+        let greedy = &summary.metrics[0];
+        assert_eq!((greedy.iqm.value, greedy.mean.value), (500.0, 409.0)); // IQM: the middle two, 500 and 500
+        // The unsolved seed counts at its budget: 2 episodes.
+        assert_eq!(summary.metrics[1].mean.value, (100.0 + 120.0 + 2.0 + 80.0) / 4.0);
+        let md = summary.markdown();
+        assert!(
+            md.contains("| final greedy score | 500.0 [")
+                && md.contains("solved (mean of 40 episodes ≥ 200) on 3/4"),
+            "{md}"
+        );
+        let curve = iqm_curve(&summary.seeds);
+        assert_eq!(curve.len(), CURVE_POINTS);
+        assert_eq!(
+            curve[0].1.value,
+            stats::iqm(&[10.0, 20.0, 5.0, 30.0]),
+            "at step 100"
+        );
+        assert_eq!(
+            curve[CURVE_POINTS - 1].1.value,
+            stats::iqm(&[400.0, 300.0, 100.0, 450.0])
+        );
+    }
+}

@@ -1,0 +1,106 @@
+//! Interval estimates over seeds, as Agarwal et al. (2021, the `rliable`
+//! library) recommend for deep RL: the interquartile mean (the mean of the
+//! middle half of the runs, robust to one lucky or broken seed) and the
+//! mean, each with a 95 % percentile bootstrap interval over runs. With one
+//! task, rliable's stratified bootstrap is this plain bootstrap over seeds.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// Resamples per interval (rliable uses 2 000 to 50 000; 10 000 keeps the
+/// interval's ends steady to about 1 % here and takes milliseconds).
+pub const BOOTSTRAP_RESAMPLES: usize = 10_000;
+
+/// The mean of `values` (NaN for none).
+pub fn mean(values: &[f64]) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    values.iter().sum::<f64>() / values.len() as f64
+}
+
+/// The interquartile mean: the mean after cutting ⌊n/4⌋ values from each
+/// end of the sorted values, as `scipy.stats.trim_mean(x, 0.25)` (what
+/// rliable calls IQM).
+pub fn iqm(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let cut = sorted.len() / 4;
+    mean(&sorted[cut..sorted.len() - cut])
+}
+
+/// A point estimate and its 95 % interval.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Estimate {
+    pub value: f64,
+    pub low: f64,
+    pub high: f64,
+}
+
+/// `statistic` of `values`, with the 2.5 % and 97.5 % percentiles of the
+/// statistic over `BOOTSTRAP_RESAMPLES` resamples (with replacement) of
+/// the values; the resampling is seeded, so the same values give the same
+/// interval.
+pub fn bootstrap(values: &[f64], statistic: fn(&[f64]) -> f64) -> Estimate {
+    let value = statistic(values);
+    if values.len() < 2 {
+        return Estimate {
+            value,
+            low: value,
+            high: value,
+        };
+    }
+    let mut rng = StdRng::seed_from_u64(0x5EED_B007);
+    let mut sample = vec![0.0; values.len()];
+    let mut stats: Vec<f64> = (0..BOOTSTRAP_RESAMPLES)
+        .map(|_| {
+            for s in sample.iter_mut() {
+                *s = values[rng.random_range(0..values.len())];
+            }
+            statistic(&sample)
+        })
+        .collect();
+    stats.sort_by(f64::total_cmp);
+    let at = |q: f64| stats[((stats.len() - 1) as f64 * q).round() as usize];
+    Estimate {
+        value,
+        low: at(0.025),
+        high: at(0.975),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn iqm_cuts_a_quarter_from_each_end_as_scipy_does() {
+        let v: Vec<f64> = (1..=8).map(f64::from).collect();
+        assert_eq!(iqm(&v), 4.5); // mean of 3, 4, 5, 6
+        let v: Vec<f64> = (1..=10).map(f64::from).collect();
+        assert_eq!(iqm(&v), 5.5); // scipy.stats.trim_mean(range(1, 11), 0.25): cuts 2 each side
+        assert_eq!(iqm(&[500.0, 500.0, 9.0, 500.0, 480.0]), 493.3333333333333); // cuts one each side
+        assert_eq!(iqm(&[3.0]), 3.0);
+        assert_eq!(mean(&[1.0, 2.0, 6.0]), 3.0);
+    }
+
+    #[test]
+    fn bootstrap_intervals_hold_the_estimate_and_shrink_with_agreement() {
+        let same = bootstrap(&[500.0; 10], iqm);
+        assert_eq!((same.value, same.low, same.high), (500.0, 500.0, 500.0));
+        let spread: Vec<f64> = vec![
+            500.0, 500.0, 500.0, 136.0, 122.0, 500.0, 480.0, 500.0, 19.8, 500.0,
+        ];
+        let e = bootstrap(&spread, mean);
+        assert!(e.low < e.value && e.value < e.high, "{e:?}");
+        assert!((e.value - 375.78).abs() < 1e-9);
+        // The mean of a resample lies between the smallest and largest value.
+        assert!(e.low >= 19.8 && e.high <= 500.0);
+        assert_eq!(bootstrap(&spread, mean), e, "seeded: the same interval again");
+        let iq = bootstrap(&spread, iqm);
+        assert!(
+            iq.value > e.value,
+            "the IQM discounts the broken seeds: {iq:?} vs {e:?}"
+        );
+    }
+}
