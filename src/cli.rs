@@ -132,7 +132,11 @@ pub struct TrainArgs {
     /// intervals, curves.png). --run-dir names the group folder.
     #[arg(long, value_name = "SEEDS", conflicts_with_all = ["seed", "resume"])]
     pub seeds: Option<String>,
-    /// With --seeds: runs trained at once, one thread each (default: the CPU's cores).
+    /// With --seeds: train the seeds on threads, each exactly as alone (bit
+    /// for bit), even where their MLPs could be trained batched.
+    #[arg(long, requires = "seeds")]
+    pub no_batch: bool,
+    /// With --seeds, on threads: runs trained at once (default: the CPU's cores).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1024))]
     pub jobs: Option<u64>,
     /// Environment; overrides the config's `env` (cartpole, mountaincar,

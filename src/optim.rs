@@ -77,6 +77,52 @@ impl Optimizer {
         }
     }
 
+    /// The number of values this optimiser's parameters hold.
+    pub fn len(&self) -> i64 {
+        self.flat.numel() as i64
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// (name, offset, shape) of each parameter in the flat buffer, in order.
+    pub fn layout(&self) -> Vec<(String, i64, Vec<i64>)> {
+        let mut offset = 0;
+        self.params
+            .iter()
+            .map(|(name, p)| {
+                let at = offset;
+                offset += p.numel() as i64;
+                (name.clone(), at, p.size())
+            })
+            .collect()
+    }
+
+    /// Moves the parameters, the gradient buffer and both moments into
+    /// `flat`, `grad`, `m` and `v` (views of `len()` values each, such as
+    /// one agent's slice of a group's buffers), values kept. The update
+    /// stays this optimiser's own, now on those slices.
+    pub fn rebase(&mut self, flat: Tensor, grad: Tensor, m: Tensor, v: Tensor) {
+        tch::no_grad(|| {
+            for (target, source) in [
+                (&flat, &self.flat),
+                (&m, &self.m),
+                (&v, &self.v),
+                (&grad, &self.grad),
+            ] {
+                target.shallow_clone().copy_(source);
+            }
+            let mut offset = 0;
+            for (_, p) in &mut self.params {
+                let n = p.numel() as i64;
+                p.set_data(&flat.narrow(0, offset, n).view(p.size().as_slice()));
+                offset += n;
+            }
+        });
+        (self.flat, self.grad, self.m, self.v) = (flat, grad, m, v);
+    }
+
     /// Where the gradient of parameter `name` is to be written before
     /// [`Optimizer::step`]: a view of its slice of the flat gradient.
     pub fn grad_of(&self, name: &str) -> Option<Tensor> {

@@ -148,7 +148,13 @@ impl MlpGradient {
 /// ∂loss/∂q for `diff` = q − y, `[B]`, of the mean loss over the batch:
 /// MSE 2·diff/B; Huber (δ = 1) clamp(diff, −1, 1)/B.
 pub fn loss_gradient(loss: Loss, diff: &Tensor) -> Tensor {
-    let b = diff.size()[0] as f64;
+    loss_gradient_over(loss, diff, diff.size()[0])
+}
+
+/// As [`loss_gradient`] for the mean over `batch` values (a group's
+/// `[K, B]` differences, each agent's loss its own batch's mean).
+pub fn loss_gradient_over(loss: Loss, diff: &Tensor, batch: i64) -> Tensor {
+    let b = batch as f64;
     match loss {
         Loss::Mse => diff * (2.0 / b),
         Loss::Huber => diff.clamp(-1.0, 1.0) * (1.0 / b),

@@ -75,6 +75,11 @@ pub struct UpdateStats {
 }
 
 impl UpdateStats {
+    /// What a step on Q(s, a) = `q` towards `target` under `loss` saw.
+    pub fn new(q: Tensor, target: Tensor, loss: Loss) -> Self {
+        Self { q, target, loss }
+    }
+
     /// The batch's mean TD loss.
     pub fn td_loss(&self) -> f64 {
         td_loss(self.loss, &self.q, &self.target).double_value(&[])
@@ -178,6 +183,49 @@ impl DqnAgent {
             target,
             loss: self.loss,
         }
+    }
+
+    /// Moves the online weights, their gradient buffer and the optimiser's
+    /// moments into `online` (with `grad`, `m`, `v`) and the target weights
+    /// into `target`: views of `parameter_count()` values each, one agent's
+    /// slices of a group's buffers. Values are kept; this agent then reads
+    /// and updates its weights there.
+    pub fn rebase(&mut self, online: Tensor, grad: Tensor, m: Tensor, v: Tensor, target: Tensor) {
+        let layout = self.optimizer.layout();
+        self.optimizer.rebase(online, grad, m, v);
+        let vars = self.target.vs.variables();
+        tch::no_grad(|| {
+            for (name, offset, shape) in &layout {
+                if let Some(var) = vars.get(name) {
+                    let n: i64 = shape.iter().product();
+                    let slot = target.narrow(0, *offset, n).view(shape.as_slice());
+                    slot.shallow_clone().copy_(var);
+                    var.shallow_clone().set_data(&slot);
+                }
+            }
+        });
+        self.gradient = Gradient::for_network(&self.online, &self.optimizer);
+    }
+
+    /// Values in the online network (and in each buffer `rebase` takes).
+    pub fn parameter_count(&self) -> i64 {
+        self.optimizer.len()
+    }
+
+    /// (name, offset, shape) of each online parameter in those buffers.
+    pub fn layout(&self) -> Vec<(String, i64, Vec<i64>)> {
+        self.optimizer.layout()
+    }
+
+    /// The optimiser's step from the gradient already in its buffer (for a
+    /// group that computed it for all its agents at once).
+    pub fn step_from_gradient(&mut self) {
+        self.optimizer.step(self.max_grad_norm);
+    }
+
+    /// The loss, discount and target rule, for computing updates elsewhere.
+    pub fn rule(&self) -> (Loss, f64, bool) {
+        (self.loss, self.gamma, self.double)
     }
 
     /// Moves the target network towards the online one by `tau` (1: copy).

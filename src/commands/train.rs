@@ -208,9 +208,17 @@ fn run_jobs(
 ) -> anyhow::Result<u8> {
     interrupt::install();
     let verbosity = verbosity(args);
+    let batch = !args.no_batch;
+    let how = match group::not_batchable(&jobs).filter(|_| batch) {
+        None if batch => "batched: one set of [K, …] tensors for all their networks, one thread".to_string(),
+        why => format!(
+            "{threads} at a time, each on its own thread as `trainer train --seed S` alone{}",
+            why.map(|w| format!(" (not batched: {w})")).unwrap_or_default()
+        ),
+    };
     if !args.quiet {
         eprintln!(
-            "{verb} {} on {}: {} seeds, {threads} at a time (each on its own thread, as `trainer train --seed S` alone), up to {} steps each, in {}",
+            "{verb} {} on {}: {} seeds, {how}, up to {} steps each, in {}",
             cfg.common.algo,
             cfg.common.env,
             jobs.len(),
@@ -218,7 +226,7 @@ fn run_jobs(
             group.root.display()
         );
     }
-    let outcome = group::train_all(jobs, threads, verbosity);
+    let outcome = group::train_all(jobs, threads, batch, verbosity);
     for (seed, message) in &outcome.failed {
         eprintln!("error: seed {seed}: {message}");
     }

@@ -4,12 +4,18 @@
 //! group folder, `jobs` at a time on threads, and writes the group's report
 //! (`report.rs`: IQM and mean with bootstrap intervals, curves).
 //!
-//! Each seed runs exactly the code a single `trainer train --seed S` runs,
-//! so a seed's returns in a group are those of the seed alone, bit for bit
-//! (tested). The seeds share nothing but the CPU. (Training K small MLPs in
-//! one set of batched tensors, which would share libtorch's per-op cost
-//! among them, is not built yet; every network takes this path.)
+//! Two ways to train them, both with every seed's own env, replay, ε and
+//! random stream:
+//! - batched (`batched.rs`): fresh MLP runs that stop only at
+//!   `total_timesteps` step in lockstep on one thread, their networks'
+//!   forward and backward passes done for all K in one set of `[K, …]`
+//!   tensors; a seed's numbers equal its lone run's to float tolerance
+//!   (the products are batched, so rounding can differ), not bit for bit.
+//! - threads: anything else (conv nets, tables, resumes, early stops): each
+//!   seed runs exactly the code a single `trainer train --seed S` runs, so
+//!   its returns are those of the seed alone, bit for bit (tested).
 
+pub mod batched;
 pub mod report;
 pub mod stats;
 
@@ -20,12 +26,14 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 
+use crate::agent::DqnAgent;
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::interrupt;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::run_dir::RunDir;
-use crate::train::{self, RunStatus};
+use crate::train::{self, DqnRun, RunStatus};
+use batched::BatchedAgents;
 use report::{SeedResult, Summary};
 
 /// What `group.json` holds: the seeds and their run folders (relative).
@@ -163,10 +171,146 @@ pub struct GroupOutcome {
     pub failed: Vec<(u64, String)>,
 }
 
+/// Why `jobs` cannot train batched (None: they can).
+pub fn not_batchable(jobs: &[Job]) -> Option<&'static str> {
+    let first = &jobs.first()?.cfg;
+    let why = if jobs.len() < 2 {
+        "one seed"
+    } else if first.common.algo.is_tabular() {
+        "tables train apart"
+    } else if first.dqn.network.is_conv() {
+        "conv nets train apart"
+    } else if jobs.iter().any(|j| j.resume) {
+        "resumed runs train apart"
+    } else if first.dqn.device.resolve() != Ok(tch::Device::Cpu) {
+        "the batched path runs on the CPU"
+    } else if first.common.early_stop || first.common.max_episodes > 0 || first.eval.eval_stop_at.is_finite()
+    {
+        "early_stop, max_episodes and eval_stop_at end seeds at different steps"
+    } else {
+        let mut rest: Vec<Config> = jobs.iter().map(|j| j.cfg.clone()).collect();
+        rest.iter_mut().for_each(|c| c.common.seed = 0);
+        if rest.windows(2).any(|w| w[0] != w[1]) {
+            "the seeds' configs differ beyond their seed"
+        } else {
+            return None;
+        }
+    };
+    Some(why)
+}
+
+/// Trains `jobs` batched (see [`not_batchable`]) or else on `threads`
+/// threads, writing each seed's `eval.json` when it finishes; one progress
+/// line for all of them.
+pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosity) -> GroupOutcome {
+    if batch && not_batchable(&jobs).is_none() {
+        return train_batched(jobs, verbosity);
+    }
+    train_threads(jobs, threads, verbosity)
+}
+
+/// Every seed on one thread in lockstep, their networks batched.
+fn train_batched(jobs: Vec<Job>, verbosity: Verbosity) -> GroupOutcome {
+    let mut failed = Vec::new();
+    let outcome = |interrupted: bool, failed: Vec<(u64, String)>| GroupOutcome { interrupted, failed };
+    let mut runs = Vec::new();
+    for job in &jobs {
+        match DqnRun::new(&job.cfg, &job.run, Verbosity::Quiet) {
+            Ok(run) => runs.push(run),
+            Err(e) => return outcome(false, vec![(job.cfg.common.seed, e.to_string())]),
+        }
+    }
+    let group = {
+        let mut agents: Vec<&mut DqnAgent> = runs.iter_mut().map(DqnRun::agent_mut).collect();
+        BatchedAgents::adopt(&mut agents)
+    };
+    let Some(group) = group else {
+        let seed = jobs[0].cfg.common.seed;
+        return outcome(false, vec![(seed, "the networks cannot be batched".to_string())]);
+    };
+    let cfg = &jobs[0].cfg;
+    let k = runs.len();
+    let total: u64 = jobs.iter().map(|j| j.cfg.common.total_timesteps).sum();
+    let mut progress = Progress::new(verbosity, total, 0);
+    let mut interrupted = false;
+    let mut stepped = || -> std::result::Result<(), (usize, Error)> {
+        let at = |i: usize| move |e: Error| (i, e);
+        while !runs.iter().all(DqnRun::finished) {
+            if interrupt::requested() {
+                interrupted = true;
+                return Ok(());
+            }
+            let obs: Vec<f32> = runs
+                .iter()
+                .flat_map(|r| r.observation().iter().copied())
+                .collect();
+            let greedy = group.greedy_actions(&obs, k);
+            for (i, (run, &action)) in runs.iter_mut().zip(&greedy).enumerate() {
+                run.act(|_, _| action).map_err(at(i))?;
+            }
+            if runs[0].learning_due() {
+                for _ in 0..cfg.dqn.gradient_steps {
+                    let batches: Vec<_> = runs.iter_mut().map(DqnRun::sample).collect();
+                    let stats = {
+                        let mut agents: Vec<&mut DqnAgent> = runs.iter_mut().map(DqnRun::agent_mut).collect();
+                        group.update(&mut agents, &batches)
+                    };
+                    for (i, (run, s)) in runs.iter_mut().zip(&stats).enumerate() {
+                        run.record_update(s).map_err(at(i))?;
+                    }
+                    if interrupt::requested() {
+                        break;
+                    }
+                }
+            }
+            if runs[0].sync_due() {
+                group.sync_targets(cfg.dqn.tau);
+            }
+            for (i, run) in runs.iter_mut().enumerate() {
+                run.end_step();
+                run.evaluate_if_due().map_err(at(i))?;
+                run.checkpoint_if_due().map_err(at(i))?;
+            }
+            let snapshot: Vec<(RunStatus, bool)> = runs.iter().map(|r| (r.status(), true)).collect();
+            let done: u64 = snapshot.iter().map(|s| s.0.step).sum();
+            progress.update(done, || status_line(&jobs, &snapshot, 0));
+        }
+        Ok(())
+    };
+    let result = stepped();
+    progress.finish();
+    let broken = match result {
+        Ok(()) => None,
+        Err((i, e)) => {
+            failed.push((jobs[i].cfg.common.seed, e.to_string()));
+            Some(i)
+        }
+    };
+    // A seed that failed stops the others, which save their state (a
+    // resume continues them on threads); the failed one keeps its last
+    // finite checkpoint.
+    let stop = interrupted || broken.is_some();
+    for (i, (run, job)) in runs.into_iter().zip(&jobs).enumerate() {
+        if Some(i) == broken {
+            continue;
+        }
+        let finished = run.finish(stop).and_then(|o| {
+            if o.interrupted {
+                Ok(())
+            } else {
+                o.eval_summary(&job.run).write(&job.run.eval_json())
+            }
+        });
+        if let Err(e) = finished {
+            failed.push((job.cfg.common.seed, e.to_string()));
+        }
+    }
+    outcome(interrupted, failed)
+}
+
 /// Trains `jobs` on `threads` threads, each seed as `trainer train` alone
-/// would, writing its `eval.json` when it finishes; shows one progress line
-/// for all of them.
-pub fn train_all(jobs: Vec<Job>, threads: usize, verbosity: Verbosity) -> GroupOutcome {
+/// would.
+fn train_threads(jobs: Vec<Job>, threads: usize, verbosity: Verbosity) -> GroupOutcome {
     let total: u64 = jobs.iter().map(|j| j.cfg.common.total_timesteps).sum();
     let statuses: Vec<Mutex<(RunStatus, bool)>> =
         jobs.iter().map(|_| Mutex::new(Default::default())).collect();

@@ -188,6 +188,28 @@ impl<'a> DqnRun<'a> {
     /// transition, learn every `train_frequency` steps, sync the target
     /// every `target_network_frequency` steps.
     pub fn step(&mut self) -> Result<()> {
+        self.act(|agent, obs| agent.online.greedy_action(obs))?;
+        if self.learning_due() {
+            for _ in 0..self.cfg.dqn.gradient_steps {
+                let batch = self.sample();
+                let stats = self.agent.update(&batch);
+                self.record_update(&stats)?;
+                if interrupt::requested() {
+                    break;
+                }
+            }
+        }
+        if self.sync_due() {
+            self.agent.sync_target(self.cfg.dqn.tau);
+        }
+        self.end_step();
+        Ok(())
+    }
+
+    /// The first half of a step: ε-greedy action (`greedy` gives the online
+    /// net's choice for an observation, asked only when exploiting), the
+    /// env's step, the transition stored, the episode's end logged.
+    pub fn act(&mut self, greedy: impl FnOnce(&DqnAgent, &[f32]) -> usize) -> Result<()> {
         let cfg = self.cfg;
         self.counters.global_step += 1;
         let global_step = self.counters.global_step;
@@ -195,7 +217,7 @@ impl<'a> DqnRun<'a> {
         let action = if self.rng.random::<f64>() < self.epsilon {
             self.rng.random_range(0..self.env.n_actions())
         } else {
-            self.agent.online.greedy_action(&self.obs)
+            greedy(&self.agent, &self.obs)
         };
 
         let shaping = self.shaper.potential != Potential::None;
@@ -231,31 +253,44 @@ impl<'a> DqnRun<'a> {
         } else {
             self.obs = step.obs;
         }
-
-        if self.collected > cfg.dqn.learning_starts {
-            if global_step.is_multiple_of(cfg.dqn.train_frequency) {
-                for _ in 0..cfg.dqn.gradient_steps {
-                    self.learn(global_step)?;
-                    if interrupt::requested() {
-                        break;
-                    }
-                }
-            }
-            if global_step.is_multiple_of(cfg.dqn.target_network_frequency) {
-                self.agent.sync_target(cfg.dqn.tau);
-            }
-        }
-        self.last_step = global_step == cfg.common.total_timesteps
-            || (cfg.common.early_stop && self.log.solved_at.is_some());
         Ok(())
     }
 
-    /// One gradient step on a sampled batch, logged once every
-    /// `log_frequency` steps (the first gradient step from each multiple on,
-    /// whatever `train_frequency` is).
-    fn learn(&mut self, global_step: u64) -> Result<()> {
-        let batch = self.buffer.sample(self.cfg.dqn.batch_size, &mut self.rng);
-        let stats = self.agent.update(&batch);
+    /// Whether this step trains (`gradient_steps` rounds).
+    pub fn learning_due(&self) -> bool {
+        self.collected > self.cfg.dqn.learning_starts
+            && self
+                .counters
+                .global_step
+                .is_multiple_of(self.cfg.dqn.train_frequency)
+    }
+
+    /// Whether this step syncs the target network.
+    pub fn sync_due(&self) -> bool {
+        self.collected > self.cfg.dqn.learning_starts
+            && self
+                .counters
+                .global_step
+                .is_multiple_of(self.cfg.dqn.target_network_frequency)
+    }
+
+    /// A minibatch from this run's replay, with this run's generator.
+    pub fn sample(&mut self) -> crate::replay::Batch {
+        self.buffer.sample(self.cfg.dqn.batch_size, &mut self.rng)
+    }
+
+    /// The step's end: whether it was the last one.
+    pub fn end_step(&mut self) {
+        let cfg = self.cfg;
+        self.last_step = self.counters.global_step == cfg.common.total_timesteps
+            || (cfg.common.early_stop && self.log.solved_at.is_some());
+    }
+
+    /// After a gradient step: its TD loss, Q and SPS logged once every
+    /// `log_frequency` steps (the first gradient step from each multiple
+    /// on, whatever `train_frequency` is); a non-finite loss stops the run.
+    pub fn record_update(&mut self, stats: &crate::agent::dqn::UpdateStats) -> Result<()> {
+        let global_step = self.counters.global_step;
         if global_step >= self.next_log_step {
             self.next_log_step = next_multiple(global_step, self.cfg.log.log_frequency);
             let td_loss = stats.td_loss();
@@ -271,6 +306,16 @@ impl<'a> DqnRun<'a> {
             }
         }
         Ok(())
+    }
+
+    /// The agent, for a group that trains its agents together.
+    pub fn agent_mut(&mut self) -> &mut DqnAgent {
+        &mut self.agent
+    }
+
+    /// The observation the next action is taken on.
+    pub fn observation(&self) -> &[f32] {
+        &self.obs
     }
 
     /// The error that stops a run whose numbers stopped being finite; the

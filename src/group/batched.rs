@@ -1,0 +1,302 @@
+//! K MLP agents trained in one set of batched tensors. For networks this
+//! small libtorch's per-call cost, not the arithmetic, sets the time of an
+//! update (a 16-64-16 step is ~90 µs where its products need ~10 µs), so
+//! K agents' forward and backward passes as `[K, …]` batched products cost
+//! about what one agent's do.
+//!
+//! Each agent stays an ordinary `DqnAgent`: its weights, target weights,
+//! gradient buffer and Adam moments are re-seated (`DqnAgent::rebase`) as
+//! slices of group buffers laid out `[K, P]`, so checkpoints, evaluation
+//! and resume see the agent as they always do, while the layer weights of
+//! all K are strided `[K, out, in]` views of the same memory. Per agent,
+//! everything stays its own: its batch (sampled from its own replay with
+//! its own generator), its mean loss, its gradient's clipping and its
+//! optimiser step (the same fused loop a lone agent runs, on its slice).
+//!
+//! ```text
+//! forward:  h_0 = s [K, B, in];  z_l = b_l + h_{l-1} W_lᵀ (baddbmm);  h_l = relu(z_l)
+//! backward: dW_l = dz_lᵀ h_{l-1} (bmm);  db_l = Σ_B dz_l;  dz_{l-1} = (dz_l W_l) ⊙ [h_{l-1} > 0]
+//! ```
+
+use tch::{Kind, Tensor};
+
+use crate::agent::DqnAgent;
+use crate::agent::backprop::loss_gradient_over;
+use crate::agent::dqn::{UpdateStats, double_dqn_target, dqn_target};
+use crate::config::Loss;
+use crate::replay::Batch;
+
+/// One layer's weight and bias as `[K, out, in]` and `[K, 1, out]` views.
+struct StackedLayer {
+    weight: Tensor,
+    bias: Tensor,
+    grad_weight: Tensor,
+    grad_bias: Tensor,
+}
+
+/// The group's buffers and the views of them the batched passes use.
+pub struct BatchedAgents {
+    online: Tensor,
+    target: Tensor,
+    layers: Vec<StackedLayer>,
+    target_layers: Vec<StackedLayer>,
+    loss: Loss,
+    gamma: f64,
+    double: bool,
+}
+
+impl BatchedAgents {
+    /// Re-seats `agents` (MLPs of one architecture, fresh or loaded) into
+    /// group buffers. `None` when they are not MLPs of one shape.
+    pub fn adopt(agents: &mut [&mut DqnAgent]) -> Option<Self> {
+        let first = agents.first()?;
+        let layout = first.layout();
+        let rule = first.rule();
+        let p = first.parameter_count();
+        if agents
+            .iter()
+            .any(|a| a.layout() != layout || a.online.as_mlp().is_none())
+        {
+            return None;
+        }
+        let k = agents.len() as i64;
+        let zeros = || Tensor::zeros([k * p], (Kind::Float, tch::Device::Cpu));
+        let (online, target, grad, m, v) = (zeros(), zeros(), zeros(), zeros(), zeros());
+        for (i, agent) in agents.iter_mut().enumerate() {
+            let slice = |t: &Tensor| t.narrow(0, i as i64 * p, p);
+            agent.rebase(slice(&online), slice(&grad), slice(&m), slice(&v), slice(&target));
+        }
+        let layers = stacked_layers(&online, &grad, &layout, k, p)?;
+        let target_layers = stacked_layers(&target, &grad, &layout, k, p)?;
+        Some(Self {
+            online,
+            target,
+            layers,
+            target_layers,
+            loss: rule.0,
+            gamma: rule.1,
+            double: rule.2,
+        })
+    }
+
+    /// Q-values of `obs` `[K, B, in]` through `layers`, keeping each layer's input.
+    fn forward(layers: &[StackedLayer], obs: &Tensor, keep: Option<&mut Vec<Tensor>>) -> Tensor {
+        let mut keep = keep;
+        let last = layers.len() - 1;
+        let mut h = obs.shallow_clone();
+        for (l, layer) in layers.iter().enumerate() {
+            let mut z = layer.bias.baddbmm(&h, &layer.weight.transpose(1, 2), 1.0, 1.0);
+            if l < last {
+                z = z.relu_();
+            }
+            let input = std::mem::replace(&mut h, z);
+            if let Some(kept) = keep.as_deref_mut() {
+                kept.push(input);
+            }
+        }
+        h
+    }
+
+    /// Each agent's greedy action for its observation (`obs`: K rows of
+    /// `in` values), ties to the first action as `QNetwork::greedy_action`.
+    pub fn greedy_actions(&self, obs: &[f32], k: usize) -> Vec<usize> {
+        tch::no_grad(|| {
+            let x = Tensor::from_slice(obs).view([k as i64, 1, -1]);
+            let q = Self::forward(&self.layers, &x, None);
+            let n = q.numel();
+            let mut values = vec![0f32; n];
+            q.copy_data(&mut values, n);
+            values
+                .chunks(n / k.max(1))
+                .map(|row| {
+                    row.iter()
+                        .enumerate()
+                        .fold(
+                            (0, f32::NEG_INFINITY),
+                            |best, (a, &v)| if v > best.1 { (a, v) } else { best },
+                        )
+                        .0
+                })
+                .collect()
+        })
+    }
+
+    /// One gradient step for every agent, agent `i` on `batches[i]`: the
+    /// targets, Q(s, a) and ∂loss/∂θ for all at once, then each agent's own
+    /// optimiser step (its clipping, its moments) on its slice.
+    pub fn update(&self, agents: &mut [&mut DqnAgent], batches: &[Batch]) -> Vec<UpdateStats> {
+        let stack = |f: fn(&Batch) -> &Tensor| Tensor::stack(&batches.iter().map(f).collect::<Vec<_>>(), 0);
+        let obs = stack(|b| &b.obs);
+        let next_obs = stack(|b| &b.next_obs);
+        let actions = stack(|b| &b.actions); // [K, B, 1]
+        let rewards = stack(|b| &b.rewards); // [K, B]
+        let terminated = stack(|b| &b.terminated);
+        let (k, b) = (rewards.size()[0], rewards.size()[1]);
+        let y = tch::no_grad(|| {
+            let flat = |t: Tensor| t.reshape([k * b, -1]);
+            let next_target = flat(Self::forward(&self.target_layers, &next_obs, None));
+            let (r, d) = (rewards.reshape([k * b]), terminated.reshape([k * b]));
+            let y = if self.double {
+                let next_online = flat(Self::forward(&self.layers, &next_obs, None));
+                double_dqn_target(&r, &d, self.gamma, &next_target, &next_online)
+            } else {
+                dqn_target(&r, &d, self.gamma, &next_target)
+            };
+            y.view([k, b])
+        });
+        let q = tch::no_grad(|| {
+            let mut inputs = Vec::with_capacity(self.layers.len());
+            let q_all = Self::forward(&self.layers, &obs, Some(&mut inputs));
+            let q = q_all.gather(2, &actions, false).squeeze_dim(2);
+            let dq = loss_gradient_over(self.loss, &(&q - &y), b).unsqueeze(2);
+            let mut dz = q_all.zeros_like().scatter_(2, &actions, &dq);
+            for (l, layer) in self.layers.iter().enumerate().rev() {
+                let h = &inputs[l];
+                layer
+                    .grad_weight
+                    .shallow_clone()
+                    .copy_(&dz.transpose(1, 2).bmm(h));
+                layer.grad_bias.shallow_clone().copy_(&dz.sum_dim_intlist(
+                    [1i64].as_slice(),
+                    true,
+                    Kind::Float,
+                ));
+                if l > 0 {
+                    dz = h.threshold_backward(&dz.bmm(&layer.weight), 0.0);
+                }
+            }
+            q
+        });
+        for agent in agents.iter_mut() {
+            agent.step_from_gradient();
+        }
+        (0..k)
+            .map(|i| UpdateStats::new(q.get(i), y.get(i), self.loss))
+            .collect()
+    }
+
+    /// Every agent's target towards its online net by `tau` (1: copy).
+    pub fn sync_targets(&self, tau: f64) {
+        tch::no_grad(|| {
+            let mut target = self.target.shallow_clone();
+            if tau >= 1.0 {
+                target.copy_(&self.online);
+            } else {
+                let _ = target.g_mul_scalar_(1.0 - tau).g_add_(&(&self.online * tau));
+            }
+        });
+    }
+}
+
+/// The `[K, out, in]` / `[K, 1, out]` views of `layer{l}.weight` and
+/// `layer{l}.bias` in `params` (and the same in `grad`), laid out `[K, p]`.
+fn stacked_layers(
+    params: &Tensor,
+    grad: &Tensor,
+    layout: &[(String, i64, Vec<i64>)],
+    k: i64,
+    p: i64,
+) -> Option<Vec<StackedLayer>> {
+    let find = |name: &str| layout.iter().find(|(n, _, _)| n == name);
+    let view = |t: &Tensor, offset: i64, shape: &[i64]| {
+        let n: i64 = shape.iter().product();
+        let mut dims = vec![k];
+        dims.extend_from_slice(shape);
+        t.view([k, p]).narrow(1, offset, n).view(dims.as_slice())
+    };
+    let mut out = Vec::new();
+    for l in 0.. {
+        let Some((_, w_at, w_shape)) = find(&format!("layer{l}.weight")) else {
+            break;
+        };
+        let (_, b_at, b_shape) = find(&format!("layer{l}.bias"))?;
+        let bias_shape = [1, b_shape[0]];
+        out.push(StackedLayer {
+            weight: view(params, *w_at, w_shape),
+            bias: view(params, *b_at, &bias_shape),
+            grad_weight: view(grad, *w_at, w_shape),
+            grad_bias: view(grad, *b_at, &bias_shape),
+        });
+    }
+    (!out.is_empty()).then_some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::InitRng;
+
+    fn agents(seeds: &[u64], set: &[&str]) -> Vec<DqnAgent> {
+        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        let cfg = crate::config::load(None, &set).expect("config");
+        seeds
+            .iter()
+            .map(|&s| DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(s)).expect("agent"))
+            .collect()
+    }
+
+    /// A batch of `b` transitions drawn from `rng`.
+    fn batch(rng: &mut InitRng, b: i64) -> Batch {
+        let mut t =
+            |shape: &[i64], scale: f64| rng.uniform_tensor(shape, scale, tch::Device::Cpu).expect("draw");
+        let actions = t(&[b, 1], 1.0).gt(0.0).to_kind(Kind::Int64);
+        let terminated = t(&[b], 1.0).gt(0.6).to_kind(Kind::Float);
+        let (obs, rewards, next_obs) = (t(&[b, 4], 2.0), t(&[b], 1.0), t(&[b, 4], 2.0));
+        Batch {
+            obs,
+            actions,
+            rewards,
+            next_obs,
+            terminated,
+        }
+    }
+
+    /// Agents trained together and the same agents alone, on the same
+    /// batches, stay equal to float tolerance over hundreds of updates:
+    /// nothing of one agent reaches another.
+    #[test]
+    fn agents_trained_together_match_the_same_agents_alone() {
+        for set in [
+            &["algo=ddqn", "max_grad_norm=0"][..],
+            &["algo=dqn", "loss=huber", "max_grad_norm=0.5", "optimizer=rmsprop"],
+        ] {
+            let seeds = [0, 1, 2, 3];
+            let mut alone = agents(&seeds, set);
+            let mut together = agents(&seeds, set);
+            let mut refs: Vec<&mut DqnAgent> = together.iter_mut().collect();
+            let group = BatchedAgents::adopt(&mut refs).expect("MLPs of one shape");
+            let mut rng = InitRng::new(99);
+            for step in 0..300 {
+                let batches: Vec<Batch> = seeds.iter().map(|_| batch(&mut rng, 16)).collect();
+                let stats = group.update(&mut refs, &batches);
+                for (i, agent) in alone.iter_mut().enumerate() {
+                    let solo = agent.update(&batches[i]);
+                    assert!(
+                        (solo.td_loss() - stats[i].td_loss()).abs() < 1e-4 * (1.0 + solo.td_loss()),
+                        "{set:?} step {step}"
+                    );
+                }
+                if step % 15 == 14 {
+                    group.sync_targets(0.05);
+                    alone.iter_mut().for_each(|a| a.sync_target(0.05));
+                }
+            }
+            for (a, b) in alone.iter().zip(refs.iter()) {
+                for (name, w) in a.online.vs.variables() {
+                    let v = &b.online.vs.variables()[&name];
+                    assert!(w.allclose(v, 1e-4, 1e-5, false), "{set:?} {name}");
+                }
+                let obs = [0.1f32, -0.2, 0.03, 0.4];
+                assert_eq!(a.online.greedy_action(&obs), b.online.greedy_action(&obs));
+            }
+            let obs: Vec<f32> = (0..16).map(|i| (i as f32 * 0.37).sin()).collect();
+            let batched = group.greedy_actions(&obs, 4);
+            let each: Vec<usize> = refs
+                .iter()
+                .zip(obs.chunks(4))
+                .map(|(a, o)| a.online.greedy_action(o))
+                .collect();
+            assert_eq!(batched, each);
+        }
+    }
+}
