@@ -157,7 +157,7 @@ pub struct TrainArgs {
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "seed", "env", "bins"])]
     pub resume: Option<PathBuf>,
     /// Replace the run in a run folder that already holds one (its other files are kept).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     pub force: bool,
     /// No progress lines on stderr.
     #[arg(long, short)]
@@ -199,7 +199,7 @@ pub struct RolloutArgs {
 pub fn run(cli: Cli) -> anyhow::Result<u8> {
     match cli.command {
         Command::Train(args) => commands::train::run(args),
-        Command::Eval(args) => commands::eval::run(args).map(|()| 0),
+        Command::Eval(args) => commands::eval::run(args),
         Command::Rollout(args) => commands::rollout::run(args).map(|()| 0),
         Command::Sweep(args) => commands::sweep::run(args).map(|()| 0),
         Command::Compare(args) => commands::compare::run(args).map(|()| 0),

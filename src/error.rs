@@ -20,7 +20,8 @@ pub enum Error {
     // the one-line chain (`{:#}`) does not print it twice.
     #[error("{}: {cause}", path.display())]
     Io { path: PathBuf, cause: std::io::Error },
-    #[error("libtorch: {0}")]
+    /// libtorch's message, first line only (the rest is a C++ backtrace).
+    #[error("libtorch: {}", .0.to_string().lines().next().unwrap_or_default())]
     Torch(tch::TchError),
     /// A failure while running, in words: training diverged, seeds of a
     /// group failed.

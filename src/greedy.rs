@@ -75,8 +75,15 @@ impl EvalSummary {
             .map_err(|e| Error::Input(format!("{}: not an eval.json: {e}", path.display())))
     }
 
-    /// Writes the summary as pretty JSON to `path` (a run folder's `eval.json`).
+    /// Writes the summary as pretty JSON to `path` (a run folder's `eval.json`);
+    /// a summary of no episodes (an evaluation cut short) is refused.
     pub fn write(&self, path: &Path) -> Result<()> {
+        if self.returns.is_empty() {
+            return Err(Error::Input(format!(
+                "{}: no finished evaluation episode to record",
+                path.display()
+            )));
+        }
         let json = serde_json::to_string_pretty(self).map_err(|e| Error::Input(e.to_string()))?;
         crate::files::write_whole(path, (json + "\n").as_bytes())
     }
@@ -92,7 +99,7 @@ pub fn episode_returns_with(
     max_steps: usize,
     observe: &mut dyn FnMut(Moment) -> Result<()>,
 ) -> Result<Vec<f64>> {
-    let mut returns = Vec::with_capacity(episodes);
+    let mut returns = Vec::with_capacity(episodes.min(10_000));
     for episode in 0..episodes {
         if interrupt::requested() {
             break;

@@ -4,7 +4,8 @@
 //! Ctrl-C, 143 for SIGTERM), as shells report a process those signals ended.
 //!
 //! `signal-hook` rather than `ctrlc`: it tells the two signals apart, so a
-//! run stopped by a scheduler's SIGTERM says so in its exit code.
+//! run stopped by a scheduler's SIGTERM says so in its exit code, and a
+//! second signal ends a process that does not stop.
 
 use std::sync::Arc;
 use std::sync::OnceLock;
@@ -21,10 +22,17 @@ fn received() -> &'static Arc<AtomicUsize> {
 }
 
 /// Installs the handlers (once per process). Returns whether they are in place.
+/// A second signal, while the first is still being acted on, ends the
+/// process at once (with 128 + the signal), for a run that cannot stop.
 pub fn install() -> bool {
     *INSTALLED.get_or_init(|| {
+        let flag = Arc::new(std::sync::atomic::AtomicBool::new(false));
         [SIGINT, SIGTERM].iter().all(|&signal| {
-            signal_hook::flag::register_usize(signal, Arc::clone(received()), signal as usize).is_ok()
+            let second =
+                signal_hook::flag::register_conditional_shutdown(signal, 128 + signal, Arc::clone(&flag));
+            let first = signal_hook::flag::register(signal, Arc::clone(&flag));
+            let which = signal_hook::flag::register_usize(signal, Arc::clone(received()), signal as usize);
+            second.is_ok() && first.is_ok() && which.is_ok()
         })
     })
 }

@@ -102,7 +102,9 @@ pub fn dqn_needs(cfg: &Config, obs_dim: usize, n_actions: usize) -> Vec<Need> {
 }
 
 /// What `jobs` table learners at once allocate: each its table (one f64
-/// per bin combination and action) and the best table it keeps.
+/// per bin combination and action), the best table it keeps, and the three
+/// copies a save makes on the way to the file (a tensor, the file's bytes,
+/// the whole file).
 pub fn table_needs(bins: &[usize], n_actions: usize, jobs: usize) -> Vec<Need> {
     let states: f64 = bins.iter().map(|&b| b as f64).product();
     let setting = match jobs {
@@ -112,7 +114,7 @@ pub fn table_needs(bins: &[usize], n_actions: usize, jobs: usize) -> Vec<Need> {
     vec![Need {
         setting,
         what: "the Q-tables and the best tables kept",
-        bytes: 2.0 * 8.0 * states * n_actions as f64 * jobs as f64,
+        bytes: 5.0 * 8.0 * states * n_actions as f64 * jobs as f64,
     }]
 }
 
@@ -203,7 +205,7 @@ mod tests {
         let err = check(&table_needs(&[1000, 1000, 1000], 3, 1), free).err();
         assert!(
             err.unwrap_or_default()
-                .starts_with("bins = [1000, 1000, 1000] needs about 48.0 GB for the Q-tables")
+                .starts_with("bins = [1000, 1000, 1000] needs about 120.0 GB for the Q-tables")
         );
         assert!(check(&table_needs(&[100, 100, 100], 3, 1), free).is_ok());
         assert!(

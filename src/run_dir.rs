@@ -2,10 +2,12 @@
 //! or a person needs: `config.toml`, `metrics.csv`, `checkpoints/`,
 //! `eval.json`.
 //!
-//! `runs/<env>__<algo>__<seed>__<unix time>/` by default. A folder that
-//! holds a run (a checkpoint, a finished episode) or files of its own is
-//! never reused without `--force`, so no earlier run is overwritten by
-//! accident; `--force` replaces the run's files, not the others.
+//! `runs/<env>__<algo>__<seed>__<unix time>/` by default. A folder is
+//! reused without `--force` only when it holds nothing but what a start that
+//! failed before its first episode leaves (the config.toml we wrote, a
+//! metrics.csv without rows, event files); anything else (a checkpoint, an
+//! episode, a plot, GIFs, a sweep's tables, files of one's own) needs
+//! `--force`, which replaces the run's files and keeps the others.
 
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -44,7 +46,8 @@ impl RunDir {
         let entries = run.entries()?;
         if !entries.is_empty() {
             let others: Vec<&String> = entries.iter().filter(|n| !is_run_output(n)).collect();
-            let reusable = others.is_empty() && !run.checkpoints().exists() && run.finished_episodes() == 0;
+            let reusable =
+                entries.iter().all(|n| run.left_by_a_failed_start(n)) && run.finished_episodes() == 0;
             if !force && !reusable {
                 let what = match others.first() {
                     Some(name) => format!("files of its own ({name})"),
@@ -58,9 +61,13 @@ impl RunDir {
             run.remove_outputs(&entries)?;
         }
         std::fs::create_dir_all(&run.root).map_err(|e| Error::io(&run.root, e))?;
-        let config = run.config();
-        std::fs::write(&config, cfg.to_toml()).map_err(|e| Error::io(config, e))?;
+        run.write_config(cfg)?;
         Ok(run)
+    }
+
+    /// Rewrites `config.toml` (a resume with `--set` changes it).
+    pub fn write_config(&self, cfg: &Config) -> Result<()> {
+        crate::files::write_whole(&self.config(), cfg.to_toml().as_bytes())
     }
 
     /// The names in the folder (none when it does not exist yet).
@@ -72,6 +79,17 @@ impl RunDir {
                 .collect()),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
             Err(e) => Err(Error::io(&self.root, e)),
+        }
+    }
+
+    /// Whether `name` is what a start that failed before its first episode
+    /// leaves: the config.toml we wrote, metrics.csv, event files, temporaries.
+    fn left_by_a_failed_start(&self, name: &str) -> bool {
+        match name {
+            "config.toml" => std::fs::read_to_string(self.config())
+                .is_ok_and(|t| t.starts_with(crate::config::CONFIG_TOML_HEADER)),
+            "metrics.csv" => true,
+            _ => name.starts_with("events.out.tfevents.") || is_temporary(name),
         }
     }
 
@@ -183,7 +201,13 @@ fn is_run_output(name: &str) -> bool {
             | "heatmap.png"
     ) || name.starts_with("events.out.tfevents.")
         || name.ends_with(".gif")
-        || (name.starts_with('.') && name.contains(".tmp."))
+        || is_temporary(name)
+}
+
+/// A temporary of `crate::files` (`.name.tmp`) or of older versions
+/// (`.rewards.tmp.png`).
+fn is_temporary(name: &str) -> bool {
+    name.starts_with('.') && name.contains(".tmp")
 }
 
 #[cfg(test)]
@@ -208,6 +232,22 @@ mod tests {
             !dir.join("events.out.tfevents.1.host.1.0").exists(),
             "the old event file is gone"
         );
+
+        // A sweep's tables, a GIF, or a config.toml we did not write are not
+        // what a failed start leaves: refused without --force.
+        for (name, text) in [
+            ("sweep.csv", "bins,shaping\n"),
+            ("demo.gif", "GIF89a"),
+            ("config.toml", "gamma = 0.9\n"),
+        ] {
+            let fresh = RunDir::create(Some(&dir), &cfg, true).expect("replaced");
+            std::fs::write(fresh.root.join(name), text).ok();
+            let err = RunDir::create(Some(&dir), &cfg, false)
+                .err()
+                .map(|e| e.to_string());
+            assert!(err.unwrap_or_default().contains("already holds a run"), "{name}");
+        }
+        RunDir::create(Some(&dir), &cfg, true).expect("replaced");
 
         // A run with a finished episode and a checkpoint: refused, then replaced with --force.
         std::fs::write(

@@ -98,22 +98,37 @@ pub fn parse_seeds(text: &str) -> Result<Vec<u64>> {
             "--seeds '{text}': expected a range like 0-9 or a list like 0,3,5"
         ))
     };
-    if let Some((a, b)) = text.split_once('-') {
+    let too_many = |n: u64| Error::Input(format!("--seeds '{text}' is {n} seeds; at most {MAX_SEEDS}"));
+    let seeds: Vec<u64> = if let Some((a, b)) = text.split_once('-') {
         let (a, b): (u64, u64) = (
             a.trim().parse().map_err(|_| bad())?,
             b.trim().parse().map_err(|_| bad())?,
         );
-        if b.saturating_sub(a) >= MAX_SEEDS {
-            return Err(Error::Input(format!(
-                "--seeds '{text}' is {} seeds; a sweep takes at most {MAX_SEEDS}",
-                (b - a).saturating_add(1)
-            )));
+        if a > b {
+            return Err(bad());
         }
-        return if a <= b { Ok((a..=b).collect()) } else { Err(bad()) };
+        if b - a >= MAX_SEEDS {
+            return Err(too_many((b - a).saturating_add(1)));
+        }
+        (a..=b).collect()
+    } else {
+        let parts = text.split(',');
+        if parts.clone().count() as u64 > MAX_SEEDS {
+            return Err(too_many(parts.count() as u64));
+        }
+        parts
+            .map(|s| s.trim().parse().map_err(|_| bad()))
+            .collect::<Result<_>>()?
+    };
+    let mut sorted = seeds.clone();
+    sorted.sort_unstable();
+    if let Some(w) = sorted.windows(2).find(|w| w[0] == w[1]) {
+        return Err(Error::Input(format!(
+            "--seeds '{text}' names seed {} twice",
+            w[0]
+        )));
     }
-    text.split(',')
-        .map(|s| s.trim().parse().map_err(|_| bad()))
-        .collect()
+    Ok(seeds)
 }
 
 /// Every cell's config, checked before any work starts.

@@ -119,11 +119,27 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
         ),
         (
             vec!["sweep", "--seeds", "0-100000000000"],
-            "--seeds '0-100000000000' is 100000000001 seeds; a sweep takes at most 100000",
+            "--seeds '0-100000000000' is 100000000001 seeds; at most 100000",
         ),
         (
             vec!["sweep", "--jobs", "100000000"],
             "--jobs 100000000: at most 1024 runs at once",
+        ),
+        (
+            vec!["train", "--seeds", "0,3,0"],
+            "--seeds '0,3,0' names seed 0 twice",
+        ),
+        (
+            vec!["train", "--seeds", "0-3", "--set", "seed=5"],
+            "--set seed=5: the seeds come from --seeds",
+        ),
+        (
+            vec!["train", "--jobs", "2"],
+            "--jobs applies to a group of seeds (--seeds, or --resume GROUP)",
+        ),
+        (
+            vec!["train", "--set", "bins=20,20"],
+            "bins = 20,20 is not a TOML value; write a list as [20, 20]",
         ),
         (
             vec!["sweep", "--episodes", "0"],

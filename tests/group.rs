@@ -214,3 +214,43 @@ fn ctrl_c_saves_every_seed_and_resume_finishes_the_group() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A table group whose seed was stopped (it keeps a latest table but no
+/// resume state, as tables never write one) resumes by training that seed
+/// again in its own folder.
+#[test]
+fn a_table_group_resumes_a_stopped_seed_from_the_start() {
+    let dir = common::temp_dir("group-tables");
+    let train = |extra: &[&str]| {
+        common::trainer()
+            .args(["train", "--quiet"])
+            .args(extra)
+            .args(["--set", "max_episodes=200", "--set", "eval_frequency=0"])
+            .output()
+            .expect("trainer runs")
+    };
+    let group = dir.to_string_lossy().into_owned();
+    let out = train(&[
+        "--env",
+        "mountaincar",
+        "--algo",
+        "qlearning",
+        "--seeds",
+        "0-1",
+        "--run-dir",
+        &group,
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stopped = seed_dir(&dir, 1);
+    let before = returns(&stopped);
+    std::fs::remove_file(stopped.join("eval.json")).ok();
+    let out = train(&["--resume", &group]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stopped.join("eval.json").is_file());
+    assert_eq!(
+        returns(&stopped),
+        before,
+        "trained again from the start, the same seed gives the same episodes"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -16,6 +16,7 @@ use anyhow::Context as _;
 
 use crate::error::{Error, Result};
 use crate::greedy::{self, EvalSummary, FINAL_EVAL_SEED_OFFSET, Moment};
+use crate::interrupt;
 use crate::metrics::{EventWriter, MetricsCsv};
 use crate::model::{Architecture, InitRng, QNetwork};
 use crate::render::{self, Canvas, canvas::BLACK, gif::GifWriter};
@@ -73,7 +74,10 @@ pub struct EvalReport {
 /// `trainer eval`: evaluates a run folder, prints the report (text or
 /// JSON), then records it in the run folder (`eval.json`, a TensorBoard
 /// point). A folder it cannot write still gets its returns printed.
-pub fn run(args: EvalArgs) -> anyhow::Result<()> {
+/// Ctrl-C (or SIGTERM) stops it between episodes: nothing is recorded, a
+/// GIF under way is removed, and the exit code is 130 (143).
+pub fn run(args: EvalArgs) -> anyhow::Result<u8> {
+    interrupt::install();
     let run = match args.run {
         Some(dir) => dir,
         None => {
@@ -95,9 +99,15 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         gif_episodes: args.gif_episodes.map(|n| n as usize),
         gif_every: args.gif_every as usize,
     };
-    let report = evaluate(&opts)?;
+    let report = evaluate(&opts);
+    if interrupt::requested() {
+        eprintln!("interrupted ({}); nothing recorded", interrupt::signal_name());
+        return Ok(interrupt::exit_code());
+    }
+    let report = report?;
     print_report(&report, args.json)?;
-    record(&report).context("the evaluation above was printed but not recorded in the run folder")
+    record(&report).context("the evaluation above was printed but not recorded in the run folder")?;
+    Ok(0)
 }
 
 /// The report on stdout: JSON on one line, or a line per episode.
@@ -242,6 +252,10 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     };
     let returns =
         greedy::episode_returns_with(env.as_mut(), &policy, opts.episodes, opts.max_steps, &mut observe)?;
+    if interrupt::requested() {
+        // Cut short: the GIF under way is dropped (its temporary removed).
+        return Err(Error::Input("the evaluation was interrupted".to_string()));
+    }
     let gif = match recorder {
         Some(r) => Some(r.finish(&run)?),
         None => None,

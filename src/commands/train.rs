@@ -39,6 +39,21 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
         overrides.push(format!("device={device}"));
     }
     overrides.extend(args.overrides.iter().cloned());
+    let set_of = |key: &str| {
+        args.overrides
+            .iter()
+            .rev()
+            .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+    };
+    if let (Some(_), Some(set)) = (&args.seeds, set_of("seed")) {
+        return Err(Error::Input(format!("--set {set}: the seeds come from --seeds")).into());
+    }
+    let group_resume = args.resume.as_deref().is_some_and(Group::is_group);
+    if args.jobs.is_some() && args.seeds.is_none() && !group_resume {
+        return Err(
+            Error::Input("--jobs applies to a group of seeds (--seeds, or --resume GROUP)".into()).into(),
+        );
+    }
     if let Some(dir) = args.resume.as_deref().filter(|d| Group::is_group(d)) {
         return resume_group(dir, &overrides, &args);
     }
@@ -50,11 +65,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
             let run = RunDir::open(dir)?;
             let cfg = config::load_run(&run.config(), &overrides)?;
             preflight(&cfg, 1)?;
+            run.write_config(&cfg)?;
             (cfg, run)
         }
         None => {
-            let builtin = config::builtin(args.env, args.algo);
-            let cfg = config::load_or(args.config.as_deref(), builtin, &overrides)?;
+            let cfg = config::load_or(args.config.as_deref(), builtin(&args), &overrides)?;
             preflight(&cfg, 1)?;
             let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
             (cfg, run)
@@ -139,8 +154,7 @@ fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
 /// `--seeds`: one run per seed in a new group folder, then the report.
 fn train_group(spec: &str, overrides: &[String], args: &TrainArgs) -> anyhow::Result<u8> {
     let seeds = sweep::parse_seeds(spec)?;
-    let builtin = config::builtin(args.env, args.algo);
-    let cfg = config::load_or(args.config.as_deref(), builtin, overrides)?;
+    let cfg = config::load_or(args.config.as_deref(), builtin(args), overrides)?;
     let threads = threads(args.jobs, seeds.len());
     preflight(&cfg, threads)?;
     let group = Group::create(args.run_dir.as_deref(), &cfg, &seeds, args.force)?;
@@ -160,26 +174,53 @@ fn train_group(spec: &str, overrides: &[String], args: &TrainArgs) -> anyhow::Re
 /// resume state, or from the start when it never saved one).
 fn resume_group(dir: &Path, overrides: &[String], args: &TrainArgs) -> anyhow::Result<u8> {
     let group = Group::open(dir)?;
-    let mut jobs = Vec::new();
-    let mut first = None;
+    let mut configs = Vec::new();
     for (_, run) in group.runs() {
-        let cfg = config::load_run(&run.config(), overrides)?;
-        first.get_or_insert_with(|| cfg.clone());
+        configs.push((config::load_run(&run.config(), overrides)?, run));
+    }
+    let Some(cfg) = configs.first().map(|c| c.0.clone()) else {
+        return Err(Error::Input(format!("group folder {} lists no seeds", dir.display())).into());
+    };
+    let pending = configs
+        .iter()
+        .filter(|(_, run)| !run.eval_json().is_file())
+        .count();
+    let threads = threads(args.jobs, pending);
+    preflight(&cfg, threads)?;
+    let mut jobs = Vec::new();
+    for (cfg, run) in configs {
         if run.eval_json().is_file() {
             continue; // finished
         }
-        let resume = run.resume_state().is_file();
-        if !resume {
-            RunDir::create(Some(&run.root), &cfg, false)?;
+        let resume = run.resume_state().is_file() && !cfg.common.algo.is_tabular();
+        if resume {
+            run.write_config(&cfg)?;
+        } else {
+            // Never saved a state (a table, or a seed that failed before its
+            // first checkpoint): its folder in this group starts again.
+            RunDir::create(Some(&run.root), &cfg, true)?;
         }
         jobs.push(Job { cfg, run, resume });
     }
-    let Some(cfg) = first else {
-        return Err(Error::Input(format!("group folder {} lists no seeds", dir.display())).into());
-    };
-    let threads = threads(args.jobs, jobs.len());
-    preflight(&cfg, threads)?;
     run_jobs(&group, &cfg, jobs, threads, args, "resuming")
+}
+
+/// The shipped config for the env and algo asked for, by flag or by
+/// `--set env=` / `--set algo=` (the last one of each counts).
+fn builtin(args: &TrainArgs) -> &'static str {
+    let set = |key: &str| {
+        args.overrides
+            .iter()
+            .rev()
+            .filter_map(|o| o.split_once('='))
+            .find(|(k, _)| k.trim() == key)
+            .map(|(_, v)| v.trim().trim_matches('"').to_string())
+    };
+    let env = args.env.or_else(|| set("env").and_then(|v| v.parse().ok()));
+    let algo = args
+        .algo
+        .or_else(|| set("algo").and_then(|v| <config::Algo as clap::ValueEnum>::from_str(&v, true).ok()));
+    config::builtin(env, algo)
 }
 
 /// Progress on stderr, unless `--quiet`.

@@ -212,9 +212,9 @@ impl DqnKeys {
                 common.env
             ));
         }
-        if self.device == DeviceChoice::Cuda {
-            self.device.resolve()?;
-        }
+        // `device = "cuda"` without a GPU is refused when a run starts
+        // (`trainer train` resolves the device), not when a config is read:
+        // `eval` and a group's report read CUDA runs on any machine.
         Ok(())
     }
 }

@@ -194,7 +194,7 @@ fn parse_table(source_name: &str, text: &str) -> Result<toml::Table, ConfigError
     text.parse::<toml::Table>().map_err(|e| {
         let line = e
             .span()
-            .map(|s| format!(" at line {}", text[..s.start].lines().count().max(1)))
+            .map(|s| format!(" at line {}", text[..s.start].matches('\n').count() + 1))
             .unwrap_or_default();
         ConfigError::new(
             source_name,
@@ -227,12 +227,18 @@ fn apply_override(table: &mut toml::Table, item: &str) -> Result<(), ConfigError
         .and_then(|mut t| t.remove("v"));
     let parsed = match parsed {
         Some(v) => v,
-        None if value.starts_with(|c: char| c.is_ascii_digit() || c == '-' || c == '+') => {
+        None if value.chars().all(|c| c.is_ascii_digit() || "+-._eE".contains(c)) => {
             return Err(ConfigError::new(
                 source_name,
                 format!(
                     "{key} = {value} is not a number TOML can hold (whole numbers fit in 64 bits, others in an f64)"
                 ),
+            ));
+        }
+        None if value.contains(',') => {
+            return Err(ConfigError::new(
+                source_name,
+                format!("{key} = {value} is not a TOML value; write a list as [20, 20]"),
             ));
         }
         None => toml::Value::String(value.to_string()),

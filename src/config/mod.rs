@@ -64,6 +64,9 @@ pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
     }
 }
 
+/// The first line of every `config.toml` this version writes.
+pub const CONFIG_TOML_HEADER: &str = "# every run";
+
 /// Every hyperparameter of a run, by group. The TOML keys are the groups'
 /// field names, flat: `gamma`, `batch_size`, `bins`, ...
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -156,7 +159,7 @@ impl Config {
             }
         }
         let common = &self.common;
-        let mut out = group("every run", common);
+        let mut out = group(&CONFIG_TOML_HEADER[2..], common);
         out += &group("exploration", &self.exploration);
         if DqnKeys::applies(common).is_ok() {
             out += &group("dqn and ddqn", &self.dqn);

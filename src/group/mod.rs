@@ -331,8 +331,13 @@ fn train_threads(jobs: Vec<Job>, threads: usize, verbosity: Verbosity) -> GroupO
                             *slot = (*s, true);
                         }
                     };
-                    let trained =
-                        train::train_observed(&job.cfg, &job.run, Verbosity::Quiet, job.resume, &mut observe);
+                    // A panic (libtorch failing to allocate) fails this seed, not the group.
+                    let trained = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        train::train_observed(&job.cfg, &job.run, Verbosity::Quiet, job.resume, &mut observe)
+                    }))
+                    .unwrap_or_else(|_| {
+                        Err(Error::Failed("the run panicked (see the line above)".to_string()))
+                    });
                     let result = trained.and_then(|outcome| {
                         if outcome.interrupted {
                             interrupted.store(true, Ordering::SeqCst);

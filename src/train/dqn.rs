@@ -433,14 +433,21 @@ impl<'a> DqnRun<'a> {
             checkpoint::save(&self.agent.online.vs, &self.run.best())?;
             (&self.agent.online, "latest")
         };
+        let mut interrupted = interrupted;
         let eval_returns = if interrupted {
             Vec::new()
         } else {
             let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes);
-            let mean = greedy::mean_std(&returns).0;
-            self.log
-                .scalar("eval/episodic_return", mean, self.counters.global_step)?;
-            returns
+            // A signal during the evaluation cuts it short: no score, an interrupted run.
+            interrupted = interrupt::requested();
+            if interrupted {
+                Vec::new()
+            } else {
+                let mean = greedy::mean_std(&returns).0;
+                self.log
+                    .scalar("eval/episodic_return", mean, self.counters.global_step)?;
+                returns
+            }
         };
         self.log.flush()?;
         Ok(Outcome {

@@ -99,13 +99,16 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
         }
     };
     write_plot(cfg, run, &log.returns)?;
-    let eval_returns = if interrupted {
-        Vec::new()
-    } else {
+    let mut eval_returns = Vec::new();
+    if !interrupted {
         let returns = greedy_returns(cfg, kept, &disc, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes);
-        log.scalar("eval/episodic_return", greedy::mean_std(&returns).0, result.steps)?;
-        returns
-    };
+        // A signal during the evaluation cuts it short: no score, an interrupted run.
+        interrupted = interrupt::requested();
+        if !interrupted {
+            log.scalar("eval/episodic_return", greedy::mean_std(&returns).0, result.steps)?;
+            eval_returns = returns;
+        }
+    }
     log.flush()?;
     Ok(Outcome {
         steps: result.steps,
