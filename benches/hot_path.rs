@@ -1,6 +1,7 @@
 //! The DQN hot path, piece by piece, on one libtorch thread: microseconds
 //! per Double DQN update (target, loss, gradient, Adam on a batch of 64)
-//! and per sampled batch for the 16-64-16 and 256-256 networks, per
+//! and per sampled batch for the 16-64-16 and 256-256 networks, K such
+//! updates batched for a group of seeds against one at a time, per
 //! greedy action, and CartPole environment steps per second; for pixels, milliseconds per
 //! update of each conv net on a batch of 32 stacked frames and per
 //! `cartpole-pixels` step (draw, grey, shrink, stack).
@@ -14,6 +15,7 @@ use rand::rngs::StdRng;
 use trainer::agent::dqn::DqnAgent;
 use trainer::config;
 use trainer::env;
+use trainer::group::batched::BatchedAgents;
 use trainer::model::InitRng;
 use trainer::replay::uniform::ReplayBuffer;
 use trainer::replay::{FrameReplay, Transition};
@@ -88,6 +90,7 @@ fn main() {
         });
         println!("greedy action, net {hidden}: {act_us:.2} µs");
     }
+    batched_updates(&mut buffer, &mut rng);
     conv_updates();
     let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default());
     env.reset();
@@ -104,6 +107,38 @@ fn main() {
         step_us * 1e3,
         1.0 / step_us
     );
+}
+
+/// Many seeds' updates batched (`trainer::group::batched`) against the
+/// same updates one agent at a time: µs per round of K Double DQN updates
+/// (16-64-16, batch 64), each agent on its own freshly sampled batch.
+fn batched_updates(buffer: &mut ReplayBuffer, rng: &mut StdRng) {
+    let cfg = config::load(None, &[]).expect("the default config");
+    for k in [1usize, 2, 5, 10] {
+        let make = || -> Vec<DqnAgent> {
+            (0..k as u64)
+                .map(|s| DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(s)).expect("agent"))
+                .collect()
+        };
+        let mut alone = make();
+        let one_at_a_time = median_us(200, || {
+            for agent in alone.iter_mut() {
+                let batch = buffer.sample(64, rng);
+                agent.update(&batch);
+            }
+        });
+        let mut together = make();
+        let mut refs: Vec<&mut DqnAgent> = together.iter_mut().collect();
+        let group = BatchedAgents::adopt(&mut refs).expect("batched");
+        let batched = median_us(200, || {
+            let batches: Vec<_> = (0..k).map(|_| buffer.sample(64, rng)).collect();
+            group.update(&mut refs, &batches);
+        });
+        println!(
+            "{k:>2} ddqn updates, net [16, 64, 16]: one agent at a time {one_at_a_time:.0} µs, batched {batched:.0} µs ({:.2}x)",
+            one_at_a_time / batched
+        );
+    }
 }
 
 /// Pixel updates: a frame replay filled from `cartpole-pixels` under random

@@ -115,7 +115,7 @@ fn a_group_trains_every_seed_as_alone_and_reports_over_them() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(
-        stderr.contains("3 seeds, batched: one set of [K, …] tensors"),
+        stderr.contains("3 seeds, batched: ") && stderr.contains("in one set of [K, …] tensors"),
         "{stderr}"
     );
     for seed in 0..3 {

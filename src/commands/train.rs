@@ -251,7 +251,10 @@ fn run_jobs(
     let verbosity = verbosity(args);
     let batch = !args.no_batch;
     let how = match group::not_batchable(&jobs).filter(|_| batch) {
-        None if batch => "batched: one set of [K, …] tensors for all their networks, one thread".to_string(),
+        None if batch => format!(
+            "batched: {threads} thread{} each training its share of the seeds in one set of [K, …] tensors",
+            if threads == 1 { "" } else { "s" }
+        ),
         why => format!(
             "{threads} at a time, each on its own thread as `trainer train --seed S` alone{}",
             why.map(|w| format!(" (not batched: {w})")).unwrap_or_default()

@@ -7,10 +7,11 @@
 //! Two ways to train them, both with every seed's own env, replay, ε and
 //! random stream:
 //! - batched (`batched.rs`): fresh MLP runs that stop only at
-//!   `total_timesteps` step in lockstep on one thread, their networks'
-//!   forward and backward passes done for all K in one set of `[K, …]`
-//!   tensors; a seed's numbers equal its lone run's to float tolerance
-//!   (the products are batched, so rounding can differ), not bit for bit.
+//!   `total_timesteps` are split into one chunk per thread; a chunk's seeds
+//!   step in lockstep, their networks' forward and backward passes done in
+//!   one set of `[K, …]` tensors; a seed's numbers equal its lone run's to
+//!   float tolerance (the products are batched, so rounding can differ),
+//!   not necessarily bit for bit.
 //! - threads: anything else (conv nets, tables, resumes, early stops): each
 //!   seed runs exactly the code a single `trainer train --seed S` runs, so
 //!   its returns are those of the seed alone, bit for bit (tested).
@@ -199,39 +200,135 @@ pub fn not_batchable(jobs: &[Job]) -> Option<&'static str> {
     Some(why)
 }
 
-/// Trains `jobs` batched (see [`not_batchable`]) or else on `threads`
-/// threads, writing each seed's `eval.json` when it finishes; one progress
-/// line for all of them.
-pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosity) -> GroupOutcome {
-    if batch && not_batchable(&jobs).is_none() {
-        return train_batched(jobs, verbosity);
+/// Where each seed is, for the progress line: its status and whether it
+/// is under way.
+type Slots = [Mutex<(RunStatus, bool)>];
+
+fn set(slot: &Mutex<(RunStatus, bool)>, status: RunStatus, running: bool) {
+    if let Ok(mut s) = slot.lock() {
+        *s = (status, running);
     }
-    train_threads(jobs, threads, verbosity)
 }
 
-/// Every seed on one thread in lockstep, their networks batched.
-fn train_batched(jobs: Vec<Job>, verbosity: Verbosity) -> GroupOutcome {
-    let mut failed = Vec::new();
-    let outcome = |interrupted: bool, failed: Vec<(u64, String)>| GroupOutcome { interrupted, failed };
+/// Trains `jobs` on `threads` threads: batched (see [`not_batchable`]) in
+/// `threads` lockstep chunks of seeds, one per thread, or else one seed at
+/// a time per thread. Writes each seed's `eval.json` when it finishes; one
+/// progress line for all of them.
+pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosity) -> GroupOutcome {
+    let batched = batch && not_batchable(&jobs).is_none();
+    let workers = threads.clamp(1, jobs.len().max(1));
+    let total: u64 = jobs.iter().map(|j| j.cfg.common.total_timesteps).sum();
+    let slots: Vec<Mutex<(RunStatus, bool)>> = jobs.iter().map(|_| Mutex::new(Default::default())).collect();
+    let failed = Mutex::new(Vec::new());
+    let interrupted = std::sync::atomic::AtomicBool::new(false);
+    let next = AtomicUsize::new(0);
+    let finished = AtomicUsize::new(0);
+    let workers_done = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for w in 0..workers {
+            let (jobs, slots, failed, interrupted, next, finished) =
+                (&jobs, &slots, &failed, &interrupted, &next, &finished);
+            let workers_done = &workers_done;
+            scope.spawn(move || {
+                let (stopped, failures) = if batched {
+                    // Chunk w of `workers` nearly equal chunks, in order.
+                    let (from, to) = (w * jobs.len() / workers, (w + 1) * jobs.len() / workers);
+                    let result = train_batched(&jobs[from..to], &slots[from..to]);
+                    finished.fetch_add(to - from, Ordering::SeqCst);
+                    result
+                } else {
+                    train_one_by_one(jobs, slots, next, finished)
+                };
+                if stopped {
+                    interrupted.store(true, Ordering::SeqCst);
+                }
+                if let Ok(mut f) = failed.lock() {
+                    f.extend(failures);
+                }
+                workers_done.fetch_add(1, Ordering::SeqCst);
+            });
+        }
+        let mut progress = Progress::new(verbosity, total, 0);
+        while workers_done.load(Ordering::SeqCst) < workers {
+            std::thread::sleep(Duration::from_millis(100));
+            let snapshot: Vec<(RunStatus, bool)> = slots
+                .iter()
+                .map(|s| s.lock().map(|s| *s).unwrap_or_default())
+                .collect();
+            let done: u64 = snapshot.iter().map(|s| s.0.step).sum();
+            progress.update(done, || {
+                status_line(&jobs, &snapshot, finished.load(Ordering::SeqCst))
+            });
+        }
+        progress.finish();
+    });
+    GroupOutcome {
+        interrupted: interrupted.load(Ordering::SeqCst) || interrupt::requested(),
+        failed: failed.into_inner().unwrap_or_default(),
+    }
+}
+
+/// Writes a finished seed's `eval.json` (nothing for an interrupted one).
+fn record(job: &Job, outcome: train::Outcome) -> Result<bool> {
+    if outcome.interrupted {
+        return Ok(true);
+    }
+    outcome.eval_summary(&job.run).write(&job.run.eval_json())?;
+    Ok(false)
+}
+
+/// Takes the next seed not yet taken until none is left (or a signal
+/// came), each trained as `trainer train` alone would. Returns whether a
+/// seed was interrupted, and the seeds that failed.
+fn train_one_by_one(
+    jobs: &[Job],
+    slots: &Slots,
+    next: &AtomicUsize,
+    finished: &AtomicUsize,
+) -> (bool, Vec<(u64, String)>) {
+    let (mut stopped, mut failed) = (false, Vec::new());
+    while !interrupt::requested() {
+        let i = next.fetch_add(1, Ordering::SeqCst);
+        let Some(job) = jobs.get(i) else { break };
+        let mut observe = |s: &RunStatus| set(&slots[i], *s, true);
+        // A panic (libtorch failing to allocate) fails this seed, not the group.
+        let trained = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            train::train_observed(&job.cfg, &job.run, Verbosity::Quiet, job.resume, &mut observe)
+        }))
+        .unwrap_or_else(|_| Err(Error::Failed("the run panicked (see the line above)".to_string())));
+        match trained.and_then(|outcome| record(job, outcome)) {
+            Ok(interrupted) => stopped |= interrupted,
+            Err(e) => failed.push((job.cfg.common.seed, e.to_string())),
+        }
+        if let Ok(mut s) = slots[i].lock() {
+            s.1 = false;
+        }
+        finished.fetch_add(1, Ordering::SeqCst);
+    }
+    (stopped, failed)
+}
+
+/// `jobs` on this thread in lockstep, their networks batched. A seed that
+/// fails stops the others, which save their state (a resume continues
+/// them on threads); the failed one keeps its last finite checkpoint.
+fn train_batched(jobs: &[Job], slots: &Slots) -> (bool, Vec<(u64, String)>) {
     let mut runs = Vec::new();
-    for job in &jobs {
+    for job in jobs {
         match DqnRun::new(&job.cfg, &job.run, Verbosity::Quiet) {
             Ok(run) => runs.push(run),
-            Err(e) => return outcome(false, vec![(job.cfg.common.seed, e.to_string())]),
+            Err(e) => return (false, vec![(job.cfg.common.seed, e.to_string())]),
         }
     }
     let group = {
         let mut agents: Vec<&mut DqnAgent> = runs.iter_mut().map(DqnRun::agent_mut).collect();
         BatchedAgents::adopt(&mut agents)
     };
-    let Some(group) = group else {
-        let seed = jobs[0].cfg.common.seed;
-        return outcome(false, vec![(seed, "the networks cannot be batched".to_string())]);
+    let (Some(group), Some(first)) = (group, jobs.first()) else {
+        let seed = jobs.first().map_or(0, |j| j.cfg.common.seed);
+        return (false, vec![(seed, "the networks cannot be batched".to_string())]);
     };
-    let cfg = &jobs[0].cfg;
+    let cfg = &first.cfg;
     let k = runs.len();
-    let total: u64 = jobs.iter().map(|j| j.cfg.common.total_timesteps).sum();
-    let mut progress = Progress::new(verbosity, total, 0);
     let mut interrupted = false;
     let mut stepped = || -> std::result::Result<(), (usize, Error)> {
         let at = |i: usize| move |e: Error| (i, e);
@@ -270,15 +367,13 @@ fn train_batched(jobs: Vec<Job>, verbosity: Verbosity) -> GroupOutcome {
                 run.end_step();
                 run.evaluate_if_due().map_err(at(i))?;
                 run.checkpoint_if_due().map_err(at(i))?;
+                set(&slots[i], run.status(), true);
             }
-            let snapshot: Vec<(RunStatus, bool)> = runs.iter().map(|r| (r.status(), true)).collect();
-            let done: u64 = snapshot.iter().map(|s| s.0.step).sum();
-            progress.update(done, || status_line(&jobs, &snapshot, 0));
         }
         Ok(())
     };
     let result = stepped();
-    progress.finish();
+    let mut failed = Vec::new();
     let broken = match result {
         Ok(()) => None,
         Err((i, e)) => {
@@ -286,97 +381,21 @@ fn train_batched(jobs: Vec<Job>, verbosity: Verbosity) -> GroupOutcome {
             Some(i)
         }
     };
-    // A seed that failed stops the others, which save their state (a
-    // resume continues them on threads); the failed one keeps its last
-    // finite checkpoint.
     let stop = interrupted || broken.is_some();
-    for (i, (run, job)) in runs.into_iter().zip(&jobs).enumerate() {
+    let mut stopped = interrupted;
+    for (i, (run, job)) in runs.into_iter().zip(jobs).enumerate() {
+        if let Ok(mut s) = slots[i].lock() {
+            s.1 = false;
+        }
         if Some(i) == broken {
             continue;
         }
-        let finished = run.finish(stop).and_then(|o| {
-            if o.interrupted {
-                Ok(())
-            } else {
-                o.eval_summary(&job.run).write(&job.run.eval_json())
-            }
-        });
-        if let Err(e) = finished {
-            failed.push((job.cfg.common.seed, e.to_string()));
+        match run.finish(stop).and_then(|outcome| record(job, outcome)) {
+            Ok(interrupted) => stopped |= interrupted,
+            Err(e) => failed.push((job.cfg.common.seed, e.to_string())),
         }
     }
-    outcome(interrupted, failed)
-}
-
-/// Trains `jobs` on `threads` threads, each seed as `trainer train` alone
-/// would.
-fn train_threads(jobs: Vec<Job>, threads: usize, verbosity: Verbosity) -> GroupOutcome {
-    let total: u64 = jobs.iter().map(|j| j.cfg.common.total_timesteps).sum();
-    let statuses: Vec<Mutex<(RunStatus, bool)>> =
-        jobs.iter().map(|_| Mutex::new(Default::default())).collect();
-    let failed = Mutex::new(Vec::new());
-    let next = AtomicUsize::new(0);
-    let finished = AtomicUsize::new(0);
-    let interrupted = std::sync::atomic::AtomicBool::new(false);
-    let workers = threads.clamp(1, jobs.len().max(1));
-    let workers_done = AtomicUsize::new(0);
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                while !interrupt::requested() {
-                    let i = next.fetch_add(1, Ordering::SeqCst);
-                    let Some(job) = jobs.get(i) else { break };
-                    let mut observe = |s: &RunStatus| {
-                        if let Ok(mut slot) = statuses[i].lock() {
-                            *slot = (*s, true);
-                        }
-                    };
-                    // A panic (libtorch failing to allocate) fails this seed, not the group.
-                    let trained = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        train::train_observed(&job.cfg, &job.run, Verbosity::Quiet, job.resume, &mut observe)
-                    }))
-                    .unwrap_or_else(|_| {
-                        Err(Error::Failed("the run panicked (see the line above)".to_string()))
-                    });
-                    let result = trained.and_then(|outcome| {
-                        if outcome.interrupted {
-                            interrupted.store(true, Ordering::SeqCst);
-                            Ok(())
-                        } else {
-                            outcome.eval_summary(&job.run).write(&job.run.eval_json())
-                        }
-                    });
-                    if let Err(e) = result
-                        && let Ok(mut f) = failed.lock()
-                    {
-                        f.push((job.cfg.common.seed, e.to_string()));
-                    }
-                    if let Ok(mut slot) = statuses[i].lock() {
-                        slot.1 = false;
-                    }
-                    finished.fetch_add(1, Ordering::SeqCst);
-                }
-                workers_done.fetch_add(1, Ordering::SeqCst);
-            });
-        }
-        let mut progress = Progress::new(verbosity, total, 0);
-        while workers_done.load(Ordering::SeqCst) < workers {
-            std::thread::sleep(Duration::from_millis(100));
-            let snapshot: Vec<(RunStatus, bool)> = statuses
-                .iter()
-                .map(|s| s.lock().map(|s| *s).unwrap_or_default())
-                .collect();
-            let done: u64 = snapshot.iter().map(|s| s.0.step).sum();
-            progress.update(done, || {
-                status_line(&jobs, &snapshot, finished.load(Ordering::SeqCst))
-            });
-        }
-        progress.finish();
-    });
-    GroupOutcome {
-        interrupted: interrupted.load(Ordering::SeqCst) || interrupt::requested(),
-        failed: failed.into_inner().unwrap_or_default(),
-    }
+    (stopped, failed)
 }
 
 /// `seeds 3/10 done  s4 mean(40) 212.4  s5 mean(40) 96.0`.
