@@ -7,7 +7,9 @@ trainer binary takes it as --config; the SB3 side maps its keys onto
 (Double DQN, MSE loss, per-episode ε decay). Runs alternate A B A B per seed
 on one libtorch/torch thread each, and the table reports, per side and seed:
 training wall seconds, environment steps/s, gradient updates/s, the greedy
-mean over 10 episodes of the final weights, and the ratio SB3 / trainer.
+mean over 10 episodes of the final weights, and the ratio SB3 / trainer;
+then, per side, the greedy scores' IQM and mean over the seeds with 95 %
+bootstrap intervals (as `trainer train --seeds` reports them).
 
 Run it through bench/run (which installs SB3 into the libtorch venv first):
 
@@ -117,6 +119,32 @@ def run_trainer(binary, config_path, seed):
     return float(trained.group(2)), None, float(greedy.group(1))
 
 
+def iqm(values):
+    """The interquartile mean, as scipy.stats.trim_mean(x, 0.25) (and src/group/stats.rs)."""
+    v = sorted(values)
+    cut = len(v) // 4
+    v = v[cut:len(v) - cut]
+    return sum(v) / len(v)
+
+
+def mean(values):
+    return sum(values) / len(values)
+
+
+def bootstrap(values, statistic, resamples=10_000):
+    """The statistic with its 95 % percentile bootstrap interval, seeded."""
+    import random
+
+    rng = random.Random(0x5EEDB007)
+    stats = sorted(statistic([rng.choice(values) for _ in values]) for _ in range(resamples))
+    at = lambda q: stats[round((len(stats) - 1) * q)]
+    return statistic(values), at(0.025), at(0.975)
+
+
+def interval(e):
+    return f"{e[0]:.1f} [{e[1]:.1f}, {e[2]:.1f}]"
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--workloads", nargs="+", default=list(WORKLOADS), choices=list(WORKLOADS))
@@ -167,6 +195,16 @@ def main():
                   f"| {a['ups']:.0f} | {b['ups']:.0f} | {a['greedy']:.1f} | {b['greedy']:.1f} |")
         print(f"| {workload} | median | | | {statistics.median(ratios):.2f}× "
               f"(spread {min(ratios):.2f}–{max(ratios):.2f}) | | | | | | |")
+    print()
+    print("| workload | side | seeds | wall s, all seeds | greedy IQM [95 % CI] | greedy mean [95 % CI] | seeds with greedy ≥ 475 |")
+    print("|---|---|---|---|---|---|---|")
+    for workload in args.workloads:
+        for side in ("sb3", "trainer"):
+            mine = [r for r in rows if r["workload"] == workload and r["side"] == side]
+            greedy = [r["greedy"] for r in mine]
+            print(f"| {workload} | {side} | {len(mine)} | {sum(r['wall'] for r in mine):.1f} "
+                  f"| {interval(bootstrap(greedy, iqm))} | {interval(bootstrap(greedy, mean))} "
+                  f"| {sum(g >= 475 for g in greedy)}/{len(greedy)} |")
 
 
 if __name__ == "__main__":

@@ -80,6 +80,11 @@ fn main() {
             let _ = agent.update(&batches[k % batches.len()]);
         });
         println!("ddqn update, net {hidden}, batch 64: {us:.1} µs");
+        let floor = matmul_floor(&cfg.dqn.hidden, 64);
+        println!(
+            "  its matrix products alone (bare libtorch, same shapes): {floor:.1} µs; the update runs at {:.0} % of that floor",
+            100.0 * floor / us
+        );
         let sample_us = median_us(2000, || {
             let _ = buffer.sample(64, &mut rng);
         });
@@ -107,6 +112,47 @@ fn main() {
         step_us * 1e3,
         1.0 / step_us
     );
+}
+
+/// Microseconds of the matrix products one Double DQN update of an MLP
+/// with `hidden` layers (4 inputs, 2 actions) needs on a batch of `b`,
+/// each as a bare libtorch call on tensors made beforehand: three forwards
+/// (online on s and s′, target on s′: `addmm` per layer), the weight
+/// gradients (`mm` per layer) and the input gradients (`mm` per layer but
+/// the first). The floor an update of this shape cannot go below here.
+fn matmul_floor(hidden: &[i64], b: i64) -> f64 {
+    let mut rng = InitRng::new(3);
+    let mut draw = |shape: &[i64]| rng.uniform_tensor(shape, 1.0, tch::Device::Cpu).expect("draw");
+    let widths: Vec<i64> = std::iter::once(4)
+        .chain(hidden.iter().copied())
+        .chain(std::iter::once(2))
+        .collect();
+    let layers: Vec<(tch::Tensor, tch::Tensor, tch::Tensor, tch::Tensor)> = widths
+        .windows(2)
+        .map(|w| {
+            (
+                draw(&[w[1], w[0]]),
+                draw(&[w[1]]),
+                draw(&[b, w[0]]),
+                draw(&[b, w[1]]),
+            )
+        })
+        .collect();
+    median_us(2000, || {
+        tch::no_grad(|| {
+            for _ in 0..3 {
+                for (weight, bias, input, _) in &layers {
+                    let _ = std::hint::black_box(bias.addmm(input, &weight.tr()));
+                }
+            }
+            for (l, (weight, _, input, dz)) in layers.iter().enumerate() {
+                let _ = std::hint::black_box(dz.tr().mm(input));
+                if l > 0 {
+                    let _ = std::hint::black_box(dz.mm(weight));
+                }
+            }
+        })
+    })
 }
 
 /// Many seeds' updates batched (`trainer::group::batched`) against the
