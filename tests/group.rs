@@ -212,6 +212,14 @@ fn ctrl_c_saves_every_seed_and_resume_finishes_the_group() {
     for s in 0..4 {
         assert!(seed_dir(&dir, s).join("eval.json").is_file(), "seed {s} finished");
     }
+    // Resuming a finished group trains nothing and reports it again.
+    let out = common::trainer()
+        .args(["train", "--quiet", "--resume"])
+        .arg(&dir)
+        .output()
+        .expect("resume runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("4 seeds (4 finished)"));
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -260,7 +260,12 @@ fn run_jobs(
             why.map(|w| format!(" (not batched: {w})")).unwrap_or_default()
         ),
     };
-    if !args.quiet {
+    if !args.quiet && jobs.is_empty() {
+        eprintln!(
+            "every seed in {} has finished; nothing to train",
+            group.root.display()
+        );
+    } else if !args.quiet {
         eprintln!(
             "{verb} {} on {}: {} seeds, {how}, up to {} steps each, in {}",
             cfg.common.algo,

@@ -174,7 +174,9 @@ pub struct GroupOutcome {
 
 /// Why `jobs` cannot train batched (None: they can).
 pub fn not_batchable(jobs: &[Job]) -> Option<&'static str> {
-    let first = &jobs.first()?.cfg;
+    let Some(first) = jobs.first().map(|j| &j.cfg) else {
+        return Some("no seed left to train");
+    };
     let why = if jobs.len() < 2 {
         "one seed"
     } else if first.common.algo.is_tabular() {
@@ -215,6 +217,12 @@ fn set(slot: &Mutex<(RunStatus, bool)>, status: RunStatus, running: bool) {
 /// a time per thread. Writes each seed's `eval.json` when it finishes; one
 /// progress line for all of them.
 pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosity) -> GroupOutcome {
+    if jobs.is_empty() {
+        return GroupOutcome {
+            interrupted: false,
+            failed: Vec::new(),
+        };
+    }
     let batched = batch && not_batchable(&jobs).is_none();
     let workers = threads.clamp(1, jobs.len().max(1));
     let total: u64 = jobs.iter().map(|j| j.cfg.common.total_timesteps).sum();
