@@ -238,10 +238,25 @@ pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosi
                 (&jobs, &slots, &failed, &interrupted, &next, &finished);
             let workers_done = &workers_done;
             scope.spawn(move || {
+                // Counted however the worker ends, a panic included, so the
+                // progress loop below always ends.
+                let _done = Done(workers_done);
                 let (stopped, failures) = if batched {
                     // Chunk w of `workers` nearly equal chunks, in order.
                     let (from, to) = (w * jobs.len() / workers, (w + 1) * jobs.len() / workers);
-                    let result = train_batched(&jobs[from..to], &slots[from..to]);
+                    let chunk = &jobs[from..to];
+                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        train_batched(chunk, &slots[from..to])
+                    }))
+                    .unwrap_or_else(|_| {
+                        let panicked = |j: &Job| {
+                            (
+                                j.cfg.common.seed,
+                                "the run panicked (see the line above)".to_string(),
+                            )
+                        };
+                        (false, chunk.iter().map(panicked).collect())
+                    });
                     finished.fetch_add(to - from, Ordering::SeqCst);
                     result
                 } else {
@@ -253,7 +268,6 @@ pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosi
                 if let Ok(mut f) = failed.lock() {
                     f.extend(failures);
                 }
-                workers_done.fetch_add(1, Ordering::SeqCst);
             });
         }
         let mut progress = Progress::new(verbosity, total, 0);
@@ -273,6 +287,15 @@ pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosi
     GroupOutcome {
         interrupted: interrupted.load(Ordering::SeqCst) || interrupt::requested(),
         failed: failed.into_inner().unwrap_or_default(),
+    }
+}
+
+/// Adds one to its counter when dropped.
+struct Done<'a>(&'a AtomicUsize);
+
+impl Drop for Done<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_add(1, Ordering::SeqCst);
     }
 }
 
