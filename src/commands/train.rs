@@ -39,13 +39,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
         overrides.push(format!("device={device}"));
     }
     overrides.extend(args.overrides.iter().cloned());
-    let set_of = |key: &str| {
-        args.overrides
-            .iter()
-            .rev()
-            .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))
-    };
-    if let (Some(_), Some(set)) = (&args.seeds, set_of("seed")) {
+    if let (Some(_), Some(set)) = (&args.seeds, config::last_set(&args.overrides, "seed")) {
         return Err(Error::Input(format!("--set {set}: the seeds come from --seeds")).into());
     }
     let group_resume = args.resume.as_deref().is_some_and(Group::is_group);
@@ -209,11 +203,8 @@ fn resume_group(dir: &Path, overrides: &[String], args: &TrainArgs) -> anyhow::R
 /// `--set env=` / `--set algo=` (the last one of each counts).
 fn builtin(args: &TrainArgs) -> &'static str {
     let set = |key: &str| {
-        args.overrides
-            .iter()
-            .rev()
-            .filter_map(|o| o.split_once('='))
-            .find(|(k, _)| k.trim() == key)
+        config::last_set(&args.overrides, key)
+            .and_then(|o| o.split_once('='))
             .map(|(_, v)| v.trim().trim_matches('"').to_string())
     };
     let env = args.env.or_else(|| set("env").and_then(|v| v.parse().ok()));

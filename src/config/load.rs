@@ -113,10 +113,7 @@ struct Sources<'a> {
 impl Sources<'_> {
     /// The last `--set` of `key`, else the file.
     fn set_of(&self, key: &str) -> Option<&String> {
-        self.overrides
-            .iter()
-            .rev()
-            .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+        last_set(self.overrides, key)
     }
 
     /// Where a message about `key` (or `key[i]`, `key.field`) points.
@@ -165,6 +162,14 @@ impl Sources<'_> {
             ConfigError::new(self.blame(&key), format!("{key}: {message}"))
         })
     }
+}
+
+/// The last `key=value` item of `overrides` that sets `key`.
+pub fn last_set<'a>(overrides: &'a [String], key: &str) -> Option<&'a String> {
+    overrides
+        .iter()
+        .rev()
+        .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))
 }
 
 /// A group's keys with their default values.

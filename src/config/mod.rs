@@ -31,7 +31,7 @@ pub use common::{Algo, CommonKeys};
 pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, WeightInit};
 pub use eval::EvalKeys;
 pub use exploration::{EpsilonSchedule, ExplorationKeys};
-pub use load::{ConfigError, load, load_or, load_run};
+pub use load::{ConfigError, last_set, load, load_or, load_run};
 pub use log::LogKeys;
 pub use pixels::PixelKeys;
 pub use tabular::TabularKeys;

@@ -26,6 +26,20 @@ use crate::agent::dqn::{UpdateStats, double_dqn_target, dqn_target};
 use crate::config::Loss;
 use crate::replay::Batch;
 
+/// What one batched step saw: Q(s, a) and the targets of every agent, `[K, B]`.
+pub struct GroupStats {
+    q: Tensor,
+    y: Tensor,
+    loss: Loss,
+}
+
+impl GroupStats {
+    /// Agent `i`'s part, sliced only when asked for (at log points).
+    pub fn of(&self, i: usize) -> UpdateStats {
+        UpdateStats::new(self.q.get(i as i64), self.y.get(i as i64), self.loss)
+    }
+}
+
 /// One layer's weight and bias as `[K, out, in]` and `[K, 1, out]` views.
 struct StackedLayer {
     weight: Tensor,
@@ -124,7 +138,7 @@ impl BatchedAgents {
     /// One gradient step for every agent, agent `i` on `batches[i]`: the
     /// targets, Q(s, a) and ∂loss/∂θ for all at once, then each agent's own
     /// optimiser step (its clipping, its moments) on its slice.
-    pub fn update(&self, agents: &mut [&mut DqnAgent], batches: &[Batch]) -> Vec<UpdateStats> {
+    pub fn update(&self, agents: &mut [&mut DqnAgent], batches: &[Batch]) -> GroupStats {
         let stack = |f: fn(&Batch) -> &Tensor| Tensor::stack(&batches.iter().map(f).collect::<Vec<_>>(), 0);
         let obs = stack(|b| &b.obs);
         let next_obs = stack(|b| &b.next_obs);
@@ -170,9 +184,11 @@ impl BatchedAgents {
         for agent in agents.iter_mut() {
             agent.step_from_gradient();
         }
-        (0..k)
-            .map(|i| UpdateStats::new(q.get(i), y.get(i), self.loss))
-            .collect()
+        GroupStats {
+            q,
+            y,
+            loss: self.loss,
+        }
     }
 
     /// Every agent's target towards its online net by `tau` (1: copy).
@@ -272,7 +288,7 @@ mod tests {
                 for (i, agent) in alone.iter_mut().enumerate() {
                     let solo = agent.update(&batches[i]);
                     assert!(
-                        (solo.td_loss() - stats[i].td_loss()).abs() < 1e-4 * (1.0 + solo.td_loss()),
+                        (solo.td_loss() - stats.of(i).td_loss()).abs() < 1e-4 * (1.0 + solo.td_loss()),
                         "{set:?} step {step}"
                     );
                 }

@@ -383,8 +383,10 @@ fn train_batched(jobs: &[Job], slots: &Slots) -> (bool, Vec<(u64, String)>) {
                         let mut agents: Vec<&mut DqnAgent> = runs.iter_mut().map(DqnRun::agent_mut).collect();
                         group.update(&mut agents, &batches)
                     };
-                    for (i, (run, s)) in runs.iter_mut().zip(&stats).enumerate() {
-                        run.record_update(s).map_err(at(i))?;
+                    for (i, run) in runs.iter_mut().enumerate() {
+                        if run.log_due() {
+                            run.record_update(&stats.of(i)).map_err(at(i))?;
+                        }
                     }
                     if interrupt::requested() {
                         break;

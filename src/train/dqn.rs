@@ -286,12 +286,17 @@ impl<'a> DqnRun<'a> {
             || (cfg.common.early_stop && self.log.solved_at.is_some());
     }
 
+    /// Whether the next [`DqnRun::record_update`] logs (and so reads its stats).
+    pub fn log_due(&self) -> bool {
+        self.counters.global_step >= self.next_log_step
+    }
+
     /// After a gradient step: its TD loss, Q and SPS logged once every
     /// `log_frequency` steps (the first gradient step from each multiple
     /// on, whatever `train_frequency` is); a non-finite loss stops the run.
     pub fn record_update(&mut self, stats: &crate::agent::dqn::UpdateStats) -> Result<()> {
         let global_step = self.counters.global_step;
-        if global_step >= self.next_log_step {
+        if self.log_due() {
             self.next_log_step = next_multiple(global_step, self.cfg.log.log_frequency);
             let td_loss = stats.td_loss();
             if !td_loss.is_finite() {
