@@ -10,6 +10,8 @@
 //! RMSProp: s ← α s + (1 − α) g²;   θ ← θ − lr · g / (√s + ε)
 //! ```
 
+mod fused;
+
 use std::collections::HashMap;
 
 use tch::{Kind, Tensor};
@@ -201,8 +203,9 @@ impl Optimizer {
     /// The same update as one pass over the buffers in Rust, on contiguous
     /// f32 CPU tensors (false, and nothing done, for anything else). Five
     /// libtorch element-wise calls, three temporaries and an MKL square
-    /// root become one loop the compiler vectorises; what torch's
-    /// `_fused_adam_` does, which tch does not expose.
+    /// root become one loop the compiler vectorises (`fused`, built for the
+    /// widest vectors this CPU has); what torch's `_fused_adam_` does, which
+    /// tch does not expose.
     fn apply_fused(&mut self, max_grad_norm: f64) -> bool {
         let n = self.flat.numel();
         let fits = |t: &Tensor| {
@@ -226,32 +229,20 @@ impl Optimizer {
             )
         };
         if max_grad_norm > 0.0 {
-            let norm = g.iter().map(|&x| f64::from(x) * f64::from(x)).sum::<f64>().sqrt();
+            let norm = fused::squared_norm(g).sqrt();
             if let Some(scale) = clip_scale(norm, max_grad_norm) {
-                g.iter_mut().for_each(|x| *x *= scale as f32);
+                fused::scale(g, scale as f32);
             }
         }
         let g = &*g;
-        let lr = self.lr as f32;
         match self.kind {
             OptimizerKind::Adam => {
-                let t = self.count as i32;
-                let (b1, b2) = (BETA1 as f32, BETA2 as f32);
-                let step_size = (self.lr / (1.0 - BETA1.powi(t))) as f32;
-                let bias2_sqrt = (1.0 - BETA2.powi(t)).sqrt() as f32;
-                let eps = ADAM_EPS as f32;
-                for (((p, m), v), &g) in theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
-                    *m += (1.0 - b1) * (g - *m);
-                    *v = b2 * *v + (1.0 - b2) * g * g;
-                    *p -= step_size * *m / (v.sqrt() / bias2_sqrt + eps);
-                }
+                let constants =
+                    fused::AdamConstants::at_step(self.count as i32, self.lr, BETA1, BETA2, ADAM_EPS);
+                fused::adam(theta, m, v, g, constants);
             }
             OptimizerKind::Rmsprop => {
-                let (alpha, eps) = (RMS_ALPHA as f32, RMS_EPS as f32);
-                for ((p, v), &g) in theta.iter_mut().zip(v.iter_mut()).zip(g) {
-                    *v = alpha * *v + (1.0 - alpha) * g * g;
-                    *p -= lr * g / (v.sqrt() + eps);
-                }
+                fused::rmsprop(theta, v, g, self.lr as f32, RMS_ALPHA as f32, RMS_EPS as f32);
             }
         }
         true
