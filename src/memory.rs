@@ -126,27 +126,54 @@ fn parameters(cfg: &Config, obs_dim: usize, n_actions: usize) -> (f64, f64) {
     let n = n_actions as f64;
     match cfg.dqn.network {
         Network::Mlp => {
-            let widths: Vec<f64> = std::iter::once(obs_dim as f64)
-                .chain(cfg.dqn.hidden.iter().map(|&w| w as f64))
-                .chain(std::iter::once(n))
-                .collect();
-            let params = widths.windows(2).map(|w| w[0] * w[1] + w[1]).sum();
-            (params, widths.iter().copied().fold(0.0, f64::max))
+            let hidden: Vec<f64> = cfg.dqn.hidden.iter().map(|&w| w as f64).collect();
+            let widest = hidden
+                .iter()
+                .copied()
+                .fold(obs_dim.max(n_actions) as f64, f64::max);
+            (dense(cfg, obs_dim as f64, &hidden, n), widest)
         }
         Network::Cnn2013 => {
             let side = conv(4.0, 2.0, conv(8.0, 4.0, size));
             let flat = 32.0 * side * side;
-            let params = 16.0 * stack * 64.0 + 32.0 * 16.0 * 16.0 + flat * 256.0 + 256.0 * n;
+            let params = 16.0 * stack * 64.0 + 32.0 * 16.0 * 16.0 + dense(cfg, flat, &[256.0], n);
             (params, stack * size * size)
         }
         Network::Nature => {
             let side = conv(3.0, 1.0, conv(4.0, 2.0, conv(8.0, 4.0, size)));
             let flat = 64.0 * side * side;
             let params =
-                32.0 * stack * 64.0 + 64.0 * 32.0 * 16.0 + 64.0 * 64.0 * 9.0 + flat * 512.0 + 512.0 * n;
+                32.0 * stack * 64.0 + 64.0 * 32.0 * 16.0 + 64.0 * 64.0 * 9.0 + dense(cfg, flat, &[512.0], n);
             (params, stack * size * size)
         }
     }
+}
+
+/// Weights and biases of the dense layers `input → hidden… → n` actions,
+/// with the heads `cfg` asks for: dueling streams (the last hidden layer
+/// twice, V's one output and A's n), C51's atoms per output, and noisy
+/// layers' σ beside every μ.
+fn dense(cfg: &Config, input: f64, hidden: &[f64], n: f64) -> f64 {
+    let r = &cfg.rainbow;
+    let atoms = if r.distributional { r.n_atoms as f64 } else { 1.0 };
+    let layers = |widths: &[f64]| -> f64 { widths.windows(2).map(|w| w[0] * w[1] + w[1]).sum() };
+    let widths: Vec<f64> = std::iter::once(input).chain(hidden.iter().copied()).collect();
+    let params = if r.dueling {
+        let shared = hidden.len().saturating_sub(1);
+        let stream = |out: f64| {
+            let w: Vec<f64> = widths[shared..]
+                .iter()
+                .copied()
+                .chain(std::iter::once(out))
+                .collect();
+            layers(&w)
+        };
+        layers(&widths[..=shared]) + stream(atoms) + stream(n * atoms)
+    } else {
+        let w: Vec<f64> = widths.iter().copied().chain(std::iter::once(n * atoms)).collect();
+        layers(&w)
+    };
+    if r.noisy { 2.0 * params } else { params }
 }
 
 /// Bytes as `512 B`, `3.2 MB`, `21.3 GB`, `3.6 PB`.
@@ -220,16 +247,20 @@ mod tests {
 
     #[test]
     fn parameter_counts_match_the_built_networks() {
-        use crate::model::{Architecture, InitRng, QNetwork};
+        use crate::model::{InitRng, QNetwork};
         let pixels = include_str!("../configs/cartpole_pixels_ddqn.toml");
         for (base, set, obs_dim) in [
             (crate::config::DEFAULT_TOML, "hidden=[16, 64, 16]", 4),
+            (crate::config::DEFAULT_TOML, "dueling=true", 4),
+            (crate::config::DEFAULT_TOML, "algo=rainbow", 4),
+            (crate::config::DEFAULT_TOML, "hidden=[]", 4),
             (pixels, "network=nature", 4 * 84 * 84),
             (pixels, "network=cnn2013", 4 * 84 * 84),
+            (pixels, "algo=rainbow", 4 * 84 * 84),
         ] {
             let cfg = crate::config::load_or(None, base, &[set.to_string()]).expect("config");
-            let arch = Architecture::from_config(&cfg, obs_dim);
-            let net = QNetwork::build(&arch, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("net");
+            let net =
+                QNetwork::from_config(&cfg, obs_dim, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("net");
             let built: i64 = net
                 .vs
                 .trainable_variables()

@@ -102,7 +102,7 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
         ),
         (
             vec!["train", "--env", "cartpole-pixels", "--algo", "qlearning"],
-            "cartpole-pixels observes pixels, use dqn or ddqn",
+            "cartpole-pixels observes pixels, use dqn, ddqn or rainbow",
         ),
         (
             vec!["train", "--env", "cartpole-pixels", "--set", "frame_size=20"],
@@ -163,7 +163,7 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
                 "--set",
                 "buffer_size=10",
             ],
-            "buffer_size applies to dqn and ddqn, not algo = 'qlearning'",
+            "buffer_size applies to dqn, ddqn and rainbow, not algo = 'qlearning'",
         ),
         (
             vec!["train", "--set", "learning_rate=1e309"],

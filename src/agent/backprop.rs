@@ -13,9 +13,12 @@
 //!
 //! ```text
 //! forward:   h_0 = s,  z_l = h_{l-1} W_lᵀ + b_l,  h_l = relu(z_l),  Q = z_L
-//! backward:  dz_L = ∂loss/∂Q   (non-zero only at the actions taken)
+//! backward:  dz_L = ∂loss/∂Q   (non-zero only at the actions taken; with
+//!                               prioritised replay, times each row's weight)
 //!            dW_l = dz_lᵀ h_{l-1},  db_l = Σ_batch dz_l,
 //!            dz_{l-1} = (dz_l W_l) ⊙ [h_{l-1} > 0]
+//! dueling:   Q = V + A − mean_a A:  dV = Σ_a dQ,  dA = dQ − mean_a dQ; each
+//!            stream back to the shared layers' output h, where dh = dh_V + dh_A
 //! ```
 
 use tch::{Kind, Tensor};
@@ -55,7 +58,11 @@ impl Gradient {
             Gradient::WrittenOut(mlp) => {
                 let (q_all, inputs) = mlp.forward(&batch.obs);
                 let q = q_all.gather(1, &batch.actions, false).squeeze_dim(1);
-                let dq = loss_gradient(loss, &(&q - y)).unsqueeze(1);
+                let mut dq = loss_gradient(loss, &(&q - y));
+                if let Some(w) = &batch.weights {
+                    dq *= w;
+                }
+                let dq = dq.unsqueeze(1);
                 mlp.backward(&inputs, q_all.zeros_like().scatter_(1, &batch.actions, &dq));
                 q
             }
@@ -64,7 +71,7 @@ impl Gradient {
                     .forward(&batch.obs)
                     .gather(1, &batch.actions, false)
                     .squeeze_dim(1);
-                optimizer.backward(&td_loss(loss, &q, y));
+                optimizer.backward(&weighted_td_loss(loss, &q, y, batch.weights.as_ref()));
                 q.detach()
             }
         }
@@ -79,6 +86,19 @@ pub fn td_loss(loss: Loss, q: &Tensor, y: &Tensor) -> Tensor {
     }
 }
 
+/// As [`td_loss`], each row's loss times its importance weight when there
+/// are weights (prioritised replay): mean_i w_i · loss(q_i, y_i).
+pub fn weighted_td_loss(loss: Loss, q: &Tensor, y: &Tensor, weights: Option<&Tensor>) -> Tensor {
+    let Some(w) = weights else {
+        return td_loss(loss, q, y);
+    };
+    let each = match loss {
+        Loss::Mse => q.mse_loss(y, tch::Reduction::None),
+        Loss::Huber => q.huber_loss(y, tch::Reduction::None, 1.0),
+    };
+    (each * w).mean(Kind::Float)
+}
+
 /// One linear layer's weight `[out, in]` and bias `[out]`, and where its
 /// gradients go.
 struct Layer {
@@ -90,30 +110,73 @@ struct Layer {
 /// An MLP's layers, each paired with the gradient buffers the optimiser reads.
 pub struct MlpGradient {
     mlp: Mlp,
+    /// The shared layers (every layer without dueling streams).
     layers: Vec<Layer>,
+    /// The dueling streams' layers (value, advantage).
+    streams: Option<(Vec<Layer>, Vec<Layer>)>,
+}
+
+/// `layers` (named `{prefix}layer{first}`, `{prefix}layer{first + 1}`, …)
+/// paired with their gradient buffers from `grad_of`.
+fn paired(
+    layers: &[tch::nn::Linear],
+    prefix: &str,
+    first: usize,
+    grad_of: &impl Fn(&str) -> Option<Tensor>,
+) -> Option<Vec<Layer>> {
+    layers
+        .iter()
+        .enumerate()
+        .map(|(i, layer)| {
+            layer.bs.as_ref()?;
+            let name = format!("{prefix}layer{}", first + i);
+            Some(Layer {
+                weight: layer.ws.shallow_clone(),
+                grad_weight: grad_of(&format!("{name}.weight"))?,
+                grad_bias: grad_of(&format!("{name}.bias"))?,
+            })
+        })
+        .collect()
+}
+
+/// Writes dW and db of `layers` from `dz` (∂loss/∂ of the last layer's
+/// output) and `inputs` (each layer's input), and returns ∂loss/∂ of the
+/// first layer's input when `input_gradient` (else `None`).
+fn chain_backward(layers: &[Layer], inputs: &[Tensor], dz: Tensor, input_gradient: bool) -> Option<Tensor> {
+    let mut dz = dz;
+    for (l, layer) in layers.iter().enumerate().rev() {
+        let h = &inputs[l];
+        let _ = dz.tr().mm_out(&layer.grad_weight, h);
+        let _ = dz.sum_intlist_out(&layer.grad_bias, [0i64].as_slice(), false, Kind::Float);
+        if l > 0 {
+            // h = relu(z) > 0 exactly where z > 0.
+            dz = h.threshold_backward(&dz.mm(&layer.weight), 0.0);
+        } else if input_gradient {
+            return Some(dz.mm(&layer.weight));
+        }
+    }
+    None
 }
 
 impl MlpGradient {
-    /// The layers `layer0`, `layer1`, … of `mlp`, with gradient buffers
-    /// from `grad_of` (a variable's name to a tensor of its shape that the
+    /// The layers of `mlp` (`layer0`, `layer1`, …, and a dueling net's
+    /// `value.layer…` and `advantage.layer…`), with gradient buffers from
+    /// `grad_of` (a variable's name to a tensor of its shape that the
     /// optimiser steps from). `None` where a layer has no bias or no buffer.
     pub fn new(mlp: &Mlp, grad_of: impl Fn(&str) -> Option<Tensor>) -> Option<Self> {
-        let layers = mlp
-            .layers()
-            .iter()
-            .enumerate()
-            .map(|(i, layer)| {
-                layer.bs.as_ref()?;
-                Some(Layer {
-                    weight: layer.ws.shallow_clone(),
-                    grad_weight: grad_of(&format!("layer{i}.weight"))?,
-                    grad_bias: grad_of(&format!("layer{i}.bias"))?,
-                })
-            })
-            .collect::<Option<Vec<_>>>()?;
-        (!layers.is_empty()).then(|| Self {
+        let layers = paired(mlp.layers(), "", 0, &grad_of)?;
+        let shared = layers.len();
+        let streams = match mlp.streams() {
+            Some((value, advantage)) => Some((
+                paired(value, "value.", shared, &grad_of)?,
+                paired(advantage, "advantage.", shared, &grad_of)?,
+            )),
+            None => None,
+        };
+        (!layers.is_empty() || streams.is_some()).then(|| Self {
             mlp: mlp.shallow_clone(),
             layers,
+            streams,
         })
     }
 
@@ -131,15 +194,20 @@ impl MlpGradient {
     /// `inputs` from [`MlpGradient::forward`] and `dq` = ∂loss/∂Q, `[B, n_actions]`.
     pub fn backward(&self, inputs: &[Tensor], dq: Tensor) {
         tch::no_grad(|| {
-            let mut dz = dq;
-            for (l, layer) in self.layers.iter().enumerate().rev() {
-                let h = &inputs[l];
-                let _ = dz.tr().mm_out(&layer.grad_weight, h);
-                let _ = dz.sum_intlist_out(&layer.grad_bias, [0i64].as_slice(), false, Kind::Float);
-                if l > 0 {
-                    // h = relu(z) > 0 exactly where z > 0.
-                    dz = h.threshold_backward(&dz.mm(&layer.weight), 0.0);
-                }
+            let Some((value, advantage)) = &self.streams else {
+                chain_backward(&self.layers, inputs, dq, false);
+                return;
+            };
+            let (shared, v) = (self.layers.len(), value.len());
+            let dv = dq.sum_dim_intlist(1, true, Kind::Float);
+            let da = &dq - dq.mean_dim(1, true, Kind::Float);
+            let trunk_out = shared > 0;
+            let dh_v = chain_backward(value, &inputs[shared..shared + v], dv, trunk_out);
+            let dh_a = chain_backward(advantage, &inputs[shared + v..], da, trunk_out);
+            if let (Some(dh_v), Some(dh_a)) = (dh_v, dh_a) {
+                // The streams' input is the last shared layer's ReLU output.
+                let dz = inputs[shared].threshold_backward(&(dh_v + dh_a), 0.0);
+                chain_backward(&self.layers, &inputs[..shared], dz, false);
             }
         })
     }
@@ -169,10 +237,26 @@ mod tests {
 
     use crate::model::{InitRng, QNetwork};
 
-    /// Gradients of `loss(Q(s)[a], y)` from autograd and from this module agree.
+    /// Gradients of `loss(Q(s)[a], y)` from autograd and from this module
+    /// agree, for a plain and a dueling MLP, with and without importance weights.
     fn matches_autograd(loss: Loss, hidden: &[i64]) {
+        for (dueling, weighted) in [(false, false), (true, false), (false, true), (true, true)] {
+            matches_autograd_with(loss, hidden, dueling, weighted);
+        }
+    }
+
+    fn matches_autograd_with(loss: Loss, hidden: &[i64], dueling: bool, weighted: bool) {
         let mut rng = InitRng::new(7);
-        let net = QNetwork::mlp(4, hidden, 3, &mut rng).expect("net");
+        let arch = crate::model::Architecture::Mlp {
+            obs_dim: 4,
+            hidden: hidden.to_vec(),
+            init: crate::config::WeightInit::Pytorch,
+        };
+        let heads = crate::model::Heads {
+            dueling,
+            ..crate::model::Heads::PLAIN
+        };
+        let net = QNetwork::build_with(&arch, &heads, 3, tch::Device::Cpu, &mut rng).expect("net");
         let obs = rng.uniform_tensor(&[8, 4], 2.0, tch::Device::Cpu).expect("obs");
         // Targets far enough away that Huber's clipped branch is taken too.
         let y = rng.uniform_tensor(&[8], 5.0, tch::Device::Cpu).expect("targets");
@@ -188,10 +272,12 @@ mod tests {
         .expect("buffers for every layer");
         let actions = Tensor::from_slice(&[0i64, 1, 2, 0, 1, 2, 2, 1]).view([8, 1]);
 
+        let weights = weighted.then(|| rng.uniform_tensor(&[8], 0.5, tch::Device::Cpu).expect("w") + 0.5);
         let q = net.forward(&obs).gather(1, &actions, false).squeeze_dim(1);
-        let value = match loss {
-            Loss::Mse => q.mse_loss(&y, Reduction::Mean),
-            Loss::Huber => q.huber_loss(&y, Reduction::Mean, 1.0),
+        let value = match (loss, &weights) {
+            (Loss::Mse, None) => q.mse_loss(&y, Reduction::Mean),
+            (Loss::Huber, None) => q.huber_loss(&y, Reduction::Mean, 1.0),
+            (loss, Some(w)) => weighted_td_loss(loss, &q, &y, Some(w)),
         };
         let vars: Vec<(String, Tensor)> = net.vs.variables().into_iter().collect();
         let inputs: Vec<&Tensor> = vars.iter().map(|(_, v)| v).collect();
@@ -203,15 +289,17 @@ mod tests {
             "same forward"
         );
         let diff = q_all.gather(1, &actions, false).squeeze_dim(1) - &y;
-        let dq = q_all
-            .zeros_like()
-            .scatter(1, &actions, &loss_gradient(loss, &diff).unsqueeze(1));
+        let mut dq = loss_gradient(loss, &diff);
+        if let Some(w) = &weights {
+            dq *= w;
+        }
+        let dq = q_all.zeros_like().scatter(1, &actions, &dq.unsqueeze(1));
         grad.backward(&saved, dq);
         for ((name, _), want) in vars.iter().zip(&want) {
             let got = &buffers[name];
             assert!(
                 got.allclose(want, 1e-5, 1e-6, false),
-                "{loss:?} {hidden:?} {name}: {got:?} vs {want:?}"
+                "{loss:?} {hidden:?} dueling {dueling} weighted {weighted} {name}: {got:?} vs {want:?}"
             );
         }
     }
@@ -226,6 +314,7 @@ mod tests {
     fn huber_gradients_match_autograd() {
         matches_autograd(Loss::Huber, &[16, 64, 16]);
         matches_autograd(Loss::Huber, &[256, 256]);
+        matches_autograd(Loss::Huber, &[]);
     }
 
     #[test]

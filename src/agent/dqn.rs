@@ -9,20 +9,27 @@
 //! ```
 //!
 //! Only `terminated` zeroes the bootstrap: a transition cut by the time limit
-//! still bootstraps from s'.
+//! still bootstraps from s'. With n-step returns (`replay::n_step`) r is the
+//! window's discounted sum and γ becomes γ^m, row by row.
 //!
 //! An MLP's gradient is written out, a conv net's comes from autograd
 //! (`agent::backprop::Gradient`); both land in the optimiser's flat
-//! gradient buffer.
+//! gradient buffer. A C51 head (`distributional = true`) learns by the
+//! cross-entropy to its projected target (`agent::distributional`), through
+//! autograd, with Double DQN's choice of a' under `ddqn` and `rainbow`.
+//! Noisy layers draw new noise for every update (online and target nets
+//! apart) and for every acting step.
 
 use std::collections::HashMap;
 
 use tch::{Kind, Tensor, nn};
 
 use crate::agent::backprop::{Gradient, td_loss};
+use crate::agent::distributional;
 use crate::checkpoint;
-use crate::config::{Algo, Config, Loss};
-use crate::model::{Architecture, InitRng, QNetwork};
+use crate::config::{Config, Loss};
+use crate::model::layered::LayeredNet;
+use crate::model::{InitRng, NoiseRng, QNetwork};
 use crate::optim::Optimizer;
 use crate::replay::Batch;
 
@@ -31,10 +38,29 @@ pub fn bootstrap(rewards: &Tensor, terminated: &Tensor, gamma: f64, next_value: 
     rewards + (1.0 - terminated) * next_value * gamma
 }
 
+/// The bootstrap's discount per row, (1 − terminated) · γ^m: `[B]`.
+fn row_discounts(batch: &Batch, gamma: f64) -> Tensor {
+    let alive = 1.0 - &batch.terminated;
+    match &batch.discounts {
+        Some(d) => alive * d,
+        None => alive * gamma,
+    }
+}
+
+/// DQN's value of s′: the target net both picks and values a′, `[B]`.
+pub fn dqn_next_value(next_q_target: &Tensor) -> Tensor {
+    next_q_target.max_dim(1, false).0
+}
+
+/// Double DQN's value of s′: the online net picks a′, the target net values it.
+pub fn double_dqn_next_value(next_q_target: &Tensor, next_q_online: &Tensor) -> Tensor {
+    let next_action = next_q_online.argmax(1, true);
+    next_q_target.gather(1, &next_action, false).squeeze_dim(1)
+}
+
 /// DQN's target: the target net both picks and values the next action.
 pub fn dqn_target(rewards: &Tensor, terminated: &Tensor, gamma: f64, next_q_target: &Tensor) -> Tensor {
-    let (next_value, _) = next_q_target.max_dim(1, false);
-    bootstrap(rewards, terminated, gamma, &next_value)
+    bootstrap(rewards, terminated, gamma, &dqn_next_value(next_q_target))
 }
 
 /// Double DQN's target: the online net picks the next action, the target net values it.
@@ -45,9 +71,12 @@ pub fn double_dqn_target(
     next_q_target: &Tensor,
     next_q_online: &Tensor,
 ) -> Tensor {
-    let next_action = next_q_online.argmax(1, true);
-    let next_value = next_q_target.gather(1, &next_action, false).squeeze_dim(1);
-    bootstrap(rewards, terminated, gamma, &next_value)
+    bootstrap(
+        rewards,
+        terminated,
+        gamma,
+        &double_dqn_next_value(next_q_target, next_q_online),
+    )
 }
 
 /// θ' ← τ θ + (1 − τ) θ' for every pair, in place and without gradients.
@@ -65,29 +94,59 @@ pub fn polyak_update(pairs: &[(Tensor, Tensor)], tau: f64) {
     });
 }
 
-/// What one gradient step saw, before the step: Q(s, a) and the targets.
-/// The logged scalars are computed from them only when asked for, so a
-/// step that is not logged pays nothing for them.
+/// What one gradient step saw, before the step: Q(s, a) and the targets
+/// (or, for C51, each row's cross-entropy). The logged scalars are computed
+/// from them only when asked for, so a step that is not logged pays
+/// nothing for them.
 pub struct UpdateStats {
     q: Tensor,
-    target: Tensor,
-    loss: Loss,
+    seen: Seen,
+    weights: Option<Tensor>,
+}
+
+enum Seen {
+    Scalar { target: Tensor, loss: Loss },
+    Distributional { cross_entropy: Tensor },
 }
 
 impl UpdateStats {
     /// What a step on Q(s, a) = `q` towards `target` under `loss` saw.
     pub fn new(q: Tensor, target: Tensor, loss: Loss) -> Self {
-        Self { q, target, loss }
+        Self {
+            q,
+            seen: Seen::Scalar { target, loss },
+            weights: None,
+        }
     }
 
-    /// The batch's mean TD loss.
+    /// The batch's mean TD loss (C51: the mean cross-entropy), unweighted.
     pub fn td_loss(&self) -> f64 {
-        td_loss(self.loss, &self.q, &self.target).double_value(&[])
+        match &self.seen {
+            Seen::Scalar { target, loss } => td_loss(*loss, &self.q, target).double_value(&[]),
+            Seen::Distributional { cross_entropy } => cross_entropy.mean(Kind::Float).double_value(&[]),
+        }
     }
 
     /// The batch's mean Q(s, a).
     pub fn q_mean(&self) -> f64 {
         self.q.mean(Kind::Float).double_value(&[])
+    }
+
+    /// Each row's error, the priority it goes back into the replay with:
+    /// |Q(s, a) − y|, or C51's cross-entropy (as Rainbow).
+    pub fn errors(&self) -> Vec<f32> {
+        let e = match &self.seen {
+            Seen::Scalar { target, .. } => (&self.q - target).abs(),
+            Seen::Distributional { cross_entropy } => cross_entropy.shallow_clone(),
+        };
+        Vec::<f32>::try_from(e.to_device(tch::Device::Cpu)).unwrap_or_default()
+    }
+
+    /// The batch's mean importance weight (prioritised replay only).
+    pub fn mean_weight(&self) -> Option<f64> {
+        self.weights
+            .as_ref()
+            .map(|w| w.mean(Kind::Float).double_value(&[]))
     }
 }
 
@@ -105,6 +164,9 @@ pub struct DqnAgent {
     gamma: f64,
     loss: Loss,
     max_grad_norm: f64,
+    /// The noisy layers' noise (unused without them).
+    noise: NoiseRng,
+    noisy: bool,
 }
 
 impl DqnAgent {
@@ -117,9 +179,8 @@ impl DqnAgent {
         device: tch::Device,
         rng: &mut InitRng,
     ) -> Result<Self, tch::TchError> {
-        let arch = Architecture::from_config(cfg, obs_dim);
-        let online = QNetwork::build(&arch, n_actions, device, rng)?;
-        let mut target = QNetwork::build(&arch, n_actions, device, rng)?;
+        let online = QNetwork::from_config(cfg, obs_dim, n_actions, device, rng)?;
+        let mut target = QNetwork::from_config(cfg, obs_dim, n_actions, device, rng)?;
         target.vs.copy(&online.vs)?;
         target.vs.freeze();
         let optimizer = Optimizer::new(
@@ -135,28 +196,34 @@ impl DqnAgent {
             optimizer,
             gradient,
             pairs,
-            double: cfg.common.algo == Algo::Ddqn,
+            double: cfg.common.algo.is_double(),
             gamma: cfg.common.gamma,
             loss: cfg.dqn.loss,
             max_grad_norm: cfg.dqn.max_grad_norm,
+            noise: NoiseRng::new(cfg.common.seed),
+            noisy: cfg.rainbow.noisy,
         })
+    }
+
+    /// New noise for the online net's noisy layers (before an acting step).
+    pub fn resample_acting_noise(&mut self) {
+        if self.noisy {
+            self.online.resample_noise(&mut self.noise);
+        }
     }
 
     /// The TD target for a batch under this agent's algorithm.
     pub fn td_target(&self, batch: &Batch) -> Tensor {
         tch::no_grad(|| {
             let next_q_target = self.target.forward(&batch.next_obs);
-            if self.double {
-                let next_q_online = self.online.forward(&batch.next_obs);
-                double_dqn_target(
-                    &batch.rewards,
-                    &batch.terminated,
-                    self.gamma,
-                    &next_q_target,
-                    &next_q_online,
-                )
+            let next_value = if self.double {
+                double_dqn_next_value(&next_q_target, &self.online.forward(&batch.next_obs))
             } else {
-                dqn_target(&batch.rewards, &batch.terminated, self.gamma, &next_q_target)
+                dqn_next_value(&next_q_target)
+            };
+            match &batch.discounts {
+                None => bootstrap(&batch.rewards, &batch.terminated, self.gamma, &next_value),
+                Some(_) => &batch.rewards + row_discounts(batch, self.gamma) * next_value,
             }
         })
     }
@@ -173,6 +240,18 @@ impl DqnAgent {
             moved = batch.to_device(device);
             &moved
         };
+        if self.noisy {
+            self.online.resample_noise(&mut self.noise);
+            self.target.resample_noise(&mut self.noise);
+        }
+        if let (Some(online), Some(target)) = (self.online.as_layered(), self.target.as_layered())
+            && online.atoms() > 1
+        {
+            let chooser = if self.double { &self.online } else { &self.target };
+            let stats = c51_gradient(online, target, chooser, batch, self.gamma, &mut self.optimizer);
+            self.optimizer.step(self.max_grad_norm);
+            return stats;
+        }
         let target = self.td_target(batch);
         let q = self
             .gradient
@@ -180,8 +259,11 @@ impl DqnAgent {
         self.optimizer.step(self.max_grad_norm);
         UpdateStats {
             q,
-            target,
-            loss: self.loss,
+            seen: Seen::Scalar {
+                target,
+                loss: self.loss,
+            },
+            weights: batch.weights.as_ref().map(Tensor::shallow_clone),
         }
     }
 
@@ -262,6 +344,55 @@ impl DqnAgent {
     }
 }
 
+/// C51's gradient into `optimizer`'s buffer: the cross-entropy of
+/// log p(s, a) to the projected target, weighted per row under prioritised
+/// replay, through autograd. The target is the target net's distribution at
+/// a′ (picked by `chooser`'s Q: the online net under Double DQN) through
+/// y = r + γ^m (1 − terminated) z.
+fn c51_gradient(
+    online: &LayeredNet,
+    target: &LayeredNet,
+    chooser: &QNetwork,
+    batch: &Batch,
+    gamma: f64,
+    optimizer: &mut Optimizer,
+) -> UpdateStats {
+    let atoms = online.atoms();
+    let at = |actions: &Tensor| actions.unsqueeze(2).expand([-1, 1, atoms], false);
+    let projected = tch::no_grad(|| {
+        let next_action = chooser.forward(&batch.next_obs).argmax(1, true);
+        let next_log_probs = target.log_probs(&batch.next_obs, true);
+        let next_probs = next_log_probs
+            .gather(1, &at(&next_action), false)
+            .squeeze_dim(1)
+            .exp();
+        distributional::project(
+            &next_probs,
+            &batch.rewards,
+            &row_discounts(batch, gamma),
+            target.support(),
+        )
+    });
+    let chosen = online
+        .log_probs(&batch.obs, true)
+        .gather(1, &at(&batch.actions), false)
+        .squeeze_dim(1);
+    let cross_entropy = distributional::cross_entropy(&projected, &chosen);
+    let loss = match &batch.weights {
+        Some(w) => (&cross_entropy * w).mean(Kind::Float),
+        None => cross_entropy.mean(Kind::Float),
+    };
+    optimizer.backward(&loss);
+    let q = tch::no_grad(|| (chosen.exp() * online.support()).sum_dim_intlist(1, false, Kind::Float));
+    UpdateStats {
+        q,
+        seen: Seen::Distributional {
+            cross_entropy: cross_entropy.detach(),
+        },
+        weights: batch.weights.as_ref().map(Tensor::shallow_clone),
+    }
+}
+
 fn pair_by_name(online: &nn::VarStore, target: &nn::VarStore) -> Vec<(Tensor, Tensor)> {
     let online = online.variables();
     let mut target: Vec<(String, Tensor)> = target.variables().into_iter().collect();
@@ -275,6 +406,7 @@ fn pair_by_name(online: &nn::VarStore, target: &nn::VarStore) -> Vec<(Tensor, Te
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Algo;
 
     fn t1(v: &[f32]) -> Tensor {
         Tensor::from_slice(v)
@@ -369,16 +501,16 @@ mod tests {
     }
 
     fn fixed_batch() -> Batch {
-        Batch {
-            obs: t2(
+        Batch::new(
+            t2(
                 &[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4, 0.5, 0.0, -0.5, 1.0],
                 4,
             ),
-            actions: Tensor::from_slice(&[0i64, 1, 1]).view([3, 1]),
-            rewards: t1(&[1.0, -1.0, 2.0]),
-            next_obs: t2(&[0.0, 0.1, 0.0, -0.1, 0.2, 0.2, 0.2, 0.2, -1.0, 0.5, 0.0, 0.3], 4),
-            terminated: t1(&[1.0, 0.0, 0.0]),
-        }
+            Tensor::from_slice(&[0i64, 1, 1]).view([3, 1]),
+            t1(&[1.0, -1.0, 2.0]),
+            t2(&[0.0, 0.1, 0.0, -0.1, 0.2, 0.2, 0.2, 0.2, -1.0, 0.5, 0.0, 0.3], 4),
+            t1(&[1.0, 0.0, 0.0]),
+        )
     }
 
     #[test]
@@ -416,18 +548,69 @@ mod tests {
         let mut cfg = Config::default();
         cfg.common.learning_rate = 1e-2;
         let mut a = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
-        let batch = Batch {
-            obs: t2(&[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4], 4),
-            actions: Tensor::from_slice(&[0i64, 1]).view([2, 1]),
-            rewards: t1(&[1.0, -1.0]),
-            next_obs: t2(&[0.0; 8], 4),
-            terminated: t1(&[1.0, 1.0]),
-        };
+        let batch = Batch::new(
+            t2(&[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4], 4),
+            Tensor::from_slice(&[0i64, 1]).view([2, 1]),
+            t1(&[1.0, -1.0]),
+            t2(&[0.0; 8], 4),
+            t1(&[1.0, 1.0]),
+        );
         let first = a.update(&batch).td_loss();
         let mut last = first;
         for _ in 0..50 {
             last = a.update(&batch).td_loss();
         }
         assert!(last < first * 0.1, "loss {first} -> {last}");
+    }
+
+    #[test]
+    fn n_step_discounts_take_the_place_of_gamma_row_by_row() {
+        let a = agent(1.0);
+        let mut batch = fixed_batch();
+        let one_step = a.td_target(&batch);
+        // Discounts of exactly γ give the one-step target.
+        batch.discounts = Some(Tensor::from_slice(&[0.99f32, 0.99, 0.99]));
+        assert!(a.td_target(&batch).allclose(&one_step, 1e-6, 1e-6, false));
+        // γ³ on row 2: its bootstrap shrinks by γ²; row 0 is terminated either way.
+        batch.discounts = Some(Tensor::from_slice(&[0.5f32, 0.99, 0.970299]));
+        let y = vec(&a.td_target(&batch));
+        let y1 = vec(&one_step);
+        assert_eq!(y[0], y1[0]);
+        let next_value = (y1[2] - 2.0) / 0.99;
+        assert!((y[2] - (2.0 + 0.970299 * next_value)).abs() < 1e-5);
+    }
+
+    #[test]
+    fn c51_and_noisy_agents_lower_their_loss_on_a_fixed_batch() {
+        for set in [
+            &["distributional=true"][..],
+            &["noisy=true"],
+            &["algo=rainbow", "replay=uniform", "n_step=1"],
+        ] {
+            let overrides: Vec<String> = set
+                .iter()
+                .map(|s| s.to_string())
+                .chain(["learning_rate=0.01".to_string()])
+                .collect();
+            let cfg = crate::config::load(None, &overrides).expect("config");
+            let mut a = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(3)).expect("agent");
+            // Every row terminated: fixed targets (a C51 target then sits on at
+            // most two atoms, so the cross-entropy can fall towards 0).
+            let mut batch = fixed_batch();
+            batch.terminated = t1(&[1.0, 1.0, 1.0]);
+            batch.weights = Some(Tensor::from_slice(&[1.0f32, 0.5, 0.25]));
+            let first = a.update(&batch);
+            assert_eq!(first.errors().len(), 3);
+            assert_eq!(first.mean_weight(), Some((1.75f64 / 3.0) as f32 as f64));
+            let mut last = first.td_loss();
+            for _ in 0..100 {
+                last = a.update(&batch).td_loss();
+            }
+            assert!(
+                last < first.td_loss() * 0.5,
+                "{set:?}: loss {} -> {last}",
+                first.td_loss()
+            );
+        }
     }
 }

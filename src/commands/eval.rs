@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::greedy::{self, EvalSummary, FINAL_EVAL_SEED_OFFSET, Moment};
 use crate::interrupt;
 use crate::metrics::{EventWriter, MetricsCsv};
-use crate::model::{Architecture, InitRng, QNetwork};
+use crate::model::{InitRng, QNetwork};
 use crate::render::{self, Canvas, canvas::BLACK, gif::GifWriter};
 use crate::run_dir::RunDir;
 
@@ -170,10 +170,10 @@ pub fn newest_run(root: &Path) -> Result<PathBuf> {
 /// Loads a run's weights into a network shaped by its config.
 pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
     let probe = env::make(cfg.common.env, 0, cfg.pixel_settings());
-    let arch = Architecture::from_config(cfg, probe.observation_dim());
+    let (obs_dim, n_actions) = (probe.observation_dim(), probe.n_actions());
     // The weights are overwritten from the file; the draw only shapes them.
-    let net = QNetwork::build(&arch, probe.n_actions(), tch::Device::Cpu, &mut InitRng::new(0))?;
-    checkpoint::load(&net.vs, path, &arch.describe(probe.n_actions()))?;
+    let net = QNetwork::from_config(cfg, obs_dim, n_actions, tch::Device::Cpu, &mut InitRng::new(0))?;
+    checkpoint::load(&net.vs, path, &crate::model::describe(cfg, obs_dim, n_actions))?;
     Ok(net)
 }
 

@@ -18,6 +18,10 @@ pub enum Algo {
     Dqn,
     /// Double DQN: the online net picks a', the target net values it.
     Ddqn,
+    /// Rainbow (Hessel et al. 2018): Double DQN with dueling heads,
+    /// prioritised replay, 3-step returns, noisy nets and C51, each of
+    /// which a key can turn back off (see `config/rainbow.rs`).
+    Rainbow,
     /// Tabular Q-learning over discretised observations (off-policy max target).
     Qlearning,
     /// Tabular SARSA over discretised observations (on-policy target).
@@ -29,6 +33,12 @@ impl Algo {
     pub fn is_tabular(self) -> bool {
         matches!(self, Algo::Qlearning | Algo::Sarsa)
     }
+
+    /// The online net picks the bootstrap action and the target net values
+    /// it (Double DQN, and Rainbow, which keeps Double DQN's rule).
+    pub fn is_double(self) -> bool {
+        matches!(self, Algo::Ddqn | Algo::Rainbow)
+    }
 }
 
 impl fmt::Display for Algo {
@@ -36,6 +46,7 @@ impl fmt::Display for Algo {
         f.write_str(match self {
             Algo::Dqn => "dqn",
             Algo::Ddqn => "ddqn",
+            Algo::Rainbow => "rainbow",
             Algo::Qlearning => "qlearning",
             Algo::Sarsa => "sarsa",
         })
@@ -50,7 +61,7 @@ pub struct CommonKeys {
     /// ids `CartPole-v1`, `MountainCar-v0`, `Acrobot-v1`), or a pixel view
     /// `cartpole-pixels`, `mountaincar-pixels`, `acrobot-pixels`.
     pub env: EnvId,
-    /// `dqn`, `ddqn` (networks) or `qlearning`, `sarsa` (a table over `bins`).
+    /// `dqn`, `ddqn`, `rainbow` (networks) or `qlearning`, `sarsa` (a table over `bins`).
     pub algo: Algo,
     /// Seeds the env, exploration, replay sampling and network initialisation.
     pub seed: u64,
@@ -115,7 +126,7 @@ impl CommonKeys {
         }
         if self.env.is_pixels() && self.algo.is_tabular() {
             return Err(format!(
-                "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn or ddqn",
+                "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn, ddqn or rainbow",
                 self.algo, self.env
             ));
         }

@@ -161,7 +161,10 @@ impl DqnKeys {
     /// These keys mean something only to the network learners.
     pub fn applies(common: &CommonKeys) -> Result<(), String> {
         if common.algo.is_tabular() {
-            Err(format!("applies to dqn and ddqn, not algo = '{}'", common.algo))
+            Err(format!(
+                "applies to dqn, ddqn and rainbow, not algo = '{}'",
+                common.algo
+            ))
         } else {
             Ok(())
         }

@@ -8,7 +8,10 @@ use std::path::Path;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use super::{CommonKeys, Config, DqnKeys, EvalKeys, ExplorationKeys, LogKeys, PixelKeys, TabularKeys};
+use super::{
+    Algo, CommonKeys, Config, DqnKeys, EvalKeys, ExplorationKeys, LogKeys, PixelKeys, RainbowKeys,
+    TabularKeys, rainbow,
+};
 
 /// A config that could not be read or is out of range. The message is one line.
 #[derive(Debug, thiserror::Error)]
@@ -79,6 +82,7 @@ fn load_with(
     if let Some(key) = table.keys().find(|k| !known_keys().contains(k)) {
         return Err(ConfigError::new(file, unknown_key(key)));
     }
+    let file_sets_noisy = table.contains_key("noisy");
     for item in overrides {
         apply_override(&mut table, item)?;
     }
@@ -90,9 +94,13 @@ fn load_with(
     let common: CommonKeys = sources.take(&mut table, Ok(()))?;
     // Env and algo first: whether the other groups apply depends on them.
     common.validate().map_err(|m| sources.blame_message(m))?;
+    if RainbowKeys::applies(&common).is_ok() {
+        fill_extension_defaults(&mut table, &common, overrides, file_sets_noisy);
+    }
     let config = Config {
         exploration: sources.take(&mut table, Ok(()))?,
         dqn: sources.take(&mut table, DqnKeys::applies(&common))?,
+        rainbow: sources.take(&mut table, RainbowKeys::applies(&common))?,
         tabular: sources.take(&mut table, TabularKeys::applies(&common))?,
         pixels: sources.take(&mut table, PixelKeys::applies(&common))?,
         eval: sources.take(&mut table, Ok(()))?,
@@ -101,6 +109,44 @@ fn load_with(
     };
     config.validate().map_err(|m| sources.blame_message(m))?;
     Ok(config)
+}
+
+/// The values of the DQN extensions that depend on other keys, put in
+/// `table` where neither the file nor `--set` gave them:
+/// - `algo = "rainbow"`: every component on ([`rainbow::PRESET`]);
+/// - C51's support: from the env's rewards and γ when neither bound is given;
+/// - `noisy = true`: ε 0 (`start_e`, `end_e`), unless `--set` gives them or
+///   the file that turns noisy nets on also sets them.
+fn fill_extension_defaults(
+    table: &mut toml::Table,
+    common: &CommonKeys,
+    overrides: &[String],
+    file_sets_noisy: bool,
+) {
+    if common.algo == Algo::Rainbow {
+        for (key, value) in rainbow::PRESET {
+            if !table.contains_key(*key) {
+                let parsed = format!("v = {value}").parse::<toml::Table>().ok();
+                if let Some(v) = parsed.and_then(|mut t| t.remove("v")) {
+                    table.insert(key.to_string(), v);
+                }
+            }
+        }
+    }
+    if !table.contains_key("v_min") && !table.contains_key("v_max") {
+        let (lo, hi) = rainbow::support_for(common.env.reward_range(), common.gamma);
+        table.insert("v_min".into(), toml::Value::Float(lo));
+        table.insert("v_max".into(), toml::Value::Float(hi));
+    }
+    if table.get("noisy").and_then(toml::Value::as_bool) == Some(true) {
+        for key in ["start_e", "end_e"] {
+            let deliberate =
+                last_set(overrides, key).is_some() || (file_sets_noisy && table.contains_key(key));
+            if !deliberate {
+                table.insert(key.into(), toml::Value::Float(0.0));
+            }
+        }
+    }
 }
 
 /// Where each key's value came from.
@@ -183,6 +229,7 @@ fn known_keys() -> Vec<String> {
         group_keys(&CommonKeys::default()),
         group_keys(&ExplorationKeys::default()),
         group_keys(&DqnKeys::default()),
+        group_keys(&RainbowKeys::default()),
         group_keys(&TabularKeys::default()),
         group_keys(&PixelKeys::default()),
         group_keys(&EvalKeys::default()),

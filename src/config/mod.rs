@@ -4,7 +4,8 @@
 //!
 //! - `common.rs`: env, algo, seed, budget, learning rate, discount, shaping, solved check
 //! - `exploration.rs`: the ε schedule
-//! - `dqn.rs`: replay, target net, Q-network, loss, optimiser (dqn, ddqn only)
+//! - `dqn.rs`: replay, target net, Q-network, loss, optimiser (network learners)
+//! - `rainbow.rs`: dueling, prioritised replay, n-step, noisy nets, C51 (network learners)
 //! - `tabular.rs`: bins, intervals, initial Q (qlearning, sarsa only)
 //! - `pixels.rs`: frame size, stack, action repeat, reward clipping (pixel envs only)
 //! - `eval.rs`: greedy evaluation during and after training
@@ -24,6 +25,7 @@ mod exploration;
 mod load;
 mod log;
 mod pixels;
+mod rainbow;
 mod tabular;
 
 pub use check::short as short_number;
@@ -34,6 +36,7 @@ pub use exploration::{EpsilonSchedule, ExplorationKeys};
 pub use load::{ConfigError, last_set, load, load_or, load_run};
 pub use log::LogKeys;
 pub use pixels::PixelKeys;
+pub use rainbow::{RainbowKeys, ReplayKind};
 pub use tabular::TabularKeys;
 
 use crate::env::EnvId;
@@ -73,8 +76,10 @@ pub const CONFIG_TOML_HEADER: &str = "# every run";
 pub struct Config {
     pub common: CommonKeys,
     pub exploration: ExplorationKeys,
-    /// Defaults unless `algo` is dqn or ddqn.
+    /// Defaults unless `algo` is dqn, ddqn or rainbow.
     pub dqn: DqnKeys,
+    /// The DQN extensions; defaults unless `algo` is dqn, ddqn or rainbow.
+    pub rainbow: RainbowKeys,
     /// Defaults unless `algo` is qlearning or sarsa.
     pub tabular: TabularKeys,
     /// Defaults unless `env` is a pixel env.
@@ -94,6 +99,7 @@ impl Config {
         self.log.validate()?;
         if DqnKeys::applies(common).is_ok() {
             self.dqn.validate(common)?;
+            self.rainbow.validate()?;
         }
         if TabularKeys::applies(common).is_ok() {
             if common.learning_rate > 1.0 {
@@ -162,7 +168,8 @@ impl Config {
         let mut out = group(&CONFIG_TOML_HEADER[2..], common);
         out += &group("exploration", &self.exploration);
         if DqnKeys::applies(common).is_ok() {
-            out += &group("dqn and ddqn", &self.dqn);
+            out += &group("dqn, ddqn and rainbow", &self.dqn);
+            out += &group("dqn extensions (rainbow)", &self.rainbow);
         }
         if TabularKeys::applies(common).is_ok() {
             out += &group("qlearning and sarsa", &self.tabular);
@@ -382,12 +389,12 @@ mod tests {
             (
                 DEFAULT_TOML,
                 &["algo=qlearning", "bins=[5, 5, 5, 5]"],
-                "built-in default config: batch_size applies to dqn and ddqn, not algo = 'qlearning'",
+                "built-in default config: batch_size applies to dqn, ddqn and rainbow, not algo = 'qlearning'",
             ),
             (
                 SWEEP_DEFAULT_TOML,
                 &["buffer_size=1000"],
-                "--set buffer_size=1000: buffer_size applies to dqn and ddqn, not algo = 'qlearning'",
+                "--set buffer_size=1000: buffer_size applies to dqn, ddqn and rainbow, not algo = 'qlearning'",
             ),
             (
                 DEFAULT_TOML,
@@ -439,7 +446,10 @@ mod tests {
             .err()
             .map(|e| e.to_string())
             .unwrap_or_default();
-        assert!(err.contains("buffer_size applies to dqn and ddqn"), "{err}");
+        assert!(
+            err.contains("buffer_size applies to dqn, ddqn and rainbow"),
+            "{err}"
+        );
         std::fs::write(&path, &text).ok();
         let set = load_run(&path, &["frame_size=84".to_string()])
             .err()
@@ -484,5 +494,63 @@ mod tests {
             assert!(err.starts_with(want), "{set}: got '{err}', want '{want}'");
             assert!(!err.contains('\n'), "{set}: not one line");
         }
+    }
+
+    #[test]
+    fn rainbow_turns_every_extension_on_and_each_key_can_turn_one_off() {
+        let cfg = with(&["algo=rainbow"]).expect("rainbow");
+        let r = &cfg.rainbow;
+        assert!(r.dueling && r.prioritized() && r.noisy && r.distributional);
+        assert_eq!((r.n_step, r.priority_alpha), (3, 0.5));
+        assert!(cfg.common.algo.is_double());
+        // Noisy nets explore: ε 0 unless --set gives it.
+        assert_eq!((cfg.exploration.start_e, cfg.exploration.end_e), (0.0, 0.0));
+        let cfg = with(&["algo=rainbow", "noisy=false", "n_step=1"]).expect("rainbow minus two");
+        assert!(!cfg.rainbow.noisy && cfg.rainbow.n_step == 1 && cfg.rainbow.dueling);
+        assert_eq!(
+            cfg.exploration.start_e, 1.0,
+            "the file's ε is back without noisy nets"
+        );
+        let cfg = with(&["noisy=true", "start_e=0.3"]).expect("noisy with ε");
+        assert_eq!((cfg.exploration.start_e, cfg.exploration.end_e), (0.3, 0.0));
+        // A run folder's config.toml (noisy and its ε in one file) reads back as written.
+        let text = with(&["noisy=true", "start_e=0.3"]).expect("noisy").to_toml();
+        let again = on(&text, &[]).expect("config.toml reads back");
+        assert_eq!(again.exploration.start_e, 0.3);
+    }
+
+    #[test]
+    fn c51_support_comes_from_the_env_unless_given() {
+        let r = with(&["distributional=true"]).expect("c51").rainbow;
+        assert!(
+            r.v_min == 0.0 && (r.v_max - 100.0).abs() < 1e-6,
+            "CartPole: [0, 100]"
+        );
+        let acrobot = on(builtin(Some(EnvId::Acrobot), None), &["distributional=true"]).expect("acrobot");
+        assert!((acrobot.rainbow.v_min + 100.0).abs() < 1e-6 && acrobot.rainbow.v_max == 0.0);
+        let given = with(&["distributional=true", "v_min=-5", "v_max=5"])
+            .expect("given")
+            .rainbow;
+        assert_eq!((given.v_min, given.v_max), (-5.0, 5.0));
+        let err = with(&["v_min=3", "v_max=1"]).expect_err("an empty support");
+        assert!(err.contains("v_min = 3 must be below v_max = 1"), "{err}");
+    }
+
+    #[test]
+    fn extension_keys_are_checked_and_refused_for_tables() {
+        for (set, want) in [
+            ("n_step=0", "n_step"),
+            ("priority_alpha=1.5", "priority_alpha"),
+            ("n_atoms=1", "n_atoms"),
+            ("noisy_sigma=0", "noisy_sigma"),
+        ] {
+            let err = with(&[set]).expect_err(set);
+            assert!(err.starts_with(&format!("--set {set}: {want}")), "{err}");
+        }
+        let err = on(SWEEP_DEFAULT_TOML, &["dueling=true"]).expect_err("a table has no heads");
+        assert!(
+            err.contains("dueling applies to dqn, ddqn and rainbow, not algo = 'qlearning'"),
+            "{err}"
+        );
     }
 }

@@ -54,6 +54,16 @@ impl EnvId {
     }
 
     /// Observed as stacked frames drawn by our rasteriser.
+    /// The smallest and largest reward one step can give (for C51's
+    /// default support): CartPole 1 a step, MountainCar −1, Acrobot −1 or 0.
+    pub fn reward_range(self) -> (f64, f64) {
+        match self.base() {
+            EnvId::CartPole => (1.0, 1.0),
+            EnvId::MountainCar => (-1.0, -1.0),
+            _ => (-1.0, 0.0),
+        }
+    }
+
     pub fn is_pixels(self) -> bool {
         self.base() != self
     }

@@ -258,13 +258,7 @@ mod tests {
         let actions = t(&[b, 1], 1.0).gt(0.0).to_kind(Kind::Int64);
         let terminated = t(&[b], 1.0).gt(0.6).to_kind(Kind::Float);
         let (obs, rewards, next_obs) = (t(&[b, 4], 2.0), t(&[b], 1.0), t(&[b, 4], 2.0));
-        Batch {
-            obs,
-            actions,
-            rewards,
-            next_obs,
-            terminated,
-        }
+        Batch::new(obs, actions, rewards, next_obs, terminated)
     }
 
     /// Agents trained together and the same agents alone, on the same

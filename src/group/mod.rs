@@ -183,6 +183,8 @@ pub fn not_batchable(jobs: &[Job]) -> Option<&'static str> {
         "tables train apart"
     } else if first.dqn.network.is_conv() {
         "conv nets train apart"
+    } else if first.rainbow.any() {
+        "the DQN extensions (dueling, prioritized replay, n_step, noisy, distributional) train apart"
     } else if jobs.iter().any(|j| j.resume) {
         "resumed runs train apart"
     } else if first.dqn.device.resolve() != Ok(tch::Device::Cpu) {

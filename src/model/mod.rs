@@ -1,25 +1,32 @@
 //! Q-networks: an MLP from the observation vector, or a conv net from
 //! stacked frames, to one Q-value per action.
 //!
-//! The MLP is a list of linear layers with a forward loop of its own (in
-//! place ReLU, and matrix-vector products for the one observation an
-//! acting step sees); the conv net is a plain `nn::seq()`. Layer names
-//! (`layer0`, `layer1`, …; `conv0`, …, `fc`, `out`) are stable so that
-//! checkpoints and the target network line up by name.
+//! The MLP (plain or dueling) is a list of linear layers with a forward
+//! loop of its own (in place ReLU, and matrix-vector products for the one
+//! observation an acting step sees) whose gradient `agent::backprop`
+//! writes out; conv nets and nets with noisy layers or a C51 head are
+//! `layered::LayeredNet`, trained through autograd. Layer names
+//! (`layer0`, `layer1`, …; `conv0`, …, `fc`, `out`; a dueling net's
+//! streams under `value.` and `advantage.`) are stable so that checkpoints
+//! and the target network line up by name.
 
 pub mod init;
+pub mod layered;
+pub mod noisy;
 
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 pub use init::InitRng;
+pub use layered::Heads;
+pub use noisy::NoiseRng;
 
 use crate::config::{Config, Network, WeightInit};
 use init::{bias_bound, weight_bound};
 
 /// A linear layer `from → to` under `path`, its bias then its weight drawn
 /// from `rng` (the order libtorch's `nn::linear` draws them in).
-fn linear(
+pub(crate) fn linear(
     path: &nn::Path,
     from: i64,
     to: i64,
@@ -36,142 +43,146 @@ fn linear(
 }
 
 /// An MLP `obs_dim → hidden[0] → … → n_actions` with ReLU between layers and
-/// a linear output.
+/// a linear output; with dueling streams, the last hidden layer and the
+/// output are two streams, V (one output) and A (one per action).
 #[derive(Debug)]
 pub struct Mlp {
+    /// The shared layers (every layer when there are no streams).
     layers: Vec<nn::Linear>,
+    /// The dueling streams (value, advantage), each ending in its output layer.
+    streams: Option<(Vec<nn::Linear>, Vec<nn::Linear>)>,
+}
+
+fn shallow(layers: &[nn::Linear]) -> Vec<nn::Linear> {
+    layers
+        .iter()
+        .map(|l| nn::Linear {
+            ws: l.ws.shallow_clone(),
+            bs: l.bs.as_ref().map(Tensor::shallow_clone),
+        })
+        .collect()
 }
 
 impl Mlp {
     /// Layers `layer0` … `layer{hidden.len()}` under `path`, weights drawn
-    /// from `rng` as `init` says.
+    /// from `rng` as `init` says; with `dueling`, the last hidden layer and
+    /// the output stand twice, under `value.` and `advantage.` (drawn in
+    /// that order, after the shared layers; as `layered::LayeredNet` draws).
     pub fn new(
         path: &nn::Path,
         obs_dim: i64,
         hidden: &[i64],
         n_actions: i64,
         init: WeightInit,
+        dueling: bool,
         rng: &mut InitRng,
     ) -> Result<Self, tch::TchError> {
         let widths: Vec<i64> = std::iter::once(obs_dim).chain(hidden.iter().copied()).collect();
-        let outputs = hidden.iter().copied().chain(std::iter::once(n_actions));
-        let layers = widths
-            .iter()
-            .zip(outputs)
-            .enumerate()
-            .map(|(i, (&from, to))| linear(&(path / format!("layer{i}")), from, to, init, rng))
-            .collect::<Result<_, _>>()?;
-        Ok(Self { layers })
+        let shared = if dueling {
+            hidden.len().saturating_sub(1)
+        } else {
+            hidden.len()
+        };
+        let mut layer = |path: nn::Path, i: usize, out: Option<i64>| {
+            let to = out.unwrap_or_else(|| widths[i + 1]);
+            linear(&(path / format!("layer{i}")), widths[i], to, init, rng)
+        };
+        let last = hidden.len();
+        let mut layers = Vec::new();
+        for i in 0..shared {
+            layers.push(layer(path.clone(), i, None)?);
+        }
+        if !dueling {
+            layers.push(layer(path.clone(), last, Some(n_actions))?);
+            return Ok(Self {
+                layers,
+                streams: None,
+            });
+        }
+        let mut stream = |name: &str, out: i64| -> Result<Vec<nn::Linear>, tch::TchError> {
+            (shared..=last)
+                .map(|i| layer(path / name, i, (i == last).then_some(out)))
+                .collect()
+        };
+        let value = stream("value", 1)?;
+        let advantage = stream("advantage", n_actions)?;
+        Ok(Self {
+            layers,
+            streams: Some((value, advantage)),
+        })
     }
 
     /// Another handle on the same layers (the tensors are shared, not copied).
     pub fn shallow_clone(&self) -> Self {
-        let layers = self
-            .layers
-            .iter()
-            .map(|l| nn::Linear {
-                ws: l.ws.shallow_clone(),
-                bs: l.bs.as_ref().map(Tensor::shallow_clone),
-            })
-            .collect();
-        Self { layers }
+        Self {
+            layers: shallow(&self.layers),
+            streams: self.streams.as_ref().map(|(v, a)| (shallow(v), shallow(a))),
+        }
     }
 
-    /// The linear layers, input first.
+    /// The shared linear layers, input first (every layer without streams).
     pub fn layers(&self) -> &[nn::Linear] {
         &self.layers
     }
 
+    /// The dueling streams (value, advantage), when there are streams.
+    pub fn streams(&self) -> Option<(&[nn::Linear], &[nn::Linear])> {
+        self.streams.as_ref().map(|(v, a)| (v.as_slice(), a.as_slice()))
+    }
+
     /// Q-values of `xs`, `[B, obs_dim]` → `[B, n_actions]` or one observation
     /// `[obs_dim]` → `[n_actions]`; with `keep`, the input of every layer
-    /// (`h_0 … h_{L-1}`) is pushed there for the written-out backward pass.
+    /// is pushed there for the written-out backward pass (the shared layers'
+    /// `h_0 …`, then the value stream's, then the advantage stream's).
     ///
     /// One observation goes through matrix-vector products: MKL's one-row
     /// matrix product with a transposed weight took about twice as long
     /// here (9.1 against 4.8 µs for the 16-64-16 forward).
     pub fn forward_keeping(&self, xs: &Tensor, mut keep: Option<&mut Vec<Tensor>>) -> Tensor {
-        let last = self.layers.len() - 1;
         let one = xs.dim() == 1;
-        let mut h = xs.shallow_clone();
-        for (l, layer) in self.layers.iter().enumerate() {
-            let mut z = match (&layer.bs, one) {
-                (Some(b), true) => b.addmv(&layer.ws, &h),
-                (None, true) => layer.ws.mv(&h),
-                (bias, false) => h.linear(&layer.ws, bias.as_ref()),
-            };
-            if l < last {
-                // In place: the linear output is this loop's own temporary.
-                z = z.relu_();
-            }
-            let input = std::mem::replace(&mut h, z);
-            if let Some(kept) = keep.as_deref_mut() {
-                kept.push(input);
-            }
-        }
-        h
+        let Some((value, advantage)) = &self.streams else {
+            return chain(&self.layers, xs, one, true, keep);
+        };
+        let h = chain(&self.layers, xs, one, false, keep.as_deref_mut());
+        let v = chain(value, &h, one, true, keep.as_deref_mut());
+        let a = chain(advantage, &h, one, true, keep);
+        let mean = a.mean_dim(-1, true, Kind::Float);
+        v + a - mean
     }
+}
+
+/// `layers` applied to `xs` (one observation when `one`), ReLU in place
+/// after each but the last when `linear_end`; each layer's input pushed to `keep`.
+fn chain(
+    layers: &[nn::Linear],
+    xs: &Tensor,
+    one: bool,
+    linear_end: bool,
+    mut keep: Option<&mut Vec<Tensor>>,
+) -> Tensor {
+    let mut h = xs.shallow_clone();
+    for (l, layer) in layers.iter().enumerate() {
+        let mut z = match (&layer.bs, one) {
+            (Some(b), true) => b.addmv(&layer.ws, &h),
+            (None, true) => layer.ws.mv(&h),
+            (bias, false) => h.linear(&layer.ws, bias.as_ref()),
+        };
+        if !(linear_end && l + 1 == layers.len()) {
+            // In place: the linear output is this loop's own temporary.
+            z = z.relu_();
+        }
+        let input = std::mem::replace(&mut h, z);
+        if let Some(kept) = keep.as_deref_mut() {
+            kept.push(input);
+        }
+    }
+    h
 }
 
 impl Module for Mlp {
     fn forward(&self, xs: &Tensor) -> Tensor {
         self.forward_keeping(xs, None)
     }
-}
-
-/// The conv Q-network of the 2013 DQN paper or the 2015 Nature paper on
-/// `stack` frames of `size` × `size`. Its input is `[B, stack·size²]` grey
-/// levels (u8 from the replay, f32 from the env), scaled to [0, 1] inside.
-pub fn conv(
-    path: &nn::Path,
-    network: Network,
-    stack: i64,
-    size: i64,
-    n_actions: i64,
-    rng: &mut InitRng,
-) -> Result<nn::Sequential, tch::TchError> {
-    // (filters, kernel, stride) per conv layer, then the hidden FC width.
-    let (layers, fc): (&[(i64, i64, i64)], i64) = match network {
-        Network::Nature => (&[(32, 8, 4), (64, 4, 2), (64, 3, 1)], 512),
-        Network::Cnn2013 | Network::Mlp => (&[(16, 8, 4), (32, 4, 2)], 256),
-    };
-    let mut seq = nn::seq().add_fn(move |x| {
-        x.to_kind(Kind::Float)
-            .g_div_scalar(255.0)
-            .view([-1, stack, size, size])
-    });
-    let (mut channels, mut side) = (stack, size);
-    for (i, &(filters, kernel, stride)) in layers.iter().enumerate() {
-        // Built with zeros, then filled from `rng`: bias first, as libtorch's
-        // `nn::conv2d` draws them.
-        let config = nn::ConvConfig {
-            stride,
-            ws_init: nn::Init::Const(0.0),
-            bs_init: nn::Init::Const(0.0),
-            ..Default::default()
-        };
-        let layer = nn::conv2d(path / format!("conv{i}"), channels, filters, kernel, config);
-        let fan_in = channels * kernel * kernel;
-        let device = path.device();
-        tch::no_grad(|| -> Result<(), tch::TchError> {
-            if let Some(bs) = &layer.bs {
-                bs.shallow_clone()
-                    .f_copy_(&rng.uniform_tensor(&[filters], bias_bound(fan_in), device)?)?;
-            }
-            let bound = weight_bound(WeightInit::Pytorch, fan_in);
-            layer
-                .ws
-                .shallow_clone()
-                .f_copy_(&rng.uniform_tensor(&layer.ws.size(), bound, device)?)
-        })?;
-        seq = seq.add(layer).add_fn(|x| x.relu());
-        (channels, side) = (filters, (side - kernel) / stride + 1);
-    }
-    let flat = channels * side * side;
-    Ok(seq
-        .add_fn(|x| x.flatten(1, -1))
-        .add(linear(&(path / "fc"), flat, fc, WeightInit::Pytorch, rng)?)
-        .add_fn(|x| x.relu())
-        .add(linear(&(path / "out"), fc, n_actions, WeightInit::Pytorch, rng)?))
 }
 
 /// What a Q-network reads and how it is built.
@@ -218,10 +229,23 @@ impl Architecture {
     }
 }
 
+/// The network `cfg` builds, in one line for error messages:
+/// `4 → [16, 64, 16] → 2, dueling`.
+pub fn describe(cfg: &Config, obs_dim: usize, n_actions: usize) -> String {
+    let arch = Architecture::from_config(cfg, obs_dim);
+    format!(
+        "{}{}",
+        arch.describe(n_actions),
+        Heads::from_config(cfg).describe()
+    )
+}
+
 /// A Q-network's layers.
 enum Body {
+    /// Plain or dueling MLP: its gradient is written out.
     Mlp(Mlp),
-    Conv(nn::Sequential),
+    /// Conv nets, noisy layers, C51: autograd.
+    Layered(layered::LayeredNet),
 }
 
 /// A Q-network with the variables it owns.
@@ -238,9 +262,7 @@ impl QNetwork {
             .iter()
             .all(|t| t.isfinite().all().int64_value(&[]) != 0)
     }
-}
 
-impl QNetwork {
     /// A freshly initialised MLP Q-network on the CPU, PyTorch's init,
     /// drawn from `rng`.
     pub fn mlp(
@@ -257,69 +279,134 @@ impl QNetwork {
         Self::build(&arch, n_actions, Device::Cpu, rng)
     }
 
-    /// A freshly initialised Q-network of any architecture on `device`, its
-    /// weights drawn from `rng` (so a build depends on its own seed alone,
-    /// whatever other threads are doing).
+    /// A freshly initialised Q-network of any architecture with DQN's plain
+    /// head on `device`, its weights drawn from `rng` (so a build depends
+    /// on its own seed alone, whatever other threads are doing).
     pub fn build(
         arch: &Architecture,
         n_actions: usize,
         device: Device,
         rng: &mut InitRng,
     ) -> Result<Self, tch::TchError> {
+        Self::build_with(arch, &Heads::PLAIN, n_actions, device, rng)
+    }
+
+    /// The network `cfg` asks for (architecture and heads) on observations
+    /// of `obs_dim` values.
+    pub fn from_config(
+        cfg: &Config,
+        obs_dim: usize,
+        n_actions: usize,
+        device: Device,
+        rng: &mut InitRng,
+    ) -> Result<Self, tch::TchError> {
+        let arch = Architecture::from_config(cfg, obs_dim);
+        Self::build_with(&arch, &Heads::from_config(cfg), n_actions, device, rng)
+    }
+
+    /// As [`QNetwork::build`], with `heads` (dueling, noisy, C51).
+    pub fn build_with(
+        arch: &Architecture,
+        heads: &Heads,
+        n_actions: usize,
+        device: Device,
+        rng: &mut InitRng,
+    ) -> Result<Self, tch::TchError> {
         let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let n = n_actions as i64;
         let body = match arch {
             Architecture::Mlp {
                 obs_dim,
                 hidden,
                 init,
-            } => Body::Mlp(Mlp::new(
-                &vs.root(),
+            } if !heads.needs_autograd() => Body::Mlp(Mlp::new(
+                &root,
                 *obs_dim as i64,
                 hidden,
-                n_actions as i64,
+                n,
                 *init,
+                heads.dueling,
                 rng,
             )?),
-            Architecture::Conv { network, stack, size } => Body::Conv(conv(
-                &vs.root(),
-                *network,
-                *stack as i64,
-                *size as i64,
-                n_actions as i64,
-                rng,
-            )?),
+            _ => Body::Layered(layered::LayeredNet::new(&root, arch, heads, n, rng)?),
         };
         Ok(Self { vs, body })
     }
 
-    /// The MLP's layers, when this is an MLP (the written-out gradient needs them).
+    /// The MLP's layers, when this is a plain or dueling MLP (the written-out gradient needs them).
     pub fn as_mlp(&self) -> Option<&Mlp> {
         match &self.body {
             Body::Mlp(mlp) => Some(mlp),
-            Body::Conv(_) => None,
+            Body::Layered(_) => None,
         }
     }
 
-    /// Q-values, shape `[batch, n_actions]`.
+    /// The net with conv, noisy or C51 layers, when it is one.
+    pub fn as_layered(&self) -> Option<&layered::LayeredNet> {
+        match &self.body {
+            Body::Mlp(_) => None,
+            Body::Layered(net) => Some(net),
+        }
+    }
+
+    /// Q-values, shape `[batch, n_actions]`, as training sees them: noisy
+    /// layers with their drawn noise.
     pub fn forward(&self, obs: &Tensor) -> Tensor {
         match &self.body {
             Body::Mlp(mlp) => mlp.forward(obs),
-            Body::Conv(net) => net.forward(obs),
+            Body::Layered(net) => net.q_values(obs, true),
         }
     }
 
-    /// argmax_a Q(obs, a) for one observation (the first on a tie, as
-    /// `torch.argmax`). The Q-values are copied out and compared in Rust:
-    /// two libtorch calls fewer per environment step than `argmax` plus
-    /// reading its result back.
+    /// Q-values with the mean weights of noisy layers (greedy evaluation).
+    pub fn forward_mean(&self, obs: &Tensor) -> Tensor {
+        match &self.body {
+            Body::Mlp(mlp) => mlp.forward(obs),
+            Body::Layered(net) => net.q_values(obs, false),
+        }
+    }
+
+    /// New noise for the noisy layers (nothing without them).
+    pub fn resample_noise(&self, rng: &mut NoiseRng) {
+        if let Body::Layered(net) = &self.body {
+            net.resample(rng);
+        }
+    }
+
+    /// The mean |σ| of the noisy layers; `None` without them.
+    pub fn mean_sigma(&self) -> Option<f64> {
+        self.as_layered().and_then(layered::LayeredNet::mean_sigma)
+    }
+
+    /// argmax_a Q(obs, a) for one observation with the mean weights (the
+    /// greedy policy; the first on a tie, as `torch.argmax`). The Q-values
+    /// are copied out and compared in Rust: two libtorch calls fewer per
+    /// environment step than `argmax` plus reading its result back.
     pub fn greedy_action(&self, obs: &[f32]) -> usize {
+        self.action(obs, false)
+    }
+
+    /// As [`QNetwork::greedy_action`] with the noisy layers' drawn noise
+    /// (how a noisy net explores while it trains).
+    pub fn noisy_action(&self, obs: &[f32]) -> usize {
+        self.action(obs, true)
+    }
+
+    fn action(&self, obs: &[f32], noise: bool) -> usize {
         tch::no_grad(|| {
             let device = self.vs.device();
             let q = match &self.body {
                 Body::Mlp(mlp) if device == Device::Cpu => mlp.forward(&Tensor::from_slice(obs)),
                 _ => {
-                    let input = Tensor::from_slice(obs).view([1, obs.len() as i64]);
-                    self.forward(&input.to_device(device)).to_device(Device::Cpu)
+                    let input = Tensor::from_slice(obs)
+                        .view([1, obs.len() as i64])
+                        .to_device(device);
+                    let q = match &self.body {
+                        Body::Layered(net) => net.q_values(&input, noise),
+                        Body::Mlp(mlp) => mlp.forward(&input),
+                    };
+                    q.to_device(Device::Cpu)
                 }
             };
             let n = q.numel();

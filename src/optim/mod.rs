@@ -320,6 +320,7 @@ mod tests {
                 &[],
                 2,
                 crate::config::WeightInit::Pytorch,
+                false,
                 &mut crate::model::InitRng::new(3),
             )
             .expect("net");

@@ -10,12 +10,15 @@
 //! Episodes never mix: a state's frames stop at its episode's first frame,
 //! which pads the stack as the pixel wrapper does at a reset. A transition
 //! whose frames have partly been overwritten is never sampled. As in the
-//! vector buffer, `terminated` is stored apart from truncation.
+//! vector buffer, `terminated` is stored apart from truncation; n-step
+//! returns follow consecutive frames of one episode.
 
 use rand::Rng;
 use tch::Tensor;
 
-use super::{Batch, Transition};
+use super::n_step::{self, Step};
+use super::prioritized::{Priorities, importance_weights};
+use super::{Batch, Sampling, Transition};
 
 /// Fixed-capacity ring of frames, with the transition that led to each.
 pub struct FrameReplay {
@@ -39,6 +42,9 @@ pub struct FrameReplay {
     transitions: usize,
     /// The first frame number of the episode under way; None between episodes.
     current_episode: Option<u64>,
+    sampling: Sampling,
+    /// Prioritised replay's tree over the slots, when drawing by priority.
+    pub(super) priorities: Option<Priorities>,
     scratch_obs: Vec<u8>,
     scratch_next: Vec<u8>,
 }
@@ -48,6 +54,11 @@ impl FrameReplay {
     /// bytes. `capacity` must exceed `stack` (the config checks it), so that
     /// the newest transition can always be sampled.
     pub fn new(capacity: usize, stack: usize, frame_len: usize) -> Self {
+        Self::with_sampling(capacity, stack, frame_len, Sampling::default())
+    }
+
+    /// As [`FrameReplay::new`], drawing batches as `sampling` says.
+    pub fn with_sampling(capacity: usize, stack: usize, frame_len: usize, sampling: Sampling) -> Self {
         debug_assert!(
             capacity > stack,
             "capacity {capacity} must exceed the stack {stack}"
@@ -65,6 +76,8 @@ impl FrameReplay {
             written: 0,
             transitions: 0,
             current_episode: None,
+            priorities: sampling.priorities(capacity),
+            sampling,
             scratch_obs: Vec::new(),
             scratch_next: Vec::new(),
         }
@@ -98,6 +111,12 @@ impl FrameReplay {
             self.rewards[slot] = reward as f32;
             self.terminated[slot] = if terminated { 1.0 } else { 0.0 };
             self.transitions += 1;
+        }
+        if let Some(p) = &mut self.priorities {
+            match transition {
+                Some(_) => p.add(slot),
+                None => p.clear(slot),
+            }
         }
         self.written += 1;
     }
@@ -141,9 +160,40 @@ impl FrameReplay {
         oldest_needed >= oldest_kept
     }
 
-    /// A uniform minibatch: `obs`/`next_obs` `[B, stack·frame_len]` u8.
-    /// The buffer must hold a transition.
+    /// [`FrameReplay::sample_weighted`] with β = 1 (a uniform one-step
+    /// minibatch unless this buffer was made otherwise).
     pub fn sample(&mut self, batch_size: usize, rng: &mut impl Rng) -> Batch {
+        self.sample_weighted(batch_size, 1.0, rng)
+    }
+
+    /// The frame number that slot `slot` holds now (the slot must hold one).
+    fn frame_in(&self, slot: usize) -> u64 {
+        let newest = self.written - 1;
+        newest - (newest - slot as u64) % self.capacity as u64
+    }
+
+    /// The n-step window of the transition ending at frame `n`: its
+    /// return and the frame its bootstrap state ends at.
+    fn window(&self, n: u64) -> n_step::Window {
+        let start = self.episode_start[(n % self.capacity as u64) as usize];
+        n_step::window(self.sampling.n_step, self.sampling.gamma, |k| {
+            let f = n + k as u64;
+            let slot = (f % self.capacity as u64) as usize;
+            let next = ((f + 1) % self.capacity as u64) as usize;
+            Step {
+                reward: self.rewards[slot],
+                terminated: self.terminated[slot] != 0.0,
+                continues: f + 1 < self.written
+                    && self.has_transition[next]
+                    && self.episode_start[next] == start,
+            }
+        })
+    }
+
+    /// A minibatch, `obs`/`next_obs` `[B, stack·frame_len]` u8, drawn as
+    /// this buffer's sampling says (by priority: importance weights with
+    /// exponent `beta`). The buffer must hold a transition.
+    pub fn sample_weighted(&mut self, batch_size: usize, beta: f64, rng: &mut impl Rng) -> Batch {
         let stored = self.written.min(self.capacity as u64);
         let oldest = self.written - stored;
         let mut obs = std::mem::take(&mut self.scratch_obs);
@@ -151,27 +201,65 @@ impl FrameReplay {
         obs.clear();
         next.clear();
         let (mut actions, mut rewards, mut terminated) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut discounts, mut probabilities, mut slots) = (Vec::new(), Vec::new(), Vec::new());
+        let mut retry = false;
         while actions.len() < batch_size {
-            let n = oldest + rng.random_range(0..stored);
-            if !self.sampleable(n) {
+            let (n, probability) = match &self.priorities {
+                None => (oldest + rng.random_range(0..stored), 0.0),
+                Some(p) => {
+                    // One draw per stratum; after a stale slot (its stack
+                    // partly overwritten) the next draw is from the whole mass.
+                    let (j, strata) = if retry {
+                        (0, 1)
+                    } else {
+                        (actions.len(), batch_size)
+                    };
+                    let (slot, probability) = p.draw(j, strata, rng);
+                    (self.frame_in(slot), probability)
+                }
+            };
+            retry = !self.sampleable(n);
+            if retry {
                 continue;
             }
             let slot = (n % self.capacity as u64) as usize;
             let start = self.episode_start[slot];
             self.append_state(n - 1, start, &mut obs);
-            self.append_state(n, start, &mut next);
             actions.push(self.actions[slot]);
-            rewards.push(self.rewards[slot]);
-            terminated.push(self.terminated[slot]);
+            if self.sampling.n_step == 1 {
+                self.append_state(n, start, &mut next);
+                rewards.push(self.rewards[slot]);
+                terminated.push(self.terminated[slot]);
+            } else {
+                let w = self.window(n);
+                self.append_state(n + w.last as u64, start, &mut next);
+                rewards.push(w.reward);
+                terminated.push(if w.terminated { 1.0 } else { 0.0 });
+                discounts.push(self.sampling.gamma.powi(w.steps as i32) as f32);
+            }
+            probabilities.push(probability);
+            slots.push(slot);
         }
         let (b, d) = (batch_size as i64, (self.stack * self.frame_len) as i64);
-        let batch = Batch {
-            obs: Tensor::from_slice(&obs).view([b, d]),
-            actions: Tensor::from_slice(&actions).view([b, 1]),
-            rewards: Tensor::from_slice(&rewards),
-            next_obs: Tensor::from_slice(&next).view([b, d]),
-            terminated: Tensor::from_slice(&terminated),
-        };
+        let mut batch = Batch::new(
+            Tensor::from_slice(&obs).view([b, d]),
+            Tensor::from_slice(&actions).view([b, 1]),
+            Tensor::from_slice(&rewards),
+            Tensor::from_slice(&next).view([b, d]),
+            Tensor::from_slice(&terminated),
+        );
+        if self.sampling.n_step > 1 {
+            batch.discounts = Some(Tensor::from_slice(&discounts));
+        }
+        if self.priorities.is_some() {
+            let sampleable = self.transitions;
+            batch.weights = Some(Tensor::from_slice(&importance_weights(
+                &probabilities,
+                sampleable,
+                beta,
+            )));
+        }
+        batch.slots = slots;
         self.scratch_obs = obs;
         self.scratch_next = next;
         batch
@@ -247,5 +335,101 @@ mod tests {
             // The reward pushed with a transition is its step t, the newest frame's offset.
             assert_eq!(r as u8, n[2] % 20, "reward of {n:?}");
         }
+    }
+
+    #[test]
+    fn n_step_returns_follow_one_episode_and_stop_at_its_end() {
+        // Episodes 0 and 2 terminate, episode 1 is truncated; step t of an
+        // episode has reward t.
+        let lengths = [5usize, 2, 7];
+        let (n, gamma) = (3, 0.5);
+        let sampling = Sampling {
+            n_step: n,
+            gamma,
+            priority: None,
+        };
+        let mut buffer = FrameReplay::with_sampling(50, 3, 1, sampling);
+        fill(&mut buffer, &lengths);
+        let batch = buffer.sample(300, &mut rand::rngs::StdRng::seed_from_u64(2));
+        let obs = Vec::<u8>::try_from(batch.obs.reshape([-1])).expect("u8");
+        let next = Vec::<u8>::try_from(batch.next_obs.reshape([-1])).expect("u8");
+        let rewards = Vec::<f32>::try_from(&batch.rewards).expect("f32");
+        let terminated = Vec::<f32>::try_from(&batch.terminated).expect("f32");
+        let discounts = Vec::<f32>::try_from(batch.discounts.as_ref().expect("n-step")).expect("f32");
+        let mut seen = std::collections::HashSet::new();
+        for (row, (o, nx)) in obs.chunks(3).zip(next.chunks(3)).enumerate() {
+            let (e, t) = ((o[2] / 20 - 1) as usize, (o[2] % 20 + 1) as usize);
+            let len = lengths[e];
+            let m = n.min(len - t + 1);
+            let want: f64 = (0..m).map(|k| gamma.powi(k as i32) * (t + k) as f64).sum();
+            assert!(
+                (f64::from(rewards[row]) - want).abs() < 1e-5,
+                "episode {e} step {t}: {} vs {want}",
+                rewards[row]
+            );
+            assert_eq!(
+                nx[2],
+                (20 * (e + 1) + t + m - 1) as u8,
+                "bootstrap state of episode {e} step {t}"
+            );
+            let ends_terminated = t + m - 1 == len && e % 2 == 0;
+            assert_eq!(terminated[row] == 1.0, ends_terminated, "episode {e} step {t}");
+            assert!((f64::from(discounts[row]) - gamma.powi(m as i32)).abs() < 1e-7);
+            seen.insert((e, t));
+        }
+        assert_eq!(seen.len(), 14, "every transition drawn");
+    }
+
+    #[test]
+    fn prioritised_frames_draw_by_priority_and_skip_episode_starts() {
+        let sampling = Sampling {
+            n_step: 1,
+            gamma: 0.99,
+            priority: Some((1.0, 1e-6)),
+        };
+        let mut buffer = FrameReplay::with_sampling(50, 3, 1, sampling);
+        fill(&mut buffer, &[5, 2]);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let batch = buffer.sample_weighted(64, 0.4, &mut rng);
+        assert!(
+            batch.slots.iter().all(|&s| buffer.has_transition[s]),
+            "first frames are never drawn"
+        );
+        assert!(batch.weights.is_some());
+        // One transition's error far above the rest: it takes most draws.
+        let favourite = batch.slots[0];
+        let others: Vec<usize> = (0..buffer.capacity)
+            .filter(|&s| buffer.has_transition[s] && s != favourite)
+            .collect();
+        buffer
+            .priorities
+            .as_mut()
+            .expect("priorities")
+            .update(&[favourite], &[1000.0]);
+        let errors = vec![0.001f32; others.len()];
+        buffer
+            .priorities
+            .as_mut()
+            .expect("priorities")
+            .update(&others, &errors);
+        let batch = buffer.sample_weighted(64, 1.0, &mut rng);
+        let hits = batch.slots.iter().filter(|&&s| s == favourite).count();
+        assert!(hits >= 60, "{hits} of 64 draws");
+        let w = Vec::<f32>::try_from(batch.weights.expect("weights")).expect("f32");
+        let (fav, other) = batch
+            .slots
+            .iter()
+            .zip(&w)
+            .fold((1.0f32, 0.0f32), |(f, o), (&s, &w)| {
+                if s == favourite {
+                    (f.min(w), o)
+                } else {
+                    (f, o.max(w))
+                }
+            });
+        assert!(
+            fav < other || hits == 64,
+            "the most likely transition weighs least"
+        );
     }
 }

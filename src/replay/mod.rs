@@ -1,14 +1,63 @@
 //! Replay buffers: `uniform` holds vector observations in a preallocated
 //! ring; `frames` holds stacked-frame observations one frame a transition.
-//! [`Replay`] is whichever of the two a run's env needs.
+//! [`Replay`] is whichever of the two a run's env needs. Both store one
+//! step a slot and can draw in proportion to priorities (`prioritized`,
+//! on a `sum_tree`) and put n-step returns together as they draw (`n_step`).
 
 pub mod frames;
+pub mod n_step;
+pub mod prioritized;
+pub mod sum_tree;
 pub mod uniform;
 
 use rand::Rng;
 
 pub use frames::FrameReplay;
 pub use uniform::{Batch, ReplayBuffer};
+
+use crate::config::Config;
+use prioritized::Priorities;
+
+/// How a buffer turns its steps into a minibatch: the window of its
+/// returns and whether it draws by priority.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sampling {
+    /// Steps per return (1: the one-step target).
+    pub n_step: usize,
+    /// The discount inside an n-step return.
+    pub gamma: f64,
+    /// Prioritised replay's (α, ε); `None`: uniform.
+    pub priority: Option<(f64, f64)>,
+}
+
+impl Default for Sampling {
+    /// Uniform one-step sampling.
+    fn default() -> Self {
+        Self {
+            n_step: 1,
+            gamma: 0.99,
+            priority: None,
+        }
+    }
+}
+
+impl Sampling {
+    /// What `cfg` asks for.
+    pub fn from_config(cfg: &Config) -> Self {
+        let r = &cfg.rainbow;
+        Self {
+            n_step: r.n_step,
+            gamma: cfg.common.gamma,
+            priority: r.prioritized().then_some((r.priority_alpha, r.priority_eps)),
+        }
+    }
+
+    /// The priorities of a buffer of `capacity` slots, when drawing by priority.
+    fn priorities(&self, capacity: usize) -> Option<Priorities> {
+        self.priority
+            .map(|(alpha, eps)| Priorities::new(capacity, alpha, eps))
+    }
+}
 
 /// One environment step, as both buffers store it.
 #[derive(Debug, Clone, Copy)]
@@ -40,11 +89,23 @@ impl Replay {
         }
     }
 
-    /// A uniform minibatch.
-    pub fn sample(&mut self, batch_size: usize, rng: &mut impl Rng) -> Batch {
+    /// A minibatch (uniform, or by priority with importance exponent `beta`).
+    pub fn sample(&mut self, batch_size: usize, beta: f64, rng: &mut impl Rng) -> Batch {
         match self {
-            Replay::Vectors(b) => b.sample(batch_size, rng),
-            Replay::Frames(b) => b.sample(batch_size, rng),
+            Replay::Vectors(b) => b.sample_weighted(batch_size, beta, rng),
+            Replay::Frames(b) => b.sample_weighted(batch_size, beta, rng),
+        }
+    }
+
+    /// After a gradient step on `batch`: the new priorities of the slots it
+    /// drew, from their errors (nothing for uniform replay).
+    pub fn update_priorities(&mut self, slots: &[usize], errors: &[f32]) {
+        let priorities = match self {
+            Replay::Vectors(b) => b.priorities.as_mut(),
+            Replay::Frames(b) => b.priorities.as_mut(),
+        };
+        if let Some(p) = priorities {
+            p.update(slots, errors);
         }
     }
 }

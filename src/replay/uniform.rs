@@ -4,33 +4,64 @@
 //!
 //! It stores `terminated`, never `terminated || truncated`: a transition cut
 //! by the time limit keeps its bootstrap term (SB3's
-//! `handle_timeout_termination`).
+//! `handle_timeout_termination`). With `n_step > 1` it also keeps where each
+//! episode ended, so that no return runs into the next one.
 
 use rand::Rng;
 use tch::Tensor;
 
-use super::Transition;
+use super::n_step::{self, Step};
+use super::prioritized::{Priorities, importance_weights};
+use super::{Sampling, Transition};
 
 /// A minibatch as tensors: `obs`/`next_obs` `[B, D]` (f32 vectors, or u8
 /// frames from the frame replay), `actions` `[B, 1]` i64,
-/// `rewards`/`terminated` `[B]` f32.
+/// `rewards`/`terminated` `[B]` f32; with n-step returns `rewards` are the
+/// windows' discounted sums and `discounts` the γ^m their bootstraps take
+/// (m the window's length); with prioritised replay `weights` are the
+/// importance weights.
 pub struct Batch {
     pub obs: Tensor,
     pub actions: Tensor,
     pub rewards: Tensor,
     pub next_obs: Tensor,
     pub terminated: Tensor,
+    /// `[B]` f32 γ^m, the discount of each row's bootstrap; `None` when every
+    /// row is one step (γ).
+    pub discounts: Option<Tensor>,
+    /// `[B]` f32 importance weights; `None` for uniform replay.
+    pub weights: Option<Tensor>,
+    /// The ring slots drawn, row by row (for the priority update).
+    pub slots: Vec<usize>,
 }
 
 impl Batch {
+    /// A one-step, uniformly drawn batch of these tensors.
+    pub fn new(obs: Tensor, actions: Tensor, rewards: Tensor, next_obs: Tensor, terminated: Tensor) -> Self {
+        Self {
+            obs,
+            actions,
+            rewards,
+            next_obs,
+            terminated,
+            discounts: None,
+            weights: None,
+            slots: Vec::new(),
+        }
+    }
+
     /// The same batch on `device`.
     pub fn to_device(&self, device: tch::Device) -> Batch {
+        let moved = |t: &Option<Tensor>| t.as_ref().map(|t| t.to_device(device));
         Batch {
             obs: self.obs.to_device(device),
             actions: self.actions.to_device(device),
             rewards: self.rewards.to_device(device),
             next_obs: self.next_obs.to_device(device),
             terminated: self.terminated.to_device(device),
+            discounts: moved(&self.discounts),
+            weights: moved(&self.weights),
+            slots: self.slots.clone(),
         }
     }
 }
@@ -44,9 +75,14 @@ pub struct ReplayBuffer {
     actions: Vec<i64>,
     rewards: Vec<f32>,
     terminated: Vec<f32>,
+    /// Terminated or truncated: the next slot starts another episode.
+    episode_over: Vec<bool>,
     /// Next slot to write.
     pos: usize,
     len: usize,
+    sampling: Sampling,
+    /// Prioritised replay's tree, when drawing by priority.
+    pub(super) priorities: Option<Priorities>,
     /// Scratch space for one batch, reused between samples.
     scratch: Scratch,
 }
@@ -58,11 +94,20 @@ struct Scratch {
     actions: Vec<i64>,
     rewards: Vec<f32>,
     terminated: Vec<f32>,
+    discounts: Vec<f32>,
+    probabilities: Vec<f64>,
+    slots: Vec<usize>,
 }
 
 impl ReplayBuffer {
-    /// Allocates room for `capacity` transitions of `obs_dim` floats.
+    /// Allocates room for `capacity` transitions of `obs_dim` floats,
+    /// sampled uniformly one step at a time.
     pub fn new(capacity: usize, obs_dim: usize) -> Self {
+        Self::with_sampling(capacity, obs_dim, Sampling::default())
+    }
+
+    /// As [`ReplayBuffer::new`], drawing batches as `sampling` says.
+    pub fn with_sampling(capacity: usize, obs_dim: usize, sampling: Sampling) -> Self {
         Self {
             capacity,
             obs_dim,
@@ -71,8 +116,11 @@ impl ReplayBuffer {
             actions: vec![0; capacity],
             rewards: vec![0.0; capacity],
             terminated: vec![0.0; capacity],
+            episode_over: vec![false; capacity],
             pos: 0,
             len: 0,
+            priorities: sampling.priorities(capacity),
+            sampling,
             scratch: Scratch::default(),
         }
     }
@@ -96,35 +144,93 @@ impl ReplayBuffer {
         self.actions[self.pos] = t.action as i64;
         self.rewards[self.pos] = t.reward as f32;
         self.terminated[self.pos] = if t.terminated { 1.0 } else { 0.0 };
+        self.episode_over[self.pos] = t.episode_over;
+        if let Some(p) = &mut self.priorities {
+            p.add(self.pos);
+        }
         self.pos = (self.pos + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
 
-    /// A uniform minibatch as tensors. The buffer must not be empty.
+    /// [`ReplayBuffer::sample_weighted`] with β = 1 (a uniform one-step
+    /// minibatch unless this buffer was made otherwise).
     pub fn sample(&mut self, batch_size: usize, rng: &mut impl Rng) -> Batch {
+        self.sample_weighted(batch_size, 1.0, rng)
+    }
+
+    /// A minibatch as this buffer's sampling says: uniform or by priority
+    /// (importance weights with exponent `beta`), one step or n-step
+    /// returns. The buffer must not be empty.
+    pub fn sample_weighted(&mut self, batch_size: usize, beta: f64, rng: &mut impl Rng) -> Batch {
         let d = self.obs_dim;
-        let s = &mut self.scratch;
-        s.obs.clear();
-        s.next_obs.clear();
+        let mut s = std::mem::take(&mut self.scratch);
+        for v in [
+            &mut s.obs,
+            &mut s.next_obs,
+            &mut s.rewards,
+            &mut s.terminated,
+            &mut s.discounts,
+        ] {
+            v.clear();
+        }
         s.actions.clear();
-        s.rewards.clear();
-        s.terminated.clear();
-        for _ in 0..batch_size {
-            let i = rng.random_range(0..self.len);
+        s.probabilities.clear();
+        s.slots.clear();
+        let newest = (self.pos + self.capacity - 1) % self.capacity;
+        for j in 0..batch_size {
+            let i = match &self.priorities {
+                None => rng.random_range(0..self.len),
+                Some(p) => {
+                    let (i, probability) = p.draw(j, batch_size, rng);
+                    s.probabilities.push(probability);
+                    i
+                }
+            };
+            s.slots.push(i);
             s.obs.extend_from_slice(&self.obs[i * d..(i + 1) * d]);
-            s.next_obs.extend_from_slice(&self.next_obs[i * d..(i + 1) * d]);
             s.actions.push(self.actions[i]);
-            s.rewards.push(self.rewards[i]);
-            s.terminated.push(self.terminated[i]);
+            let mut last = i;
+            if self.sampling.n_step == 1 {
+                s.rewards.push(self.rewards[i]);
+                s.terminated.push(self.terminated[i]);
+            } else {
+                let w = n_step::window(self.sampling.n_step, self.sampling.gamma, |k| {
+                    let at = (i + k) % self.capacity;
+                    Step {
+                        reward: self.rewards[at],
+                        terminated: self.terminated[at] != 0.0,
+                        continues: !self.episode_over[at] && at != newest,
+                    }
+                });
+                last = (i + w.last) % self.capacity;
+                s.rewards.push(w.reward);
+                s.terminated.push(if w.terminated { 1.0 } else { 0.0 });
+                s.discounts.push(self.sampling.gamma.powi(w.steps as i32) as f32);
+            }
+            s.next_obs
+                .extend_from_slice(&self.next_obs[last * d..(last + 1) * d]);
         }
         let b = batch_size as i64;
-        Batch {
-            obs: Tensor::from_slice(&s.obs).view([b, d as i64]),
-            actions: Tensor::from_slice(&s.actions).view([b, 1]),
-            rewards: Tensor::from_slice(&s.rewards),
-            next_obs: Tensor::from_slice(&s.next_obs).view([b, d as i64]),
-            terminated: Tensor::from_slice(&s.terminated),
+        let mut batch = Batch::new(
+            Tensor::from_slice(&s.obs).view([b, d as i64]),
+            Tensor::from_slice(&s.actions).view([b, 1]),
+            Tensor::from_slice(&s.rewards),
+            Tensor::from_slice(&s.next_obs).view([b, d as i64]),
+            Tensor::from_slice(&s.terminated),
+        );
+        if self.sampling.n_step > 1 {
+            batch.discounts = Some(Tensor::from_slice(&s.discounts));
         }
+        if self.priorities.is_some() {
+            batch.weights = Some(Tensor::from_slice(&importance_weights(
+                &s.probabilities,
+                self.len,
+                beta,
+            )));
+        }
+        batch.slots = s.slots.clone();
+        self.scratch = s;
+        batch
     }
 
     /// The stored transition at ring slot `i` (for tests and inspection).
@@ -197,6 +303,107 @@ mod tests {
             assert_eq!(next[2 * r], t + 1.0);
             assert_eq!(rewards[r], t);
             assert_eq!(term[r], if (t as usize).is_multiple_of(3) { 1.0 } else { 0.0 });
+        }
+    }
+
+    /// Episodes of one-float observations [t]: t = 0..=4 (rewards 1..=5, t = 4
+    /// terminates), 5..=7 (rewards 10, 20, 30, truncated at 7), then 8, 9
+    /// (rewards 100, 200, the episode still under way).
+    fn episodes(capacity: usize, sampling: Sampling) -> ReplayBuffer {
+        let mut buf = ReplayBuffer::with_sampling(capacity, 1, sampling);
+        let rewards = [1.0, 2.0, 3.0, 4.0, 5.0, 10.0, 20.0, 30.0, 100.0, 200.0];
+        for (t, &reward) in rewards.iter().enumerate() {
+            buf.push(&Transition {
+                obs: &[t as f32],
+                action: 0,
+                reward,
+                next_obs: &[t as f32 + 1.0],
+                terminated: t == 4,
+                episode_over: t == 4 || t == 7,
+            });
+        }
+        buf
+    }
+
+    #[test]
+    fn n_step_targets_equal_hand_computed_windows() {
+        let sampling = Sampling {
+            n_step: 3,
+            gamma: 0.5,
+            priority: None,
+        };
+        // start t: (return, terminated, bootstrap state, m)
+        let want = [
+            (0, 2.75, false, 3.0, 3), // 1 + 0.5·2 + 0.25·3
+            (1, 4.5, false, 4.0, 3),  // 2 + 0.5·3 + 0.25·4
+            (2, 6.25, true, 5.0, 3),  // 3 + 0.5·4 + 0.25·5, the termination at t = 4
+            (3, 6.5, true, 5.0, 2),   // a termination inside the window
+            (4, 5.0, true, 5.0, 1),
+            (5, 27.5, false, 8.0, 3), // 10 + 0.5·20 + 0.25·30, truncated at its last step
+            (6, 35.0, false, 8.0, 2), // a truncation inside the window: bootstrap from it
+            (7, 30.0, false, 8.0, 1), // never into the next episode
+            (8, 200.0, false, 10.0, 2), // up to the newest step stored
+            (9, 200.0, false, 10.0, 1),
+        ];
+        // 10 slots, and 6 (the ring wrapped: t = 4..=9 remain, windows cross its end).
+        for capacity in [10, 6] {
+            let mut buf = episodes(capacity, sampling);
+            let batch = buf.sample(400, &mut StdRng::seed_from_u64(4));
+            let obs = Vec::<f32>::try_from(&batch.obs.reshape([-1])).expect("f32");
+            let next = Vec::<f32>::try_from(&batch.next_obs.reshape([-1])).expect("f32");
+            let rewards = Vec::<f32>::try_from(&batch.rewards).expect("f32");
+            let term = Vec::<f32>::try_from(&batch.terminated).expect("f32");
+            let discounts = Vec::<f32>::try_from(batch.discounts.as_ref().expect("n-step")).expect("f32");
+            let mut seen = std::collections::HashSet::new();
+            for row in 0..400 {
+                let t = obs[row] as usize;
+                let (_, g, terminated, bootstrap, m) = want[t];
+                assert_eq!(
+                    (rewards[row], term[row] == 1.0, next[row]),
+                    (g, terminated, bootstrap),
+                    "capacity {capacity}, start {t}"
+                );
+                assert_eq!(discounts[row], 0.5f32.powi(m));
+                seen.insert(t);
+            }
+            assert_eq!(
+                seen.len(),
+                capacity,
+                "capacity {capacity}: every stored start drawn"
+            );
+        }
+    }
+
+    #[test]
+    fn prioritised_sampling_favours_large_errors_and_weights_them_least() {
+        let sampling = Sampling {
+            n_step: 1,
+            gamma: 0.99,
+            priority: Some((0.6, 1e-6)),
+        };
+        let mut buf = episodes(10, sampling);
+        let mut rng = StdRng::seed_from_u64(5);
+        let first = buf.sample_weighted(10, 0.4, &mut rng);
+        // Everything at the same (largest) priority: one draw per stratum, weights 1.
+        let w = Vec::<f32>::try_from(first.weights.expect("weights")).expect("f32");
+        assert!(w.iter().all(|&x| (x - 1.0).abs() < 1e-6), "{w:?}");
+        let mut sorted = first.slots.clone();
+        sorted.sort();
+        assert_eq!(sorted, (0..10).collect::<Vec<_>>(), "stratified: each slot once");
+        let errors: Vec<f32> = (0..10).map(|s| if s == 3 { 50.0 } else { 0.1 }).collect();
+        buf.priorities
+            .as_mut()
+            .expect("priorities")
+            .update(&(0..10).collect::<Vec<_>>(), &errors);
+        let batch = buf.sample_weighted(1000, 1.0, &mut rng);
+        let hits = batch.slots.iter().filter(|&&s| s == 3).count();
+        // P(3) = 50^0.6 / (50^0.6 + 9 · 0.1^0.6) = 0.822 (binomial sd 12).
+        assert!((780..865).contains(&hits), "{hits} of 1000");
+        let w = Vec::<f32>::try_from(batch.weights.expect("weights")).expect("f32");
+        for (&s, &wi) in batch.slots.iter().zip(&w) {
+            // β = 1: w ∝ 1/P, the least likely (P = 0.01975) at 1.
+            let want = if s == 3 { 0.019_752 / 0.822_232 } else { 1.0 };
+            assert!((f64::from(wi) - want).abs() < 2e-3, "slot {s}: {wi}");
         }
     }
 }

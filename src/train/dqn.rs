@@ -17,8 +17,8 @@ use crate::interrupt;
 use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::progress::{Progress, Verbosity};
-use crate::model::{Architecture, InitRng, QNetwork};
-use crate::replay::{FrameReplay, Replay, ReplayBuffer, Transition};
+use crate::model::{InitRng, QNetwork};
+use crate::replay::{Batch, FrameReplay, Replay, ReplayBuffer, Sampling, Transition};
 use crate::run_dir::RunDir;
 use crate::schedule;
 use crate::shaping::{Potential, Shaper};
@@ -84,19 +84,24 @@ impl<'a> DqnRun<'a> {
             .map_err(|m| Error::Input(format!("config: {m}")))?;
         let mut env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings());
         let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
-        let arch = Architecture::from_config(cfg, obs_dim);
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
-        let best = QNetwork::build(&arch, n_actions, device, &mut init)?;
+        let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
+        let sampling = Sampling::from_config(cfg);
         let buffer = if cfg.common.env.is_pixels() {
             let frame = cfg.pixels.frame_size * cfg.pixels.frame_size;
-            Replay::Frames(FrameReplay::new(
+            Replay::Frames(FrameReplay::with_sampling(
                 cfg.dqn.buffer_size,
                 cfg.pixels.frame_stack,
                 frame,
+                sampling,
             ))
         } else {
-            Replay::Vectors(ReplayBuffer::new(cfg.dqn.buffer_size, obs_dim))
+            Replay::Vectors(ReplayBuffer::with_sampling(
+                cfg.dqn.buffer_size,
+                obs_dim,
+                sampling,
+            ))
         };
 
         let mut counters = Counters::default();
@@ -105,7 +110,7 @@ impl<'a> DqnRun<'a> {
         let metrics = if resume {
             let path = run.resume_state();
             let state = checkpoint::load_named(&path)?;
-            let network = arch.describe(n_actions);
+            let network = crate::model::describe(cfg, obs_dim, n_actions);
             agent.load_training_state(&state, &path, &network)?;
             counters = Counters::from_named(&state)
                 .map_err(|m| Error::Input(format!("checkpoint {}: {m}", path.display())))?;
@@ -184,15 +189,23 @@ impl<'a> DqnRun<'a> {
         (self.counters.global_step - self.start_step) as f64 / self.started.elapsed().as_secs_f64()
     }
 
-    /// One environment step: act ε-greedily, step the env, store the
-    /// transition, learn every `train_frequency` steps, sync the target
-    /// every `target_network_frequency` steps.
+    /// One environment step: act ε-greedily (noisy nets: on fresh noise),
+    /// step the env, store the transition, learn every `train_frequency`
+    /// steps, sync the target every `target_network_frequency` steps.
     pub fn step(&mut self) -> Result<()> {
-        self.act(|agent, obs| agent.online.greedy_action(obs))?;
+        if self.cfg.rainbow.noisy {
+            self.agent.resample_acting_noise();
+            self.act(|agent, obs| agent.online.noisy_action(obs))?;
+        } else {
+            self.act(|agent, obs| agent.online.greedy_action(obs))?;
+        }
         if self.learning_due() {
             for _ in 0..self.cfg.dqn.gradient_steps {
                 let batch = self.sample();
                 let stats = self.agent.update(&batch);
+                if self.cfg.rainbow.prioritized() {
+                    self.buffer.update_priorities(&batch.slots, &stats.errors());
+                }
                 self.record_update(&stats)?;
                 if interrupt::requested() {
                     break;
@@ -275,8 +288,18 @@ impl<'a> DqnRun<'a> {
     }
 
     /// A minibatch from this run's replay, with this run's generator.
-    pub fn sample(&mut self) -> crate::replay::Batch {
-        self.buffer.sample(self.cfg.dqn.batch_size, &mut self.rng)
+    pub fn sample(&mut self) -> Batch {
+        let beta = self.priority_beta();
+        self.buffer.sample(self.cfg.dqn.batch_size, beta, &mut self.rng)
+    }
+
+    /// Prioritised replay's β now: from `priority_beta` at the start to 1
+    /// at `total_timesteps`, linearly.
+    fn priority_beta(&self) -> f64 {
+        let cfg = self.cfg;
+        let done = self.counters.global_step as f64 / cfg.common.total_timesteps as f64;
+        let beta0 = cfg.rainbow.priority_beta;
+        beta0 + (1.0 - beta0) * done.min(1.0)
     }
 
     /// The step's end: whether it was the last one.
@@ -308,6 +331,14 @@ impl<'a> DqnRun<'a> {
                 self.log.scalar("losses/q_values", stats.q_mean(), global_step)?;
                 let sps = self.sps();
                 self.log.scalar("charts/SPS", sps, global_step)?;
+                if let Some(w) = stats.mean_weight() {
+                    self.log.scalar("losses/importance_weight", w, global_step)?;
+                    let beta = self.priority_beta();
+                    self.log.scalar("charts/priority_beta", beta, global_step)?;
+                }
+                if let Some(sigma) = self.agent.online.mean_sigma() {
+                    self.log.scalar("charts/noisy_sigma", sigma, global_step)?;
+                }
             }
         }
         Ok(())
@@ -526,7 +557,7 @@ mod tests {
         let after = dqn.env.state();
         let bonus = dqn.shaper.bonus(&before, &after, false);
         assert!(bonus.abs() > 1e-6, "the angle potential moved");
-        let stored = dqn.buffer.sample(1, &mut dqn.rng).rewards.double_value(&[0]);
+        let stored = dqn.buffer.sample(1, 1.0, &mut dqn.rng).rewards.double_value(&[0]);
         assert!(
             (stored - (1.0 + bonus)).abs() < 1e-5,
             "stored {stored}, want 1 + {bonus}"

@@ -106,7 +106,7 @@ pub fn train_observed(
     if cfg.common.algo.is_tabular() {
         if resume {
             return Err(Error::Input(format!(
-                "--resume continues dqn and ddqn runs; {} runs train in seconds and restart instead",
+                "--resume continues dqn, ddqn and rainbow runs; {} runs train in seconds and restart instead",
                 cfg.common.algo
             )));
         }

@@ -1,0 +1,170 @@
+//! The keys of the DQN extensions that Rainbow combines (Hessel et al.
+//! 2018), each off by default and each with its paper's default value:
+//! dueling heads, prioritised replay, n-step returns, noisy nets and the
+//! C51 distribution. `algo = "rainbow"` turns them all on (`PRESET`);
+//! any of them set in a file or with `--set` wins over the preset.
+
+use serde::{Deserialize, Serialize};
+
+use super::check;
+use super::common::CommonKeys;
+use super::dqn::DqnKeys;
+
+/// How the replay buffer picks a minibatch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReplayKind {
+    /// Every stored transition equally likely.
+    Uniform,
+    /// In proportion to its last TD error (Schaul et al. 2016), with
+    /// importance weights correcting the loss.
+    Prioritized,
+}
+
+/// The keys of the DQN extensions (network learners only).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RainbowKeys {
+    /// Dueling heads: Q = V(s) + A(s, a) − mean_a A(s, a) (Wang et al. 2016).
+    pub dueling: bool,
+    /// `uniform` or `prioritized` (proportional prioritised replay).
+    pub replay: ReplayKind,
+    /// Prioritised replay: how much the TD error counts, P(i) ∝ p_iᵅ (Schaul et al.: 0.6).
+    pub priority_alpha: f64,
+    /// Prioritised replay: the importance-weight exponent β at the start,
+    /// annealed linearly to 1 over `total_timesteps` (Schaul et al.: 0.4).
+    pub priority_beta: f64,
+    /// Prioritised replay: p_i = |δ_i| + this, so no transition is never drawn.
+    pub priority_eps: f64,
+    /// Steps summed into one return before bootstrapping (1: the one-step
+    /// target; Rainbow: 3).
+    pub n_step: usize,
+    /// Factorised Gaussian noisy linear layers (Fortunato et al. 2018) in
+    /// place of ε-greedy exploration: ε is then 0 unless set with `--set`
+    /// or in the same file.
+    pub noisy: bool,
+    /// Noisy layers: σ₀, each σ starting at σ₀/√fan_in (Fortunato et al.: 0.5).
+    pub noisy_sigma: f64,
+    /// C51 (Bellemare et al. 2017): a distribution over `n_atoms` returns
+    /// per action, trained with the cross-entropy to the projected target
+    /// (which takes the place of `loss`, then unused).
+    pub distributional: bool,
+    /// C51: atoms of the support (51 in the paper).
+    pub n_atoms: usize,
+    /// C51: the lowest return of the support. When neither bound is given,
+    /// both come from the env's reward range and γ (CartPole: [0, 1/(1 − γ)]).
+    pub v_min: f64,
+    /// C51: the highest return of the support.
+    pub v_max: f64,
+}
+
+impl Default for RainbowKeys {
+    fn default() -> Self {
+        Self {
+            dueling: false,
+            replay: ReplayKind::Uniform,
+            priority_alpha: 0.6,
+            priority_beta: 0.4,
+            priority_eps: 1e-6,
+            n_step: 1,
+            noisy: false,
+            noisy_sigma: 0.5,
+            distributional: false,
+            n_atoms: 51,
+            v_min: -10.0,
+            v_max: 10.0,
+        }
+    }
+}
+
+/// What `algo = "rainbow"` sets where the file and `--set` do not: every
+/// component on, with the Rainbow paper's values (α 0.5 there, against
+/// Schaul et al.'s 0.6; 3-step returns).
+pub const PRESET: &[(&str, &str)] = &[
+    ("dueling", "true"),
+    ("replay", "\"prioritized\""),
+    ("priority_alpha", "0.5"),
+    ("n_step", "3"),
+    ("noisy", "true"),
+    ("distributional", "true"),
+];
+
+impl RainbowKeys {
+    /// These keys mean something only to the network learners.
+    pub fn applies(common: &CommonKeys) -> Result<(), String> {
+        DqnKeys::applies(common)
+    }
+
+    /// Whether any extension is on (a group then trains its seeds one by one).
+    pub fn any(&self) -> bool {
+        self.dueling || self.prioritized() || self.n_step > 1 || self.noisy || self.distributional
+    }
+
+    pub fn prioritized(&self) -> bool {
+        self.replay == ReplayKind::Prioritized
+    }
+
+    /// The names of the extensions that are on, for messages: `dueling, n_step = 3`.
+    pub fn describe(&self) -> String {
+        let mut on = Vec::new();
+        if self.dueling {
+            on.push("dueling".to_string());
+        }
+        if self.prioritized() {
+            on.push("replay = 'prioritized'".to_string());
+        }
+        if self.n_step > 1 {
+            on.push(format!("n_step = {}", self.n_step));
+        }
+        if self.noisy {
+            on.push("noisy".to_string());
+        }
+        if self.distributional {
+            on.push("distributional".to_string());
+        }
+        on.join(", ")
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        check::within("priority_alpha", self.priority_alpha, 0.0, 1.0)?;
+        check::within("priority_beta", self.priority_beta, 0.0, 1.0)?;
+        check::above_zero("priority_eps", self.priority_eps)?;
+        check::count("n_step", self.n_step as u64, 1, 100)?;
+        check::above_zero("noisy_sigma", self.noisy_sigma)?;
+        check::count("n_atoms", self.n_atoms as u64, 2, 1001)?;
+        check::finite("v_min", self.v_min)?;
+        check::finite("v_max", self.v_max)?;
+        if self.v_min >= self.v_max {
+            return Err(format!(
+                "v_min = {} must be below v_max = {}: they bound C51's support",
+                check::short(self.v_min),
+                check::short(self.v_max)
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// C51's support when the config gives no bounds: the discounted returns
+/// an env's rewards allow, from min(0, r_min)/(1 − γ) to max(0, r_max)/(1 − γ)
+/// (γ capped at 0.999 so that γ = 1 stays finite).
+pub fn support_for(reward_range: (f64, f64), gamma: f64) -> (f64, f64) {
+    let horizon = 1.0 / (1.0 - gamma.min(0.999));
+    (
+        reward_range.0.min(0.0) * horizon,
+        reward_range.1.max(0.0) * horizon,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_support_spans_the_discounted_returns_the_rewards_allow() {
+        let (lo, hi) = support_for((1.0, 1.0), 0.99);
+        assert!(lo == 0.0 && (hi - 100.0).abs() < 1e-9);
+        let (lo, hi) = support_for((-1.0, 0.0), 0.9);
+        assert!((lo + 10.0).abs() < 1e-9 && hi == 0.0);
+    }
+}
