@@ -4,7 +4,9 @@
 //! updates batched for a group of seeds against one at a time, per
 //! greedy action, and CartPole environment steps per second; for pixels, milliseconds per
 //! update of each conv net on a batch of 32 stacked frames and per
-//! `cartpole-pixels` step (draw, grey, shrink, stack).
+//! `cartpole-pixels` step (draw, grey, shrink, stack); and what each DQN
+//! extension costs per update (sampling, update, priority update) against
+//! plain DDQN, and prioritised sampling alone at capacity 100 000.
 //! `cargo bench --bench hot_path`.
 //! Each figure is the median of 5 timed rounds after one warm-up round.
 
@@ -18,7 +20,7 @@ use trainer::env;
 use trainer::group::batched::BatchedAgents;
 use trainer::model::InitRng;
 use trainer::replay::uniform::ReplayBuffer;
-use trainer::replay::{FrameReplay, Transition};
+use trainer::replay::{FrameReplay, Sampling, Transition};
 
 /// Median microseconds per call of `f`, `calls` calls a round.
 fn median_us(calls: usize, mut f: impl FnMut()) -> f64 {
@@ -96,6 +98,7 @@ fn main() {
         println!("greedy action, net {hidden}: {act_us:.2} µs");
     }
     batched_updates(&mut buffer, &mut rng);
+    extensions();
     conv_updates();
     let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default());
     env.reset();
@@ -184,6 +187,83 @@ fn batched_updates(buffer: &mut ReplayBuffer, rng: &mut StdRng) {
             "{k:>2} ddqn updates, net [16, 64, 16]: one agent at a time {one_at_a_time:.0} µs, batched {batched:.0} µs ({:.2}x)",
             one_at_a_time / batched
         );
+    }
+}
+
+/// µs per training step of each DQN extension on the default CartPole
+/// config (16-64-16, batch 64): sampling a batch, the update and, for
+/// prioritised replay, the priority update, from a buffer of 100 000
+/// transitions; then prioritised sampling and the priority update alone
+/// against uniform sampling.
+fn extensions() {
+    let variants: [(&str, &[&str]); 7] = [
+        ("ddqn", &[]),
+        ("+dueling", &["dueling=true"]),
+        ("+prioritized", &["replay=prioritized"]),
+        ("+n_step 3", &["n_step=3"]),
+        ("+noisy", &["noisy=true"]),
+        ("+c51", &["distributional=true"]),
+        ("rainbow", &["algo=rainbow"]),
+    ];
+    let mut plain = 0.0;
+    for (name, set) in variants {
+        let overrides: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        let cfg = config::load(None, &overrides).expect("config");
+        let mut buffer = ReplayBuffer::with_sampling(100_000, 4, Sampling::from_config(&cfg));
+        fill(&mut buffer, 100_000);
+        let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
+        let mut rng = StdRng::seed_from_u64(2);
+        let prioritized = cfg.rainbow.prioritized();
+        let us = median_us(1000, || {
+            let batch = buffer.sample_weighted(64, 0.7, &mut rng);
+            let stats = agent.update(&batch);
+            if prioritized {
+                buffer.update_priorities(&batch.slots, &stats.errors());
+            }
+        });
+        if name == "ddqn" {
+            plain = us;
+        }
+        println!(
+            "{name:>13}: {us:6.1} µs per sample + update ({:+.1} µs against ddqn)",
+            us - plain
+        );
+    }
+    let cfg = config::load(None, &["replay=prioritized".to_string()]).expect("config");
+    let mut uniform = ReplayBuffer::new(100_000, 4);
+    fill(&mut uniform, 100_000);
+    let mut prioritized = ReplayBuffer::with_sampling(100_000, 4, Sampling::from_config(&cfg));
+    fill(&mut prioritized, 100_000);
+    let mut rng = StdRng::seed_from_u64(3);
+    let errors: Vec<f32> = (0..64).map(|i| i as f32 * 0.01).collect();
+    let u = median_us(5000, || {
+        std::hint::black_box(uniform.sample_weighted(64, 0.7, &mut rng));
+    });
+    let p = median_us(5000, || {
+        let batch = prioritized.sample_weighted(64, 0.7, &mut rng);
+        prioritized.update_priorities(&batch.slots, &errors);
+    });
+    println!(
+        "sampling 64 of 100 000: uniform {u:.1} µs, prioritised with its priority update {p:.1} µs ({:+.1} µs)",
+        p - u
+    );
+}
+
+/// Fills `buffer` with `n` CartPole transitions under alternating actions.
+fn fill(buffer: &mut ReplayBuffer, n: usize) {
+    let mut env = env::make(env::EnvId::CartPole, 1, env::PixelSettings::default());
+    let mut obs = env.reset();
+    for i in 0..n {
+        let step = env.step(i % 2);
+        buffer.push(&Transition {
+            obs: &obs,
+            action: i % 2,
+            reward: step.reward,
+            next_obs: &step.obs,
+            terminated: step.terminated,
+            episode_over: step.done(),
+        });
+        obs = if step.done() { env.reset() } else { step.obs };
     }
 }
 

@@ -28,6 +28,8 @@ pub struct Moment<'a> {
     /// Return so far.
     pub total: f64,
     pub env: &'a dyn Env,
+    /// The observation the policy sees now (a pixel env's frame stack).
+    pub obs: &'a [f32],
 }
 
 /// Returns of `episodes` episodes of `policy` on `env`, each ended by
@@ -111,6 +113,7 @@ pub fn episode_returns_with(
             t: 0,
             total,
             env,
+            obs: &obs,
         })?;
         for t in 1..=max_steps {
             let step = env.step(policy(&obs));
@@ -120,6 +123,7 @@ pub fn episode_returns_with(
                 t,
                 total,
                 env,
+                obs: &step.obs,
             })?;
             if step.done() {
                 break;

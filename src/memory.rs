@@ -64,9 +64,16 @@ pub fn dqn_needs(cfg: &Config, obs_dim: usize, n_actions: usize) -> Vec<Need> {
         let frame = (cfg.pixels.frame_size * cfg.pixels.frame_size) as f64;
         buffer * (frame + 32.0)
     } else {
-        // obs and next_obs as f32, action i64, reward and terminated f32.
-        buffer * (8.0 * obs_dim as f64 + 16.0)
+        // obs and next_obs as f32, action i64, reward and terminated f32, episode_over.
+        buffer * (8.0 * obs_dim as f64 + 17.0)
     };
+    // Prioritised replay's sum-tree: two f64 a leaf, leaves rounded up to a power of two.
+    let tree = if cfg.rainbow.prioritized() {
+        16.0 * (dqn.buffer_size.max(1).next_power_of_two() as f64)
+    } else {
+        0.0
+    };
+    let replay = replay + tree;
     let (params, widest) = parameters(cfg, obs_dim, n_actions);
     let batch = dqn.batch_size as f64;
     // Online, target and best nets, the gradient, Adam's two moments and
@@ -131,7 +138,12 @@ fn parameters(cfg: &Config, obs_dim: usize, n_actions: usize) -> (f64, f64) {
                 .iter()
                 .copied()
                 .fold(obs_dim.max(n_actions) as f64, f64::max);
-            (dense(cfg, obs_dim as f64, &hidden, n), widest)
+            let atoms = if cfg.rainbow.distributional {
+                cfg.rainbow.n_atoms as f64
+            } else {
+                1.0
+            };
+            (dense(cfg, obs_dim as f64, &hidden, n), widest.max(n * atoms))
         }
         Network::Cnn2013 => {
             let side = conv(4.0, 2.0, conv(8.0, 4.0, size));
@@ -208,7 +220,7 @@ mod tests {
         let cases = [
             (
                 vec!["buffer_size=100000000000000"],
-                "buffer_size = 100000000000000 needs about 4.8 PB for the replay buffer, more than the 8.0 GB of memory free here",
+                "buffer_size = 100000000000000 needs about 4.9 PB for the replay buffer, more than the 8.0 GB of memory free here",
             ),
             (
                 vec!["hidden=[100000000]"],
@@ -216,7 +228,7 @@ mod tests {
             ),
             (
                 vec!["buffer_size=1000000000", "batch_size=1000000000"],
-                "buffer_size = 1000000000 needs about 48.0 GB",
+                "buffer_size = 1000000000 needs about 49.0 GB",
             ),
             (
                 vec!["buffer_size=100000000", "batch_size=100000000"],

@@ -115,7 +115,7 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
         ),
         (
             vec!["train", "--set", "buffer_size=100000000000000"],
-            "buffer_size = 100000000000000 needs about 4.8 PB for the replay buffer, more than the",
+            "buffer_size = 100000000000000 needs about 4.9 PB for the replay buffer, more than the",
         ),
         (
             vec!["sweep", "--seeds", "0-100000000000"],

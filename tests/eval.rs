@@ -179,3 +179,64 @@ fn eval_prints_the_returns_when_it_cannot_record_them() {
     assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_pixel_runs_gif_shows_the_frames_the_network_receives_beside_the_scene() {
+    let dir = common::temp_dir("eval-view");
+    let run = dir.join("run");
+    let out = common::trainer()
+        .args([
+            "train",
+            "--quiet",
+            "--force",
+            "--env",
+            "catch-pixels",
+            "--run-dir",
+        ])
+        .arg(&run)
+        .args([
+            "--set",
+            "total_timesteps=300",
+            "--set",
+            "learning_starts=100",
+            "--set",
+            "eval_frequency=0",
+        ])
+        .output()
+        .expect("trainer runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let gif_path = dir.join("view.gif");
+    let out = common::trainer()
+        .args(["eval", "--episodes", "1", "--run"])
+        .arg(&run)
+        .arg("--gif")
+        .arg(&gif_path)
+        .output()
+        .expect("eval runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options
+        .read_info(std::fs::File::open(&gif_path).expect("gif"))
+        .expect("decodes");
+    // The 100 × 200 board, then the 40 × 40 frame at 4 × 4 px a pixel in
+    // an 8 px grey margin: 100 + 8 + 160 + 8 wide.
+    assert_eq!((decoder.width(), decoder.height()), (276, 200));
+    let frame = decoder
+        .read_next_frame()
+        .expect("a frame")
+        .expect("the first frame");
+    let rgb = |x: usize, y: usize| {
+        let at = (y * 276 + x) * 4;
+        [frame.buffer[at], frame.buffer[at + 1], frame.buffer[at + 2]]
+    };
+    // At the reset the paddle fills the middle fifth of the frame's bottom
+    // 4 rows (columns 16-23, rows 36-39), and the frame is black elsewhere
+    // but for the ball in the top row.
+    let panel = |fx: usize, fy: usize| rgb(108 + fx * 4 + 1, 8 + fy * 4 + 1);
+    assert_eq!(panel(20, 38), [255, 255, 255], "the paddle in the agent's frame");
+    assert_eq!(panel(20, 20), [0, 0, 0], "an empty row");
+    assert_eq!(rgb(102, 100), [96, 96, 96], "the panel's ground");
+    assert_eq!(rgb(50, 190), [255, 255, 255], "the paddle in the scene");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -18,7 +18,9 @@
 //! cross-entropy to its projected target (`agent::distributional`), through
 //! autograd, with Double DQN's choice of a' under `ddqn` and `rainbow`.
 //! Noisy layers draw new noise for every update (online and target nets
-//! apart) and for every acting step.
+//! apart) and for every acting step; within an update the online net's one
+//! draw serves both Q(s, a) and Double DQN's choice of a′ (the NoisyNet
+//! paper draws a third sample for the latter).
 
 use std::collections::HashMap;
 
@@ -203,6 +205,12 @@ impl DqnAgent {
             noise: NoiseRng::new(cfg.common.seed),
             noisy: cfg.rainbow.noisy,
         })
+    }
+
+    /// A new noise stream (a resumed run's, so that it does not replay the
+    /// noise the interrupted run drew).
+    pub fn reseed_noise(&mut self, seed: u64) {
+        self.noise = NoiseRng::new(seed);
     }
 
     /// New noise for the online net's noisy layers (before an acting step).

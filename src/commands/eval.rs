@@ -242,7 +242,8 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             } else {
                 1
             };
-            Some(Recorder::new(path, cfg.common.env, repeat, opts)?)
+            let pixels = cfg.common.env.is_pixels().then(|| cfg.pixel_settings());
+            Some(Recorder::new(path, cfg.common.env, repeat, pixels, opts)?)
         }
         None => None,
     };
@@ -280,10 +281,15 @@ pub fn record(report: &EvalReport) -> Result<()> {
     events.flush()
 }
 
-/// Draws the chosen frames and feeds them to the GIF.
+/// Draws the chosen frames and feeds them to the GIF: the scene, and for a
+/// pixel env, beside it, the frames the network receives (the grey stack
+/// at its own resolution, each pixel a `zoom` × `zoom` block).
 struct Recorder {
     scene: render::Scene,
+    /// The scene alone, then the whole GIF frame.
+    scene_canvas: Canvas,
     canvas: Canvas,
+    view: Option<AgentView>,
     writer: GifWriter,
     path: PathBuf,
     episodes: usize,
@@ -297,16 +303,31 @@ struct Recorder {
 impl Recorder {
     /// `steps_per_frame`: env steps between two recorded moments (a pixel
     /// env's action repeat), so the GIF plays at the env's real speed.
-    fn new(path: &Path, env: EnvId, steps_per_frame: usize, opts: &EvalOptions) -> Result<Self> {
+    /// `pixels`: a pixel env's settings (its frames are drawn beside the scene).
+    fn new(
+        path: &Path,
+        env: EnvId,
+        steps_per_frame: usize,
+        pixels: Option<crate::env::PixelSettings>,
+        opts: &EvalOptions,
+    ) -> Result<Self> {
         // A pixel env is drawn as the env it wraps, at full size.
         let scene = render::scene(env);
         let delay_cs = ((100.0 * (opts.gif_every * steps_per_frame) as f64) / scene.fps as f64)
             .round()
             .max(1.0) as u16;
+        let view = pixels.map(|p| AgentView::new(p, scene.height));
+        let width = scene.width + view.as_ref().map_or(0, |v| v.width());
+        let palette = match view {
+            Some(_) => render::gif::palette_with_greys(scene.colors, 64),
+            None => render::gif::palette(scene.colors),
+        };
         Ok(Self {
             scene,
-            canvas: Canvas::new(scene.width, scene.height),
-            writer: GifWriter::create(path, scene.width, scene.height, scene.colors)?,
+            scene_canvas: Canvas::new(scene.width, scene.height),
+            canvas: Canvas::new(width, scene.height),
+            view,
+            writer: GifWriter::with_palette(path, width, scene.height, palette)?,
             path: path.to_path_buf(),
             episodes: opts.gif_episodes.unwrap_or(usize::MAX),
             every: opts.gif_every,
@@ -322,9 +343,13 @@ impl Recorder {
             return Ok(());
         }
         let started = Instant::now();
-        (self.scene.draw)(&m.env.state(), &mut self.canvas);
+        (self.scene.draw)(&m.env.state(), &mut self.scene_canvas);
         let label = format!("EPISODE {}  STEP {}  RETURN {}", m.episode + 1, m.t, m.total);
-        self.canvas.text(8, 8, 2, &label, BLACK);
+        self.scene_canvas.text(8, 8, 2, &label, BLACK);
+        blit(&self.scene_canvas, &mut self.canvas, 0, 0);
+        if let Some(view) = &self.view {
+            view.draw(m.obs, &mut self.canvas, self.scene.width);
+        }
         self.draw_time += started.elapsed();
         let started = Instant::now();
         self.writer.add(&self.canvas, self.delay_cs)?;
@@ -352,10 +377,79 @@ impl Recorder {
             path: self.path,
             copy,
             frames,
-            width: self.scene.width,
-            height: self.scene.height,
+            width: self.canvas.width,
+            height: self.canvas.height,
             draw_us_per_frame: per(self.draw_time),
             encode_us_per_frame: per(self.encode_time),
         })
+    }
+}
+
+/// Copies `from` into `to` with its top-left corner at (`x`, `y`).
+fn blit(from: &Canvas, to: &mut Canvas, x: usize, y: usize) {
+    for row in 0..from.height.min(to.height.saturating_sub(y)) {
+        let width = from.width.min(to.width.saturating_sub(x));
+        let src = row * from.width * 3;
+        let dst = ((y + row) * to.width + x) * 3;
+        to.pixels[dst..dst + width * 3].copy_from_slice(&from.pixels[src..src + width * 3]);
+    }
+}
+
+/// How a pixel agent's observation is laid out beside the scene: the
+/// `stack` frames of `size`² grey levels in a grid of two columns (one for
+/// a single frame), each pixel a `zoom` × `zoom` block, `GAP` pixels apart.
+struct AgentView {
+    size: usize,
+    stack: usize,
+    columns: usize,
+    zoom: usize,
+}
+
+const GAP: usize = 8;
+
+impl AgentView {
+    /// The largest whole zoom at which the grid fits the scene's `height`.
+    fn new(p: crate::env::PixelSettings, height: usize) -> Self {
+        let columns = p.frame_stack.min(2);
+        let rows = p.frame_stack.div_ceil(columns);
+        let zoom = (height.saturating_sub(GAP * (rows + 1)) / (rows * p.frame_size)).max(1);
+        Self {
+            size: p.frame_size,
+            stack: p.frame_stack,
+            columns,
+            zoom,
+        }
+    }
+
+    /// Width of the panel, gaps included.
+    fn width(&self) -> usize {
+        self.columns * (self.size * self.zoom + GAP) + GAP
+    }
+
+    /// Draws the stack `obs` (oldest frame first, grey levels in [0, 255])
+    /// into `canvas` from column `left` on, on a mid-grey ground.
+    fn draw(&self, obs: &[f32], canvas: &mut Canvas, left: usize) {
+        let ground = 96u8;
+        for y in 0..canvas.height {
+            let row = (y * canvas.width + left) * 3;
+            canvas.pixels[row..row + self.width() * 3].fill(ground);
+        }
+        let frame = self.size * self.size;
+        for (k, grey) in obs.chunks(frame).take(self.stack).enumerate() {
+            let (x0, y0) = (
+                left + GAP + (k % self.columns) * (self.size * self.zoom + GAP),
+                GAP + (k / self.columns) * (self.size * self.zoom + GAP),
+            );
+            for (i, &g) in grey.iter().enumerate() {
+                let g = g.clamp(0.0, 255.0) as u8;
+                let (px, py) = (x0 + (i % self.size) * self.zoom, y0 + (i / self.size) * self.zoom);
+                for dy in 0..self.zoom {
+                    let at = ((py + dy) * canvas.width + px) * 3;
+                    if let Some(block) = canvas.pixels.get_mut(at..at + self.zoom * 3) {
+                        block.fill(g);
+                    }
+                }
+            }
+        }
     }
 }

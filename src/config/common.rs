@@ -124,6 +124,12 @@ impl CommonKeys {
                 allowed.join(", ")
             ));
         }
+        if self.env.base() == EnvId::Catch && self.algo.is_tabular() {
+            return Err(format!(
+                "algo = '{}' keeps a table over binned values; catch observes a 50-cell board, use dqn, ddqn or rainbow",
+                self.algo
+            ));
+        }
         if self.env.is_pixels() && self.algo.is_tabular() {
             return Err(format!(
                 "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn, ddqn or rainbow",

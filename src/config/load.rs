@@ -82,7 +82,10 @@ fn load_with(
     if let Some(key) = table.keys().find(|k| !known_keys().contains(k)) {
         return Err(ConfigError::new(file, unknown_key(key)));
     }
-    let file_sets_noisy = table.contains_key("noisy");
+    // The file turns noisy nets on itself: its ε, if it gives one, is meant for them.
+    let noisy_file = table.get("noisy").and_then(toml::Value::as_bool) == Some(true)
+        || (table.get("algo").and_then(toml::Value::as_str) == Some("rainbow")
+            && table.get("noisy").and_then(toml::Value::as_bool) != Some(false));
     for item in overrides {
         apply_override(&mut table, item)?;
     }
@@ -95,7 +98,7 @@ fn load_with(
     // Env and algo first: whether the other groups apply depends on them.
     common.validate().map_err(|m| sources.blame_message(m))?;
     if RainbowKeys::applies(&common).is_ok() {
-        fill_extension_defaults(&mut table, &common, overrides, file_sets_noisy);
+        fill_extension_defaults(&mut table, &common, overrides, noisy_file);
     }
     let config = Config {
         exploration: sources.take(&mut table, Ok(()))?,
@@ -114,14 +117,16 @@ fn load_with(
 /// The values of the DQN extensions that depend on other keys, put in
 /// `table` where neither the file nor `--set` gave them:
 /// - `algo = "rainbow"`: every component on ([`rainbow::PRESET`]);
-/// - C51's support: from the env's rewards and γ when neither bound is given;
-/// - `noisy = true`: ε 0 (`start_e`, `end_e`), unless `--set` gives them or
-///   the file that turns noisy nets on also sets them.
+/// - C51's support: a bound not given comes from the returns the env
+///   allows at this γ ([`EnvId::return_range`](crate::env::EnvId::return_range));
+/// - noisy nets on: ε 0 (`start_e` and `end_e`), unless `--set` gives either,
+///   or the file is one that turns noisy nets on (`noisy = true` or
+///   `algo = "rainbow"`) and sets either (a run folder's `config.toml`).
 fn fill_extension_defaults(
     table: &mut toml::Table,
     common: &CommonKeys,
     overrides: &[String],
-    file_sets_noisy: bool,
+    noisy_file: bool,
 ) {
     if common.algo == Algo::Rainbow {
         for (key, value) in rainbow::PRESET {
@@ -133,16 +138,17 @@ fn fill_extension_defaults(
             }
         }
     }
-    if !table.contains_key("v_min") && !table.contains_key("v_max") {
-        let (lo, hi) = rainbow::support_for(common.env.reward_range(), common.gamma);
-        table.insert("v_min".into(), toml::Value::Float(lo));
-        table.insert("v_max".into(), toml::Value::Float(hi));
+    let (lo, hi) = common.env.return_range(common.gamma);
+    for (key, bound) in [("v_min", lo), ("v_max", hi)] {
+        table.entry(key).or_insert(toml::Value::Float(bound));
     }
     if table.get("noisy").and_then(toml::Value::as_bool) == Some(true) {
-        for key in ["start_e", "end_e"] {
-            let deliberate =
-                last_set(overrides, key).is_some() || (file_sets_noisy && table.contains_key(key));
-            if !deliberate {
+        let keys = ["start_e", "end_e"];
+        let deliberate = keys
+            .iter()
+            .any(|key| last_set(overrides, key).is_some() || (noisy_file && table.contains_key(*key)));
+        if !deliberate {
+            for key in keys {
                 table.insert(key.into(), toml::Value::Float(0.0));
             }
         }

@@ -62,6 +62,8 @@ pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
         (EnvId::CartPolePixels, false) => include_str!("../../configs/cartpole_pixels_ddqn.toml"),
         (EnvId::MountainCarPixels, false) => include_str!("../../configs/mountaincar_pixels_ddqn.toml"),
         (EnvId::AcrobotPixels, false) => include_str!("../../configs/acrobot_pixels_ddqn.toml"),
+        (EnvId::Catch, false) => include_str!("../../configs/catch_ddqn.toml"),
+        (EnvId::CatchPixels, false) => include_str!("../../configs/catch_pixels_ddqn.toml"),
         // CartPole with a network (a table on pixels is refused by `validate`).
         _ => DEFAULT_TOML,
     }
@@ -100,6 +102,12 @@ impl Config {
         if DqnKeys::applies(common).is_ok() {
             self.dqn.validate(common)?;
             self.rainbow.validate()?;
+            if self.rainbow.n_step >= self.dqn.buffer_size {
+                return Err(format!(
+                    "n_step = {} needs a buffer_size above it (buffer_size = {}): a return sums that many stored steps",
+                    self.rainbow.n_step, self.dqn.buffer_size
+                ));
+            }
         }
         if TabularKeys::applies(common).is_ok() {
             if common.learning_rate > 1.0 {
@@ -399,7 +407,7 @@ mod tests {
             (
                 DEFAULT_TOML,
                 &["frame_size=64"],
-                "--set frame_size=64: frame_size applies to the pixel envs (cartpole-pixels, mountaincar-pixels, acrobot-pixels), not env = 'cartpole'",
+                "--set frame_size=64: frame_size applies to the pixel envs (cartpole-pixels, mountaincar-pixels, acrobot-pixels, catch-pixels), not env = 'cartpole'",
             ),
             (
                 include_str!("../../configs/cartpole_pixels_ddqn.toml"),
@@ -511,8 +519,14 @@ mod tests {
             cfg.exploration.start_e, 1.0,
             "the file's ε is back without noisy nets"
         );
+        // Either ε key given: both stay as the config has them.
         let cfg = with(&["noisy=true", "start_e=0.3"]).expect("noisy with ε");
-        assert_eq!((cfg.exploration.start_e, cfg.exploration.end_e), (0.3, 0.0));
+        assert_eq!((cfg.exploration.start_e, cfg.exploration.end_e), (0.3, 0.01));
+        // A file of its own with `algo = "rainbow"` and an ε keeps that ε.
+        let file = DEFAULT_TOML
+            .replace("algo = \"ddqn\"", "algo = \"rainbow\"")
+            .replace("start_e = 1.0", "start_e = 0.2");
+        assert_eq!(on(&file, &[]).expect("rainbow file").exploration.start_e, 0.2);
         // A run folder's config.toml (noisy and its ε in one file) reads back as written.
         let text = with(&["noisy=true", "start_e=0.3"]).expect("noisy").to_toml();
         let again = on(&text, &[]).expect("config.toml reads back");
@@ -547,6 +561,11 @@ mod tests {
             let err = with(&[set]).expect_err(set);
             assert!(err.starts_with(&format!("--set {set}: {want}")), "{err}");
         }
+        let err = with(&["n_step=8", "buffer_size=8", "batch_size=8"])
+            .expect_err("a window the buffer cannot hold");
+        assert!(err.contains("n_step = 8 needs a buffer_size above it"), "{err}");
+        let err = with(&["n_step=101"]).expect_err("n_step=101");
+        assert!(err.starts_with("--set n_step=101: n_step"), "{err}");
         let err = on(SWEEP_DEFAULT_TOML, &["dueling=true"]).expect_err("a table has no heads");
         assert!(
             err.contains("dueling applies to dqn, ddqn and rainbow, not algo = 'qlearning'"),

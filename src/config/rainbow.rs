@@ -34,7 +34,7 @@ pub struct RainbowKeys {
     /// Prioritised replay: the importance-weight exponent β at the start,
     /// annealed linearly to 1 over `total_timesteps` (Schaul et al.: 0.4).
     pub priority_beta: f64,
-    /// Prioritised replay: p_i = |δ_i| + this, so no transition is never drawn.
+    /// Prioritised replay: p_i = |δ_i| + this, so that every transition can be drawn.
     pub priority_eps: f64,
     /// Steps summed into one return before bootstrapping (1: the one-step
     /// target; Rainbow: 3).
@@ -142,29 +142,5 @@ impl RainbowKeys {
             ));
         }
         Ok(())
-    }
-}
-
-/// C51's support when the config gives no bounds: the discounted returns
-/// an env's rewards allow, from min(0, r_min)/(1 − γ) to max(0, r_max)/(1 − γ)
-/// (γ capped at 0.999 so that γ = 1 stays finite).
-pub fn support_for(reward_range: (f64, f64), gamma: f64) -> (f64, f64) {
-    let horizon = 1.0 / (1.0 - gamma.min(0.999));
-    (
-        reward_range.0.min(0.0) * horizon,
-        reward_range.1.max(0.0) * horizon,
-    )
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_support_spans_the_discounted_returns_the_rewards_allow() {
-        let (lo, hi) = support_for((1.0, 1.0), 0.99);
-        assert!(lo == 0.0 && (hi - 100.0).abs() < 1e-9);
-        let (lo, hi) = support_for((-1.0, 0.0), 0.9);
-        assert!((lo + 10.0).abs() < 1e-9 && hi == 0.0);
     }
 }

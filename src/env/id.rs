@@ -15,20 +15,25 @@ pub enum EnvId {
     CartPole,
     MountainCar,
     Acrobot,
+    /// bsuite's Catch (no Gymnasium id).
+    Catch,
     CartPolePixels,
     MountainCarPixels,
     AcrobotPixels,
+    CatchPixels,
 }
 
 impl EnvId {
     /// Every id, vector envs first, then their pixel views.
-    pub const ALL: [EnvId; 6] = [
+    pub const ALL: [EnvId; 8] = [
         EnvId::CartPole,
         EnvId::MountainCar,
         EnvId::Acrobot,
+        EnvId::Catch,
         EnvId::CartPolePixels,
         EnvId::MountainCarPixels,
         EnvId::AcrobotPixels,
+        EnvId::CatchPixels,
     ];
 
     /// The name trainer writes (`cartpole`, `cartpole-pixels`).
@@ -37,9 +42,11 @@ impl EnvId {
             EnvId::CartPole => "cartpole",
             EnvId::MountainCar => "mountaincar",
             EnvId::Acrobot => "acrobot",
+            EnvId::Catch => "catch",
             EnvId::CartPolePixels => "cartpole-pixels",
             EnvId::MountainCarPixels => "mountaincar-pixels",
             EnvId::AcrobotPixels => "acrobot-pixels",
+            EnvId::CatchPixels => "catch-pixels",
         }
     }
 
@@ -53,17 +60,20 @@ impl EnvId {
         }
     }
 
-    /// Observed as stacked frames drawn by our rasteriser.
-    /// The smallest and largest reward one step can give (for C51's
-    /// default support): CartPole 1 a step, MountainCar −1, Acrobot −1 or 0.
-    pub fn reward_range(self) -> (f64, f64) {
+    /// The discounted returns an episode can have at discount `gamma`
+    /// (C51's default support): CartPole [0, 1/(1 − γ)] (+1 a step),
+    /// MountainCar and Acrobot [−1/(1 − γ), 0] (−1 a step), Catch [−1, 1]
+    /// (one reward, at the end). γ is capped at 0.999 so that γ = 1 stays finite.
+    pub fn return_range(self, gamma: f64) -> (f64, f64) {
+        let horizon = 1.0 / (1.0 - gamma.min(0.999));
         match self.base() {
-            EnvId::CartPole => (1.0, 1.0),
-            EnvId::MountainCar => (-1.0, -1.0),
-            _ => (-1.0, 0.0),
+            EnvId::CartPole => (0.0, horizon),
+            EnvId::Catch => (-1.0, 1.0),
+            _ => (-horizon, 0.0),
         }
     }
 
+    /// Observed as stacked frames drawn by our rasteriser.
     pub fn is_pixels(self) -> bool {
         self.base() != self
     }
@@ -74,6 +84,7 @@ impl EnvId {
             EnvId::CartPolePixels => EnvId::CartPole,
             EnvId::MountainCarPixels => EnvId::MountainCar,
             EnvId::AcrobotPixels => EnvId::Acrobot,
+            EnvId::CatchPixels => EnvId::Catch,
             vector => vector,
         }
     }
@@ -147,7 +158,7 @@ mod tests {
             err.as_deref(),
             Some(
                 "unknown env 'pong'; allowed: cartpole (CartPole-v1), mountaincar (MountainCar-v0), \
-                 acrobot (Acrobot-v1), cartpole-pixels, mountaincar-pixels, acrobot-pixels"
+                 acrobot (Acrobot-v1), catch, cartpole-pixels, mountaincar-pixels, acrobot-pixels, catch-pixels"
             )
         );
     }

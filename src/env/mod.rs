@@ -9,6 +9,7 @@
 
 pub mod acrobot;
 pub mod cartpole;
+pub mod catch;
 pub mod discretize;
 pub mod id;
 pub mod mountain_car;
@@ -17,6 +18,7 @@ pub mod time_limit;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
+pub use catch::Catch;
 pub use id::{EnvId, UnknownEnv};
 pub use mountain_car::MountainCar;
 pub use pixels::PixelSettings;
@@ -103,6 +105,7 @@ pub fn make(id: EnvId, seed: u64, pixels: PixelSettings) -> Box<dyn Env> {
     let (env, limit): (Box<dyn Env>, usize) = match id.base() {
         EnvId::MountainCar => (Box::new(MountainCar::new(seed)), mountain_car::MAX_EPISODE_STEPS),
         EnvId::Acrobot => (Box::new(Acrobot::new(seed)), acrobot::MAX_EPISODE_STEPS),
+        EnvId::Catch => (Box::new(Catch::new(seed)), catch::MAX_EPISODE_STEPS),
         _ => (Box::new(CartPole::new(seed)), cartpole::MAX_EPISODE_STEPS),
     };
     let env = Box::new(TimeLimit::new(env, limit));

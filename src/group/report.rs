@@ -217,12 +217,17 @@ pub fn write_curves(
     groups: &[(String, Vec<(f64, Estimate)>)],
     threshold: f64,
 ) -> Result<()> {
+    // Eight colours apart from each other and from the threshold's red,
+    // so that a comparison of up to eight groups names each line once.
     let palette = [
         RGBColor(0, 0, 140),
-        RGBColor(200, 90, 0),
-        RGBColor(0, 130, 60),
-        RGBColor(140, 0, 140),
-        RGBColor(90, 90, 90),
+        RGBColor(230, 120, 0),
+        RGBColor(0, 140, 60),
+        RGBColor(150, 0, 150),
+        RGBColor(100, 100, 100),
+        RGBColor(0, 170, 200),
+        RGBColor(130, 80, 20),
+        RGBColor(230, 0, 140),
     ];
     let all = groups.iter().flat_map(|g| g.1.iter());
     let x1 = all.clone().map(|p| p.0).fold(1.0, f64::max);

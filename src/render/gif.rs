@@ -47,6 +47,22 @@ pub fn palette(colors: &[Rgb]) -> Vec<Rgb> {
     out
 }
 
+/// [`palette`] of `colors` with room kept for `greys` evenly spaced grey
+/// levels, black to white (for the frames a pixel agent sees, drawn beside
+/// the scene).
+pub fn palette_with_greys(colors: &[Rgb], greys: usize) -> Vec<Rgb> {
+    let greys = greys.clamp(2, TRANSPARENT as usize - colors.len());
+    let mut out = palette(colors);
+    out.truncate(TRANSPARENT as usize - greys);
+    for k in 0..greys {
+        let g = (255 * k / (greys - 1)) as u8;
+        if !out.contains(&[g, g, g]) {
+            out.push([g, g, g]);
+        }
+    }
+    out
+}
+
 /// Writes frames to an animated, looping GIF: under a temporary name until
 /// [`GifWriter::finish`], so a GIF cut short (a full disk, an error, Ctrl-C)
 /// is removed rather than left truncated.
@@ -65,6 +81,11 @@ pub struct GifWriter {
 impl GifWriter {
     /// Creates `path` for `width` × `height` frames over `palette(colors)`.
     pub fn create(path: &Path, width: usize, height: usize, colors: &[Rgb]) -> Result<Self> {
+        Self::with_palette(path, width, height, palette(colors))
+    }
+
+    /// As [`GifWriter::create`], over the colours `palette` (at most 255).
+    pub fn with_palette(path: &Path, width: usize, height: usize, palette: Vec<Rgb>) -> Result<Self> {
         let too_big = |_| {
             Error::Input(format!(
                 "--gif {}: frames of {width}×{height} are too large",
@@ -75,7 +96,6 @@ impl GifWriter {
             u16::try_from(width).map_err(too_big)?,
             u16::try_from(height).map_err(too_big)?,
         );
-        let palette = palette(colors);
         let mut flat: Vec<u8> = palette.iter().flatten().copied().collect();
         flat.resize(256 * 3, 0);
         let (partial, file) = Partial::create(path)?;

@@ -4,6 +4,7 @@
 pub mod acrobot;
 pub mod canvas;
 pub mod cartpole;
+pub mod catch;
 pub mod font;
 pub mod gif;
 pub mod mountain_car;
@@ -48,6 +49,13 @@ pub fn scene(id: EnvId) -> Scene {
             fps: acrobot::FPS,
             colors: acrobot::COLORS,
             draw: acrobot::draw,
+        },
+        EnvId::Catch | EnvId::CatchPixels => Scene {
+            width: catch::WIDTH,
+            height: catch::HEIGHT,
+            fps: catch::FPS,
+            colors: catch::COLORS,
+            draw: catch::draw,
         },
     }
 }

@@ -44,7 +44,7 @@ pub struct FrameReplay {
     current_episode: Option<u64>,
     sampling: Sampling,
     /// Prioritised replay's tree over the slots, when drawing by priority.
-    pub(super) priorities: Option<Priorities>,
+    priorities: Option<Priorities>,
     scratch_obs: Vec<u8>,
     scratch_next: Vec<u8>,
 }
@@ -164,6 +164,14 @@ impl FrameReplay {
     /// minibatch unless this buffer was made otherwise).
     pub fn sample(&mut self, batch_size: usize, rng: &mut impl Rng) -> Batch {
         self.sample_weighted(batch_size, 1.0, rng)
+    }
+
+    /// After a gradient step: the slots drawn get priorities from their
+    /// errors (nothing under uniform replay).
+    pub fn update_priorities(&mut self, slots: &[usize], errors: &[f32]) {
+        if let Some(p) = &mut self.priorities {
+            p.update(slots, errors);
+        }
     }
 
     /// The frame number that slot `slot` holds now (the slot must hold one).
@@ -340,44 +348,55 @@ mod tests {
     #[test]
     fn n_step_returns_follow_one_episode_and_stop_at_its_end() {
         // Episodes 0 and 2 terminate, episode 1 is truncated; step t of an
-        // episode has reward t.
+        // episode has reward t. A ring of 50 holds all 14 transitions; one of
+        // 12 has wrapped (the oldest frames are gone); uniform and by priority.
         let lengths = [5usize, 2, 7];
         let (n, gamma) = (3, 0.5);
-        let sampling = Sampling {
-            n_step: n,
-            gamma,
-            priority: None,
-        };
-        let mut buffer = FrameReplay::with_sampling(50, 3, 1, sampling);
-        fill(&mut buffer, &lengths);
-        let batch = buffer.sample(300, &mut rand::rngs::StdRng::seed_from_u64(2));
-        let obs = Vec::<u8>::try_from(batch.obs.reshape([-1])).expect("u8");
-        let next = Vec::<u8>::try_from(batch.next_obs.reshape([-1])).expect("u8");
-        let rewards = Vec::<f32>::try_from(&batch.rewards).expect("f32");
-        let terminated = Vec::<f32>::try_from(&batch.terminated).expect("f32");
-        let discounts = Vec::<f32>::try_from(batch.discounts.as_ref().expect("n-step")).expect("f32");
-        let mut seen = std::collections::HashSet::new();
-        for (row, (o, nx)) in obs.chunks(3).zip(next.chunks(3)).enumerate() {
-            let (e, t) = ((o[2] / 20 - 1) as usize, (o[2] % 20 + 1) as usize);
-            let len = lengths[e];
-            let m = n.min(len - t + 1);
-            let want: f64 = (0..m).map(|k| gamma.powi(k as i32) * (t + k) as f64).sum();
-            assert!(
-                (f64::from(rewards[row]) - want).abs() < 1e-5,
-                "episode {e} step {t}: {} vs {want}",
-                rewards[row]
-            );
-            assert_eq!(
-                nx[2],
-                (20 * (e + 1) + t + m - 1) as u8,
-                "bootstrap state of episode {e} step {t}"
-            );
-            let ends_terminated = t + m - 1 == len && e % 2 == 0;
-            assert_eq!(terminated[row] == 1.0, ends_terminated, "episode {e} step {t}");
-            assert!((f64::from(discounts[row]) - gamma.powi(m as i32)).abs() < 1e-7);
-            seen.insert((e, t));
+        for (capacity, priority) in [(50, None), (12, None), (12, Some((0.6, 1e-6)))] {
+            let sampling = Sampling {
+                n_step: n,
+                gamma,
+                priority,
+            };
+            let mut buffer = FrameReplay::with_sampling(capacity, 3, 1, sampling);
+            let pushed = fill(&mut buffer, &lengths);
+            let batch = buffer.sample_weighted(300, 0.5, &mut rand::rngs::StdRng::seed_from_u64(2));
+            let obs = Vec::<u8>::try_from(batch.obs.reshape([-1])).expect("u8");
+            let next = Vec::<u8>::try_from(batch.next_obs.reshape([-1])).expect("u8");
+            let rewards = Vec::<f32>::try_from(&batch.rewards).expect("f32");
+            let terminated = Vec::<f32>::try_from(&batch.terminated).expect("f32");
+            let discounts = Vec::<f32>::try_from(batch.discounts.as_ref().expect("n-step")).expect("f32");
+            let mut seen = std::collections::HashSet::new();
+            for (row, (o, nx)) in obs.chunks(3).zip(next.chunks(3)).enumerate() {
+                assert!(
+                    pushed.iter().any(|(po, _)| po == o),
+                    "capacity {capacity}: {o:?} was never pushed"
+                );
+                let (e, t) = ((o[2] / 20 - 1) as usize, (o[2] % 20 + 1) as usize);
+                let len = lengths[e];
+                let m = n.min(len - t + 1);
+                let want: f64 = (0..m).map(|k| gamma.powi(k as i32) * (t + k) as f64).sum();
+                let at = format!("capacity {capacity}, episode {e} step {t}");
+                assert!(
+                    (f64::from(rewards[row]) - want).abs() < 1e-5,
+                    "{at}: {} vs {want}",
+                    rewards[row]
+                );
+                assert_eq!(nx[2], (20 * (e + 1) + t + m - 1) as u8, "bootstrap state, {at}");
+                let ends_terminated = t + m - 1 == len && e % 2 == 0;
+                assert_eq!(terminated[row] == 1.0, ends_terminated, "{at}");
+                assert!((f64::from(discounts[row]) - gamma.powi(m as i32)).abs() < 1e-7);
+                seen.insert((e, t));
+            }
+            if capacity == 50 {
+                assert_eq!(seen.len(), 14, "every transition drawn");
+            } else {
+                // 12 frame slots: the last 12 frames (all of episode 2 and
+                // the end of episode 1), less those whose stack is gone.
+                assert!(seen.iter().all(|&(e, _)| e >= 1), "{seen:?}");
+                assert!(seen.len() >= 7, "{seen:?}");
+            }
         }
-        assert_eq!(seen.len(), 14, "every transition drawn");
     }
 
     #[test]

@@ -100,12 +100,9 @@ impl Replay {
     /// After a gradient step on `batch`: the new priorities of the slots it
     /// drew, from their errors (nothing for uniform replay).
     pub fn update_priorities(&mut self, slots: &[usize], errors: &[f32]) {
-        let priorities = match self {
-            Replay::Vectors(b) => b.priorities.as_mut(),
-            Replay::Frames(b) => b.priorities.as_mut(),
-        };
-        if let Some(p) = priorities {
-            p.update(slots, errors);
+        match self {
+            Replay::Vectors(b) => b.update_priorities(slots, errors),
+            Replay::Frames(b) => b.update_priorities(slots, errors),
         }
     }
 }

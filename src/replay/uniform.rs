@@ -82,7 +82,7 @@ pub struct ReplayBuffer {
     len: usize,
     sampling: Sampling,
     /// Prioritised replay's tree, when drawing by priority.
-    pub(super) priorities: Option<Priorities>,
+    priorities: Option<Priorities>,
     /// Scratch space for one batch, reused between samples.
     scratch: Scratch,
 }
@@ -134,8 +134,8 @@ impl ReplayBuffer {
         self.len == 0
     }
 
-    /// Stores one transition, overwriting the oldest once full.
-    /// (`episode_over` is not needed here: each transition keeps its own `next_obs`.)
+    /// Stores one transition, overwriting the oldest once full (and, for
+    /// the n-step windows, whether its episode ended there).
     pub fn push(&mut self, t: &Transition) {
         let d = self.obs_dim;
         let at = self.pos * d;
@@ -231,6 +231,14 @@ impl ReplayBuffer {
         batch.slots = s.slots.clone();
         self.scratch = s;
         batch
+    }
+
+    /// After a gradient step: the slots drawn get priorities from their
+    /// errors (nothing under uniform replay).
+    pub fn update_priorities(&mut self, slots: &[usize], errors: &[f32]) {
+        if let Some(p) = &mut self.priorities {
+            p.update(slots, errors);
+        }
     }
 
     /// The stored transition at ring slot `i` (for tests and inspection).

@@ -119,9 +119,9 @@ impl<'a> DqnRun<'a> {
             }
             returns = MetricsCsv::returns(&run.metrics_csv(), counters.episodes)?;
             // A new stream of randomness: the interrupted run's generator state is not saved.
-            rng = StdRng::seed_from_u64(
-                cfg.common.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            );
+            let resumed_seed = cfg.common.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            rng = StdRng::seed_from_u64(resumed_seed);
+            agent.reseed_noise(resumed_seed);
             env = env::make(
                 cfg.common.env,
                 cfg.common.seed.wrapping_add(counters.global_step),
@@ -294,7 +294,8 @@ impl<'a> DqnRun<'a> {
     }
 
     /// Prioritised replay's β now: from `priority_beta` at the start to 1
-    /// at `total_timesteps`, linearly.
+    /// at `total_timesteps`, linearly (a run resumed with a larger budget
+    /// anneals over the new one, so its β steps back down at the resume).
     fn priority_beta(&self) -> f64 {
         let cfg = self.cfg;
         let done = self.counters.global_step as f64 / cfg.common.total_timesteps as f64;

@@ -1,0 +1,30 @@
+//! bsuite's Catch end to end: the shipped vector config learns to catch
+//! nearly every ball within a CI-sized budget. (The pixel config's test
+//! comes with the pixel work of issue 15: its conv net does not yet reach
+//! a score worth asserting in a CI budget.)
+
+mod common;
+
+use trainer::config;
+use trainer::metrics::progress::Verbosity;
+use trainer::run_dir::RunDir;
+use trainer::train;
+
+/// The greedy mean over the config's 100 final episodes.
+fn greedy_after(base: &str, overrides: &[&str], name: &str) -> f64 {
+    let overrides: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
+    let cfg = config::load_or(None, base, &overrides).expect("config");
+    let dir = common::temp_dir(name);
+    let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
+    let outcome = train::train(&cfg, &run, Verbosity::Quiet, false).expect("training runs");
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(outcome.eval_returns.len(), 100);
+    outcome.eval_returns.iter().sum::<f64>() / 100.0
+}
+
+#[test]
+fn the_vector_config_catches_nearly_every_ball() {
+    // Random play scores about −0.6; staying put catches one ball in five (−0.6 too).
+    let mean = greedy_after(include_str!("../configs/catch_ddqn.toml"), &["seed=0"], "catch");
+    assert!(mean >= 0.9, "greedy mean {mean}");
+}
