@@ -102,7 +102,9 @@ fn a_rainbow_run_resumes_evaluates_draws_and_logs_its_extras() {
     ] {
         assert!(config.contains(key), "config.toml lacks {key}");
     }
-    // Resume to a longer budget: the optimiser, σ and C51 head come back.
+    // Resume to a longer budget: the resume state must load whole (every
+    // online and target variable, σ and the C51 head included, by name and
+    // shape, and the optimiser), or the command fails.
     run(&["train", "--quiet", "--resume", d, "--set", "total_timesteps=2500"]);
     let rows = common::metrics_rows(&dir);
     assert!(
