@@ -19,7 +19,7 @@ use crate::greedy::{self, EvalSummary, FINAL_EVAL_SEED_OFFSET, Moment};
 use crate::interrupt;
 use crate::metrics::{EventWriter, MetricsCsv};
 use crate::model::{InitRng, QNetwork};
-use crate::render::{self, Canvas, canvas::BLACK, gif::GifWriter};
+use crate::render::{self, Canvas, gif::GifWriter};
 use crate::run_dir::RunDir;
 
 /// Which weights to evaluate.
@@ -344,8 +344,16 @@ impl Recorder {
         }
         let started = Instant::now();
         (self.scene.draw)(&m.env.state(), &mut self.scene_canvas);
-        let label = format!("EPISODE {}  STEP {}  RETURN {}", m.episode + 1, m.t, m.total);
-        self.scene_canvas.text(8, 8, 2, &label, BLACK);
+        // A narrow scene (Catch's board) gets a short label at half the size.
+        let (label, scale) = if self.scene.width >= 300 {
+            (
+                format!("EPISODE {}  STEP {}  RETURN {}", m.episode + 1, m.t, m.total),
+                2,
+            )
+        } else {
+            (format!("E{} T{} R{}", m.episode + 1, m.t, m.total), 1)
+        };
+        self.scene_canvas.text(8, 8, scale, &label, self.scene.ink);
         blit(&self.scene_canvas, &mut self.canvas, 0, 0);
         if let Some(view) = &self.view {
             view.draw(m.obs, &mut self.canvas, self.scene.width);

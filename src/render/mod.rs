@@ -24,6 +24,8 @@ pub struct Scene {
     pub colors: &'static [Rgb],
     /// Draws the internal state onto a `width` × `height` canvas.
     pub draw: fn(&[f64], &mut Canvas),
+    /// The colour of text written over the scene (a GIF's episode label).
+    pub ink: Rgb,
 }
 
 /// The scene of env `id` (a pixel view is drawn as the env it observes).
@@ -35,6 +37,7 @@ pub fn scene(id: EnvId) -> Scene {
             fps: cartpole::FPS,
             colors: cartpole::COLORS,
             draw: cartpole::draw,
+            ink: canvas::BLACK,
         },
         EnvId::MountainCar | EnvId::MountainCarPixels => Scene {
             width: mountain_car::WIDTH,
@@ -42,6 +45,7 @@ pub fn scene(id: EnvId) -> Scene {
             fps: mountain_car::FPS,
             colors: mountain_car::COLORS,
             draw: mountain_car::draw,
+            ink: canvas::BLACK,
         },
         EnvId::Acrobot | EnvId::AcrobotPixels => Scene {
             width: acrobot::SIZE,
@@ -49,6 +53,7 @@ pub fn scene(id: EnvId) -> Scene {
             fps: acrobot::FPS,
             colors: acrobot::COLORS,
             draw: acrobot::draw,
+            ink: canvas::BLACK,
         },
         EnvId::Catch | EnvId::CatchPixels => Scene {
             width: catch::WIDTH,
@@ -56,6 +61,7 @@ pub fn scene(id: EnvId) -> Scene {
             fps: catch::FPS,
             colors: catch::COLORS,
             draw: catch::draw,
+            ink: canvas::WHITE,
         },
     }
 }
