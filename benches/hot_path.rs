@@ -38,28 +38,10 @@ fn median_us(calls: usize, mut f: impl FnMut()) -> f64 {
     rounds[rounds.len() / 2]
 }
 
-/// A replay buffer filled with CartPole transitions under random actions.
+/// A replay buffer filled with CartPole transitions under alternating actions.
 fn filled_buffer(n: usize) -> ReplayBuffer {
-    let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default());
     let mut buffer = ReplayBuffer::new(100_000, 4);
-    let mut obs = env.reset();
-    for i in 0..n {
-        let action = i % 2;
-        let step = env.step(action);
-        buffer.push(&Transition {
-            obs: &obs,
-            action,
-            reward: step.reward,
-            next_obs: &step.obs,
-            terminated: step.terminated,
-            episode_over: step.done(),
-        });
-        obs = if step.terminated || step.truncated {
-            env.reset()
-        } else {
-            step.obs
-        };
-    }
+    fill(&mut buffer, n, 0);
     buffer
 }
 
@@ -210,7 +192,7 @@ fn extensions() {
         let overrides: Vec<String> = set.iter().map(|s| s.to_string()).collect();
         let cfg = config::load(None, &overrides).expect("config");
         let mut buffer = ReplayBuffer::with_sampling(100_000, 4, Sampling::from_config(&cfg));
-        fill(&mut buffer, 100_000);
+        fill(&mut buffer, 100_000, 1);
         let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
         let mut rng = StdRng::seed_from_u64(2);
         let prioritized = cfg.rainbow.prioritized();
@@ -231,9 +213,9 @@ fn extensions() {
     }
     let cfg = config::load(None, &["replay=prioritized".to_string()]).expect("config");
     let mut uniform = ReplayBuffer::new(100_000, 4);
-    fill(&mut uniform, 100_000);
+    fill(&mut uniform, 100_000, 1);
     let mut prioritized = ReplayBuffer::with_sampling(100_000, 4, Sampling::from_config(&cfg));
-    fill(&mut prioritized, 100_000);
+    fill(&mut prioritized, 100_000, 1);
     let mut rng = StdRng::seed_from_u64(3);
     let errors: Vec<f32> = (0..64).map(|i| i as f32 * 0.01).collect();
     let u = median_us(5000, || {
@@ -249,9 +231,9 @@ fn extensions() {
     );
 }
 
-/// Fills `buffer` with `n` CartPole transitions under alternating actions.
-fn fill(buffer: &mut ReplayBuffer, n: usize) {
-    let mut env = env::make(env::EnvId::CartPole, 1, env::PixelSettings::default());
+/// Pushes `n` CartPole transitions (env seed `seed`) under alternating actions.
+fn fill(buffer: &mut ReplayBuffer, n: usize, seed: u64) {
+    let mut env = env::make(env::EnvId::CartPole, seed, env::PixelSettings::default());
     let mut obs = env.reset();
     for i in 0..n {
         let step = env.step(i % 2);

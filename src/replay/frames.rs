@@ -245,8 +245,10 @@ impl FrameReplay {
                 terminated.push(if w.terminated { 1.0 } else { 0.0 });
                 discounts.push(self.sampling.gamma.powi(w.steps as i32) as f32);
             }
-            probabilities.push(probability);
-            slots.push(slot);
+            if self.priorities.is_some() {
+                probabilities.push(probability);
+                slots.push(slot);
+            }
         }
         let (b, d) = (batch_size as i64, (self.stack * self.frame_len) as i64);
         let mut batch = Batch::new(

@@ -31,7 +31,8 @@ pub struct Batch {
     pub discounts: Option<Tensor>,
     /// `[B]` f32 importance weights; `None` for uniform replay.
     pub weights: Option<Tensor>,
-    /// The ring slots drawn, row by row (for the priority update).
+    /// The ring slots drawn, row by row, for the priority update
+    /// (prioritised replay only; empty for uniform replay).
     pub slots: Vec<usize>,
 }
 
@@ -183,10 +184,10 @@ impl ReplayBuffer {
                 Some(p) => {
                     let (i, probability) = p.draw(j, batch_size, rng);
                     s.probabilities.push(probability);
+                    s.slots.push(i);
                     i
                 }
             };
-            s.slots.push(i);
             s.obs.extend_from_slice(&self.obs[i * d..(i + 1) * d]);
             s.actions.push(self.actions[i]);
             let mut last = i;
