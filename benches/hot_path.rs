@@ -82,7 +82,7 @@ fn main() {
     batched_updates(&mut buffer, &mut rng);
     extensions();
     conv_updates();
-    let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default());
+    let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default()).expect("builds");
     env.reset();
     let mut i = 0usize;
     let step_us = median_us(1_000_000, || {
@@ -233,7 +233,7 @@ fn extensions() {
 
 /// Pushes `n` CartPole transitions (env seed `seed`) under alternating actions.
 fn fill(buffer: &mut ReplayBuffer, n: usize, seed: u64) {
-    let mut env = env::make(env::EnvId::CartPole, seed, env::PixelSettings::default());
+    let mut env = env::make(env::EnvId::CartPole, seed, env::PixelSettings::default()).expect("builds");
     let mut obs = env.reset();
     for i in 0..n {
         let step = env.step(i % 2);
@@ -252,7 +252,7 @@ fn fill(buffer: &mut ReplayBuffer, n: usize, seed: u64) {
 /// Pixel updates: a frame replay filled from `cartpole-pixels` under random
 /// actions, then Double DQN updates with each conv net.
 fn conv_updates() {
-    let mut env = env::make(env::EnvId::CartPolePixels, 0, env::PixelSettings::default());
+    let mut env = env::make(env::EnvId::CartPolePixels, 0, env::PixelSettings::default()).expect("builds");
     let mut replay = FrameReplay::new(2_000, 4, 84 * 84);
     let mut obs = env.reset();
     let mut t = 0usize;

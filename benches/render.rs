@@ -6,7 +6,7 @@ use std::time::Instant;
 use trainer::render::{self, Canvas, gif::GifWriter};
 
 fn main() {
-    let scene = render::scene(trainer::env::EnvId::CartPole);
+    let scene = render::scene(trainer::env::EnvId::CartPole).expect("cartpole has a scene");
     let mut canvas = Canvas::new(scene.width, scene.height);
     let states: Vec<[f64; 4]> = (0..2000)
         .map(|i| {

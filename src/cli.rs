@@ -1,6 +1,11 @@
 //! The command line: the clap structs of `trainer train`, `eval`, `rollout`
 //! and `sweep`, and the dispatch to `commands/`, one file per subcommand,
 //! which owns its orchestration and its printed report.
+//!
+//! The `///` lines here are clap's `--help` text, written for a terminal
+//! (`runs/<env>__<algo>`, `NAME[:SCALE]`), so rustdoc's HTML and link
+//! checks do not apply to them.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
 use std::path::PathBuf;
 
@@ -30,6 +35,24 @@ pub enum Command {
     Sweep(SweepArgs),
     /// Compare groups of seeds (trainer train --seeds): a table and their curves on one plot.
     Compare(CompareArgs),
+    /// Write a run's network for another framework (PyTorch: a module and its weights).
+    Export(ExportArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// Run folder.
+    #[arg(long, value_name = "DIR")]
+    pub run: PathBuf,
+    /// Which weights: the best greedy evaluation during training, or the last.
+    #[arg(long, value_enum, default_value = "best")]
+    pub checkpoint: Which,
+    /// What to write.
+    #[arg(long, value_enum, default_value = "torch")]
+    pub format: commands::export::Format,
+    /// Output folder (default: RUN/export-torch).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -203,6 +226,7 @@ pub fn run(cli: Cli) -> anyhow::Result<u8> {
         Command::Rollout(args) => commands::rollout::run(args).map(|()| 0),
         Command::Sweep(args) => commands::sweep::run(args).map(|()| 0),
         Command::Compare(args) => commands::compare::run(args).map(|()| 0),
+        Command::Export(args) => commands::export::run(args),
     }
 }
 

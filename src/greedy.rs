@@ -30,6 +30,8 @@ pub struct Moment<'a> {
     pub env: &'a dyn Env,
     /// The observation the policy sees now (a pixel env's frame stack).
     pub obs: &'a [f32],
+    /// The episode ends here (terminated, truncated or `max_steps`).
+    pub done: bool,
 }
 
 /// Returns of `episodes` episodes of `policy` on `env`, each ended by
@@ -107,6 +109,7 @@ pub fn episode_returns_with(
             break;
         }
         let mut obs = env.reset();
+        crate::env::check(env)?;
         let mut total = 0.0;
         observe(Moment {
             episode,
@@ -114,9 +117,11 @@ pub fn episode_returns_with(
             total,
             env,
             obs: &obs,
+            done: false,
         })?;
         for t in 1..=max_steps {
             let step = env.step(policy(&obs));
+            crate::env::check(env)?;
             total += step.reward;
             observe(Moment {
                 episode,
@@ -124,6 +129,7 @@ pub fn episode_returns_with(
                 total,
                 env,
                 obs: &step.obs,
+                done: step.done() || t == max_steps,
             })?;
             if step.done() {
                 break;

@@ -5,6 +5,16 @@
 //! that ties them together (`train`), each a small module that reads top to
 //! bottom. Environments (`env`) follow Gymnasium 1.x step for step and keep
 //! `terminated` and `truncated` apart.
+//!
+//! # Your own environment
+//!
+//! Implement [`env::Env`], register it with [`env::custom::register`], and
+//! train it through [`config::load`] and [`train::train`]; the run folder,
+//! evaluation and checkpoints work as for the shipped envs. Any Gymnasium
+//! env also runs as `gym:<id>` through a Python child process ([`env::gym`]).
+//! This is `examples/custom_env.rs` (`cargo run --release --example custom_env`):
+//!
+#![doc = concat!("```no_run\n", include_str!("../examples/custom_env.rs"), "```")]
 
 pub mod agent;
 pub mod checkpoint;

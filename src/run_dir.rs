@@ -175,7 +175,10 @@ fn default_root(cfg: &Config) -> PathBuf {
         .unwrap_or(0);
     let name = format!(
         "{}__{}__{}__{}",
-        cfg.common.env, cfg.common.algo, cfg.common.seed, secs
+        cfg.common.env.file_name(),
+        cfg.common.algo,
+        cfg.common.seed,
+        secs
     );
     let base = PathBuf::from("runs").join(&name);
     if !base.exists() {

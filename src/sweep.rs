@@ -157,7 +157,7 @@ fn cell_configs(grid: &Grid) -> Result<Vec<Config>> {
 /// Trains one cell.
 fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
     let started = Instant::now();
-    let threshold = env::make(cfg.common.env, 0, cfg.pixel_settings()).reward_threshold();
+    let threshold = env::make(cfg.common.env, 0, cfg.pixel_settings())?.reward_threshold();
     let mut window = RollingWindow::new(WINDOW);
     let mut reached = None;
     let mut on_episode = |end: &tabular::EpisodeEnd, _: &tabular::QTable| {
@@ -173,7 +173,7 @@ fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
         cfg.common.env,
         cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
         cfg.pixel_settings(),
-    );
+    )?;
     let greedy = tabular::greedy_returns(
         &run.table,
         &disc,

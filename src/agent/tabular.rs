@@ -113,7 +113,7 @@ pub fn train(
     let disc = cfg
         .discretizer()
         .map_err(|m| Error::Input(format!("config: {m}")))?;
-    let mut env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings());
+    let mut env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
     let shaper = Shaper {
         env: cfg.common.env,
         potential: cfg.common.shaping,

@@ -169,7 +169,7 @@ pub fn newest_run(root: &Path) -> Result<PathBuf> {
 
 /// Loads a run's weights into a network shaped by its config.
 pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
-    let probe = env::make(cfg.common.env, 0, cfg.pixel_settings());
+    let probe = env::make(cfg.common.env, 0, cfg.pixel_settings())?;
     let (obs_dim, n_actions) = (probe.observation_dim(), probe.n_actions());
     // The weights are overwritten from the file; the draw only shapes them.
     let net = QNetwork::from_config(cfg, obs_dim, n_actions, tch::Device::Cpu, &mut InitRng::new(0))?;
@@ -194,45 +194,55 @@ fn load_policy(cfg: &Config, weights: &Path, n_actions: usize) -> Result<Policy>
     }
 }
 
-/// Runs the evaluation `opts` describes.
-pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
-    if opts.run.is_file() {
+/// A run folder given on the command line, checked: its config and the
+/// path of the chosen weights (which exist).
+pub fn open_run(dir: &Path, which: Which) -> Result<(Config, PathBuf)> {
+    if dir.is_file() {
         return Err(Error::Input(format!(
             "--run {} is a file; give the run folder that holds its config.toml",
-            opts.run.display()
+            dir.display()
         )));
     }
-    if !opts.run.is_dir() {
+    if !dir.is_dir() {
         return Err(Error::Input(format!(
             "run folder {} does not exist",
-            opts.run.display()
+            dir.display()
         )));
     }
     let run = RunDir {
-        root: opts.run.clone(),
+        root: dir.to_path_buf(),
     };
     if !run.config().is_file() {
         return Err(Error::Input(format!(
             "{} is not a run folder: it has no config.toml",
-            opts.run.display()
+            dir.display()
         )));
     }
     let cfg = config::load_run(&run.config(), &[])?;
-    let weights = match opts.checkpoint {
+    let weights = match which {
         Which::Best => run.best(),
         Which::Latest => run.latest(),
     };
     if !weights.is_file() {
         return Err(Error::Input(format!(
             "run folder {} has no checkpoint {} (was training stopped before its first checkpoint?)",
-            opts.run.display(),
+            dir.display(),
             weights.display()
         )));
     }
+    Ok((cfg, weights))
+}
+
+/// Runs the evaluation `opts` describes.
+pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
+    let (cfg, weights) = open_run(&opts.run, opts.checkpoint)?;
+    let run = RunDir {
+        root: opts.run.clone(),
+    };
     let seed = opts
         .seed
         .unwrap_or(cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
-    let mut env = env::make(cfg.common.env, seed, cfg.pixel_settings());
+    let mut env = env::make(cfg.common.env, seed, cfg.pixel_settings())?;
     let policy = load_policy(&cfg, &weights, env.n_actions())?;
 
     let mut recorder = match &opts.gif {
@@ -296,6 +306,9 @@ struct Recorder {
     every: usize,
     delay_cs: u16,
     frame_count: usize,
+    /// The label's episode, step and return, and frames since they were set.
+    label: (usize, usize, f64),
+    label_age: usize,
     draw_time: Duration,
     encode_time: Duration,
 }
@@ -312,7 +325,11 @@ impl Recorder {
         opts: &EvalOptions,
     ) -> Result<Self> {
         // A pixel env is drawn as the env it wraps, at full size.
-        let scene = render::scene(env);
+        let scene = render::scene(env).ok_or_else(|| {
+            Error::Input(format!(
+                "--gif draws trainer's own scenes; {env} has none (Gymnasium's and registered envs are not drawn)"
+            ))
+        })?;
         let delay_cs = ((100.0 * (opts.gif_every * steps_per_frame) as f64) / scene.fps as f64)
             .round()
             .max(1.0) as u16;
@@ -333,6 +350,8 @@ impl Recorder {
             every: opts.gif_every,
             delay_cs,
             frame_count: 0,
+            label: (1, 0, 0.0),
+            label_age: 0,
             draw_time: Duration::ZERO,
             encode_time: Duration::ZERO,
         })
@@ -344,14 +363,22 @@ impl Recorder {
         }
         let started = Instant::now();
         (self.scene.draw)(&m.env.state(), &mut self.scene_canvas);
+        // The label's numbers move five times a second (and at an episode's
+        // first and last frame): a counter changing at 50 fps cannot be read,
+        // and one redrawn every frame would stretch every frame's changed
+        // rectangle from the corner to the cart, tripling the GIF.
+        let refresh = (self.scene.fps as usize / 5).max(1);
+        if m.t == 0 || m.done || self.label_age >= refresh {
+            self.label = (m.episode + 1, m.t, m.total);
+            self.label_age = 0;
+        }
+        self.label_age += self.every;
+        let (episode, t, total) = self.label;
         // A narrow scene (Catch's board) gets a short label at half the size.
         let (label, scale) = if self.scene.width >= 300 {
-            (
-                format!("EPISODE {}  STEP {}  RETURN {}", m.episode + 1, m.t, m.total),
-                2,
-            )
+            (format!("EPISODE {episode}  STEP {t}  RETURN {total}"), 2)
         } else {
-            (format!("E{} T{} R{}", m.episode + 1, m.t, m.total), 1)
+            (format!("E{episode} T{t} R{total}"), 1)
         };
         self.scene_canvas.text(8, 8, scale, &label, self.scene.ink);
         blit(&self.scene_canvas, &mut self.canvas, 0, 0);

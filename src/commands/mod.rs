@@ -3,6 +3,7 @@
 
 pub mod compare;
 pub mod eval;
+pub mod export;
 pub mod rollout;
 pub mod sweep;
 pub mod train;

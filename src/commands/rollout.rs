@@ -41,7 +41,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         },
         Some(source) => {
             let text = read_source(source)?;
-            let n_actions = env::make(args.env, args.seed, PixelSettings::default()).n_actions();
+            let n_actions = env::make(args.env, args.seed, PixelSettings::default())?.n_actions();
             Actions::Scripted(parse_actions(source, &text, n_actions)?)
         }
     };
@@ -106,11 +106,12 @@ pub fn rollout(
     max_steps: Option<usize>,
     out: &mut dyn Write,
 ) -> Result<usize> {
-    let mut env: Box<dyn Env> = env::make(env_id, seed, PixelSettings::default());
+    let mut env: Box<dyn Env> = env::make(env_id, seed, PixelSettings::default())?;
     match state {
         Some(s) => env.set_state(s)?,
         None => env.reset(),
     };
+    env::check(env.as_mut())?;
     let mut rng = StdRng::seed_from_u64(seed);
     let limit = max_steps.unwrap_or(usize::MAX);
     let mut t = 0;
@@ -123,6 +124,7 @@ pub fn rollout(
             },
         };
         let step = env.step(action);
+        env::check(env.as_mut())?;
         t += 1;
         let record = StepRecord {
             t,

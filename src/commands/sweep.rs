@@ -40,7 +40,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     if jobs > sweep::MAX_JOBS {
         return Err(Error::Input(format!("--jobs {jobs}: at most {} runs at once", sweep::MAX_JOBS)).into());
     }
-    let n_actions = env::make(base.common.env, 0, base.pixel_settings()).n_actions();
+    let n_actions = env::make(base.common.env, 0, base.pixel_settings())?.n_actions();
     let grid = sweep::Grid {
         bins: sweep::parse_bins(&args.bins)?,
         shapings: sweep::parse_shapings(&args.shaping)?,
@@ -61,12 +61,13 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
                 .map_or(0, |d| d.as_secs());
             PathBuf::from("runs").join(format!(
                 "sweep__{}__{}__{secs}",
-                base.common.env, base.common.algo
+                base.common.env.file_name(),
+                base.common.algo
             ))
         }
     };
     let dir = RunDir::create(Some(&out), &base, args.force)?;
-    let threshold = env::make(base.common.env, 0, base.pixel_settings()).reward_threshold();
+    let threshold = env::make(base.common.env, 0, base.pixel_settings())?.reward_threshold();
     let started = std::time::Instant::now();
     let quiet = args.quiet;
     let report = move |done: usize, total: usize| {

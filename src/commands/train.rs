@@ -129,7 +129,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
 /// run folder is touched: the device, and whether what the run allocates
 /// fits in the memory free here.
 fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
-    let env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings());
+    let env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
     let mut needs = if cfg.common.algo.is_tabular() {
         memory::table_needs(&cfg.tabular.bins, env.n_actions(), 1)
     } else {

@@ -57,9 +57,11 @@ impl fmt::Display for Algo {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CommonKeys {
-    /// Environment: `cartpole`, `mountaincar`, `acrobot` (or Gymnasium's
-    /// ids `CartPole-v1`, `MountainCar-v0`, `Acrobot-v1`), or a pixel view
-    /// `cartpole-pixels`, `mountaincar-pixels`, `acrobot-pixels`.
+    /// Environment: `cartpole`, `mountaincar`, `acrobot`, `catch` (or
+    /// Gymnasium's ids `CartPole-v1`, `MountainCar-v0`, `Acrobot-v1`), a pixel
+    /// view `cartpole-pixels`, `mountaincar-pixels`, `acrobot-pixels`,
+    /// `catch-pixels`, any Gymnasium env as `gym:<id>` (`gym:LunarLander-v3`),
+    /// or a name a program registered (`env::custom::register`).
     pub env: EnvId,
     /// `dqn`, `ddqn`, `rainbow` (networks) or `qlearning`, `sarsa` (a table over `bins`).
     pub algo: Algo,
@@ -128,6 +130,12 @@ impl CommonKeys {
             return Err(format!(
                 "algo = '{}' keeps a table over binned values; catch observes a 50-cell board, use dqn, ddqn or rainbow",
                 self.algo
+            ));
+        }
+        if self.env.is_external() && self.algo.is_tabular() {
+            return Err(format!(
+                "algo = '{}' trains on trainer's own envs; {} takes dqn, ddqn or rainbow",
+                self.algo, self.env
             ));
         }
         if self.env.is_pixels() && self.algo.is_tabular() {

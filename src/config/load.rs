@@ -8,6 +8,8 @@ use std::path::Path;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use crate::env::EnvId;
+
 use super::{
     Algo, CommonKeys, Config, DqnKeys, EvalKeys, ExplorationKeys, LogKeys, PixelKeys, RainbowKeys,
     TabularKeys, rainbow,
@@ -89,6 +91,11 @@ fn load_with(
     for item in overrides {
         apply_override(&mut table, item)?;
     }
+    if !table.contains_key("solved_threshold")
+        && let Some(threshold) = external_threshold(&table)
+    {
+        table.insert("solved_threshold".into(), toml::Value::Float(threshold));
+    }
     let sources = Sources {
         file,
         overrides,
@@ -138,9 +145,11 @@ fn fill_extension_defaults(
             }
         }
     }
-    let (lo, hi) = common.env.return_range(common.gamma);
-    for (key, bound) in [("v_min", lo), ("v_max", hi)] {
-        table.entry(key).or_insert(toml::Value::Float(bound));
+    // Envs trainer does not know keep C51's own default support.
+    if let Some((lo, hi)) = common.env.return_range(common.gamma) {
+        for (key, bound) in [("v_min", lo), ("v_max", hi)] {
+            table.entry(key).or_insert(toml::Value::Float(bound));
+        }
     }
     if table.get("noisy").and_then(toml::Value::as_bool) == Some(true) {
         let keys = ["start_e", "end_e"];
@@ -153,6 +162,21 @@ fn fill_extension_defaults(
             }
         }
     }
+}
+
+/// The solved threshold of an env trainer does not ship, where the config
+/// gives none: Gymnasium's `reward_threshold` (or a registered env's own);
+/// an env registered without one is never solved (`f64::MAX`).
+fn external_threshold(table: &toml::Table) -> Option<f64> {
+    let id: EnvId = table.get("env")?.as_str()?.parse().ok()?;
+    let threshold = match id {
+        EnvId::Gym(name) => crate::env::gym::spec(name)?.reward_threshold,
+        EnvId::Custom(_) => crate::env::make(id, 0, Default::default())
+            .ok()
+            .map(|env| env.reward_threshold()),
+        _ => return None,
+    };
+    Some(threshold.filter(|t| t.is_finite()).unwrap_or(f64::MAX))
 }
 
 /// Where each key's value came from.

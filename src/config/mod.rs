@@ -54,6 +54,8 @@ pub const SWEEP_DEFAULT_TOML: &str = include_str!("../../configs/mountaincar_qle
 pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
     let tabular = algo.is_some_and(Algo::is_tabular);
     match (env.unwrap_or(EnvId::CartPole), tabular) {
+        (id, false) if id.is_external() && id.is_pixels() => include_str!("../../configs/atari_dqn.toml"),
+        (id, false) if id.is_external() => include_str!("../../configs/lunarlander_dqn.toml"),
         (EnvId::MountainCar, true) => SWEEP_DEFAULT_TOML,
         (EnvId::MountainCar, false) => include_str!("../../configs/mountaincar_dqn.toml"),
         (EnvId::Acrobot, true) => include_str!("../../configs/acrobot_qlearning.toml"),
@@ -135,7 +137,7 @@ impl Config {
     /// The table index map for the tabular algorithms: `bins` over
     /// `intervals` (or the env's default ranges).
     pub fn discretizer(&self) -> Result<Discretizer, String> {
-        let env = crate::env::make(self.common.env, 0, self.pixel_settings());
+        let env = crate::env::make(self.common.env, 0, self.pixel_settings()).map_err(|e| e.to_string())?;
         let tabular = &self.tabular;
         let intervals = if tabular.intervals.is_empty() {
             env.observation_bounds()

@@ -9,8 +9,8 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 
 /// Every env trainer ships.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(try_from = "String", into = "&'static str")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(into = "&'static str")]
 pub enum EnvId {
     CartPole,
     MountainCar,
@@ -21,6 +21,11 @@ pub enum EnvId {
     MountainCarPixels,
     AcrobotPixels,
     CatchPixels,
+    /// A Gymnasium env stepped in a Python child process; holds trainer's
+    /// name for it, `gym:<Gymnasium id>` ([`super::gym`]).
+    Gym(&'static str),
+    /// An env a library user registered ([`super::custom::register`]); holds its name.
+    Custom(&'static str),
 }
 
 impl EnvId {
@@ -47,7 +52,13 @@ impl EnvId {
             EnvId::MountainCarPixels => "mountaincar-pixels",
             EnvId::AcrobotPixels => "acrobot-pixels",
             EnvId::CatchPixels => "catch-pixels",
+            EnvId::Gym(name) | EnvId::Custom(name) => name,
         }
+    }
+
+    /// The name as a folder name: `gym:ALE/Pong-v5` → `gym-ALE-Pong-v5`.
+    pub fn file_name(self) -> String {
+        self.name().replace([':', '/', '\\'], "-")
     }
 
     /// Gymnasium's id of the env, accepted as an alias of [`EnvId::name`].
@@ -63,19 +74,31 @@ impl EnvId {
     /// The discounted returns an episode can have at discount `gamma`
     /// (C51's default support): CartPole [0, 1/(1 − γ)] (+1 a step),
     /// MountainCar and Acrobot [−1/(1 − γ), 0] (−1 a step), Catch [−1, 1]
-    /// (one reward, at the end). γ is capped at 0.999 so that γ = 1 stays finite.
-    pub fn return_range(self, gamma: f64) -> (f64, f64) {
+    /// (one reward, at the end). γ is capped at 0.999 so that γ = 1 stays
+    /// finite. None for envs trainer does not know (Gymnasium's, a user's).
+    pub fn return_range(self, gamma: f64) -> Option<(f64, f64)> {
         let horizon = 1.0 / (1.0 - gamma.min(0.999));
         match self.base() {
-            EnvId::CartPole => (0.0, horizon),
-            EnvId::Catch => (-1.0, 1.0),
-            _ => (-horizon, 0.0),
+            EnvId::CartPole => Some((0.0, horizon)),
+            EnvId::Catch => Some((-1.0, 1.0)),
+            EnvId::MountainCar | EnvId::Acrobot => Some((-horizon, 0.0)),
+            _ => None,
         }
     }
 
-    /// Observed as stacked frames drawn by our rasteriser.
+    /// Observed as stacked greyscale frames: drawn by our rasteriser, or a
+    /// Gymnasium env's image observations.
     pub fn is_pixels(self) -> bool {
-        self.base() != self
+        match self {
+            EnvId::Gym(name) => super::gym::spec(name).is_some_and(|s| s.is_image()),
+            EnvId::Custom(_) => false,
+            _ => self.base() != self,
+        }
+    }
+
+    /// Lives outside this crate's list: a Gymnasium env or a user's.
+    pub fn is_external(self) -> bool {
+        matches!(self, EnvId::Gym(_) | EnvId::Custom(_))
     }
 
     /// The vector env whose state is drawn (itself for a vector env).
@@ -89,16 +112,19 @@ impl EnvId {
         }
     }
 
-    /// Every name and alias, for messages: `cartpole (CartPole-v1), …`.
+    /// Every name and alias, for messages: `cartpole (CartPole-v1), …`,
+    /// then any registered names and the Gymnasium form.
     pub fn allowed() -> String {
-        EnvId::ALL
+        let mut names: Vec<String> = EnvId::ALL
             .iter()
             .map(|id| match id.gymnasium_id() {
                 Some(gym) => format!("{} ({gym})", id.name()),
                 None => id.name().to_string(),
             })
-            .collect::<Vec<_>>()
-            .join(", ")
+            .collect();
+        names.extend(super::custom::names().into_iter().map(String::from));
+        names.push("gym:<Gymnasium id>".into());
+        names.join(", ")
     }
 }
 
@@ -108,20 +134,37 @@ impl fmt::Display for EnvId {
     }
 }
 
-/// An env name that is none of ours.
+/// An env name that is none of ours, or a Gymnasium env that cannot run.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown env '{0}'; allowed: {allowed}", allowed = EnvId::allowed())]
-pub struct UnknownEnv(pub String);
+pub enum UnknownEnv {
+    #[error("unknown env '{0}'; allowed: {allowed}", allowed = EnvId::allowed())]
+    Name(String),
+    #[error("env '{name}' cannot run: {why}")]
+    Gym { name: String, why: String },
+}
 
 impl FromStr for EnvId {
     type Err = UnknownEnv;
 
+    /// A name or alias of ours, a registered name, or `gym:<id>` (which
+    /// starts the Gymnasium env once to learn its spaces).
     fn from_str(text: &str) -> Result<Self, UnknownEnv> {
         let text = text.trim();
+        if let Some(gym_id) = text.strip_prefix("gym:") {
+            return super::gym::probe(gym_id)
+                .map(EnvId::Gym)
+                .map_err(|why| UnknownEnv::Gym {
+                    name: text.to_string(),
+                    why,
+                });
+        }
+        if let Some(name) = super::custom::find(text) {
+            return Ok(EnvId::Custom(name));
+        }
         EnvId::ALL
             .into_iter()
             .find(|id| id.name() == text || id.gymnasium_id() == Some(text))
-            .ok_or_else(|| UnknownEnv(text.to_string()))
+            .ok_or_else(|| UnknownEnv::Name(text.to_string()))
     }
 }
 
@@ -130,6 +173,15 @@ impl TryFrom<String> for EnvId {
 
     fn try_from(text: String) -> Result<Self, UnknownEnv> {
         text.parse()
+    }
+}
+
+/// Read from its name, as [`FromStr`] does (serde's derive cannot, for the
+/// `&'static str` the external ids hold).
+impl<'de> Deserialize<'de> for EnvId {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(deserializer)?;
+        text.parse().map_err(serde::de::Error::custom)
     }
 }
 
@@ -153,14 +205,20 @@ mod tests {
             assert_eq!(id.is_pixels(), id.name().ends_with("-pixels"));
             assert!(!id.base().is_pixels());
         }
-        let err = "pong".parse::<EnvId>().err().map(|e| e.to_string());
-        assert_eq!(
-            err.as_deref(),
-            Some(
+        let err = "pong"
+            .parse::<EnvId>()
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        // Names other tests register in this process may stand between the two.
+        assert!(
+            err.starts_with(
                 "unknown env 'pong'; allowed: cartpole (CartPole-v1), mountaincar (MountainCar-v0), \
-                 acrobot (Acrobot-v1), catch, cartpole-pixels, mountaincar-pixels, acrobot-pixels, catch-pixels"
-            )
+                 acrobot (Acrobot-v1), catch, cartpole-pixels, mountaincar-pixels, acrobot-pixels, catch-pixels, "
+            ),
+            "{err}"
         );
+        assert!(err.ends_with(", gym:<Gymnasium id>"), "{err}");
     }
 
     #[test]

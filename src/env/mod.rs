@@ -10,7 +10,9 @@
 pub mod acrobot;
 pub mod cartpole;
 pub mod catch;
+pub mod custom;
 pub mod discretize;
+pub mod gym;
 pub mod id;
 pub mod mountain_car;
 pub mod pixels;
@@ -58,6 +60,9 @@ pub enum EnvError {
     },
     #[error("{env} state value {value} is not a finite number")]
     StateNotFinite { env: &'static str, value: f64 },
+    /// The Gymnasium bridge's child process failed, or cannot do what was asked.
+    #[error("env {env}: {why}")]
+    Failed { env: String, why: String },
     #[error("{env} state: {name} = {value:e} is outside [{lo:.4}, {hi:.4}]")]
     StateOutOfRange {
         env: &'static str,
@@ -97,11 +102,40 @@ pub trait Env {
     /// Starts an episode from a given internal state (as a reset would) and
     /// returns its observation.
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError>;
+    /// Why the last `reset` or `step` failed, once. Only an env that runs
+    /// outside this process can fail (the Gymnasium bridge); it then returns
+    /// a placeholder observation (a truncated step) and says why here. The
+    /// loops that step envs check after every call; wrappers pass it on.
+    fn take_error(&mut self) -> Option<EnvError> {
+        None
+    }
+}
+
+/// Stops with the env's error, if its last call failed.
+pub fn check(env: &mut dyn Env) -> Result<(), EnvError> {
+    env.take_error().map_or(Ok(()), Err)
 }
 
 /// Builds env `id` as Gymnasium registers it (with its time limit), its
 /// resets seeded by `seed`; a pixel env draws its state as `pixels` says.
-pub fn make(id: EnvId, seed: u64, pixels: PixelSettings) -> Box<dyn Env> {
+/// Fails only for a Gymnasium env whose child process cannot start.
+pub fn make(id: EnvId, seed: u64, pixels: PixelSettings) -> Result<Box<dyn Env>, EnvError> {
+    match id {
+        EnvId::Gym(name) => {
+            let env = Box::new(gym::GymEnv::new(name, seed)?);
+            return Ok(match gym::spec(name).and_then(|s| s.image_dims()) {
+                Some(dims) => Box::new(pixels::PixelEnv::from_images(env, name, dims, pixels)),
+                None => env,
+            });
+        }
+        EnvId::Custom(name) => {
+            return custom::make(name, seed).ok_or_else(|| EnvError::Failed {
+                env: name.to_string(),
+                why: "no such env is registered in this program".into(),
+            });
+        }
+        _ => {}
+    }
     let (env, limit): (Box<dyn Env>, usize) = match id.base() {
         EnvId::MountainCar => (Box::new(MountainCar::new(seed)), mountain_car::MAX_EPISODE_STEPS),
         EnvId::Acrobot => (Box::new(Acrobot::new(seed)), acrobot::MAX_EPISODE_STEPS),
@@ -109,11 +143,11 @@ pub fn make(id: EnvId, seed: u64, pixels: PixelSettings) -> Box<dyn Env> {
         _ => (Box::new(CartPole::new(seed)), cartpole::MAX_EPISODE_STEPS),
     };
     let env = Box::new(TimeLimit::new(env, limit));
-    if id.is_pixels() {
+    Ok(if id.is_pixels() {
         Box::new(pixels::PixelEnv::new(env, id, pixels))
     } else {
         env
-    }
+    })
 }
 
 /// Checks a user-given state: right length, all finite.
@@ -144,11 +178,11 @@ mod tests {
     #[test]
     fn make_builds_every_id_with_its_time_limit() {
         for id in EnvId::ALL {
-            let env = make(id, 0, PixelSettings::default());
+            let env = make(id, 0, PixelSettings::default()).expect("ours always build");
             assert_eq!(env.name(), id.name());
             assert!(env.max_episode_steps().is_some(), "{id}");
         }
-        let pixels = make(EnvId::AcrobotPixels, 0, PixelSettings::default());
+        let pixels = make(EnvId::AcrobotPixels, 0, PixelSettings::default()).expect("builds");
         assert_eq!(pixels.observation_dim(), 4 * 84 * 84);
         assert_eq!(pixels.max_episode_steps(), Some(125));
     }

@@ -12,6 +12,9 @@
 //! Gymnasium's `FrameStackObservation` pads. `terminated` and `truncated`
 //! pass through unchanged: a repeat stops at the step that ends the episode,
 //! and the inner env's time limit stays the only truncation.
+//!
+//! A Gymnasium env with image observations (`gym:ALE/Pong-v5`) goes through
+//! the same pipeline: its own frame (RGB or grey) stands in for the scene.
 
 use std::collections::VecDeque;
 
@@ -37,13 +40,24 @@ impl Default for PixelSettings {
     }
 }
 
-/// An env observed through its scene.
+/// Where the full-size frame comes from.
+enum Source {
+    /// Our scene, drawn from the inner env's state.
+    Scene(Scene),
+    /// The inner env's own observation: an image of this many channels (1 or 3).
+    Image { channels: usize },
+}
+
+/// An env observed through its scene (or its own images).
 pub struct PixelEnv {
     inner: Box<dyn Env>,
     name: &'static str,
-    scene: Scene,
+    source: Source,
     settings: PixelSettings,
+    /// The full-size RGB frame.
     canvas: Canvas,
+    /// The inner env's last observation (an image source's frame).
+    last_obs: Vec<f32>,
     /// For each output column (row), the source columns (rows) it averages.
     columns: Vec<(usize, usize)>,
     rows: Vec<(usize, usize)>,
@@ -53,9 +67,32 @@ pub struct PixelEnv {
 
 impl PixelEnv {
     /// `inner`, the env that `id` views, seen through its scene.
+    /// # Panics
+    /// When `id` has no scene (only trainer's own pixel ids have one).
     pub fn new(inner: Box<dyn Env>, id: EnvId, settings: PixelSettings) -> Self {
-        let scene = render::scene(id);
-        let name = id.name();
+        let scene = render::scene(id).expect("a pixel id of ours has a scene");
+        let (width, height) = (scene.width, scene.height);
+        Self::with_source(inner, id.name(), Source::Scene(scene), width, height, settings)
+    }
+
+    /// `inner`, whose observations are images of `(height, width, channels)`, seen as frames.
+    pub fn from_images(
+        inner: Box<dyn Env>,
+        name: &'static str,
+        (height, width, channels): (usize, usize, usize),
+        settings: PixelSettings,
+    ) -> Self {
+        Self::with_source(inner, name, Source::Image { channels }, width, height, settings)
+    }
+
+    fn with_source(
+        inner: Box<dyn Env>,
+        name: &'static str,
+        source: Source,
+        width: usize,
+        height: usize,
+        settings: PixelSettings,
+    ) -> Self {
         let spans = |from: usize, to: usize| -> Vec<(usize, usize)> {
             (0..to)
                 .map(|i| {
@@ -66,22 +103,43 @@ impl PixelEnv {
                 .collect()
         };
         Self {
-            columns: spans(scene.width, settings.frame_size),
-            rows: spans(scene.height, settings.frame_size),
-            canvas: Canvas::new(scene.width, scene.height),
+            columns: spans(width, settings.frame_size),
+            rows: spans(height, settings.frame_size),
+            canvas: Canvas::new(width, height),
+            last_obs: Vec::new(),
             frames: VecDeque::with_capacity(settings.frame_stack),
             inner,
             name,
-            scene,
+            source,
             settings,
         }
     }
 
-    /// The newest frame: the scene drawn at full size, greyscale by ITU-R
-    /// BT.601 luma (as OpenCV's and Atari wrappers' `cvtColor`), then each
-    /// output pixel the mean of the source pixels it covers.
+    /// The full-size frame into the canvas: the scene drawn, or the image copied.
+    fn fill_canvas(&mut self) {
+        match &self.source {
+            Source::Scene(scene) => (scene.draw)(&self.inner.state(), &mut self.canvas),
+            Source::Image { channels } => {
+                let pixels = &mut self.canvas.pixels;
+                let grey = |v: f32| v.clamp(0.0, 255.0) as u8;
+                if *channels == 3 && self.last_obs.len() == pixels.len() {
+                    for (p, &v) in pixels.iter_mut().zip(&self.last_obs) {
+                        *p = grey(v);
+                    }
+                } else if self.last_obs.len() * 3 == pixels.len() {
+                    for (p, &v) in pixels.chunks_exact_mut(3).zip(&self.last_obs) {
+                        p.fill(grey(v));
+                    }
+                }
+            }
+        }
+    }
+
+    /// The newest frame: the scene drawn at full size (or the env's image),
+    /// greyscale by ITU-R BT.601 luma (as OpenCV's and Atari wrappers'
+    /// `cvtColor`), then each output pixel the mean of the source pixels it covers.
     fn render_frame(&mut self) -> Vec<u8> {
-        (self.scene.draw)(&self.inner.state(), &mut self.canvas);
+        self.fill_canvas();
         let (width, pixels) = (self.canvas.width, &self.canvas.pixels);
         let mut frame = Vec::with_capacity(self.rows.len() * self.columns.len());
         for &(y0, y1) in &self.rows {
@@ -147,7 +205,7 @@ impl Env for PixelEnv {
     }
 
     fn reset(&mut self) -> Vec<f32> {
-        self.inner.reset();
+        self.last_obs = self.inner.reset();
         self.restart_stack()
     }
 
@@ -158,7 +216,8 @@ impl Env for PixelEnv {
             let step = self.inner.step(action);
             reward += step.reward;
             (terminated, truncated) = (step.terminated, step.truncated);
-            if step.done() {
+            self.last_obs = step.obs;
+            if terminated || truncated {
                 break;
             }
         }
@@ -178,8 +237,12 @@ impl Env for PixelEnv {
     }
 
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
-        self.inner.set_state(state)?;
+        self.last_obs = self.inner.set_state(state)?;
         Ok(self.restart_stack())
+    }
+
+    fn take_error(&mut self) -> Option<EnvError> {
+        self.inner.take_error()
     }
 }
 

@@ -59,6 +59,9 @@ impl Env for TimeLimit {
         self.elapsed = 0;
         Ok(obs)
     }
+    fn take_error(&mut self) -> Option<EnvError> {
+        self.inner.take_error()
+    }
 }
 
 #[cfg(test)]

@@ -80,7 +80,8 @@ impl Group {
         let root = dir.map(Path::to_path_buf).unwrap_or_else(|| {
             PathBuf::from("runs").join(format!(
                 "{}__{}__seeds{first}-{last}__{secs}",
-                cfg.common.env, cfg.common.algo
+                cfg.common.env.file_name(),
+                cfg.common.algo
             ))
         });
         let held = std::fs::read_dir(&root)
@@ -109,7 +110,11 @@ impl Group {
                 .iter()
                 .map(|&seed| Member {
                     seed,
-                    dir: format!("{}__{}__{seed}__{secs}", cfg.common.env, cfg.common.algo),
+                    dir: format!(
+                        "{}__{}__{seed}__{secs}",
+                        cfg.common.env.file_name(),
+                        cfg.common.algo
+                    ),
                 })
                 .collect(),
         };

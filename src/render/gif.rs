@@ -6,6 +6,9 @@
 //! the first frame only the rectangle that changed is stored, and inside it
 //! the pixels that did not change are transparent, which LZW packs into
 //! almost nothing: that is what keeps a 5 000-frame CartPole GIF shareable.
+//! The rectangle is found on the RGB frames (row slices compared, so memcmp
+//! does the work) and only its pixels are palette-mapped and compressed,
+//! so a frame costs about what changed in it, not the whole canvas.
 
 use std::borrow::Cow;
 use std::fs::File;
@@ -75,6 +78,7 @@ pub struct GifWriter {
     lookup: Vec<u8>,
     width: usize,
     height: usize,
+    /// The last frame's RGB pixels.
     previous: Option<Vec<u8>>,
 }
 
@@ -131,48 +135,40 @@ impl GifWriter {
     /// Appends a frame shown for `delay_cs` hundredths of a second.
     pub fn add(&mut self, canvas: &Canvas, delay_cs: u16) -> Result<()> {
         debug_assert_eq!((canvas.width, canvas.height), (self.width, self.height));
-        let indices: Vec<u8> = canvas
-            .pixels
-            .chunks_exact(3)
-            .map(|p| self.index_of([p[0], p[1], p[2]]))
-            .collect();
         let (w, h) = (self.width, self.height);
-        let mut frame = match &self.previous {
-            None => Frame {
-                width: w as u16,
-                height: h as u16,
-                buffer: Cow::Borrowed(&indices),
-                ..Frame::default()
-            },
+        let rgb = &canvas.pixels;
+        let mut frame = match self.previous.take() {
+            None => {
+                let indices: Vec<u8> = rgb
+                    .chunks_exact(3)
+                    .map(|p| self.index_of([p[0], p[1], p[2]]))
+                    .collect();
+                Frame {
+                    width: w as u16,
+                    height: h as u16,
+                    buffer: Cow::Owned(indices),
+                    ..Frame::default()
+                }
+            }
             Some(prev) => {
-                // The rectangle of changed pixels (1 × 1 when nothing changed).
-                let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
-                for y in 0..h {
-                    for x in 0..w {
-                        if indices[y * w + x] != prev[y * w + x] {
-                            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-                        }
-                    }
-                }
-                if x0 > x1 {
-                    (x0, y0, x1, y1) = (0, 0, 0, 0);
-                }
-                let mut sub = Vec::with_capacity((x1 - x0 + 1) * (y1 - y0 + 1));
-                for y in y0..=y1 {
-                    for x in x0..=x1 {
-                        let i = y * w + x;
-                        sub.push(if indices[i] == prev[i] {
+                let (x0, y0, x1, y1) = changed_rectangle(&prev, rgb, w, h);
+                let mut sub = Vec::with_capacity((x1 - x0) * (y1 - y0));
+                for y in y0..y1 {
+                    let row = (y * w + x0) * 3..(y * w + x1) * 3;
+                    for (now, was) in rgb[row.clone()].chunks_exact(3).zip(prev[row].chunks_exact(3)) {
+                        sub.push(if now == was {
                             TRANSPARENT
                         } else {
-                            indices[i]
+                            self.index_of([now[0], now[1], now[2]])
                         });
                     }
                 }
+                self.previous = Some(prev);
                 Frame {
                     left: x0 as u16,
                     top: y0 as u16,
-                    width: (x1 - x0 + 1) as u16,
-                    height: (y1 - y0 + 1) as u16,
+                    width: (x1 - x0) as u16,
+                    height: (y1 - y0) as u16,
                     transparent: Some(TRANSPARENT),
                     buffer: Cow::Owned(sub),
                     ..Frame::default()
@@ -184,7 +180,10 @@ impl GifWriter {
         self.encoder
             .write_frame(&frame)
             .map_err(|e| gif_error(&self.path, e))?;
-        self.previous = Some(indices);
+        match &mut self.previous {
+            Some(prev) => prev.copy_from_slice(rgb),
+            None => self.previous = Some(rgb.clone()),
+        }
         Ok(())
     }
 
@@ -197,6 +196,37 @@ impl GifWriter {
             .map_err(|e| Error::io(&path, e.into_error()))?;
         self.partial.commit(file)
     }
+}
+
+/// The rectangle `[x0, x1) × [y0, y1)` of pixels that differ between two
+/// RGB frames of `w` × `h` (the top-left pixel when none does: a GIF frame
+/// cannot be empty). Whole rows are compared as slices first.
+fn changed_rectangle(prev: &[u8], now: &[u8], w: usize, h: usize) -> (usize, usize, usize, usize) {
+    let row = |y: usize| y * w * 3..(y + 1) * w * 3;
+    let differs = |y: usize| prev[row(y)] != now[row(y)];
+    let Some(y0) = (0..h).find(|&y| differs(y)) else {
+        return (0, 0, 1, 1);
+    };
+    let y1 = (y0..h).rev().find(|&y| differs(y)).map_or(y0 + 1, |y| y + 1);
+    let (mut x0, mut x1) = (w, 0);
+    for y in y0..y1 {
+        let (a, b) = (&prev[row(y)], &now[row(y)]);
+        // Only what lies outside the span known so far can widen it.
+        if a[..3 * x0] != b[..3 * x0]
+            && let Some(x) = (0..x0).find(|&x| a[3 * x..3 * x + 3] != b[3 * x..3 * x + 3])
+        {
+            x0 = x;
+        }
+        let right = x1.max(x0);
+        if a[3 * right..] != b[3 * right..]
+            && let Some(x) = (right..w)
+                .rev()
+                .find(|&x| a[3 * x..3 * x + 3] != b[3 * x..3 * x + 3])
+        {
+            x1 = x + 1;
+        }
+    }
+    (x0, y0, x1.max(x0 + 1), y1)
 }
 
 /// An encoder error as one line: an I/O error in the operating system's
@@ -225,6 +255,33 @@ mod tests {
         );
     }
 
+    /// The screen after each frame of the GIF at `path`, RGB, compositing
+    /// each sub-frame over the last (transparent pixels keep what was there).
+    fn decode_screens(path: &Path) -> (Vec<Vec<u8>>, Vec<u16>) {
+        let mut options = gif::DecodeOptions::new();
+        options.set_color_output(gif::ColorOutput::RGBA);
+        let file = File::open(path).expect("gif exists");
+        let mut decoder = options.read_info(file).expect("decodes");
+        let (w, h) = (decoder.width() as usize, decoder.height() as usize);
+        let mut screen = vec![0u8; w * h * 3];
+        let (mut screens, mut delays) = (Vec::new(), Vec::new());
+        while let Ok(Some(frame)) = decoder.read_next_frame() {
+            delays.push(frame.delay);
+            for y in 0..frame.height as usize {
+                for x in 0..frame.width as usize {
+                    let s = (y * frame.width as usize + x) * 4;
+                    if frame.buffer[s + 3] == 0 {
+                        continue;
+                    }
+                    let d = ((y + frame.top as usize) * w + x + frame.left as usize) * 3;
+                    screen[d..d + 3].copy_from_slice(&frame.buffer[s..s + 3]);
+                }
+            }
+            screens.push(screen.clone());
+        }
+        (screens, delays)
+    }
+
     #[test]
     fn frames_decode_back_to_the_same_pixels() {
         let dir = std::env::temp_dir().join(format!("trainer-gif-{}", std::process::id()));
@@ -237,30 +294,57 @@ mod tests {
         w.add(&c, 2).ok();
         w.add(&c, 4).ok(); // unchanged frame
         w.finish().expect("finish");
+        let (screens, delays) = decode_screens(&path);
+        assert_eq!(delays, vec![2, 2, 4]);
+        let last = &screens[2];
+        assert_eq!(&last[(4 * 20 + 4) * 3..(4 * 20 + 4) * 3 + 3], &BLACK);
+        assert_eq!(&last[(8 * 20 + 8) * 3..(8 * 20 + 8) * 3 + 3], &WHITE);
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
-        let mut options = gif::DecodeOptions::new();
-        options.set_color_output(gif::ColorOutput::RGBA);
-        let file = File::open(&path).expect("gif exists");
-        let mut decoder = options.read_info(file).expect("decodes");
-        let mut screen = vec![255u8; 20 * 10 * 4];
-        let mut delays = Vec::new();
-        while let Ok(Some(frame)) = decoder.read_next_frame() {
-            delays.push(frame.delay);
-            // Composite the sub-frame (transparent pixels keep what was there).
-            for y in 0..frame.height as usize {
-                for x in 0..frame.width as usize {
-                    let s = (y * frame.width as usize + x) * 4;
-                    if frame.buffer[s + 3] == 0 {
-                        continue;
-                    }
-                    let d = ((y + frame.top as usize) * 20 + x + frame.left as usize) * 4;
-                    screen[d..d + 4].copy_from_slice(&frame.buffer[s..s + 4]);
-                }
+    #[test]
+    fn cartpole_frames_decode_pixel_for_pixel_to_the_full_frames_they_encode() {
+        let dir = std::env::temp_dir().join(format!("trainer-gif-cp-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok();
+        let path = dir.join("cp.gif");
+        let scene = crate::render::scene(crate::env::EnvId::CartPole).expect("scene");
+        let mut writer = GifWriter::create(&path, scene.width, scene.height, scene.colors).expect("create");
+        let mut canvas = Canvas::new(scene.width, scene.height);
+        let mut expected = Vec::new();
+        for i in 0..80 {
+            let t = i as f64 * 0.05;
+            // Small moves, a jump across the track, a repeated frame, a label that changes.
+            let x = if i == 40 { -2.0 } else { 0.3 * t.sin() };
+            let state = [x, 0.0, 0.15 * (2.0 * t).cos(), 0.0];
+            (scene.draw)(&state, &mut canvas);
+            canvas.text(8, 8, 2, &format!("STEP {}", i / 10), BLACK);
+            // What the GIF must show: each pixel's palette colour.
+            let mapped: Vec<u8> = canvas
+                .pixels
+                .chunks_exact(3)
+                .flat_map(|p| {
+                    let i = writer.index_of([p[0], p[1], p[2]]) as usize;
+                    writer.palette[i]
+                })
+                .collect();
+            let repeats = if i == 20 { 2 } else { 1 };
+            for _ in 0..repeats {
+                writer.add(&canvas, 2).expect("frame");
+                expected.push(mapped.clone());
             }
         }
-        assert_eq!(delays, vec![2, 2, 4]);
-        assert_eq!(&screen[(4 * 20 + 4) * 4..(4 * 20 + 4) * 4 + 3], &BLACK);
-        assert_eq!(&screen[(8 * 20 + 8) * 4..(8 * 20 + 8) * 4 + 3], &WHITE);
+        writer.finish().expect("finish");
+        let (screens, _) = decode_screens(&path);
+        assert_eq!(screens.len(), 81);
+        let expected_screens = expected;
+        for (i, (got, want)) in screens.iter().zip(&expected_screens).enumerate() {
+            let wrong = got
+                .chunks_exact(3)
+                .zip(want.chunks_exact(3))
+                .filter(|(a, b)| a != b)
+                .count();
+            assert_eq!(wrong, 0, "frame {i}: {wrong} pixels differ from the full frame");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -28,9 +28,10 @@ pub struct Scene {
     pub ink: Rgb,
 }
 
-/// The scene of env `id` (a pixel view is drawn as the env it observes).
-pub fn scene(id: EnvId) -> Scene {
-    match id.base() {
+/// The scene of env `id` (a pixel view is drawn as the env it observes);
+/// None for envs trainer does not draw (Gymnasium's, a user's).
+pub fn scene(id: EnvId) -> Option<Scene> {
+    Some(match id.base() {
         EnvId::CartPole | EnvId::CartPolePixels => Scene {
             width: cartpole::WIDTH,
             height: cartpole::HEIGHT,
@@ -63,5 +64,6 @@ pub fn scene(id: EnvId) -> Scene {
             draw: catch::draw,
             ink: canvas::WHITE,
         },
-    }
+        EnvId::Gym(_) | EnvId::Custom(_) => return None,
+    })
 }

@@ -82,7 +82,7 @@ impl<'a> DqnRun<'a> {
             .device
             .resolve()
             .map_err(|m| Error::Input(format!("config: {m}")))?;
-        let mut env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings());
+        let mut env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
         let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
@@ -126,7 +126,7 @@ impl<'a> DqnRun<'a> {
                 cfg.common.env,
                 cfg.common.seed.wrapping_add(counters.global_step),
                 cfg.pixel_settings(),
-            );
+            )?;
             MetricsCsv::rewrite(&run.metrics_csv(), counters.episodes)?
         } else {
             MetricsCsv::create(&run.metrics_csv())?
@@ -141,6 +141,7 @@ impl<'a> DqnRun<'a> {
         )?;
         let start_step = counters.global_step;
         let obs = env.reset();
+        env::check(env.as_mut())?;
         Ok(Self {
             cfg,
             run,
@@ -236,6 +237,7 @@ impl<'a> DqnRun<'a> {
         let shaping = self.shaper.potential != Potential::None;
         let state = if shaping { self.env.state() } else { Vec::new() };
         let step = self.env.step(action);
+        env::check(self.env.as_mut())?;
         let bonus = if shaping {
             self.shaper.bonus(&state, &self.env.state(), step.terminated)
         } else {
@@ -263,6 +265,7 @@ impl<'a> DqnRun<'a> {
             }
             (self.episode_return, self.episode_length) = (0.0, 0);
             self.obs = self.env.reset();
+            env::check(self.env.as_mut())?;
         } else {
             self.obs = step.obs;
         }
@@ -384,7 +387,7 @@ impl<'a> DqnRun<'a> {
             &self.agent.online,
             EVAL_SEED_OFFSET,
             cfg.eval.eval_during_episodes,
-        );
+        )?;
         if interrupt::requested() {
             return Ok(()); // cut short: not a score to keep weights by
         }
@@ -441,6 +444,24 @@ impl<'a> DqnRun<'a> {
         });
     }
 
+    /// The error a failed step ends the run with. When the env failed (the
+    /// Gymnasium bridge's child died, hung or sent garbage) the state is saved
+    /// first, so `--resume` continues from here with what was learnt.
+    pub fn stopped_by(&mut self, error: Error) -> Error {
+        if !matches!(error, Error::Env(_)) {
+            return error;
+        }
+        self.progress.finish();
+        match self.save_state() {
+            Ok(()) => Error::Failed(format!(
+                "{error}; training stopped at step {}, state saved in {} (continue with --resume)",
+                self.counters.global_step,
+                self.run.root.display()
+            )),
+            Err(save) => Error::Failed(format!("{error}; and saving the state failed too: {save}")),
+        }
+    }
+
     /// Writes `latest.safetensors`, `resume.safetensors` and `rewards.png`,
     /// with the counters as they are now.
     fn save_state(&mut self) -> Result<()> {
@@ -474,7 +495,7 @@ impl<'a> DqnRun<'a> {
         let eval_returns = if interrupted {
             Vec::new()
         } else {
-            let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes);
+            let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes)?;
             // A signal during the evaluation cuts it short: no score, an interrupted run.
             interrupted = interrupt::requested();
             if interrupted {
@@ -504,14 +525,21 @@ impl<'a> DqnRun<'a> {
 }
 
 /// Greedy returns of `net` on fresh envs seeded `seed + seed_offset`.
-fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Vec<f64> {
+fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<Vec<f64>> {
     let mut env = env::make(
         cfg.common.env,
         cfg.common.seed.wrapping_add(seed_offset),
         cfg.pixel_settings(),
-    );
+    )?;
     let policy = |obs: &[f32]| net.greedy_action(obs);
-    greedy::episode_returns(env.as_mut(), &policy, episodes, cfg.eval.eval_max_steps)
+    let mut ignore = |_: greedy::Moment| Ok(());
+    greedy::episode_returns_with(
+        env.as_mut(),
+        &policy,
+        episodes,
+        cfg.eval.eval_max_steps,
+        &mut ignore,
+    )
 }
 
 /// The first multiple of `every` after `step`.

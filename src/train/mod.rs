@@ -135,7 +135,9 @@ pub fn train_observed(
             interrupted = true;
             break;
         }
-        dqn.step()?;
+        if let Err(e) = dqn.step() {
+            return Err(dqn.stopped_by(e));
+        }
         dqn.evaluate_if_due()?;
         dqn.checkpoint_if_due()?;
         dqn.show_progress();

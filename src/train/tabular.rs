@@ -58,7 +58,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
         }
         let mut reached_stop = false;
         if due(cfg.eval.eval_frequency) {
-            let returns = greedy_returns(cfg, table, &disc, EVAL_SEED_OFFSET, cfg.eval.eval_during_episodes);
+            let returns = greedy_returns(cfg, table, &disc, EVAL_SEED_OFFSET, cfg.eval.eval_during_episodes)?;
             if !interrupt::requested() {
                 let score = greedy::mean_std(&returns).0;
                 log.scalar("eval/episodic_return", score, end.step)?;
@@ -101,7 +101,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
     write_plot(cfg, run, &log.returns)?;
     let mut eval_returns = Vec::new();
     if !interrupted {
-        let returns = greedy_returns(cfg, kept, &disc, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes);
+        let returns = greedy_returns(cfg, kept, &disc, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes)?;
         // A signal during the evaluation cuts it short: no score, an interrupted run.
         interrupted = interrupt::requested();
         if !interrupted {
@@ -132,8 +132,14 @@ fn greedy_returns(
     disc: &Discretizer,
     seed_offset: u64,
     episodes: usize,
-) -> Vec<f64> {
+) -> Result<Vec<f64>> {
     let seed = cfg.common.seed.wrapping_add(seed_offset);
-    let mut env = env::make(cfg.common.env, seed, cfg.pixel_settings());
-    tabular::greedy_returns(table, disc, env.as_mut(), episodes, cfg.eval.eval_max_steps)
+    let mut env = env::make(cfg.common.env, seed, cfg.pixel_settings())?;
+    Ok(tabular::greedy_returns(
+        table,
+        disc,
+        env.as_mut(),
+        episodes,
+        cfg.eval.eval_max_steps,
+    ))
 }

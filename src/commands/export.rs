@@ -1,0 +1,96 @@
+//! `trainer export --format torch`: a run's network for PyTorch users. The
+//! folder it writes holds the weights as they are (`model.safetensors`, our
+//! names), `architecture.json` (what the names do not say) and
+//! `trainer_qnet.py`, which rebuilds the network as an `nn.Module` whose
+//! `state_dict` keys are the safetensors names (tests/export.rs checks that
+//! its greedy actions are trainer's). A Python module rather than TorchScript:
+//! libtorch can load TorchScript but tch cannot write it, and a readable
+//! module is what a PyTorch user would write by hand.
+
+use std::path::{Path, PathBuf};
+
+use serde_json::json;
+
+use crate::cli::ExportArgs;
+use crate::config::Config;
+use crate::env;
+use crate::error::{Error, Result};
+use crate::model::layered::conv_shapes;
+
+/// The Python side, written next to the weights.
+pub const TRAINER_QNET_PY: &str = include_str!("../model/trainer_qnet.py");
+
+/// Export formats.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// A PyTorch module (trainer_qnet.py) with the safetensors weights.
+    Torch,
+}
+
+/// `trainer export`: prints the folder written.
+pub fn run(args: ExportArgs) -> anyhow::Result<u8> {
+    let out = export(&args.run, args.checkpoint, args.format, args.out.as_deref())?;
+    println!("exported {} to {}", args.run.display(), out.display());
+    println!(
+        "in Python: import sys; sys.path.insert(0, '{0}'); import trainer_qnet; net = trainer_qnet.load('{0}')",
+        out.display()
+    );
+    Ok(0)
+}
+
+/// Writes the export folder (default `RUN/export-torch`) and returns it.
+pub fn export(run: &Path, which: super::eval::Which, format: Format, out: Option<&Path>) -> Result<PathBuf> {
+    let Format::Torch = format;
+    let (cfg, weights) = super::eval::open_run(run, which)?;
+    if cfg.common.algo.is_tabular() {
+        return Err(Error::Input(format!(
+            "{}: a {} run keeps a table, not a network; export writes networks (dqn, ddqn, rainbow)",
+            run.display(),
+            cfg.common.algo
+        )));
+    }
+    // Loading checks that the file is this config's network.
+    super::eval::load_network(&cfg, &weights)?;
+    let n_actions = env::make(cfg.common.env, 0, cfg.pixel_settings())?.n_actions();
+    let out = out.map_or_else(|| run.join("export-torch"), Path::to_path_buf);
+    if out.is_file() {
+        return Err(Error::Input(format!(
+            "--out {} is a file; give a folder",
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    let bytes = std::fs::read(&weights).map_err(|e| Error::io(&weights, e))?;
+    crate::files::write_whole(&out.join("model.safetensors"), &bytes)?;
+    let arch = serde_json::to_string_pretty(&architecture(&cfg, n_actions))
+        .map_err(|e| Error::Input(e.to_string()))?;
+    crate::files::write_whole(&out.join("architecture.json"), (arch + "\n").as_bytes())?;
+    crate::files::write_whole(&out.join("trainer_qnet.py"), TRAINER_QNET_PY.as_bytes())?;
+    Ok(out)
+}
+
+/// What `trainer_qnet.py` needs beyond the weights' names and shapes.
+fn architecture(cfg: &Config, n_actions: usize) -> serde_json::Value {
+    let r = &cfg.rainbow;
+    let input = if cfg.dqn.network.is_conv() {
+        let (shapes, _) = conv_shapes(cfg.dqn.network);
+        json!({
+            "kind": "frames",
+            "stack": cfg.pixels.frame_stack,
+            "size": cfg.pixels.frame_size,
+            "conv_strides": shapes.iter().map(|s| s.2).collect::<Vec<_>>(),
+        })
+    } else {
+        json!({ "kind": "vector" })
+    };
+    json!({
+        "format": "trainer-qnet-1",
+        "env": cfg.common.env.name(),
+        "algo": cfg.common.algo.to_string(),
+        "n_actions": n_actions,
+        "atoms": if r.distributional { r.n_atoms } else { 1 },
+        "support": [r.v_min, r.v_max],
+        "noisy": r.noisy,
+        "input": input,
+    })
+}

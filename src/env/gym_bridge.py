@@ -1,0 +1,141 @@
+# The Python side of trainer's Gymnasium bridge (src/env/gym.rs runs it with
+# `python -c`). It makes one Gymnasium env and steps it for the Rust side over
+# stdin/stdout in fixed-size binary messages, so a step costs two small pipe
+# writes and no JSON.
+#
+# Start: header  b"TRB1" u32 n, then n bytes of JSON describing the env (once),
+#        or      b"TRBE" u32 n, then n bytes of UTF-8 saying why it could not.
+# Requests (9 bytes): op u8, arg u64 little-endian.
+#   b"R" reset(seed=arg)   b"r" reset()   b"S" step(arg)   b"Q" quit
+#   b"G" the unwrapped env's `state` (classic control keeps its f64 state there)
+# Replies: status u8 (0 ok, 1 error: then u32 n and n bytes of message), then
+#   reset: the observation; step: f64 reward, u8 terminated, u8 truncated,
+#   the observation; state: u32 n, then n f64 (n = 0 when the env has none).
+#   Observations are the raw bytes of a C-ordered array of
+#   the header's shape, as f32 or u8.
+import json
+import os
+import select
+import struct
+import sys
+import time
+
+# A request usually follows a reply within tens of microseconds, sooner than
+# the scheduler wakes a sleeping reader: read() first spins this long on a
+# non-blocking pipe, then sleeps in select().
+SPIN_S = 200e-6
+
+
+def reader(fd):
+    os.set_blocking(fd, False)
+    pending = bytearray()
+
+    def read(n):
+        deadline = time.perf_counter() + SPIN_S
+        while len(pending) < n:
+            try:
+                chunk = os.read(fd, 65536)
+                if not chunk:
+                    return b""
+                pending.extend(chunk)
+                continue
+            except BlockingIOError:
+                pass
+            if time.perf_counter() > deadline:
+                select.select([fd], [], [])
+        out = bytes(pending[:n])
+        del pending[:n]
+        return out
+
+    return read
+
+
+def main():
+    out = sys.stdout.buffer
+    read = reader(sys.stdin.fileno())
+    # Nothing but our messages may reach stdout: print() from an env goes to stderr.
+    sys.stdout = sys.stderr
+
+    def fail_start(message):
+        data = message.encode()
+        out.write(b"TRBE" + struct.pack("<I", len(data)) + data)
+        out.flush()
+        sys.exit(1)
+
+    env_id = sys.argv[1]
+    try:
+        import numpy as np
+        import gymnasium as gym
+    except Exception as e:  # noqa: BLE001
+        fail_start(f"cannot import gymnasium ({e}); install it with scripts/gym-packages")
+    if env_id.startswith("ALE/"):
+        try:
+            import ale_py
+
+            gym.register_envs(ale_py)
+        except Exception as e:  # noqa: BLE001
+            fail_start(f"cannot import ale_py ({e}); install it with scripts/gym-packages atari")
+    try:
+        env = gym.make(env_id)
+    except Exception as e:  # noqa: BLE001
+        fail_start(f"gymnasium.make failed: {type(e).__name__}: {e}".splitlines()[0])
+    obs_space, act_space = env.observation_space, env.action_space
+    if not isinstance(act_space, gym.spaces.Discrete):
+        fail_start(f"action space {act_space} is not Discrete; trainer learns discrete actions")
+    if not isinstance(obs_space, gym.spaces.Box):
+        fail_start(f"observation space {obs_space} is not a Box; trainer takes Box observations")
+    image = obs_space.dtype == np.uint8 and len(obs_space.shape) in (2, 3)
+    if not image and len(obs_space.shape) != 1:
+        fail_start(f"observation shape {obs_space.shape} is neither a vector nor a uint8 image")
+    dtype = np.uint8 if image else np.float32
+    spec = env.spec
+    header = {
+        "id": env_id,
+        "n_actions": int(act_space.n),
+        "action_start": int(act_space.start),
+        "obs_shape": [int(d) for d in obs_space.shape],
+        "obs_dtype": "u8" if image else "f32",
+        # JSON has no infinity: unbounded dimensions as ±f32::MAX.
+        "low": [] if image else [max(float(v), -3.4e38) for v in obs_space.low.ravel()],
+        "high": [] if image else [min(float(v), 3.4e38) for v in obs_space.high.ravel()],
+        "reward_threshold": None if spec is None else spec.reward_threshold,
+        "max_episode_steps": None if spec is None else spec.max_episode_steps,
+    }
+    data = json.dumps(header).encode()
+    out.write(b"TRB1" + struct.pack("<I", len(data)) + data)
+    out.flush()
+
+    request = struct.Struct("<cQ")
+    step_head = struct.Struct("<BdBB")
+    start = act_space.start
+    while True:
+        msg = read(9)
+        if len(msg) < 9:
+            return
+        op, arg = request.unpack(msg)
+        try:
+            if op == b"S":
+                obs, reward, terminated, truncated, _ = env.step(int(arg) + start)
+                body = step_head.pack(0, float(reward), bool(terminated), bool(truncated))
+            elif op == b"R" or op == b"r":
+                obs, _ = env.reset(seed=int(arg)) if op == b"R" else env.reset()
+                body = b"\x00"
+            elif op == b"G":
+                state = getattr(env.unwrapped, "state", None)
+                values = [] if state is None else [float(v) for v in np.ravel(state)]
+                out.write(b"\x00" + struct.pack(f"<I{len(values)}d", len(values), *values))
+                out.flush()
+                continue
+            elif op == b"Q":
+                env.close()
+                return
+            else:
+                raise ValueError(f"unknown request {op!r}")
+            out.write(body + np.ascontiguousarray(obs, dtype=dtype).tobytes())
+        except Exception as e:  # noqa: BLE001
+            message = f"{type(e).__name__}: {e}".splitlines()[0].encode()
+            out.write(b"\x01" + struct.pack("<I", len(message)) + message)
+        out.flush()
+
+
+main()

@@ -1,0 +1,229 @@
+//! The Gymnasium bridge end to end (needs the `gymnasium` package in the
+//! project's venv; `scripts/test` installs it): our envs and Gymnasium's,
+//! stepped through the bridge, agree step for step; a `gym:` env trains,
+//! evaluates and resumes like ours; a child that dies mid-run stops training
+//! with a one-line error and the run keeps what it learnt.
+
+mod common;
+
+use std::process::Output;
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use trainer::env::gym::{self, GymEnv};
+use trainer::env::{self, Env, EnvId, PixelSettings};
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Gymnasium's env from `reset(seed)` and ours from the same start state,
+/// stepped with the same actions until the episode ends: every observation,
+/// reward and flag equal.
+fn same_trajectories(ours: EnvId, gym_id: &str, seeds: std::ops::Range<u64>) -> usize {
+    let name = gym::probe(gym_id).unwrap_or_else(|why| {
+        panic!("gym:{gym_id} cannot run ({why}); scripts/test (or scripts/gym-packages) installs gymnasium")
+    });
+    let mut steps = 0;
+    for seed in seeds {
+        let mut theirs = GymEnv::new(name, seed).expect("the bridge starts");
+        let first = theirs.reset();
+        assert!(env::check(&mut theirs).is_ok());
+        let state = theirs.internal_state().expect("classic control has a state");
+        let mut mine = env::make(ours, 0, PixelSettings::default()).expect("ours build");
+        let obs = mine
+            .set_state(&state)
+            .expect("Gymnasium's start is a valid state");
+        assert_eq!(obs, first, "{gym_id} seed {seed}: the first observation");
+        let mut rng = StdRng::seed_from_u64(seed);
+        loop {
+            let action = rng.random_range(0..mine.n_actions());
+            let (a, b) = (mine.step(action), theirs.step(action));
+            assert!(env::check(&mut theirs).is_ok());
+            steps += 1;
+            assert_eq!(a, b, "{gym_id} seed {seed}, step {steps}");
+            if a.done() {
+                break;
+            }
+        }
+    }
+    steps
+}
+
+#[test]
+fn gymnasium_through_the_bridge_and_our_envs_give_the_same_trajectories() {
+    let cartpole = same_trajectories(EnvId::CartPole, "CartPole-v1", 0..6);
+    let mountaincar = same_trajectories(EnvId::MountainCar, "MountainCar-v0", 0..3);
+    let acrobot = same_trajectories(EnvId::Acrobot, "Acrobot-v1", 0..3);
+    // Random CartPole episodes last ~22 steps; the other two run to their limits.
+    assert!(cartpole > 60, "{cartpole} CartPole steps compared");
+    assert_eq!(
+        mountaincar,
+        3 * 200,
+        "MountainCar runs to its 200-step truncation"
+    );
+    assert_eq!(acrobot, 3 * 500, "Acrobot runs to its 500-step truncation");
+}
+
+#[test]
+fn the_spec_comes_from_gymnasium_and_a_bad_id_is_one_line() {
+    let id: EnvId = "gym:CartPole-v1".parse().expect("probe");
+    assert_eq!(id.name(), "gym:CartPole-v1");
+    assert_eq!(id.file_name(), "gym-CartPole-v1");
+    assert!(!id.is_pixels() && id.is_external());
+    let spec = gym::spec(id.name()).expect("spec kept");
+    assert_eq!(spec.n_actions, 2);
+    assert_eq!(spec.obs_shape, vec![4]);
+    assert_eq!(spec.reward_threshold, Some(475.0));
+    assert_eq!(spec.max_episode_steps, Some(500));
+    let env = env::make(id, 0, PixelSettings::default()).expect("starts");
+    assert_eq!(env.max_episode_steps(), Some(500));
+
+    let out = common::trainer()
+        .args(["train", "--env", "gym:NoSuchEnv-v0", "--quiet"])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(
+        err.contains("env 'gym:NoSuchEnv-v0' cannot run: gymnasium.make failed"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn a_gym_env_trains_evaluates_and_resumes_like_ours() {
+    let dir = common::temp_dir("gym-train");
+    let run = dir.join("run");
+    let train = |extra: &[&str]| {
+        common::trainer()
+            .args(["train", "--env", "gym:CartPole-v1", "--quiet", "--run-dir"])
+            .arg(&run)
+            .args([
+                "--set",
+                "total_timesteps=3000",
+                "--set",
+                "hidden=[32]",
+                "--set",
+                "checkpoint_frequency=1000",
+                "--set",
+                "eval_frequency=1000",
+            ])
+            .args(extra)
+            .output()
+            .expect("runs")
+    };
+    let out = train(&["--set", "max_episodes=20"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let cfg = std::fs::read_to_string(run.join("config.toml")).expect("config.toml");
+    assert!(cfg.contains("env = \"gym:CartPole-v1\""), "{cfg}");
+    assert!(
+        cfg.contains("solved_threshold = 475.0"),
+        "Gymnasium's threshold: {cfg}"
+    );
+    assert!(run.join("eval.json").is_file() && run.join("checkpoints/best.safetensors").is_file());
+
+    let eval = common::trainer()
+        .args(["eval", "--episodes", "2", "--run"])
+        .arg(&run)
+        .output()
+        .expect("runs");
+    assert!(eval.status.success(), "{}", stderr(&eval));
+    let gif = common::trainer()
+        .args(["eval", "--episodes", "1", "--gif"])
+        .arg(dir.join("x.gif"))
+        .arg("--run")
+        .arg(&run)
+        .output()
+        .expect("runs");
+    assert_eq!(gif.status.code(), Some(2));
+    assert!(
+        stderr(&gif).contains("gym:CartPole-v1 has none"),
+        "{}",
+        stderr(&gif)
+    );
+
+    // Resume past the episode cap.
+    let resumed = common::trainer()
+        .args(["train", "--quiet", "--set", "max_episodes=0", "--resume"])
+        .arg(&run)
+        .output()
+        .expect("runs");
+    assert!(resumed.status.success(), "{}", stderr(&resumed));
+    let rows = common::metrics_rows(&run);
+    assert!(
+        rows.len() > 20,
+        "resumed past the 20-episode cap: {} rows",
+        rows.len()
+    );
+    assert!(rows.iter().all(|r| r.1 <= 3000), "{rows:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_child_that_dies_mid_run_stops_training_and_the_run_keeps_its_state() {
+    let dir = common::temp_dir("gym-dies");
+    // A Python that runs the bridge with Gymnasium's env dying after 1 500 steps.
+    let fake = dir.join("python");
+    let real = gym::python();
+    std::fs::write(
+        &fake,
+        format!(
+            r#"#!/bin/sh
+exec "{real}" -c "import gymnasium, os
+_make = gymnasium.make
+def make(*args, **kwargs):
+    env = _make(*args, **kwargs)
+    step, n = env.step, [0]
+    def dying(action):
+        n[0] += 1
+        if n[0] > 1500:
+            os._exit(9)
+        return step(action)
+    env.step = dying
+    return env
+gymnasium.make = make
+$2" "$3"
+"#,
+            real = real.display()
+        ),
+    )
+    .expect("fake python");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+    }
+    let run = dir.join("run");
+    let out = common::trainer()
+        .env("TRAINER_PYTHON", &fake)
+        .args(["train", "--env", "gym:CartPole-v1", "--quiet", "--run-dir"])
+        .arg(&run)
+        .args([
+            "--set",
+            "total_timesteps=5000",
+            "--set",
+            "hidden=[32]",
+            "--set",
+            "checkpoint_frequency=1000",
+            "--set",
+            "eval_frequency=0",
+        ])
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    let line = err.lines().find(|l| l.starts_with("error:")).unwrap_or_default();
+    assert!(
+        line.contains("env gym:CartPole-v1: the Python child process exited (exit status: 9)"),
+        "{err}"
+    );
+    assert!(line.contains("training stopped at step 1501"), "{line}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(run.join("checkpoints/resume.safetensors").is_file());
+    assert!(run.join("checkpoints/latest.safetensors").is_file());
+    let rows = common::metrics_rows(&run);
+    assert!(!rows.is_empty() && rows.iter().all(|r| r.1 <= 1500), "{rows:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
