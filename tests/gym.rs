@@ -227,3 +227,68 @@ $2" "$3"
     assert!(!rows.is_empty() && rows.iter().all(|r| r.1 <= 1500), "{rows:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_atari_game_goes_through_the_pixel_pipeline_and_trains() {
+    let id: EnvId = "gym:ALE/Pong-v5"
+        .parse()
+        .unwrap_or_else(|e| panic!("{e}; scripts/test installs ale-py"));
+    assert!(id.is_pixels(), "uint8 images take the pixel pipeline");
+    let spec = gym::spec(id.name()).expect("spec");
+    assert_eq!(spec.obs_shape, vec![210, 160, 3]);
+    assert_eq!(spec.n_actions, 6);
+    let settings = PixelSettings {
+        frame_size: 84,
+        frame_stack: 4,
+        action_repeat: 1,
+    };
+    let mut pong = env::make(id, 0, settings).expect("starts");
+    assert_eq!(pong.observation_dim(), 4 * 84 * 84);
+    let first = pong.reset();
+    assert!(env::check(pong.as_mut()).is_ok());
+    let frame = 84 * 84;
+    assert_eq!(
+        &first[..frame],
+        &first[3 * frame..],
+        "a reset stacks its first frame"
+    );
+    let levels: std::collections::HashSet<u32> = first[..frame].iter().map(|&g| g as u32).collect();
+    assert!(levels.len() > 2 && first.iter().all(|&g| (0.0..=255.0).contains(&g)));
+    let mut moved = false;
+    for _ in 0..60 {
+        let step = pong.step(2);
+        assert!(env::check(pong.as_mut()).is_ok());
+        moved |= step.obs[3 * frame..] != first[3 * frame..];
+    }
+    assert!(moved, "the newest frame changes as the game runs");
+
+    let dir = common::temp_dir("gym-pong");
+    let run = dir.join("run");
+    let out = common::trainer()
+        .args(["train", "--env", "gym:ALE/Pong-v5", "--quiet", "--run-dir"])
+        .arg(&run)
+        .args([
+            "--set",
+            "total_timesteps=300",
+            "--set",
+            "learning_starts=200",
+            "--set",
+            "buffer_size=1000",
+            "--set",
+            "eval_frequency=0",
+            "--set",
+            "eval_episodes=1",
+            "--set",
+            "eval_max_steps=100",
+        ])
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(run.join("checkpoints/best.safetensors").is_file());
+    let cfg = std::fs::read_to_string(run.join("config.toml")).unwrap_or_default();
+    assert!(
+        cfg.contains("network = \"nature\"") && cfg.contains("action_repeat = 1"),
+        "{cfg}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -71,6 +71,35 @@ pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
     }
 }
 
+/// Refuses a frame the conv layers do not cover to its edges: a stride that
+/// does not divide what is left over drops the last rows and columns (at
+/// 40 × 40 the 2013 net never sees Catch's bottom row, the paddle's).
+fn conv_sees_whole_frame(network: Network, frame_size: usize) -> Result<(), String> {
+    let covered = |size: usize| {
+        let (shapes, _) = crate::model::layered::conv_shapes(network);
+        let mut side = size as i64;
+        shapes.iter().all(|&(_, kernel, stride)| {
+            let whole = side >= kernel && (side - kernel) % stride == 0;
+            side = (side - kernel) / stride + 1;
+            whole
+        })
+    };
+    if covered(frame_size) {
+        return Ok(());
+    }
+    let near: Vec<String> = (36..=512)
+        .filter(|&s| covered(s))
+        .filter(|&s| s.abs_diff(frame_size) <= 16)
+        .map(|s| s.to_string())
+        .collect();
+    Err(format!(
+        "frame_size = {frame_size}: the {} layers' strides leave its last rows and columns unseen; \
+         sizes they cover to the edge near it: {}",
+        network.name(),
+        near.join(", ")
+    ))
+}
+
 /// The first line of every `config.toml` this version writes.
 pub const CONFIG_TOML_HEADER: &str = "# every run";
 
@@ -124,6 +153,9 @@ impl Config {
         }
         if PixelKeys::applies(common).is_ok() {
             self.pixels.validate()?;
+            if self.dqn.network.is_conv() {
+                conv_sees_whole_frame(self.dqn.network, self.pixels.frame_size)?;
+            }
             if self.dqn.buffer_size <= self.pixels.frame_stack {
                 return Err(format!(
                     "buffer_size = {} must exceed frame_stack = {}: a pixel transition needs its stack of frames in the buffer",
@@ -573,5 +605,23 @@ mod tests {
             err.contains("dueling applies to dqn, ddqn and rainbow, not algo = 'qlearning'"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn a_frame_the_conv_layers_do_not_cover_to_the_edge_is_refused() {
+        let at = |size: usize, network: &str| {
+            let sets = [format!("frame_size={size}"), format!("network={network}")];
+            load_or(None, builtin(Some(EnvId::CatchPixels), None), &sets).map(|_| ())
+        };
+        let refused = at(40, "cnn2013").err().map(|e| e.to_string()).unwrap_or_default();
+        assert_eq!(
+            refused,
+            "--set frame_size=40: frame_size = 40: the cnn2013 layers' strides leave its last rows and columns unseen; \
+             sizes they cover to the edge near it: 36, 44, 52"
+        );
+        for size in [36, 44, 84] {
+            assert!(at(size, "cnn2013").is_ok(), "{size}");
+        }
+        assert!(at(84, "nature").is_ok() && at(44, "nature").is_ok() && at(40, "nature").is_err());
     }
 }

@@ -1,6 +1,9 @@
 //! Pixel observations for any env with a scene, as the Atari DQN pipeline
-//! prepares them: draw the state with our rasteriser, convert to greyscale,
-//! shrink to `frame_size` × `frame_size`, stack the last `frame_stack`
+//! prepares them: draw the state with our rasteriser straight at
+//! `frame_size` × `frame_size` (each pixel the exact area of each shape it
+//! covers: what drawing the full-size scene and averaging it down gives,
+//! without drawing 240 000 pixels to keep 7 056), convert to greyscale,
+//! stack the last `frame_stack`
 //! frames, repeat each action `action_repeat` times summing the rewards,
 //! and pass the summed reward on as it is (clipping, when asked for, is the
 //! learner's: `train::dqn` clips what it stores, the reported returns stay raw).
@@ -54,11 +57,12 @@ pub struct PixelEnv {
     name: &'static str,
     source: Source,
     settings: PixelSettings,
-    /// The full-size RGB frame.
+    /// The RGB frame: the scene drawn at the frame's size, or an image source's full-size frame.
     canvas: Canvas,
     /// The inner env's last observation (an image source's frame).
     last_obs: Vec<f32>,
-    /// For each output column (row), the source columns (rows) it averages.
+    /// For each output column (row), the source columns (rows) it averages
+    /// (an image source's box filter; a scene is drawn at the frame's size).
     columns: Vec<(usize, usize)>,
     rows: Vec<(usize, usize)>,
     /// The last `frame_stack` frames, oldest first.
@@ -72,7 +76,9 @@ impl PixelEnv {
     pub fn new(inner: Box<dyn Env>, id: EnvId, settings: PixelSettings) -> Self {
         let scene = render::scene(id).expect("a pixel id of ours has a scene");
         let (width, height) = (scene.width, scene.height);
-        Self::with_source(inner, id.name(), Source::Scene(scene), width, height, settings)
+        let mut env = Self::with_source(inner, id.name(), Source::Scene(scene), width, height, settings);
+        env.canvas = Canvas::scaled(settings.frame_size, settings.frame_size, width, height);
+        env
     }
 
     /// `inner`, whose observations are images of `(height, width, channels)`, seen as frames.
@@ -115,10 +121,10 @@ impl PixelEnv {
         }
     }
 
-    /// The full-size frame into the canvas: the scene drawn, or the image copied.
+    /// An image source's full-size frame into the canvas.
     fn fill_canvas(&mut self) {
         match &self.source {
-            Source::Scene(scene) => (scene.draw)(&self.inner.state(), &mut self.canvas),
+            Source::Scene(_) => {}
             Source::Image { channels } => {
                 let pixels = &mut self.canvas.pixels;
                 let grey = |v: f32| v.clamp(0.0, 255.0) as u8;
@@ -135,10 +141,19 @@ impl PixelEnv {
         }
     }
 
-    /// The newest frame: the scene drawn at full size (or the env's image),
-    /// greyscale by ITU-R BT.601 luma (as OpenCV's and Atari wrappers'
-    /// `cvtColor`), then each output pixel the mean of the source pixels it covers.
+    /// The newest frame, greyscale by ITU-R BT.601 luma (as OpenCV's and
+    /// Atari wrappers' `cvtColor`): the scene drawn at the frame's size, or
+    /// the env's image with each output pixel the mean of the source pixels it covers.
     fn render_frame(&mut self) -> Vec<u8> {
+        if let Source::Scene(scene) = &self.source {
+            (scene.draw)(&self.inner.state(), &mut self.canvas);
+            return self
+                .canvas
+                .pixels
+                .chunks_exact(3)
+                .map(|p| ((299 * p[0] as u32 + 587 * p[1] as u32 + 114 * p[2] as u32 + 500) / 1000) as u8)
+                .collect();
+        }
         self.fill_canvas();
         let (width, pixels) = (self.canvas.width, &self.canvas.pixels);
         let mut frame = Vec::with_capacity(self.rows.len() * self.columns.len());
@@ -361,5 +376,93 @@ mod tests {
             "the repeat stopped at the last step"
         );
         assert_eq!(env.max_episode_steps(), Some(250));
+    }
+
+    /// The big frame averaged over each small pixel's exact footprint
+    /// (fractional source pixels weighted by their overlap), in luma.
+    fn box_filtered(big: &Canvas, size: usize) -> Vec<f64> {
+        let luma = |x: usize, y: usize| {
+            let p = big.pixel(x, y);
+            (299.0 * p[0] as f64 + 587.0 * p[1] as f64 + 114.0 * p[2] as f64) / 1000.0
+        };
+        let weights = |i: usize, from: usize| -> Vec<(usize, f64)> {
+            let (lo, hi) = (
+                i as f64 * from as f64 / size as f64,
+                (i + 1) as f64 * from as f64 / size as f64,
+            );
+            (lo.floor() as usize..(hi.ceil() as usize).min(from))
+                .map(|j| (j, (hi.min(j as f64 + 1.0) - lo.max(j as f64)).max(0.0)))
+                .collect()
+        };
+        let mut out = Vec::with_capacity(size * size);
+        for y in 0..size {
+            for x in 0..size {
+                let (mut sum, mut area) = (0.0, 0.0);
+                for &(sy, wy) in &weights(y, big.height) {
+                    for &(sx, wx) in &weights(x, big.width) {
+                        sum += wx * wy * luma(sx, sy);
+                        area += wx * wy;
+                    }
+                }
+                out.push(sum / area);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn frames_drawn_at_their_size_match_the_big_scene_box_filtered() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        for id in [
+            EnvId::CartPolePixels,
+            EnvId::MountainCarPixels,
+            EnvId::AcrobotPixels,
+            EnvId::CatchPixels,
+        ] {
+            let scene = render::scene(id).expect("scene");
+            for size in [84, 40] {
+                let settings = PixelSettings {
+                    frame_size: size,
+                    frame_stack: 1,
+                    action_repeat: 1,
+                };
+                let mut env = crate::env::make(id, 0, settings).expect("builds");
+                let (mut worst, mut total, mut count) = (0f64, 0f64, 0usize);
+                let mut off = 0usize;
+                for _ in 0..20 {
+                    env.reset();
+                    for _ in 0..rng.random_range(0..30) {
+                        let a = rng.random_range(0..env.n_actions());
+                        if env.step(a).done() {
+                            env.reset();
+                        }
+                    }
+                    let state = env.state();
+                    let small = env.set_state(&state).expect("its own state");
+                    let mut big = Canvas::new(scene.width, scene.height);
+                    (scene.draw)(&state, &mut big);
+                    for (s, b) in small.iter().zip(box_filtered(&big, size)) {
+                        let d = (*s as f64 - b).abs();
+                        off += usize::from(d > 4.0);
+                        worst = worst.max(d);
+                        total += d;
+                        count += 1;
+                    }
+                }
+                let mean = total / count as f64;
+                let share = off as f64 / count as f64;
+                eprintln!("{id} at {size}: worst {worst:.1}, mean {mean:.3}, share over 4 levels {share:.5}");
+                // The big frame's own edges are anti-aliased by distance, not
+                // area (a few levels); where two shapes' edges share a small
+                // pixel (the axle on the pole, MountainCar's hill segments at their
+                // joints), coverage blending counts the
+                // overlap twice (up to ~40 levels, a handful of pixels a frame).
+                assert!(
+                    worst <= 48.0 && mean <= 0.15 && share <= 0.008,
+                    "{id} at {size}: worst {worst:.1}, mean {mean:.3}, {share:.5} of pixels off by more than 4"
+                );
+            }
+        }
     }
 }

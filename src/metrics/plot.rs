@@ -57,9 +57,16 @@ pub(crate) fn register_font() -> bool {
         .get_or_init(|| plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_ok())
 }
 
+/// A threshold worth drawing: an env registered without one is never
+/// solved (`solved_threshold` = f64::MAX), and no axis should stretch to it.
+pub fn drawn_threshold(threshold: f64) -> Option<f64> {
+    (threshold.abs() < 1e12).then_some(threshold)
+}
+
 /// The y-axis range for some returns and a threshold: every return, the
-/// threshold and zero visible, with 5 % headroom above and below.
+/// threshold (when drawn) and zero visible, with 5 % headroom above and below.
 pub fn y_range(returns: &[f64], threshold: f64) -> (f64, f64) {
+    let threshold = drawn_threshold(threshold).unwrap_or(0.0);
     let lo = returns.iter().copied().fold(threshold.min(0.0), f64::min);
     let hi = returns.iter().copied().fold(threshold.max(0.0), f64::max);
     let pad = ((hi - lo) * 0.05).max(1.0);
@@ -149,6 +156,9 @@ pub fn finish_chart<'a, 'b: 'a>(
     threshold: f64,
 ) -> DrawResult {
     let red = RGBColor(THRESHOLD_RGB.0, THRESHOLD_RGB.1, THRESHOLD_RGB.2);
+    let Some(threshold) = drawn_threshold(threshold) else {
+        return Ok(());
+    };
     let series = chart.draw_series(DashedLineSeries::new(
         [(x.start, threshold), (x.end, threshold)],
         12,
@@ -247,5 +257,16 @@ mod tests {
             "red line at row {red_row}, expected {want:.1}"
         );
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_threshold_no_env_can_reach_is_left_out_of_the_plot() {
+        // ALE registers no reward_threshold: solved_threshold is f64::MAX, and
+        // an axis stretched to it once hung plotters' tick search.
+        assert_eq!(y_range(&[-21.0, -19.0], f64::MAX), y_range(&[-21.0, -19.0], 0.0));
+        let path = std::env::temp_dir().join(format!("trainer-plot-max-{}.png", std::process::id()));
+        write_rewards_png(&path, "pong", &[-21.0, -20.0, -19.0], 2, f64::MAX).expect("plot");
+        assert!(path.is_file());
+        std::fs::remove_file(&path).ok();
     }
 }

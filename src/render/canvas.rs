@@ -6,7 +6,14 @@
 //! [i, i+1) × [j, j+1). Anti-aliasing is analytic: a pixel's coverage is its
 //! centre's signed distance to the shape's boundary, clamped to one pixel,
 //! so a shape costs one distance per edge per pixel of its bounding box —
-//! cheap enough to draw every frame of a pixel observation.
+//! cheap enough to draw every frame of a GIF.
+//!
+//! A [`Canvas::scaled`] canvas draws a scene given in its full-size
+//! coordinates straight at a small size (a pixel observation, 84 × 84 for
+//! a 600 × 400 scene): points are scaled on the way in and each pixel takes
+//! the exact area of the shape it covers (the pixel square clipped by the
+//! polygon), which is what averaging a finely drawn big frame over each
+//! small pixel gives (`env::pixels` tests it against that box filter).
 
 use super::font;
 
@@ -22,6 +29,9 @@ pub struct Canvas {
     pub width: usize,
     pub height: usize,
     pub pixels: Vec<u8>,
+    /// Drawing coordinates are multiplied by these (x, y) and shapes are
+    /// covered exactly; `None`: coordinates are this canvas's pixels.
+    scale: Option<(f64, f64)>,
 }
 
 impl Canvas {
@@ -30,6 +40,19 @@ impl Canvas {
             width,
             height,
             pixels: vec![255; width * height * 3],
+            scale: None,
+        }
+    }
+
+    /// A `width` × `height` canvas that takes coordinates of a
+    /// `full_width` × `full_height` scene (see the module note).
+    pub fn scaled(width: usize, height: usize, full_width: usize, full_height: usize) -> Self {
+        Self {
+            scale: Some((
+                width as f64 / full_width.max(1) as f64,
+                height as f64 / full_height.max(1) as f64,
+            )),
+            ..Self::new(width, height)
         }
     }
 
@@ -71,26 +94,11 @@ impl Canvas {
         if points.len() < 3 {
             return;
         }
-        // Signed area decides which side of each edge is inside.
-        let area: f64 = (0..points.len())
-            .map(|i| {
-                let (a, b) = (points[i], points[(i + 1) % points.len()]);
-                a.0 * b.1 - b.0 * a.1
-            })
-            .sum();
-        let sign = if area >= 0.0 { 1.0 } else { -1.0 };
-        // Each edge as a normalised line: inside where a·x + b·y + c > 0.
-        let edges: Vec<(f64, f64, f64)> = (0..points.len())
-            .filter_map(|i| {
-                let (p, q) = (points[i], points[(i + 1) % points.len()]);
-                let (dx, dy) = (q.0 - p.0, q.1 - p.1);
-                let len = (dx * dx + dy * dy).sqrt();
-                (len > 0.0).then(|| {
-                    let (a, b) = (-dy * sign / len, dx * sign / len);
-                    (a, b, -(a * p.0 + b * p.1))
-                })
-            })
-            .collect();
+        if let Some((sx, sy)) = self.scale {
+            let scaled: Vec<(f64, f64)> = points.iter().map(|&(x, y)| (x * sx, y * sy)).collect();
+            return self.cover_convex(&scaled, color);
+        }
+        let edges = inward_edges(points);
         let (xs, ys) = points.iter().fold(
             ((f64::MAX, f64::MIN), (f64::MAX, f64::MIN)),
             |((x0, x1), (y0, y1)), &(x, y)| ((x0.min(x), x1.max(x)), (y0.min(y), y1.max(y))),
@@ -104,6 +112,37 @@ impl Canvas {
                     .map(|&(a, b, c)| a * cx + b * cy + c)
                     .fold(f64::MAX, f64::min);
                 let alpha = (d + 0.5).clamp(0.0, 1.0);
+                if alpha > 0.0 {
+                    self.blend(px, py, color, alpha);
+                }
+            }
+        }
+    }
+
+    /// Fills a convex polygon given in this canvas's pixels, each pixel
+    /// blended by the exact area of it the polygon covers.
+    fn cover_convex(&mut self, points: &[(f64, f64)], color: Rgb) {
+        let edges = inward_edges(points);
+        let (xs, ys) = points.iter().fold(
+            ((f64::MAX, f64::MIN), (f64::MAX, f64::MIN)),
+            |((x0, x1), (y0, y1)), &(x, y)| ((x0.min(x), x1.max(x)), (y0.min(y), y1.max(y))),
+        );
+        // A pixel whose centre is this far inside every edge is covered whole.
+        const HALF_DIAGONAL: f64 = std::f64::consts::FRAC_1_SQRT_2;
+        for py in self.span(ys.0, ys.1, self.height) {
+            for px in self.span(xs.0, xs.1, self.width) {
+                let (cx, cy) = (px as f64 + 0.5, py as f64 + 0.5);
+                let d = edges
+                    .iter()
+                    .map(|&(a, b, c)| a * cx + b * cy + c)
+                    .fold(f64::MAX, f64::min);
+                let alpha = if d >= HALF_DIAGONAL {
+                    1.0
+                } else if d <= -HALF_DIAGONAL {
+                    0.0
+                } else {
+                    pixel_coverage(&edges, px as f64, py as f64)
+                };
                 if alpha > 0.0 {
                     self.blend(px, py, color, alpha);
                 }
@@ -138,6 +177,16 @@ impl Canvas {
     /// Fills a circle.
     pub fn fill_circle(&mut self, center: (f64, f64), radius: f64, color: Rgb) {
         let (cx, cy) = center;
+        if self.scale.is_some() {
+            // Scaled unevenly a circle is an ellipse: a 32-gon, covered exactly.
+            let points: Vec<(f64, f64)> = (0..32)
+                .map(|k| {
+                    let a = k as f64 * std::f64::consts::TAU / 32.0;
+                    (cx + radius * a.cos(), cy + radius * a.sin())
+                })
+                .collect();
+            return self.fill_convex(&points, color);
+        }
         for py in self.span(cy - radius, cy + radius, self.height) {
             for px in self.span(cx - radius, cx + radius, self.width) {
                 let (dx, dy) = (px as f64 + 0.5 - cx, py as f64 + 0.5 - cy);
@@ -173,6 +222,66 @@ impl Canvas {
             }
         }
     }
+}
+
+/// A convex polygon's edges as normalised lines `(a, b, c)`, inside where
+/// a·x + b·y + c > 0 (the signed area decides which side that is).
+fn inward_edges(points: &[(f64, f64)]) -> Vec<(f64, f64, f64)> {
+    let area: f64 = (0..points.len())
+        .map(|i| {
+            let (a, b) = (points[i], points[(i + 1) % points.len()]);
+            a.0 * b.1 - b.0 * a.1
+        })
+        .sum();
+    let sign = if area >= 0.0 { 1.0 } else { -1.0 };
+    (0..points.len())
+        .filter_map(|i| {
+            let (p, q) = (points[i], points[(i + 1) % points.len()]);
+            let (dx, dy) = (q.0 - p.0, q.1 - p.1);
+            let len = (dx * dx + dy * dy).sqrt();
+            (len > 0.0).then(|| {
+                let (a, b) = (-dy * sign / len, dx * sign / len);
+                (a, b, -(a * p.0 + b * p.1))
+            })
+        })
+        .collect()
+}
+
+/// The area of pixel [px, px + 1) × [py, py + 1) inside the convex polygon
+/// of `edges`: the pixel square clipped by each edge (Sutherland–Hodgman),
+/// then the shoelace formula.
+fn pixel_coverage(edges: &[(f64, f64, f64)], px: f64, py: f64) -> f64 {
+    let mut poly = vec![(px, py), (px + 1.0, py), (px + 1.0, py + 1.0), (px, py + 1.0)];
+    let mut next = Vec::with_capacity(8);
+    for &(a, b, c) in edges {
+        let side = |p: (f64, f64)| a * p.0 + b * p.1 + c;
+        if poly.iter().all(|&p| side(p) >= 0.0) {
+            continue;
+        }
+        next.clear();
+        for i in 0..poly.len() {
+            let (p, q) = (poly[i], poly[(i + 1) % poly.len()]);
+            let (dp, dq) = (side(p), side(q));
+            if dp >= 0.0 {
+                next.push(p);
+            }
+            if (dp >= 0.0) != (dq >= 0.0) {
+                let t = dp / (dp - dq);
+                next.push((p.0 + t * (q.0 - p.0), p.1 + t * (q.1 - p.1)));
+            }
+        }
+        std::mem::swap(&mut poly, &mut next);
+        if poly.len() < 3 {
+            return 0.0;
+        }
+    }
+    let twice: f64 = (0..poly.len())
+        .map(|i| {
+            let (p, q) = (poly[i], poly[(i + 1) % poly.len()]);
+            p.0 * q.1 - q.0 * p.1
+        })
+        .sum();
+    (twice / 2.0).abs().min(1.0)
 }
 
 #[cfg(test)]
