@@ -201,6 +201,8 @@ fn a_pixel_runs_gif_shows_the_frames_the_network_receives_beside_the_scene() {
             "learning_starts=100",
             "--set",
             "eval_frequency=0",
+            "--set",
+            "eval_stop_at=inf",
         ])
         .output()
         .expect("trainer runs");
@@ -219,22 +221,22 @@ fn a_pixel_runs_gif_shows_the_frames_the_network_receives_beside_the_scene() {
     let mut decoder = options
         .read_info(std::fs::File::open(&gif_path).expect("gif"))
         .expect("decodes");
-    // The 100 × 200 board, then the 40 × 40 frame at 4 × 4 px a pixel in
-    // an 8 px grey margin: 100 + 8 + 160 + 8 wide.
-    assert_eq!((decoder.width(), decoder.height()), (276, 200));
+    // The 100 × 200 board, then the 44 × 44 frame at 4 × 4 px a pixel in
+    // an 8 px grey margin: 100 + 8 + 176 + 8 wide.
+    assert_eq!((decoder.width(), decoder.height()), (292, 200));
     let frame = decoder
         .read_next_frame()
         .expect("a frame")
         .expect("the first frame");
     let rgb = |x: usize, y: usize| {
-        let at = (y * 276 + x) * 4;
+        let at = (y * 292 + x) * 4;
         [frame.buffer[at], frame.buffer[at + 1], frame.buffer[at + 2]]
     };
     // At the reset the paddle fills the middle fifth of the frame's bottom
-    // 4 rows (columns 16-23, rows 36-39), and the frame is black elsewhere
-    // but for the ball in the top row.
+    // 4.4 rows (columns 17.6-26.4, rows 39.6-44), and the frame is black
+    // elsewhere but for the ball in the top row.
     let panel = |fx: usize, fy: usize| rgb(108 + fx * 4 + 1, 8 + fy * 4 + 1);
-    assert_eq!(panel(20, 38), [255, 255, 255], "the paddle in the agent's frame");
+    assert_eq!(panel(22, 42), [255, 255, 255], "the paddle in the agent's frame");
     assert_eq!(panel(20, 20), [0, 0, 0], "an empty row");
     assert_eq!(rgb(102, 100), [96, 96, 96], "the panel's ground");
     assert_eq!(rgb(50, 190), [255, 255, 255], "the paddle in the scene");

@@ -109,6 +109,17 @@ fn exported_network_acts_as_trainer(name: &str, env_name: &str, sets: &[&str]) {
     );
     let actions: Vec<usize> = serde_json::from_value(theirs["actions"].clone()).expect("actions");
     let q: Vec<Vec<f32>> = serde_json::from_value(theirs["q"].clone()).expect("q");
+    assert_eq!(
+        (q.len(), actions.len()),
+        (1000, 1000),
+        "{name}: one row per observation"
+    );
+    assert!(
+        q.iter()
+            .zip(&our_q)
+            .all(|(a, b)| a.len() == b.len() && a.len() == env.n_actions()),
+        "{name}: one Q-value per action"
+    );
     let mut worst = 0f32;
     for (a, b) in our_q.iter().zip(&q) {
         for (x, y) in a.iter().zip(b) {

@@ -118,6 +118,13 @@ fn load_with(
         common,
     };
     config.validate().map_err(|m| sources.blame_message(m))?;
+    if inapplicable == Inapplicable::Refuse
+        && PixelKeys::applies(&config.common).is_ok()
+        && config.dqn.network.is_conv()
+    {
+        super::conv_sees_whole_frame(config.dqn.network, config.pixels.frame_size)
+            .map_err(|m| sources.blame_message(m))?;
+    }
     Ok(config)
 }
 

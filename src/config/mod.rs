@@ -74,7 +74,9 @@ pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
 /// Refuses a frame the conv layers do not cover to its edges: a stride that
 /// does not divide what is left over drops the last rows and columns (at
 /// 40 × 40 the 2013 net never sees Catch's bottom row, the paddle's).
-fn conv_sees_whole_frame(network: Network, frame_size: usize) -> Result<(), String> {
+/// Checked for new runs only: a run folder made before the check still
+/// evaluates, exports and resumes.
+pub(crate) fn conv_sees_whole_frame(network: Network, frame_size: usize) -> Result<(), String> {
     let covered = |size: usize| {
         let (shapes, _) = crate::model::layered::conv_shapes(network);
         let mut side = size as i64;
@@ -153,9 +155,6 @@ impl Config {
         }
         if PixelKeys::applies(common).is_ok() {
             self.pixels.validate()?;
-            if self.dqn.network.is_conv() {
-                conv_sees_whole_frame(self.dqn.network, self.pixels.frame_size)?;
-            }
             if self.dqn.buffer_size <= self.pixels.frame_stack {
                 return Err(format!(
                     "buffer_size = {} must exceed frame_stack = {}: a pixel transition needs its stack of frames in the buffer",

@@ -148,12 +148,12 @@ pub fn python() -> PathBuf {
     }
 }
 
-/// `TRAINER_GYM_TIMEOUT` (seconds), else 60 s.
+/// `TRAINER_GYM_TIMEOUT` (seconds, 0.001 to 1 000 000), else 60 s.
 fn timeout() -> Duration {
     let secs = std::env::var("TRAINER_GYM_TIMEOUT")
         .ok()
         .and_then(|s| s.trim().parse::<f64>().ok())
-        .filter(|s| s.is_finite() && *s > 0.0)
+        .filter(|s| (0.001..=1e6).contains(s))
         .unwrap_or(DEFAULT_TIMEOUT_S);
     Duration::from_secs_f64(secs)
 }
@@ -223,6 +223,12 @@ impl Bridge {
         };
         let mut head = [0u8; 8];
         bridge.read_exact(&mut head)?;
+        if &head[..4] != b"TRB1" && &head[..4] != b"TRBE" {
+            return Err(format!(
+                "sent {:?} where the bridge's header was expected; not the bridge's protocol",
+                String::from_utf8_lossy(&head[..4])
+            ));
+        }
         let len = u32::from_le_bytes([head[4], head[5], head[6], head[7]]) as usize;
         if len > 1 << 24 {
             return Err(format!("sent a header of {len} bytes; not the bridge's protocol"));
@@ -235,11 +241,7 @@ impl Bridge {
                     .map_err(|e| format!("sent a header that is not the bridge's: {e}"))?;
                 Ok(bridge)
             }
-            b"TRBE" => Err(String::from_utf8_lossy(&body).into_owned()),
-            other => Err(format!(
-                "sent {:?} where the bridge's header was expected; not the bridge's protocol",
-                String::from_utf8_lossy(other)
-            )),
+            _ => Err(String::from_utf8_lossy(&body).into_owned()),
         }
     }
 
@@ -248,7 +250,7 @@ impl Bridge {
     /// than the scheduler would wake a sleeping reader, so the wait first
     /// spins (non-blocking polls) for up to [`SPIN`], then sleeps in `poll`.
     fn wait_readable(&self) -> Result<(), String> {
-        let ms = self.timeout.as_millis().min(i32::MAX as u128) as i32;
+        let ms = self.timeout.as_millis().clamp(1, i32::MAX as u128) as i32;
         let spin_until = std::time::Instant::now() + SPIN;
         loop {
             let mut fd = libc::pollfd {

@@ -51,10 +51,13 @@ def reader(fd):
 
 
 def main():
-    out = sys.stdout.buffer
-    read = reader(sys.stdin.fileno())
-    # Nothing but our messages may reach stdout: print() from an env goes to stderr.
+    # Nothing but our messages may reach stdout: the protocol gets its own
+    # copy of fd 1, and fd 1 itself (print(), and C code's printf in an env)
+    # goes to stderr.
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
     sys.stdout = sys.stderr
+    read = reader(sys.stdin.fileno())
 
     def fail_start(message):
         data = message.encode()
@@ -105,6 +108,9 @@ def main():
     out.write(b"TRB1" + struct.pack("<I", len(data)) + data)
     out.flush()
 
+    obs_len = 1
+    for d in obs_space.shape:
+        obs_len *= int(d)
     request = struct.Struct("<cQ")
     step_head = struct.Struct("<BdBB")
     start = act_space.start
@@ -131,7 +137,10 @@ def main():
                 return
             else:
                 raise ValueError(f"unknown request {op!r}")
-            out.write(body + np.ascontiguousarray(obs, dtype=dtype).tobytes())
+            arr = np.ascontiguousarray(obs, dtype=dtype)
+            if arr.size != obs_len:
+                raise ValueError(f"the env returned an observation of {arr.size} values; its space has {obs_len}")
+            out.write(body + arr.tobytes())
         except Exception as e:  # noqa: BLE001
             message = f"{type(e).__name__}: {e}".splitlines()[0].encode()
             out.write(b"\x01" + struct.pack("<I", len(message)) + message)

@@ -495,7 +495,12 @@ impl<'a> DqnRun<'a> {
         let eval_returns = if interrupted {
             Vec::new()
         } else {
-            let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes)?;
+            let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes).map_err(|e| {
+                Error::Failed(format!(
+                    "{e}; the final evaluation failed after training, whose state is saved in {} (trainer eval --run evaluates it)",
+                    self.run.root.display()
+                ))
+            })?;
             // A signal during the evaluation cuts it short: no score, an interrupted run.
             interrupted = interrupt::requested();
             if interrupted {

@@ -138,7 +138,9 @@ pub fn train_observed(
         if let Err(e) = dqn.step() {
             return Err(dqn.stopped_by(e));
         }
-        dqn.evaluate_if_due()?;
+        if let Err(e) = dqn.evaluate_if_due() {
+            return Err(dqn.stopped_by(e));
+        }
         dqn.checkpoint_if_due()?;
         dqn.show_progress();
         observe(&dqn.status());

@@ -28,8 +28,13 @@ pub fn python() -> PathBuf {
     let venv = std::env::var_os("TRAINER_VENV")
         .map(PathBuf::from)
         .unwrap_or_else(|| {
-            let home = std::env::var_os("HOME").map(PathBuf::from).unwrap_or_default();
-            home.join(".cache/trainer/torch-2.13.0")
+            let cache = std::env::var_os("XDG_CACHE_HOME")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| {
+                    let home = std::env::var_os("HOME").map(PathBuf::from).unwrap_or_default();
+                    home.join(".cache")
+                });
+            cache.join("trainer/torch-2.13.0")
         });
     venv.join("bin/python")
 }
