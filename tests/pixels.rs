@@ -18,6 +18,7 @@ fn ddqn_on_cartpole_pixels_trains_with_a_finite_td_loss() {
         "buffer_size=2000",
         "log_frequency=100",
         "eval_frequency=0",
+        "eval_stop_at=inf",
         "eval_episodes=2",
         "device=cpu",
         "clip_rewards=true",
