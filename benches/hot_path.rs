@@ -10,8 +10,6 @@
 //! `cargo bench --bench hot_path`.
 //! Each figure is the median of 5 timed rounds after one warm-up round.
 
-use std::time::Instant;
-
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use trainer::agent::dqn::DqnAgent;
@@ -22,21 +20,8 @@ use trainer::model::InitRng;
 use trainer::replay::uniform::ReplayBuffer;
 use trainer::replay::{FrameReplay, Sampling, Transition};
 
-/// Median microseconds per call of `f`, `calls` calls a round.
-fn median_us(calls: usize, mut f: impl FnMut()) -> f64 {
-    let mut rounds = Vec::new();
-    for round in 0..6 {
-        let start = Instant::now();
-        for _ in 0..calls {
-            f();
-        }
-        if round > 0 {
-            rounds.push(start.elapsed().as_secs_f64() * 1e6 / calls as f64);
-        }
-    }
-    rounds.sort_by(f64::total_cmp);
-    rounds[rounds.len() / 2]
-}
+mod common;
+use common::median_us;
 
 /// A replay buffer filled with CartPole transitions under alternating actions.
 fn filled_buffer(n: usize) -> ReplayBuffer {
@@ -234,19 +219,7 @@ fn extensions() {
 /// Pushes `n` CartPole transitions (env seed `seed`) under alternating actions.
 fn fill(buffer: &mut ReplayBuffer, n: usize, seed: u64) {
     let mut env = env::make(env::EnvId::CartPole, seed, env::PixelSettings::default()).expect("builds");
-    let mut obs = env.reset();
-    for i in 0..n {
-        let step = env.step(i % 2);
-        buffer.push(&Transition {
-            obs: &obs,
-            action: i % 2,
-            reward: step.reward,
-            next_obs: &step.obs,
-            terminated: step.terminated,
-            episode_over: step.done(),
-        });
-        obs = if step.done() { env.reset() } else { step.obs };
-    }
+    common::play(env.as_mut(), n, |t| buffer.push(t));
 }
 
 /// Pixel updates: a frame replay filled from `cartpole-pixels` under random

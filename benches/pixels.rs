@@ -15,8 +15,6 @@
 //! `TRAINER_BENCH_DEVICE=cuda` times the updates on the GPU instead (the
 //! rest stays on the CPU); `bench/gpu-check` runs both.
 
-use std::time::Instant;
-
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use tch::{Kind, Tensor};
@@ -26,22 +24,10 @@ use trainer::env::{self, EnvId, PixelSettings};
 use trainer::model::InitRng;
 use trainer::model::layered::conv_shapes;
 use trainer::render::{self, Canvas};
-use trainer::replay::{FrameReplay, Transition};
+use trainer::replay::FrameReplay;
 
-fn median_us(calls: usize, mut f: impl FnMut()) -> f64 {
-    let mut rounds = Vec::new();
-    for round in 0..6 {
-        let start = Instant::now();
-        for _ in 0..calls {
-            f();
-        }
-        if round > 0 {
-            rounds.push(start.elapsed().as_secs_f64() * 1e6 / calls as f64);
-        }
-    }
-    rounds.sort_by(f64::total_cmp);
-    rounds[rounds.len() / 2]
-}
+mod common;
+use common::median_us;
 
 /// The frame as it was made before: the full scene, then each output pixel
 /// the mean of the source pixels it covers (luma).
@@ -117,19 +103,7 @@ fn main() {
 
     // 2. The update.
     let mut replay = FrameReplay::new(2_000, 4, 84 * 84);
-    let mut obs = pixels.reset();
-    for t in 0..2_000usize {
-        let step = pixels.step(t % 2);
-        replay.push(&Transition {
-            obs: &obs,
-            action: t % 2,
-            reward: step.reward,
-            next_obs: &step.obs,
-            terminated: step.terminated,
-            episode_over: step.done(),
-        });
-        obs = if step.done() { pixels.reset() } else { step.obs };
-    }
+    common::play(pixels.as_mut(), 2_000, |t| replay.push(t));
     let mut rng = StdRng::seed_from_u64(1);
     let mut init = InitRng::new(3);
     let mut draw = |shape: &[i64]| init.uniform_tensor(shape, 1.0, tch::Device::Cpu).expect("draw");
