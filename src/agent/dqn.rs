@@ -28,6 +28,7 @@ use tch::{Kind, Tensor, nn};
 
 use crate::agent::backprop::{Gradient, td_loss};
 use crate::agent::distributional;
+use crate::agent::rows::{self, Rows};
 use crate::checkpoint;
 use crate::config::{Config, Loss};
 use crate::model::layered::LayeredNet;
@@ -260,6 +261,10 @@ impl DqnAgent {
             self.optimizer.step(self.max_grad_norm);
             return stats;
         }
+        if let Some(stats) = self.update_mlp_on_cpu(batch) {
+            self.optimizer.step(self.max_grad_norm);
+            return stats;
+        }
         let target = self.td_target(batch);
         let q = self
             .gradient
@@ -273,6 +278,53 @@ impl DqnAgent {
             },
             weights: batch.weights.as_ref().map(Tensor::shallow_clone),
         }
+    }
+
+    /// The update's gradient for an MLP on the CPU with the fewest
+    /// libtorch calls (`None`, nothing done, for anything else): one
+    /// forward of s and s′ together through the online net (`[2B, obs]`:
+    /// one pass over its weights where Double DQN needs both), one of s′
+    /// through the target net, the per-row arithmetic in plain loops
+    /// (`agent::rows`), the written-out backward. The same values as the
+    /// tensor path below.
+    fn update_mlp_on_cpu(&mut self, batch: &Batch) -> Option<UpdateStats> {
+        let Gradient::WrittenOut(mlp) = &self.gradient else {
+            return None;
+        };
+        if self.online.vs.device() != tch::Device::Cpu {
+            return None;
+        }
+        let rows = Rows::of(batch)?;
+        let b = rows.len() as i64;
+        // The target net first: the online net's weights are then the
+        // freshest in cache for its forward, backward and optimiser step.
+        let next_q_target = rows::host_f32(&tch::no_grad(|| self.target.forward(&batch.next_obs)))?;
+        let (q_all, inputs, next_q_online) = if self.double {
+            let (q_both, inputs) = mlp.forward(&Tensor::cat(&[&batch.obs, &batch.next_obs], 0));
+            let q_both = rows::host_f32(&q_both)?;
+            // The rows of s: views of the first B rows of each layer's input.
+            let inputs: Vec<Tensor> = inputs.iter().map(|h| h.narrow(0, 0, b)).collect();
+            let half = q_both.len() / 2;
+            (q_both[..half].to_vec(), inputs, Some(q_both[half..].to_vec()))
+        } else {
+            let (q_all, inputs) = mlp.forward(&batch.obs);
+            (rows::host_f32(&q_all)?, inputs, None)
+        };
+        let n = q_all.len() / rows.len().max(1);
+        if n == 0 || !rows.actions_below(n) {
+            return None;
+        }
+        let y = rows.targets(&next_q_target, next_q_online.as_deref(), n, self.gamma);
+        let (q, dq) = rows.q_and_gradient(&q_all, &y, n, self.loss);
+        mlp.backward(&inputs, Tensor::from_slice(&dq).view([b, n as i64]));
+        Some(UpdateStats {
+            q: Tensor::from_slice(&q),
+            seen: Seen::Scalar {
+                target: Tensor::from_slice(&y),
+                loss: self.loss,
+            },
+            weights: batch.weights.as_ref().map(Tensor::shallow_clone),
+        })
     }
 
     /// Moves the online weights, their gradient buffer and the optimiser's
@@ -523,7 +575,12 @@ mod tests {
 
     #[test]
     fn the_written_out_gradient_steps_as_autograd_does() {
-        for (algo, loss, max_grad_norm) in [(Algo::Ddqn, Loss::Mse, 0.0), (Algo::Dqn, Loss::Huber, 0.5)] {
+        // The last case: n-step discounts and importance weights.
+        for (algo, loss, max_grad_norm, extras) in [
+            (Algo::Ddqn, Loss::Mse, 0.0, false),
+            (Algo::Dqn, Loss::Huber, 0.5, false),
+            (Algo::Ddqn, Loss::Huber, 0.0, true),
+        ] {
             let mut cfg = Config::default();
             (cfg.common.algo, cfg.common.learning_rate) = (algo, 1e-2);
             (cfg.dqn.loss, cfg.dqn.max_grad_norm) = (loss, max_grad_norm);
@@ -534,7 +591,11 @@ mod tests {
                 matches!(manual.gradient, Gradient::WrittenOut(_)),
                 "an MLP takes the written-out path"
             );
-            let batch = fixed_batch();
+            let mut batch = fixed_batch();
+            if extras {
+                batch.discounts = Some(t1(&[0.99, 0.5, 0.970299]));
+                batch.weights = Some(t1(&[0.3, 1.0, 0.7]));
+            }
             for _ in 0..20 {
                 let (a, b) = (manual.update(&batch), autograd.update(&batch));
                 assert!((a.td_loss() - b.td_loss()).abs() < 1e-5 && (a.q_mean() - b.q_mean()).abs() < 1e-5);

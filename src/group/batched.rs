@@ -23,6 +23,7 @@ use tch::{Kind, Tensor};
 use crate::agent::DqnAgent;
 use crate::agent::backprop::loss_gradient_over;
 use crate::agent::dqn::{UpdateStats, double_dqn_target, dqn_target};
+use crate::agent::rows::{Rows, host_f32};
 use crate::config::Loss;
 use crate::replay::Batch;
 
@@ -142,28 +143,22 @@ impl BatchedAgents {
         let stack = |f: fn(&Batch) -> &Tensor| Tensor::stack(&batches.iter().map(f).collect::<Vec<_>>(), 0);
         let obs = stack(|b| &b.obs);
         let next_obs = stack(|b| &b.next_obs);
-        let actions = stack(|b| &b.actions); // [K, B, 1]
-        let rewards = stack(|b| &b.rewards); // [K, B]
-        let terminated = stack(|b| &b.terminated);
-        let (k, b) = (rewards.size()[0], rewards.size()[1]);
-        let y = tch::no_grad(|| {
-            let flat = |t: Tensor| t.reshape([k * b, -1]);
-            let next_target = flat(Self::forward(&self.target_layers, &next_obs, None));
-            let (r, d) = (rewards.reshape([k * b]), terminated.reshape([k * b]));
-            let y = if self.double {
-                let next_online = flat(Self::forward(&self.layers, &next_obs, None));
-                double_dqn_target(&r, &d, self.gamma, &next_target, &next_online)
-            } else {
-                dqn_target(&r, &d, self.gamma, &next_target)
-            };
-            y.view([k, b])
-        });
-        let q = tch::no_grad(|| {
-            let mut inputs = Vec::with_capacity(self.layers.len());
+        let (k, b) = (
+            batches.len() as i64,
+            batches.first().map_or(0, |x| x.obs.size()[0]),
+        );
+        let mut inputs = Vec::with_capacity(self.layers.len());
+        let (q, y, dz) = tch::no_grad(|| {
+            let next_target = Self::forward(&self.target_layers, &next_obs, None);
+            let next_online = self.double.then(|| Self::forward(&self.layers, &next_obs, None));
             let q_all = Self::forward(&self.layers, &obs, Some(&mut inputs));
-            let q = q_all.gather(2, &actions, false).squeeze_dim(2);
-            let dq = loss_gradient_over(self.loss, &(&q - &y), b).unsqueeze(2);
-            let mut dz = q_all.zeros_like().scatter_(2, &actions, &dq);
+            match self.rows_of(batches, &q_all, &next_target, next_online.as_ref()) {
+                Some(rows) => rows,
+                None => self.tensor_rows(batches, &q_all, &next_target, next_online.as_ref()),
+            }
+        });
+        tch::no_grad(|| {
+            let mut dz = dz;
             for (l, layer) in self.layers.iter().enumerate().rev() {
                 let h = &inputs[l];
                 layer
@@ -179,16 +174,81 @@ impl BatchedAgents {
                     dz = h.threshold_backward(&dz.bmm(&layer.weight), 0.0);
                 }
             }
-            q
         });
         for agent in agents.iter_mut() {
             agent.step_from_gradient();
         }
+        debug_assert_eq!(q.size(), [k, b]);
         GroupStats {
             q,
             y,
             loss: self.loss,
         }
+    }
+
+    /// Q(s, a) and y `[K, B]` and ∂loss/∂Q `[K, B, n]` of every agent, by
+    /// the per-row loops of `agent::rows` on each agent's batch (CPU
+    /// batches; `None` for anything else).
+    fn rows_of(
+        &self,
+        batches: &[Batch],
+        q_all: &Tensor,
+        next_target: &Tensor,
+        next_online: Option<&Tensor>,
+    ) -> Option<(Tensor, Tensor, Tensor)> {
+        let rows: Vec<Rows> = batches.iter().map(Rows::of).collect::<Option<_>>()?;
+        let (k, b) = (rows.len(), rows.first()?.len());
+        let (q_all, next_target) = (host_f32(q_all)?, host_f32(next_target)?);
+        let next_online = match next_online {
+            Some(t) => Some(host_f32(t)?),
+            None => None,
+        };
+        let n = q_all.len() / (k * b).max(1);
+        if n == 0 || rows.iter().any(|r| r.len() != b || !r.actions_below(n)) {
+            return None;
+        }
+        let (mut q, mut y, mut dq) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, rows) in rows.iter().enumerate() {
+            let span = i * b * n..(i + 1) * b * n;
+            let online = next_online.as_ref().map(|v| &v[span.clone()]);
+            let yi = rows.targets(&next_target[span.clone()], online, n, self.gamma);
+            let (qi, dqi) = rows.q_and_gradient(&q_all[span], &yi, n, self.loss);
+            q.extend(qi);
+            y.extend(yi);
+            dq.extend(dqi);
+        }
+        let (k, b, n) = (k as i64, b as i64, n as i64);
+        Some((
+            Tensor::from_slice(&q).view([k, b]),
+            Tensor::from_slice(&y).view([k, b]),
+            Tensor::from_slice(&dq).view([k, b, n]),
+        ))
+    }
+
+    /// As [`BatchedAgents::rows_of`] in tensor expressions, for any device.
+    fn tensor_rows(
+        &self,
+        batches: &[Batch],
+        q_all: &Tensor,
+        next_target: &Tensor,
+        next_online: Option<&Tensor>,
+    ) -> (Tensor, Tensor, Tensor) {
+        let stack = |f: fn(&Batch) -> &Tensor| Tensor::stack(&batches.iter().map(f).collect::<Vec<_>>(), 0);
+        let actions = stack(|b| &b.actions); // [K, B, 1]
+        let rewards = stack(|b| &b.rewards); // [K, B]
+        let terminated = stack(|b| &b.terminated);
+        let (k, b) = (rewards.size()[0], rewards.size()[1]);
+        let flat = |t: &Tensor| t.reshape([k * b, -1]);
+        let (r, d) = (rewards.reshape([k * b]), terminated.reshape([k * b]));
+        let y = match next_online {
+            Some(online) => double_dqn_target(&r, &d, self.gamma, &flat(next_target), &flat(online)),
+            None => dqn_target(&r, &d, self.gamma, &flat(next_target)),
+        }
+        .view([k, b]);
+        let q = q_all.gather(2, &actions, false).squeeze_dim(2);
+        let dq = loss_gradient_over(self.loss, &(&q - &y), b).unsqueeze(2);
+        let dz = q_all.zeros_like().scatter_(2, &actions, &dq);
+        (q, y, dz)
     }
 
     /// Every agent's target towards its online net by `tau` (1: copy).
@@ -307,6 +367,42 @@ mod tests {
                 .map(|(a, o)| a.online.greedy_action(o))
                 .collect();
             assert_eq!(batched, each);
+        }
+    }
+
+    /// The per-row loops (CPU batches) and the tensor expressions (any
+    /// device) give a group the same Q(s, a), targets and ∂loss/∂Q.
+    #[test]
+    fn the_row_loops_and_the_tensor_path_agree() {
+        for set in [&["algo=ddqn"][..], &["algo=dqn", "loss=huber"]] {
+            let seeds = [0, 1, 2];
+            let mut together = agents(&seeds, set);
+            let mut refs: Vec<&mut DqnAgent> = together.iter_mut().collect();
+            let group = BatchedAgents::adopt(&mut refs).expect("MLPs of one shape");
+            let mut rng = InitRng::new(7);
+            let batches: Vec<Batch> = seeds.iter().map(|_| batch(&mut rng, 16)).collect();
+            let stack =
+                |f: fn(&Batch) -> &Tensor| Tensor::stack(&batches.iter().map(f).collect::<Vec<_>>(), 0);
+            let (obs, next_obs) = (stack(|b| &b.obs), stack(|b| &b.next_obs));
+            tch::no_grad(|| {
+                let q_all = BatchedAgents::forward(&group.layers, &obs, None);
+                let target = BatchedAgents::forward(&group.target_layers, &next_obs, None);
+                let online = group
+                    .double
+                    .then(|| BatchedAgents::forward(&group.layers, &next_obs, None));
+                let loops = group
+                    .rows_of(&batches, &q_all, &target, online.as_ref())
+                    .expect("CPU rows");
+                let tensors = group.tensor_rows(&batches, &q_all, &target, online.as_ref());
+                for (a, b, what) in [
+                    (&loops.0, &tensors.0, "q"),
+                    (&loops.1, &tensors.1, "y"),
+                    (&loops.2, &tensors.2, "dq"),
+                ] {
+                    assert_eq!(a.size(), b.size(), "{set:?} {what}");
+                    assert!(a.allclose(b, 1e-6, 1e-7, false), "{set:?} {what}");
+                }
+            });
         }
     }
 }
