@@ -104,7 +104,7 @@ pub fn probe(id: &str) -> Result<&'static str, String> {
     if id.is_empty() || id.chars().any(|c| c.is_whitespace() || c.is_control()) {
         return Err("a Gymnasium id such as gym:LunarLander-v3 or gym:ALE/Pong-v5".into());
     }
-    let bridge = Bridge::spawn(&python(), id, timeout())?;
+    let bridge = Bridge::spawn(&python(), id, timeout()?)?;
     let spec = bridge.spec.clone();
     if spec.n_actions == 0 {
         return Err("its action space has no actions".into());
@@ -148,14 +148,23 @@ pub fn python() -> PathBuf {
     }
 }
 
-/// `TRAINER_GYM_TIMEOUT` (seconds, 0.001 to 1 000 000), else 60 s.
-fn timeout() -> Duration {
-    let secs = std::env::var("TRAINER_GYM_TIMEOUT")
-        .ok()
-        .and_then(|s| s.trim().parse::<f64>().ok())
-        .filter(|s| (0.001..=1e6).contains(s))
-        .unwrap_or(DEFAULT_TIMEOUT_S);
-    Duration::from_secs_f64(secs)
+/// `TRAINER_GYM_TIMEOUT` (seconds, 0.001 to 1 000 000), 60 s where unset;
+/// anything else set there is an error naming it and what is allowed.
+fn timeout() -> Result<Duration, String> {
+    let Some(raw) = std::env::var_os("TRAINER_GYM_TIMEOUT") else {
+        return Ok(Duration::from_secs_f64(DEFAULT_TIMEOUT_S));
+    };
+    parse_timeout(&raw.to_string_lossy())
+}
+
+/// A `TRAINER_GYM_TIMEOUT` value in seconds.
+fn parse_timeout(raw: &str) -> Result<Duration, String> {
+    match raw.trim().parse::<f64>() {
+        Ok(secs) if (0.001..=1e6).contains(&secs) => Ok(Duration::from_secs_f64(secs)),
+        _ => Err(format!(
+            "TRAINER_GYM_TIMEOUT={raw:?}: expected seconds from 0.001 to 1000000 (unset: {DEFAULT_TIMEOUT_S} s)"
+        )),
+    }
 }
 
 /// One child process and its pipes.
@@ -427,7 +436,7 @@ impl GymEnv {
             env: name.to_string(),
             why,
         };
-        let bridge = Bridge::spawn(&python(), id, timeout()).map_err(failed)?;
+        let bridge = Bridge::spawn(&python(), id, timeout().map_err(failed)?).map_err(failed)?;
         Ok(Self::with_bridge(name, bridge, seed))
     }
 
@@ -615,6 +624,19 @@ impl Env for GymEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_timeout_outside_its_range_or_not_a_number_is_refused_by_name() {
+        assert_eq!(parse_timeout("2.5"), Ok(Duration::from_millis(2500)));
+        assert_eq!(parse_timeout(" 60 "), Ok(Duration::from_secs(60)));
+        for bad in ["abc", "", "0", "-1", "1e7", "NaN", "inf"] {
+            let why = parse_timeout(bad).expect_err(bad);
+            assert!(
+                why.starts_with(&format!("TRAINER_GYM_TIMEOUT={bad:?}")) && why.contains("0.001 to 1000000"),
+                "{why}"
+            );
+        }
+    }
 
     /// A child running `code` instead of the bridge.
     fn fake(code: &str, timeout_s: f64) -> Result<Bridge, String> {
