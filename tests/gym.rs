@@ -241,6 +241,7 @@ fn an_atari_game_goes_through_the_pixel_pipeline_and_trains() {
         frame_size: 84,
         frame_stack: 4,
         action_repeat: 1,
+        crop: None,
     };
     let mut pong = env::make(id, 0, settings).expect("starts");
     assert_eq!(pong.observation_dim(), 4 * 84 * 84);

@@ -155,6 +155,7 @@ impl Config {
         }
         if PixelKeys::applies(common).is_ok() {
             self.pixels.validate()?;
+            self.pixels.validate_crop(common.env)?;
             if self.dqn.buffer_size <= self.pixels.frame_stack {
                 return Err(format!(
                     "buffer_size = {} must exceed frame_stack = {}: a pixel transition needs its stack of frames in the buffer",
@@ -622,5 +623,29 @@ mod tests {
             assert!(at(size, "cnn2013").is_ok(), "{size}");
         }
         assert!(at(84, "nature").is_ok() && at(44, "nature").is_ok() && at(40, "nature").is_err());
+    }
+
+    #[test]
+    fn a_crop_outside_the_scene_or_empty_is_refused_and_a_good_one_reaches_the_env() {
+        let at = |crop: &str| {
+            let sets = [format!("frame_crop={crop}")];
+            load_or(None, builtin(Some(EnvId::CartPolePixels), None), &sets)
+        };
+        let cfg = at("[0, 160, 600, 320]").expect("inside the 600 × 400 scene");
+        assert_eq!(cfg.pixel_settings().crop, Some([0, 160, 600, 320]));
+        assert_eq!(at("[]").expect("the whole scene").pixel_settings().crop, None);
+        for bad in [
+            "[0, 160, 601, 320]",
+            "[10, 10, 10, 20]",
+            "[0, 0, 600]",
+            "[5, 300, 50, 200]",
+        ] {
+            let err = at(bad).err().map(|e| e.to_string()).unwrap_or_default();
+            assert!(
+                err.starts_with(&format!("--set frame_crop={bad}: frame_crop = "))
+                    && err.contains("x0 < x1 ≤ 600 and y0 < y1 ≤ 400"),
+                "{bad}: {err}"
+            );
+        }
     }
 }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use super::check;
 use super::common::CommonKeys;
 use super::dqn::pixel_envs;
-use crate::env::PixelSettings;
+use crate::env::{EnvId, PixelSettings};
 
 /// The keys of the pixel envs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -22,6 +22,10 @@ pub struct PixelKeys {
     /// Atari DQN does; the returns reported, evaluated and used to keep the
     /// best weights stay raw.
     pub clip_rewards: bool,
+    /// The part `[x0, y0, x1, y1]` of the scene the frame shows (the
+    /// scene's pixels, x right, y down), scaled to `frame_size` ×
+    /// `frame_size`; `[]`: the whole scene.
+    pub frame_crop: Vec<usize>,
 }
 
 impl Default for PixelKeys {
@@ -31,6 +35,7 @@ impl Default for PixelKeys {
             frame_stack: 4,
             action_repeat: 4,
             clip_rewards: false,
+            frame_crop: Vec::new(),
         }
     }
 }
@@ -60,12 +65,34 @@ impl PixelKeys {
         check::count("action_repeat", self.action_repeat as u64, 1, 100)
     }
 
+    /// `frame_crop` against the scene of `env`: `[]`, or four values
+    /// inside it that enclose some of it.
+    pub fn validate_crop(&self, env: EnvId) -> Result<(), String> {
+        if self.frame_crop.is_empty() {
+            return Ok(());
+        }
+        let shown = format!("frame_crop = {:?}", self.frame_crop);
+        let Some(scene) = crate::render::scene(env) else {
+            return Err(format!(
+                "{shown}: crops trainer's own scenes only; env = '{env}' brings its own images"
+            ));
+        };
+        let (w, h) = (scene.width, scene.height);
+        match self.frame_crop[..] {
+            [x0, y0, x1, y1] if x0 < x1 && y0 < y1 && x1 <= w && y1 <= h => Ok(()),
+            _ => Err(format!(
+                "{shown}: expected [] (the whole scene) or [x0, y0, x1, y1] with x0 < x1 ≤ {w} and y0 < y1 ≤ {h} ({env}'s scene is {w} × {h}, x right, y down)"
+            )),
+        }
+    }
+
     /// The pixel wrapper's settings.
     pub fn settings(&self) -> PixelSettings {
         PixelSettings {
             frame_size: self.frame_size,
             frame_stack: self.frame_stack,
             action_repeat: self.action_repeat,
+            crop: <[usize; 4]>::try_from(self.frame_crop.as_slice()).ok(),
         }
     }
 }

@@ -30,6 +30,9 @@ pub struct PixelSettings {
     pub frame_size: usize,
     pub frame_stack: usize,
     pub action_repeat: usize,
+    /// The part `[x0, y0, x1, y1]` of the scene (or the env's image) the
+    /// frame shows, in its pixels, x right and y down; `None`: all of it.
+    pub crop: Option<[usize; 4]>,
 }
 
 impl Default for PixelSettings {
@@ -39,6 +42,7 @@ impl Default for PixelSettings {
             frame_size: 84,
             frame_stack: 4,
             action_repeat: 4,
+            crop: None,
         }
     }
 }
@@ -77,7 +81,8 @@ impl PixelEnv {
         let scene = render::scene(id).expect("a pixel id of ours has a scene");
         let (width, height) = (scene.width, scene.height);
         let mut env = Self::with_source(inner, id.name(), Source::Scene(scene), width, height, settings);
-        env.canvas = Canvas::scaled(settings.frame_size, settings.frame_size, width, height);
+        let [x0, y0, x1, y1] = settings.crop.unwrap_or([0, 0, width, height]).map(|v| v as f64);
+        env.canvas = Canvas::window(settings.frame_size, settings.frame_size, [x0, y0, x1, y1]);
         env
     }
 
@@ -99,18 +104,21 @@ impl PixelEnv {
         height: usize,
         settings: PixelSettings,
     ) -> Self {
-        let spans = |from: usize, to: usize| -> Vec<(usize, usize)> {
+        // Each output pixel averages the source pixels of [start, end) it covers.
+        let spans = |start: usize, end: usize, to: usize| -> Vec<(usize, usize)> {
+            let from = end.saturating_sub(start).max(1);
             (0..to)
                 .map(|i| {
-                    let lo = i * from / to;
-                    let hi = ((i + 1) * from / to).max(lo + 1);
+                    let lo = start + i * from / to;
+                    let hi = (start + (i + 1) * from / to).max(lo + 1);
                     (lo, hi)
                 })
                 .collect()
         };
+        let [x0, y0, x1, y1] = settings.crop.unwrap_or([0, 0, width, height]);
         Self {
-            columns: spans(width, settings.frame_size),
-            rows: spans(height, settings.frame_size),
+            columns: spans(x0, x1.min(width), settings.frame_size),
+            rows: spans(y0, y1.min(height), settings.frame_size),
             canvas: Canvas::new(width, height),
             last_obs: Vec::new(),
             frames: VecDeque::with_capacity(settings.frame_stack),
@@ -272,6 +280,7 @@ mod tests {
             frame_size: 42,
             frame_stack: 3,
             action_repeat: 2,
+            crop: None,
         }
     }
 
@@ -378,19 +387,21 @@ mod tests {
         assert_eq!(env.max_episode_steps(), Some(250));
     }
 
-    /// The big frame averaged over each small pixel's exact footprint
-    /// (fractional source pixels weighted by their overlap), in luma.
-    fn box_filtered(big: &Canvas, size: usize) -> Vec<f64> {
+    /// The part `[x0, y0, x1, y1]` of the big frame averaged over each
+    /// small pixel's exact footprint (fractional source pixels weighted by
+    /// their overlap), in luma.
+    fn box_filtered(big: &Canvas, size: usize, [x0, y0, x1, y1]: [usize; 4]) -> Vec<f64> {
         let luma = |x: usize, y: usize| {
             let p = big.pixel(x, y);
             (299.0 * p[0] as f64 + 587.0 * p[1] as f64 + 114.0 * p[2] as f64) / 1000.0
         };
-        let weights = |i: usize, from: usize| -> Vec<(usize, f64)> {
+        let weights = |i: usize, start: usize, end: usize| -> Vec<(usize, f64)> {
+            let from = (end - start) as f64;
             let (lo, hi) = (
-                i as f64 * from as f64 / size as f64,
-                (i + 1) as f64 * from as f64 / size as f64,
+                start as f64 + i as f64 * from / size as f64,
+                start as f64 + (i + 1) as f64 * from / size as f64,
             );
-            (lo.floor() as usize..(hi.ceil() as usize).min(from))
+            (lo.floor() as usize..(hi.ceil() as usize).min(end))
                 .map(|j| (j, (hi.min(j as f64 + 1.0) - lo.max(j as f64)).max(0.0)))
                 .collect()
         };
@@ -398,8 +409,8 @@ mod tests {
         for y in 0..size {
             for x in 0..size {
                 let (mut sum, mut area) = (0.0, 0.0);
-                for &(sy, wy) in &weights(y, big.height) {
-                    for &(sx, wx) in &weights(x, big.width) {
+                for &(sy, wy) in &weights(y, y0, y1) {
+                    for &(sx, wx) in &weights(x, x0, x1) {
                         sum += wx * wy * luma(sx, sy);
                         area += wx * wy;
                     }
@@ -421,11 +432,24 @@ mod tests {
             EnvId::CatchPixels,
         ] {
             let scene = render::scene(id).expect("scene");
-            for size in [84, 40] {
+            let whole = [0, 0, scene.width, scene.height];
+            // A crop: CartPole's band from the pole's highest tip to below the
+            // cart, squeezed unevenly into the square; elsewhere an inner part.
+            let crop = match id {
+                EnvId::CartPolePixels => [0, 160, 600, 320],
+                _ => [
+                    scene.width / 8,
+                    scene.height / 4,
+                    scene.width * 7 / 8,
+                    scene.height,
+                ],
+            };
+            for (size, crop) in [(84, whole), (40, whole), (60, crop)] {
                 let settings = PixelSettings {
                     frame_size: size,
                     frame_stack: 1,
                     action_repeat: 1,
+                    crop: (crop != whole).then_some(crop),
                 };
                 let mut env = crate::env::make(id, 0, settings).expect("builds");
                 let (mut worst, mut total, mut count) = (0f64, 0f64, 0usize);
@@ -442,7 +466,7 @@ mod tests {
                     let small = env.set_state(&state).expect("its own state");
                     let mut big = Canvas::new(scene.width, scene.height);
                     (scene.draw)(&state, &mut big);
-                    for (s, b) in small.iter().zip(box_filtered(&big, size)) {
+                    for (s, b) in small.iter().zip(box_filtered(&big, size, crop)) {
                         let d = (*s as f64 - b).abs();
                         off += usize::from(d > 4.0);
                         worst = worst.max(d);
@@ -452,7 +476,9 @@ mod tests {
                 }
                 let mean = total / count as f64;
                 let share = off as f64 / count as f64;
-                eprintln!("{id} at {size}: worst {worst:.1}, mean {mean:.3}, share over 4 levels {share:.5}");
+                eprintln!(
+                    "{id} at {size} of {crop:?}: worst {worst:.1}, mean {mean:.3}, share over 4 levels {share:.5}"
+                );
                 // The big frame's own edges are anti-aliased by distance, not
                 // area (a few levels); where two shapes' edges share a small
                 // pixel (the axle on the pole, MountainCar's hill segments at their
@@ -460,7 +486,7 @@ mod tests {
                 // overlap twice (up to ~40 levels, a handful of pixels a frame).
                 assert!(
                     worst <= 48.0 && mean <= 0.15 && share <= 0.008,
-                    "{id} at {size}: worst {worst:.1}, mean {mean:.3}, {share:.5} of pixels off by more than 4"
+                    "{id} at {size} of {crop:?}: worst {worst:.1}, mean {mean:.3}, {share:.5} of pixels off by more than 4"
                 );
             }
         }

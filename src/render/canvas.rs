@@ -32,6 +32,8 @@ pub struct Canvas {
     /// Drawing coordinates are multiplied by these (x, y) and shapes are
     /// covered exactly; `None`: coordinates are this canvas's pixels.
     scale: Option<(f64, f64)>,
+    /// The scene point drawn at this canvas's top-left corner (a window's).
+    origin: (f64, f64),
 }
 
 impl Canvas {
@@ -41,17 +43,26 @@ impl Canvas {
             height,
             pixels: vec![255; width * height * 3],
             scale: None,
+            origin: (0.0, 0.0),
         }
     }
 
     /// A `width` × `height` canvas that takes coordinates of a
     /// `full_width` × `full_height` scene (see the module note).
     pub fn scaled(width: usize, height: usize, full_width: usize, full_height: usize) -> Self {
+        Self::window(width, height, [0.0, 0.0, full_width as f64, full_height as f64])
+    }
+
+    /// A `width` × `height` canvas showing the part `[x0, y0, x1, y1]` of
+    /// a scene (in the scene's coordinates), scaled to fill it exactly as
+    /// [`Canvas::scaled`] scales the whole.
+    pub fn window(width: usize, height: usize, [x0, y0, x1, y1]: [f64; 4]) -> Self {
         Self {
             scale: Some((
-                width as f64 / full_width.max(1) as f64,
-                height as f64 / full_height.max(1) as f64,
+                width as f64 / (x1 - x0).max(1e-9),
+                height as f64 / (y1 - y0).max(1e-9),
             )),
+            origin: (x0, y0),
             ..Self::new(width, height)
         }
     }
@@ -95,7 +106,11 @@ impl Canvas {
             return;
         }
         if let Some((sx, sy)) = self.scale {
-            let scaled: Vec<(f64, f64)> = points.iter().map(|&(x, y)| (x * sx, y * sy)).collect();
+            let (ox, oy) = self.origin;
+            let scaled: Vec<(f64, f64)> = points
+                .iter()
+                .map(|&(x, y)| ((x - ox) * sx, (y - oy) * sy))
+                .collect();
             return self.cover_convex(&scaled, color);
         }
         let edges = inward_edges(points);
