@@ -285,8 +285,9 @@ impl DqnAgent {
     /// forward of s and s′ together through the online net (`[2B, obs]`:
     /// one pass over its weights where Double DQN needs both), one of s′
     /// through the target net, the per-row arithmetic in plain loops
-    /// (`agent::rows`), the written-out backward. The same values as the
-    /// tensor path below.
+    /// (`agent::rows`), the written-out backward. The same arithmetic as
+    /// the tensor path below (its matrix products on 2B rows instead of
+    /// twice B may round differently on some CPU; on this one they do not).
     fn update_mlp_on_cpu(&mut self, batch: &Batch) -> Option<UpdateStats> {
         let Gradient::WrittenOut(mlp) = &self.gradient else {
             return None;
@@ -296,9 +297,17 @@ impl DqnAgent {
         }
         let rows = Rows::of(batch)?;
         let b = rows.len() as i64;
+        if batch.obs.size().first() != Some(&b) || batch.next_obs.size().first() != Some(&b) {
+            return None;
+        }
         // The target net first: the online net's weights are then the
         // freshest in cache for its forward, backward and optimiser step.
-        let next_q_target = rows::host_f32(&tch::no_grad(|| self.target.forward(&batch.next_obs)))?;
+        let next_q_target = tch::no_grad(|| self.target.forward(&batch.next_obs));
+        let n = match next_q_target.size()[..] {
+            [r, n] if r == b && n > 0 && rows.actions_below(n as usize) => n as usize,
+            _ => return None,
+        };
+        let next_q_target = rows::host_f32(&next_q_target)?;
         let (q_all, inputs, next_q_online) = if self.double {
             let (q_both, inputs) = mlp.forward(&Tensor::cat(&[&batch.obs, &batch.next_obs], 0));
             let q_both = rows::host_f32(&q_both)?;
@@ -310,10 +319,6 @@ impl DqnAgent {
             let (q_all, inputs) = mlp.forward(&batch.obs);
             (rows::host_f32(&q_all)?, inputs, None)
         };
-        let n = q_all.len() / rows.len().max(1);
-        if n == 0 || !rows.actions_below(n) {
-            return None;
-        }
         let y = rows.targets(&next_q_target, next_q_online.as_deref(), n, self.gamma);
         let (q, dq) = rows.q_and_gradient(&q_all, &y, n, self.loss);
         mlp.backward(&inputs, Tensor::from_slice(&dq).view([b, n as i64]));
@@ -575,7 +580,7 @@ mod tests {
 
     #[test]
     fn the_written_out_gradient_steps_as_autograd_does() {
-        // The last case: n-step discounts and importance weights.
+        // The last case: a dueling net, n-step discounts and importance weights.
         for (algo, loss, max_grad_norm, extras) in [
             (Algo::Ddqn, Loss::Mse, 0.0, false),
             (Algo::Dqn, Loss::Huber, 0.5, false),
@@ -584,6 +589,7 @@ mod tests {
             let mut cfg = Config::default();
             (cfg.common.algo, cfg.common.learning_rate) = (algo, 1e-2);
             (cfg.dqn.loss, cfg.dqn.max_grad_norm) = (loss, max_grad_norm);
+            cfg.rainbow.dueling = extras;
             let build = || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(5)).expect("agent");
             let (mut manual, mut autograd) = (build(), build());
             autograd.gradient = Gradient::Autograd;
@@ -596,6 +602,12 @@ mod tests {
                 batch.discounts = Some(t1(&[0.99, 0.5, 0.970299]));
                 batch.weights = Some(t1(&[0.3, 1.0, 0.7]));
             }
+            // The CPU path of an MLP is the one under test (it writes the
+            // gradient buffer only; the next update overwrites it).
+            assert!(
+                manual.update_mlp_on_cpu(&batch).is_some(),
+                "{algo:?} takes the row loops"
+            );
             for _ in 0..20 {
                 let (a, b) = (manual.update(&batch), autograd.update(&batch));
                 assert!((a.td_loss() - b.td_loss()).abs() < 1e-5 && (a.q_mean() - b.q_mean()).abs() < 1e-5);

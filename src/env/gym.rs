@@ -148,13 +148,13 @@ pub fn python() -> PathBuf {
     }
 }
 
-/// `TRAINER_GYM_TIMEOUT` (seconds, 0.001 to 1 000 000), 60 s where unset;
-/// anything else set there is an error naming it and what is allowed.
+/// `TRAINER_GYM_TIMEOUT` (seconds, 0.001 to 1 000 000), 60 s where unset
+/// or empty; anything else set there is an error naming it and what is allowed.
 fn timeout() -> Result<Duration, String> {
-    let Some(raw) = std::env::var_os("TRAINER_GYM_TIMEOUT") else {
-        return Ok(Duration::from_secs_f64(DEFAULT_TIMEOUT_S));
-    };
-    parse_timeout(&raw.to_string_lossy())
+    match std::env::var_os("TRAINER_GYM_TIMEOUT") {
+        Some(raw) if !raw.to_string_lossy().trim().is_empty() => parse_timeout(&raw.to_string_lossy()),
+        _ => Ok(Duration::from_secs_f64(DEFAULT_TIMEOUT_S)),
+    }
 }
 
 /// A `TRAINER_GYM_TIMEOUT` value in seconds.

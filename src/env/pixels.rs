@@ -55,6 +55,14 @@ enum Source {
     Image { channels: usize },
 }
 
+/// `crop` where it lies inside a `width` × `height` source and encloses
+/// some of it, else the whole source (the config refuses such crops; this
+/// keeps a `PixelSettings` made in code from reading outside the frame).
+fn crop_within(crop: Option<[usize; 4]>, width: usize, height: usize) -> [usize; 4] {
+    crop.filter(|&[x0, y0, x1, y1]| x0 < x1 && y0 < y1 && x1 <= width && y1 <= height)
+        .unwrap_or([0, 0, width, height])
+}
+
 /// An env observed through its scene (or its own images).
 pub struct PixelEnv {
     inner: Box<dyn Env>,
@@ -81,7 +89,7 @@ impl PixelEnv {
         let scene = render::scene(id).expect("a pixel id of ours has a scene");
         let (width, height) = (scene.width, scene.height);
         let mut env = Self::with_source(inner, id.name(), Source::Scene(scene), width, height, settings);
-        let [x0, y0, x1, y1] = settings.crop.unwrap_or([0, 0, width, height]).map(|v| v as f64);
+        let [x0, y0, x1, y1] = crop_within(settings.crop, width, height).map(|v| v as f64);
         env.canvas = Canvas::window(settings.frame_size, settings.frame_size, [x0, y0, x1, y1]);
         env
     }
@@ -115,10 +123,10 @@ impl PixelEnv {
                 })
                 .collect()
         };
-        let [x0, y0, x1, y1] = settings.crop.unwrap_or([0, 0, width, height]);
+        let [x0, y0, x1, y1] = crop_within(settings.crop, width, height);
         Self {
-            columns: spans(x0, x1.min(width), settings.frame_size),
-            rows: spans(y0, y1.min(height), settings.frame_size),
+            columns: spans(x0, x1, settings.frame_size),
+            rows: spans(y0, y1, settings.frame_size),
             canvas: Canvas::new(width, height),
             last_obs: Vec::new(),
             frames: VecDeque::with_capacity(settings.frame_stack),

@@ -140,6 +140,14 @@ impl BatchedAgents {
     /// targets, Q(s, a) and ∂loss/∂θ for all at once, then each agent's own
     /// optimiser step (its clipping, its moments) on its slice.
     pub fn update(&self, agents: &mut [&mut DqnAgent], batches: &[Batch]) -> GroupStats {
+        // Groups are one-step uniform replay only (`group::not_batchable`):
+        // the tensor path below has no n-step discounts or weights.
+        debug_assert!(
+            batches
+                .iter()
+                .all(|b| b.discounts.is_none() && b.weights.is_none()),
+            "a batched group draws one-step uniform batches"
+        );
         let stack = |f: fn(&Batch) -> &Tensor| Tensor::stack(&batches.iter().map(f).collect::<Vec<_>>(), 0);
         let obs = stack(|b| &b.obs);
         let next_obs = stack(|b| &b.next_obs);
@@ -198,12 +206,18 @@ impl BatchedAgents {
     ) -> Option<(Tensor, Tensor, Tensor)> {
         let rows: Vec<Rows> = batches.iter().map(Rows::of).collect::<Option<_>>()?;
         let (k, b) = (rows.len(), rows.first()?.len());
+        let [qk, qb, n] = q_all.size()[..] else {
+            return None;
+        };
+        if (qk, qb) != (k as i64, b as i64) || next_target.size() != q_all.size() {
+            return None;
+        }
         let (q_all, next_target) = (host_f32(q_all)?, host_f32(next_target)?);
         let next_online = match next_online {
             Some(t) => Some(host_f32(t)?),
             None => None,
         };
-        let n = q_all.len() / (k * b).max(1);
+        let n = n as usize;
         if n == 0 || rows.iter().any(|r| r.len() != b || !r.actions_below(n)) {
             return None;
         }

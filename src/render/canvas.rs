@@ -50,7 +50,8 @@ impl Canvas {
     /// A `width` × `height` canvas that takes coordinates of a
     /// `full_width` × `full_height` scene (see the module note).
     pub fn scaled(width: usize, height: usize, full_width: usize, full_height: usize) -> Self {
-        Self::window(width, height, [0.0, 0.0, full_width as f64, full_height as f64])
+        let (w, h) = (full_width.max(1) as f64, full_height.max(1) as f64);
+        Self::window(width, height, [0.0, 0.0, w, h])
     }
 
     /// A `width` × `height` canvas showing the part `[x0, y0, x1, y1]` of
