@@ -130,6 +130,10 @@ pub struct EvalArgs {
     /// Keep every K-th frame in the GIF (each shown K times as long).
     #[arg(long, value_name = "K", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub gif_every: u64,
+    /// Draw the GIF's scene at this fraction of its full size (0.25 to 1;
+    /// 0.5 halves each side, for a file about half as large).
+    #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = gif_scale)]
+    pub gif_scale: f64,
     /// Print the report as JSON instead of text.
     #[arg(long)]
     pub json: bool,
@@ -237,5 +241,13 @@ pub fn exit_code(e: &anyhow::Error) -> u8 {
         Some(e) => e.exit_code(),
         None if e.is::<ConfigError>() || e.is::<EnvError>() => 2,
         None => 1,
+    }
+}
+
+/// A `--gif-scale` value: a number from 0.25 to 1.
+fn gif_scale(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(s) if (0.25..=1.0).contains(&s) => Ok(s),
+        _ => Err("expected a number from 0.25 to 1 (the scene's full size)".to_string()),
     }
 }

@@ -75,6 +75,71 @@ fn eval_writes_a_gif_with_the_expected_frames_size_and_delays() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `--gif-scale 0.5` draws the scene at half its size on each side (the
+/// same frames, each the exact area of the full scene it covers) into a
+/// smaller file; a scale outside [0.25, 1] is a one-line error.
+#[test]
+fn a_scaled_gif_is_smaller_and_a_bad_scale_is_refused() {
+    let dir = common::temp_dir("eval-gif-scale");
+    let run = dir.join("run");
+    train_short(&run);
+    let record = |scale: &str, name: &str| {
+        let path = dir.join(name);
+        let out = common::trainer()
+            .args([
+                "eval",
+                "--episodes",
+                "2",
+                "--max-steps",
+                "60",
+                "--gif-scale",
+                scale,
+                "--run",
+            ])
+            .arg(&run)
+            .arg("--gif")
+            .arg(&path)
+            .output()
+            .expect("eval runs");
+        (out, path)
+    };
+    let (full, full_path) = record("1", "full.gif");
+    let (half, half_path) = record("0.5", "half.gif");
+    for out in [&full, &half] {
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let frames = |path: &Path| {
+        let mut decoder = gif::DecodeOptions::new()
+            .read_info(std::fs::File::open(path).expect("gif written"))
+            .expect("gif decodes");
+        let size = (decoder.width(), decoder.height());
+        let mut n = 0;
+        while let Ok(Some(_)) = decoder.read_next_frame() {
+            n += 1;
+        }
+        (size, n)
+    };
+    let ((full_size, full_frames), (half_size, half_frames)) = (frames(&full_path), frames(&half_path));
+    assert_eq!((full_size, half_size), ((600, 400), (300, 200)));
+    assert_eq!(full_frames, half_frames, "the same frames, none dropped");
+    let bytes = |p: &Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+    assert!(
+        bytes(&half_path) * 10 < bytes(&full_path) * 7,
+        "{} vs {} bytes",
+        bytes(&half_path),
+        bytes(&full_path)
+    );
+    let (bad, bad_path) = record("3", "bad.gif");
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("'3'") && err.contains("--gif-scale") && err.contains("from 0.25 to 1"),
+        "{err}"
+    );
+    assert!(!bad_path.exists(), "nothing written");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn bad_run_folders_and_checkpoints_are_one_line_errors() {
     let dir = common::temp_dir("eval-bad");

@@ -44,6 +44,8 @@ pub struct EvalOptions {
     pub gif_episodes: Option<usize>,
     /// Keep every k-th frame.
     pub gif_every: usize,
+    /// The scene drawn at this fraction of its full size (0.25 to 1).
+    pub gif_scale: f64,
 }
 
 /// A written GIF.
@@ -98,6 +100,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<u8> {
         gif: args.gif,
         gif_episodes: args.gif_episodes.map(|n| n as usize),
         gif_every: args.gif_every as usize,
+        gif_scale: args.gif_scale,
     };
     let report = evaluate(&opts);
     if interrupt::requested() {
@@ -333,18 +336,28 @@ impl Recorder {
         let delay_cs = ((100.0 * (opts.gif_every * steps_per_frame) as f64) / scene.fps as f64)
             .round()
             .max(1.0) as u16;
-        let view = pixels.map(|p| AgentView::new(p, scene.height));
-        let width = scene.width + view.as_ref().map_or(0, |v| v.width());
+        // At a smaller scale the scene is drawn straight at that size, each
+        // pixel the exact area it covers (as a pixel env's frames are).
+        let scale = opts.gif_scale.clamp(0.25, 1.0);
+        let at = |n: usize| ((n as f64 * scale).round() as usize).max(1);
+        let (scene_width, height) = (at(scene.width), at(scene.height));
+        let scene_canvas = if scale < 1.0 {
+            Canvas::scaled(scene_width, height, scene.width, scene.height)
+        } else {
+            Canvas::new(scene.width, scene.height)
+        };
+        let view = pixels.map(|p| AgentView::new(p, height));
+        let width = scene_width + view.as_ref().map_or(0, |v| v.width());
         let palette = match view {
             Some(_) => render::gif::palette_with_greys(scene.colors, 64),
             None => render::gif::palette(scene.colors),
         };
         Ok(Self {
             scene,
-            scene_canvas: Canvas::new(scene.width, scene.height),
-            canvas: Canvas::new(width, scene.height),
+            scene_canvas,
+            canvas: Canvas::new(width, height),
             view,
-            writer: GifWriter::with_palette(path, width, scene.height, palette)?,
+            writer: GifWriter::with_palette(path, width, height, palette)?,
             path: path.to_path_buf(),
             episodes: opts.gif_episodes.unwrap_or(usize::MAX),
             every: opts.gif_every,
@@ -374,16 +387,18 @@ impl Recorder {
         }
         self.label_age += self.every;
         let (episode, t, total) = self.label;
-        // A narrow scene (Catch's board) gets a short label at half the size.
-        let (label, scale) = if self.scene.width >= 300 {
-            (format!("EPISODE {episode}  STEP {t}  RETURN {total}"), 2)
-        } else {
-            (format!("E{episode} T{t} R{total}"), 1)
+        // The long label is 32 characters of 6 pixels at most: doubled where
+        // the scene is 400 wide; a narrow scene (Catch's board) gets a short one.
+        let long = format!("EPISODE {episode}  STEP {t}  RETURN {total}");
+        let (label, scale) = match self.scene_canvas.width {
+            w if w >= 400 => (long, 2),
+            w if w >= 200 => (long, 1),
+            _ => (format!("E{episode} T{t} R{total}"), 1),
         };
         self.scene_canvas.text(8, 8, scale, &label, self.scene.ink);
         blit(&self.scene_canvas, &mut self.canvas, 0, 0);
         if let Some(view) = &self.view {
-            view.draw(m.obs, &mut self.canvas, self.scene.width);
+            view.draw(m.obs, &mut self.canvas, self.scene_canvas.width);
         }
         self.draw_time += started.elapsed();
         let started = Instant::now();
