@@ -14,7 +14,8 @@
 //!
 //! An MLP's gradient is written out, a conv net's comes from autograd
 //! (`agent::backprop::Gradient`); both land in the optimiser's flat
-//! gradient buffer. A C51 head (`distributional = true`) learns by the
+//! gradient buffer. On the CPU an MLP's per-row steps (the target, Q(s, a),
+//! ∂loss/∂Q) are plain loops (`agent::rows`) instead of small tensor calls. A C51 head (`distributional = true`) learns by the
 //! cross-entropy to its projected target (`agent::distributional`), through
 //! autograd, with Double DQN's choice of a' under `ddqn` and `rainbow`.
 //! Noisy layers draw new noise for every update (online and target nets
@@ -310,11 +311,11 @@ impl DqnAgent {
         let next_q_target = rows::host_f32(&next_q_target)?;
         let (q_all, inputs, next_q_online) = if self.double {
             let (q_both, inputs) = mlp.forward(&Tensor::cat(&[&batch.obs, &batch.next_obs], 0));
-            let q_both = rows::host_f32(&q_both)?;
+            let mut q_all = rows::host_f32(&q_both)?;
             // The rows of s: views of the first B rows of each layer's input.
             let inputs: Vec<Tensor> = inputs.iter().map(|h| h.narrow(0, 0, b)).collect();
-            let half = q_both.len() / 2;
-            (q_both[..half].to_vec(), inputs, Some(q_both[half..].to_vec()))
+            let next_q_online = q_all.split_off(q_all.len() / 2);
+            (q_all, inputs, Some(next_q_online))
         } else {
             let (q_all, inputs) = mlp.forward(&batch.obs);
             (rows::host_f32(&q_all)?, inputs, None)

@@ -78,8 +78,8 @@ impl PixelKeys {
             ));
         };
         let (w, h) = (scene.width, scene.height);
-        match self.frame_crop[..] {
-            [x0, y0, x1, y1] if x0 < x1 && y0 < y1 && x1 <= w && y1 <= h => Ok(()),
+        match <[usize; 4]>::try_from(self.frame_crop.as_slice()) {
+            Ok(crop) if crate::env::pixels::crop_fits(crop, w, h) => Ok(()),
             _ => Err(format!(
                 "{shown}: expected [] (the whole scene) or [x0, y0, x1, y1] with x0 < x1 ≤ {w} and y0 < y1 ≤ {h} ({env}'s scene is {w} × {h}, x right, y down)"
             )),

@@ -59,8 +59,14 @@ enum Source {
 /// some of it, else the whole source (the config refuses such crops; this
 /// keeps a `PixelSettings` made in code from reading outside the frame).
 fn crop_within(crop: Option<[usize; 4]>, width: usize, height: usize) -> [usize; 4] {
-    crop.filter(|&[x0, y0, x1, y1]| x0 < x1 && y0 < y1 && x1 <= width && y1 <= height)
+    crop.filter(|&c| crop_fits(c, width, height))
         .unwrap_or([0, 0, width, height])
+}
+
+/// True when `[x0, y0, x1, y1]` lies inside a `width` × `height` source and
+/// encloses some of it (the config's check of `frame_crop` too).
+pub fn crop_fits([x0, y0, x1, y1]: [usize; 4], width: usize, height: usize) -> bool {
+    x0 < x1 && y0 < y1 && x1 <= width && y1 <= height
 }
 
 /// An env observed through its scene (or its own images).
