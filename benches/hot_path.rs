@@ -39,21 +39,31 @@ fn main() {
     for hidden in ["[16, 64, 16]", "[256, 256]"] {
         let overrides = vec![format!("hidden={hidden}"), "algo=ddqn".to_string()];
         let cfg = config::load(None, &overrides).expect("config");
-        let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
         // The update on batches sampled beforehand (as the plain-tch
-        // figures were taken), then the sampling on its own.
+        // figures were taken), then the sampling on its own; the update as
+        // `trainer train` runs it (direct BLAS calls, `agent::direct`) and
+        // on libtorch calls (where the direct path does not apply).
         let batches: Vec<_> = (0..64).map(|_| buffer.sample(64, &mut rng)).collect();
-        let mut k = 0;
-        let us = median_us(2000, || {
-            k += 1;
-            let _ = agent.update(&batches[k % batches.len()]);
-        });
-        println!("ddqn update, net {hidden}, batch 64: {us:.1} µs");
+        let update_us = |direct: bool| {
+            let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
+            if !direct {
+                agent.use_libtorch_update();
+            }
+            let mut k = 0;
+            median_us(2000, || {
+                k += 1;
+                let _ = agent.update(&batches[k % batches.len()]);
+            })
+        };
+        let (us, on_libtorch) = (update_us(true), update_us(false));
+        println!("ddqn update, net {hidden}, batch 64: {us:.1} µs (on libtorch calls: {on_libtorch:.1} µs)");
         let floor = matmul_floor(&cfg.dqn.hidden, 64);
         println!(
-            "  its matrix products alone (bare libtorch, same shapes): {floor:.1} µs; the update runs at {:.0} % of that floor",
-            100.0 * floor / us
+            "  its matrix products alone (bare libtorch, same shapes): {floor:.1} µs; the update runs at {:.0} % of that floor ({:.0} % on libtorch calls)",
+            100.0 * floor / us,
+            100.0 * floor / on_libtorch
         );
+        let agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
         let sample_us = median_us(2000, || {
             let _ = buffer.sample(64, &mut rng);
         });
@@ -125,9 +135,11 @@ fn matmul_floor(hidden: &[i64], b: i64) -> f64 {
     })
 }
 
-/// Many seeds' updates batched (`trainer::group::batched`) against the
-/// same updates one agent at a time: µs per round of K Double DQN updates
-/// (16-64-16, batch 64), each agent on its own freshly sampled batch.
+/// Many seeds' updates through the batched products
+/// (`trainer::group::batched`, on libtorch calls) against the same updates
+/// one agent at a time (each agent's direct update, as a group now takes
+/// them): µs per round of K Double DQN updates (16-64-16, batch 64), each
+/// agent on its own freshly sampled batch.
 fn batched_updates(buffer: &mut ReplayBuffer, rng: &mut StdRng) {
     let cfg = config::load(None, &[]).expect("the default config");
     for k in [1usize, 2, 5, 10] {
@@ -146,13 +158,14 @@ fn batched_updates(buffer: &mut ReplayBuffer, rng: &mut StdRng) {
         let mut together = make();
         let mut refs: Vec<&mut DqnAgent> = together.iter_mut().collect();
         let group = BatchedAgents::adopt(&mut refs).expect("batched");
+        refs.iter_mut().for_each(|a| a.use_libtorch_update());
         let batched = median_us(200, || {
             let batches: Vec<_> = (0..k).map(|_| buffer.sample(64, rng)).collect();
             group.update(&mut refs, &batches);
         });
         println!(
-            "{k:>2} ddqn updates, net [16, 64, 16]: one agent at a time {one_at_a_time:.0} µs, batched {batched:.0} µs ({:.2}x)",
-            one_at_a_time / batched
+            "{k:>2} ddqn updates, net [16, 64, 16]: one agent at a time (direct) {one_at_a_time:.0} µs, batched products {batched:.0} µs ({:.2}x the time)",
+            batched / one_at_a_time
         );
     }
 }

@@ -28,6 +28,7 @@ use std::collections::HashMap;
 use tch::{Kind, Tensor, nn};
 
 use crate::agent::backprop::{Gradient, td_loss};
+use crate::agent::direct::DirectUpdate;
 use crate::agent::distributional;
 use crate::agent::rows::{self, Rows};
 use crate::checkpoint;
@@ -123,6 +124,23 @@ impl UpdateStats {
         }
     }
 
+    /// Another handle on the same tensors.
+    pub fn shallow_clone(&self) -> Self {
+        Self {
+            q: self.q.shallow_clone(),
+            seen: match &self.seen {
+                Seen::Scalar { target, loss } => Seen::Scalar {
+                    target: target.shallow_clone(),
+                    loss: *loss,
+                },
+                Seen::Distributional { cross_entropy } => Seen::Distributional {
+                    cross_entropy: cross_entropy.shallow_clone(),
+                },
+            },
+            weights: self.weights.as_ref().map(Tensor::shallow_clone),
+        }
+    }
+
     /// The batch's mean TD loss (C51: the mean cross-entropy), unweighted.
     pub fn td_loss(&self) -> f64 {
         match &self.seen {
@@ -161,6 +179,8 @@ pub struct DqnAgent {
     optimizer: Optimizer,
     /// How ∂loss/∂θ is computed: written out for an MLP, autograd for a conv net.
     gradient: Gradient,
+    /// A plain MLP's gradient on the CPU without libtorch calls (`agent::direct`).
+    direct: Option<DirectUpdate>,
     /// (online, target) variables paired by name, for the target sync.
     pairs: Vec<(Tensor, Tensor)>,
     /// Double DQN's target (the online net picks a'), else DQN's.
@@ -194,11 +214,13 @@ impl DqnAgent {
         );
         let pairs = pair_by_name(&online.vs, &target.vs);
         let gradient = Gradient::for_network(&online, &optimizer);
+        let direct = direct_update(&online, &target, &optimizer);
         Ok(Self {
             online,
             target,
             optimizer,
             gradient,
+            direct,
             pairs,
             double: cfg.common.algo.is_double(),
             gamma: cfg.common.gamma,
@@ -297,6 +319,18 @@ impl DqnAgent {
             return None;
         }
         let rows = Rows::of(batch)?;
+        if let Some(direct) = &mut self.direct
+            && let Some((q, y)) = direct.gradient(batch, &rows, self.double, self.gamma, self.loss)
+        {
+            return Some(UpdateStats {
+                q: Tensor::from_slice(&q),
+                seen: Seen::Scalar {
+                    target: Tensor::from_slice(&y),
+                    loss: self.loss,
+                },
+                weights: batch.weights.as_ref().map(Tensor::shallow_clone),
+            });
+        }
         let b = rows.len() as i64;
         if batch.obs.size().first() != Some(&b) || batch.next_obs.size().first() != Some(&b) {
             return None;
@@ -353,6 +387,19 @@ impl DqnAgent {
             }
         });
         self.gradient = Gradient::for_network(&self.online, &self.optimizer);
+        self.direct = direct_update(&self.online, &self.target, &self.optimizer);
+    }
+
+    /// True when [`DqnAgent::update`] takes the libtorch-free CPU path
+    /// (`agent::direct`): a plain MLP on a libtorch with a BLAS to call.
+    pub fn updates_directly(&self) -> bool {
+        self.direct.is_some()
+    }
+
+    /// Makes [`DqnAgent::update`] take the libtorch path even where the
+    /// direct one applies (for comparisons: tests and benchmarks).
+    pub fn use_libtorch_update(&mut self) {
+        self.direct = None;
     }
 
     /// Values in the online network (and in each buffer `rebase` takes).
@@ -408,6 +455,11 @@ impl DqnAgent {
             .load_state(named)
             .map_err(|m| crate::Error::Input(format!("checkpoint {}: {m}", path.display())))
     }
+}
+
+/// The libtorch-free CPU gradient of a plain MLP, where it applies.
+fn direct_update(online: &QNetwork, target: &QNetwork, optimizer: &Optimizer) -> Option<DirectUpdate> {
+    DirectUpdate::new(online.as_mlp()?, target.as_mlp()?, |name| optimizer.grad_of(name))
 }
 
 /// C51's gradient into `optimizer`'s buffer: the cross-entropy of
@@ -620,6 +672,73 @@ mod tests {
                 assert!(
                     ours.allclose(&theirs[&name], 1e-4, 1e-6, false),
                     "{algo:?} {loss:?} {name}"
+                );
+            }
+        }
+    }
+
+    /// The libtorch-free gradient (`agent::direct`) steps exactly as the
+    /// libtorch path it stands in for: the same bits in every weight and
+    /// every Q(s, a) over 30 updates, for DQN and Double DQN, both losses,
+    /// clipping, n-step discounts with importance weights, a 16-64-16 and
+    /// a 256-256 net, batches of 64 rows and of 3.
+    #[test]
+    fn the_direct_gradient_gives_the_libtorch_paths_bits() {
+        if crate::agent::blas::Blas::find().is_none() {
+            eprintln!("this libtorch has no sgemm_: the direct path is off");
+            return;
+        }
+        let mut rng = InitRng::new(9);
+        let mut draw =
+            |shape: &[i64], scale: f64| rng.uniform_tensor(shape, scale, tch::Device::Cpu).expect("draw");
+        let rows = 64;
+        let mut big = Batch::new(
+            draw(&[rows, 4], 1.0),
+            draw(&[rows, 1], 1.0).ge(0.0).to_kind(Kind::Int64),
+            draw(&[rows], 1.0),
+            draw(&[rows, 4], 1.0),
+            draw(&[rows], 1.0).ge(0.6).to_kind(Kind::Float),
+        );
+        let discounts = draw(&[rows], 0.2) + 0.8;
+        let weights = draw(&[rows], 0.5) + 0.5;
+        for (algo, loss, max_grad_norm, hidden, extras) in [
+            (Algo::Ddqn, Loss::Mse, 0.0, vec![16, 64, 16], false),
+            (Algo::Dqn, Loss::Huber, 0.5, vec![16, 64, 16], false),
+            (Algo::Ddqn, Loss::Huber, 10.0, vec![256, 256], false),
+            (Algo::Ddqn, Loss::Mse, 0.0, vec![64], true),
+        ] {
+            let mut cfg = Config::default();
+            (cfg.common.algo, cfg.common.learning_rate) = (algo, 1e-2);
+            (cfg.dqn.loss, cfg.dqn.max_grad_norm, cfg.dqn.hidden) = (loss, max_grad_norm, hidden.clone());
+            let build = || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(3)).expect("agent");
+            let (mut direct, mut libtorch) = (build(), build());
+            libtorch.direct = None;
+            assert!(
+                direct.direct.is_some(),
+                "a plain MLP on the CPU takes the direct path"
+            );
+            let mut small = fixed_batch();
+            (big.discounts, big.weights) = match extras {
+                true => (Some(discounts.shallow_clone()), Some(weights.shallow_clone())),
+                false => (None, None),
+            };
+            if extras {
+                small.discounts = Some(t1(&[0.99, 0.5, 0.970299]));
+                small.weights = Some(t1(&[0.3, 1.0, 0.7]));
+            }
+            for i in 0..30 {
+                let batch = if i % 3 == 2 { &small } else { &big };
+                let (a, b) = (direct.update(batch), libtorch.update(batch));
+                assert_eq!(vec(&a.q), vec(&b.q), "{algo:?} {hidden:?}: Q(s, a) at update {i}");
+                direct.sync_target(0.5);
+                libtorch.sync_target(0.5);
+            }
+            let theirs = libtorch.online.vs.variables();
+            for (name, ours) in direct.online.vs.variables() {
+                assert_eq!(
+                    vec(&ours.flatten(0, -1)),
+                    vec(&theirs[&name].flatten(0, -1)),
+                    "{algo:?} {hidden:?} {name}"
                 );
             }
         }

@@ -28,16 +28,20 @@ use crate::config::Loss;
 use crate::replay::Batch;
 
 /// What one batched step saw: Q(s, a) and the targets of every agent, `[K, B]`.
-pub struct GroupStats {
-    q: Tensor,
-    y: Tensor,
-    loss: Loss,
+pub enum GroupStats {
+    /// From the batched products, `[K, B]` each.
+    Stacked { q: Tensor, y: Tensor, loss: Loss },
+    /// From each agent's own update.
+    Each(Vec<UpdateStats>),
 }
 
 impl GroupStats {
     /// Agent `i`'s part, sliced only when asked for (at log points).
     pub fn of(&self, i: usize) -> UpdateStats {
-        UpdateStats::new(self.q.get(i as i64), self.y.get(i as i64), self.loss)
+        match self {
+            GroupStats::Stacked { q, y, loss } => UpdateStats::new(q.get(i as i64), y.get(i as i64), *loss),
+            GroupStats::Each(each) => each[i].shallow_clone(),
+        }
     }
 }
 
@@ -138,8 +142,17 @@ impl BatchedAgents {
 
     /// One gradient step for every agent, agent `i` on `batches[i]`: the
     /// targets, Q(s, a) and ∂loss/∂θ for all at once, then each agent's own
-    /// optimiser step (its clipping, its moments) on its slice.
+    /// optimiser step (its clipping, its moments) on its slice. Where every
+    /// agent has the libtorch-free update (`agent::direct`), each takes its
+    /// own instead, on the same weights in the group's buffers: at 16-64-16
+    /// ten of those cost 280 µs against 521 µs for the batched products
+    /// (`cargo bench --bench hot_path`), and each agent's step is then its
+    /// lone run's, bit for bit.
     pub fn update(&self, agents: &mut [&mut DqnAgent], batches: &[Batch]) -> GroupStats {
+        if agents.iter().all(|a| a.updates_directly()) {
+            let each = agents.iter_mut().zip(batches).map(|(a, b)| a.update(b)).collect();
+            return GroupStats::Each(each);
+        }
         // Groups are one-step uniform replay only (`group::not_batchable`):
         // the tensor path below has no n-step discounts or weights.
         debug_assert!(
@@ -187,7 +200,7 @@ impl BatchedAgents {
             agent.step_from_gradient();
         }
         debug_assert_eq!(q.size(), [k, b]);
-        GroupStats {
+        GroupStats::Stacked {
             q,
             y,
             loss: self.loss,
@@ -336,29 +349,41 @@ mod tests {
     }
 
     /// Agents trained together and the same agents alone, on the same
-    /// batches, stay equal to float tolerance over hundreds of updates:
-    /// nothing of one agent reaches another.
+    /// batches, stay equal to float tolerance over hundreds of updates
+    /// through the batched products, and bit for bit where each agent
+    /// takes its own direct update: nothing of one agent reaches another.
     #[test]
     fn agents_trained_together_match_the_same_agents_alone() {
-        for set in [
-            &["algo=ddqn", "max_grad_norm=0"][..],
-            &["algo=dqn", "loss=huber", "max_grad_norm=0.5", "optimizer=rmsprop"],
+        for (set, direct) in [
+            (&["algo=ddqn", "max_grad_norm=0"][..], false),
+            (
+                &["algo=dqn", "loss=huber", "max_grad_norm=0.5", "optimizer=rmsprop"],
+                false,
+            ),
+            (&["algo=ddqn", "max_grad_norm=0"][..], true),
         ] {
             let seeds = [0, 1, 2, 3];
             let mut alone = agents(&seeds, set);
             let mut together = agents(&seeds, set);
             let mut refs: Vec<&mut DqnAgent> = together.iter_mut().collect();
             let group = BatchedAgents::adopt(&mut refs).expect("MLPs of one shape");
+            if !direct {
+                refs.iter_mut().for_each(|a| a.use_libtorch_update());
+            } else if !refs.iter().all(|a| a.updates_directly()) {
+                eprintln!("this libtorch has no BLAS to call: no direct updates to compare");
+                continue;
+            }
             let mut rng = InitRng::new(99);
             for step in 0..300 {
                 let batches: Vec<Batch> = seeds.iter().map(|_| batch(&mut rng, 16)).collect();
                 let stats = group.update(&mut refs, &batches);
+                assert_eq!(matches!(stats, GroupStats::Each(_)), direct);
                 for (i, agent) in alone.iter_mut().enumerate() {
-                    let solo = agent.update(&batches[i]);
-                    assert!(
-                        (solo.td_loss() - stats.of(i).td_loss()).abs() < 1e-4 * (1.0 + solo.td_loss()),
-                        "{set:?} step {step}"
-                    );
+                    let (solo, theirs) = (agent.update(&batches[i]).td_loss(), stats.of(i).td_loss());
+                    if direct {
+                        assert_eq!(solo, theirs, "{set:?} step {step}");
+                    }
+                    assert!((solo - theirs).abs() < 1e-4 * (1.0 + solo), "{set:?} step {step}");
                 }
                 if step % 15 == 14 {
                     group.sync_targets(0.05);
@@ -369,6 +394,9 @@ mod tests {
                 for (name, w) in a.online.vs.variables() {
                     let v = &b.online.vs.variables()[&name];
                     assert!(w.allclose(v, 1e-4, 1e-5, false), "{set:?} {name}");
+                    if direct {
+                        assert!(w.equal(v), "{set:?} {name}: bit for bit");
+                    }
                 }
                 let obs = [0.1f32, -0.2, 0.03, 0.4];
                 assert_eq!(a.online.greedy_action(&obs), b.online.greedy_action(&obs));

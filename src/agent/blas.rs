@@ -1,0 +1,296 @@
+//! The three matrix products of an MLP's update, as direct calls to the
+//! `sgemm_` that libtorch's own `addmm` and `mm` end in.
+//!
+//! On the CPU, libtorch's `addmm`/`mm` check their operands, allocate the
+//! output, pick BLAS arguments from the strides and call the BLAS it was
+//! built with (Intel MKL in PyTorch's x86 wheels). At a 256-256 net's
+//! shapes that wrapping, with the element-wise calls around it, was a
+//! third of the update (`cargo bench --bench hot_path`). Here the same
+//! `sgemm_` is called with the arguments libtorch would pick for
+//! row-major operands (`aten/src/ATen/native/LinearAlgebra.cpp`,
+//! `addmm_impl_cpu_`, and `cpublas::gemm`), on buffers aligned as
+//! libtorch aligns its own (64 bytes), so the products come out in the
+//! same bits (`tests::same_bits_as_libtorch`).
+//!
+//! The symbol is looked up when first needed (`dlsym`), not linked: a
+//! libtorch without a Fortran BLAS interface leaves [`Blas::find`] `None`
+//! and the update on libtorch calls.
+
+use std::ffi::{c_char, c_int};
+use std::sync::OnceLock;
+
+/// Fortran BLAS `sgemm`: C ← α op(A) op(B) + β C, column-major, 32-bit ints
+/// (MKL's LP64 interface, which libtorch calls).
+type Sgemm = unsafe extern "C" fn(
+    transa: *const c_char,
+    transb: *const c_char,
+    m: *const c_int,
+    n: *const c_int,
+    k: *const c_int,
+    alpha: *const f32,
+    a: *const f32,
+    lda: *const c_int,
+    b: *const f32,
+    ldb: *const c_int,
+    beta: *const f32,
+    c: *mut f32,
+    ldc: *const c_int,
+) -> ();
+
+/// The BLAS libtorch carries.
+#[derive(Clone, Copy)]
+pub struct Blas {
+    sgemm: Sgemm,
+}
+
+impl Blas {
+    /// libtorch's `sgemm_`, when this process has one.
+    pub fn find() -> Option<Blas> {
+        static FOUND: OnceLock<Option<Blas>> = OnceLock::new();
+        *FOUND.get_or_init(|| {
+            // libtorch is loaded by now (tch links it); make sure of it.
+            let _ = tch::get_num_threads();
+            // SAFETY: dlsym with a NUL-terminated name; the pointer, when
+            // not null, is the Fortran sgemm, whose signature is `Sgemm`.
+            let symbol = unsafe { libc::dlsym(libc::RTLD_DEFAULT, c"sgemm_".as_ptr()) };
+            (!symbol.is_null()).then(|| Blas {
+                // SAFETY: as above.
+                sgemm: unsafe { std::mem::transmute::<*mut libc::c_void, Sgemm>(symbol) },
+            })
+        })
+    }
+
+    /// Column-major `sgemm` with every size checked against the slices.
+    #[allow(clippy::too_many_arguments)]
+    fn gemm(
+        &self,
+        (transa, transb): (u8, u8),
+        (m, n, k): (usize, usize, usize),
+        a: &[f32],
+        lda: usize,
+        b: &[f32],
+        ldb: usize,
+        beta: f32,
+        c: &mut [f32],
+        ldc: usize,
+    ) {
+        // The extent of an ld-strided column-major matrix of rows × cols.
+        let extent = |rows: usize, cols: usize, ld: usize| if cols == 0 { 0 } else { (cols - 1) * ld + rows };
+        let (a_rows, a_cols) = if transa == b'N' { (m, k) } else { (k, m) };
+        let (b_rows, b_cols) = if transb == b'N' { (k, n) } else { (n, k) };
+        assert!(lda >= a_rows.max(1) && ldb >= b_rows.max(1) && ldc >= m.max(1));
+        assert!(a.len() >= extent(a_rows, a_cols, lda), "A is too short");
+        assert!(b.len() >= extent(b_rows, b_cols, ldb), "B is too short");
+        assert!(c.len() >= extent(m, n, ldc), "C is too short");
+        let int = |v: usize| c_int::try_from(v).expect("a BLAS size fits in 32 bits");
+        let (m, n, k, lda, ldb, ldc) = (int(m), int(n), int(k), int(lda), int(ldb), int(ldc));
+        let (transa, transb) = (transa as c_char, transb as c_char);
+        let alpha = 1.0f32;
+        // SAFETY: every matrix lies inside its slice (checked above), C is
+        // borrowed mutably and so overlaps neither A nor B.
+        unsafe {
+            (self.sgemm)(
+                &transa,
+                &transb,
+                &m,
+                &n,
+                &k,
+                &alpha,
+                a.as_ptr(),
+                &lda,
+                b.as_ptr(),
+                &ldb,
+                &beta,
+                c.as_mut_ptr(),
+                &ldc,
+            )
+        };
+    }
+
+    /// z ← x Wᵀ + b for `rows` rows: x `[rows, fan_in]`, W `[fan_out, fan_in]`,
+    /// b `[fan_out]`, z `[rows, fan_out]`, all row-major (`torch.nn.functional.linear`,
+    /// which is `addmm(b, x, Wᵀ)`: the bias copied into z, then added to).
+    pub fn linear(&self, x: &[f32], w: &[f32], bias: &[f32], z: &mut [f32], rows: usize) {
+        let fan_out = bias.len();
+        let fan_in = w.len() / fan_out.max(1);
+        assert_eq!(w.len(), fan_in * fan_out);
+        for row in z[..rows * fan_out].chunks_exact_mut(fan_out) {
+            row.copy_from_slice(bias);
+        }
+        self.gemm(
+            (b'T', b'N'),
+            (fan_out, rows, fan_in),
+            w,
+            fan_in,
+            x,
+            fan_in,
+            1.0,
+            z,
+            fan_out,
+        );
+    }
+
+    /// dW ← dzᵀ h: dz `[rows, fan_out]`, h `[rows, fan_in]`, dW `[fan_out, fan_in]`
+    /// (`dz.t().mm(h)`).
+    pub fn weight_gradient(&self, dz: &[f32], h: &[f32], dw: &mut [f32], rows: usize) {
+        let fan_out = dz.len() / rows.max(1);
+        let fan_in = h.len() / rows.max(1);
+        assert_eq!(dw.len(), fan_out * fan_in);
+        self.gemm(
+            (b'N', b'T'),
+            (fan_in, fan_out, rows),
+            h,
+            fan_in,
+            dz,
+            fan_out,
+            0.0,
+            dw,
+            fan_in,
+        );
+    }
+
+    /// dh ← dz W: dz `[rows, fan_out]`, W `[fan_out, fan_in]`, dh `[rows, fan_in]`
+    /// (`dz.mm(W)`).
+    pub fn input_gradient(&self, dz: &[f32], w: &[f32], dh: &mut [f32], rows: usize) {
+        let fan_out = dz.len() / rows.max(1);
+        let fan_in = w.len() / fan_out.max(1);
+        assert_eq!(w.len(), fan_out * fan_in);
+        self.gemm(
+            (b'N', b'N'),
+            (fan_in, rows, fan_out),
+            w,
+            fan_in,
+            dz,
+            fan_out,
+            0.0,
+            dh,
+            fan_in,
+        );
+    }
+}
+
+/// f32 values starting on a 64-byte boundary, as libtorch's CPU allocator
+/// places a tensor's: MKL may pick its kernels by alignment, and the same
+/// kernels give the same bits.
+pub struct Aligned {
+    store: Vec<f32>,
+    start: usize,
+    len: usize,
+}
+
+impl Aligned {
+    /// `len` zeros.
+    pub fn zeros(len: usize) -> Self {
+        let store = vec![0f32; len + 16];
+        let start = store.as_ptr().align_offset(64).min(16);
+        Self { store, start, len }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn as_slice(&self) -> &[f32] {
+        &self.store[self.start..self.start + self.len]
+    }
+
+    pub fn as_mut_slice(&mut self) -> &mut [f32] {
+        &mut self.store[self.start..self.start + self.len]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::InitRng;
+    use tch::Tensor;
+
+    fn values(t: &Tensor) -> Vec<f32> {
+        crate::agent::rows::host_f32(&t.contiguous()).expect("CPU f32")
+    }
+
+    fn aligned(v: &[f32]) -> Aligned {
+        let mut a = Aligned::zeros(v.len());
+        a.as_mut_slice().copy_from_slice(v);
+        a
+    }
+
+    /// Each product equals libtorch's, bit for bit, at the update's shapes
+    /// (the 4-input first layer, the 2-action last, 64 and 128 rows).
+    #[test]
+    fn same_bits_as_libtorch() {
+        let Some(blas) = Blas::find() else {
+            eprintln!("this libtorch has no sgemm_: nothing to compare");
+            return;
+        };
+        tch::set_num_threads(1);
+        let mut rng = InitRng::new(5);
+        let mut draw = |shape: &[i64]| rng.uniform_tensor(shape, 1.0, tch::Device::Cpu).expect("draw");
+        for (fan_in, fan_out, rows) in [
+            (4, 256, 128),
+            (256, 256, 64),
+            (256, 2, 128),
+            (16, 64, 64),
+            (64, 16, 7),
+            (4, 16, 1),
+        ] {
+            let (x, w, b, dz) = (
+                draw(&[rows, fan_in]),
+                draw(&[fan_out, fan_in]),
+                draw(&[fan_out]),
+                draw(&[rows, fan_out]),
+            );
+            let r = rows as usize;
+            let mut z = Aligned::zeros(r * fan_out as usize);
+            blas.linear(
+                aligned(&values(&x)).as_slice(),
+                aligned(&values(&w)).as_slice(),
+                &values(&b),
+                z.as_mut_slice(),
+                r,
+            );
+            assert_eq!(
+                z.as_slice(),
+                values(&x.linear(&w, Some(&b))).as_slice(),
+                "linear {fan_in}→{fan_out}, {rows} rows"
+            );
+            let mut dw = Aligned::zeros((fan_in * fan_out) as usize);
+            blas.weight_gradient(
+                aligned(&values(&dz)).as_slice(),
+                aligned(&values(&x)).as_slice(),
+                dw.as_mut_slice(),
+                r,
+            );
+            assert_eq!(
+                dw.as_slice(),
+                values(&dz.tr().mm(&x)).as_slice(),
+                "dW {fan_in}→{fan_out}, {rows} rows"
+            );
+            let mut dh = Aligned::zeros(r * fan_in as usize);
+            blas.input_gradient(
+                aligned(&values(&dz)).as_slice(),
+                aligned(&values(&w)).as_slice(),
+                dh.as_mut_slice(),
+                r,
+            );
+            assert_eq!(
+                dh.as_slice(),
+                values(&dz.mm(&w)).as_slice(),
+                "dh {fan_in}→{fan_out}, {rows} rows"
+            );
+        }
+    }
+
+    #[test]
+    fn aligned_buffers_start_on_64_bytes() {
+        for n in [0, 1, 17, 1000] {
+            let a = Aligned::zeros(n);
+            assert_eq!(a.len(), n);
+            assert_eq!(a.as_slice().as_ptr() as usize % 64, 0);
+        }
+    }
+}

@@ -1,0 +1,261 @@
+//! A plain MLP's DQN / Double DQN gradient on the CPU with no libtorch
+//! call between the sampled batch and the optimiser's step.
+//!
+//! The same steps as `DqnAgent::update_mlp_on_cpu` (the target net's
+//! forward of s′, the online net's of s and s′ together, the per-row
+//! arithmetic of `agent::rows`, the written-out backward of
+//! `agent::backprop`), on buffers this struct keeps: the products go to
+//! the BLAS libtorch carries (`agent::blas`), bias copies, ReLU and its
+//! mask are loops here, the bias gradients are summed in libtorch's order
+//! (`agent::sums`). A 256-256 update spent a third
+//! of its time in the ~40 libtorch calls around its 14 products; this
+//! path makes none of them and gives the same bits
+//! (`tests::same_bits_as_the_libtorch_path`). Dueling and noisy nets, and
+//! any net off the CPU, stay on the libtorch path.
+
+use tch::{Kind, Tensor};
+
+use super::blas::{Aligned, Blas};
+use super::rows::Rows;
+use super::sums;
+use crate::config::Loss;
+use crate::model::Mlp;
+use crate::replay::Batch;
+
+/// One linear layer of the online net and where its gradient goes.
+struct Layer {
+    weight: Tensor,
+    bias: Tensor,
+    grad_weight: Tensor,
+    grad_bias: Tensor,
+}
+
+/// The values of a contiguous CPU f32 tensor, in place.
+fn f32s(t: &Tensor) -> Option<&[f32]> {
+    if t.device() != tch::Device::Cpu || t.kind() != Kind::Float || !t.is_contiguous() {
+        return None;
+    }
+    let n = t.numel();
+    // SAFETY: a contiguous CPU f32 tensor holds `n` f32 at its data
+    // pointer, alive while `t` is borrowed.
+    Some(unsafe { std::slice::from_raw_parts(t.data_ptr() as *const f32, n) })
+}
+
+/// As [`f32s`], to write into (a gradient buffer: nothing else reads or
+/// writes it while the update runs).
+#[allow(clippy::mut_from_ref)]
+fn f32s_mut(t: &Tensor) -> Option<&mut [f32]> {
+    if t.device() != tch::Device::Cpu || t.kind() != Kind::Float || !t.is_contiguous() {
+        return None;
+    }
+    let n = t.numel();
+    // SAFETY: as in `f32s`; the gradient views handed to this path are
+    // disjoint and only this update touches them until it returns.
+    Some(unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) })
+}
+
+/// ReLU in place: x ≤ 0 (and −0) becomes +0, NaN stays (as `relu_`).
+fn relu(z: &mut [f32]) {
+    for v in z {
+        // A select, not a branch: the signs are a coin toss.
+        *v = if *v <= 0.0 { 0.0 } else { *v };
+    }
+}
+
+/// The online and target layers of a plain MLP and the update's buffers.
+pub struct DirectUpdate {
+    blas: Blas,
+    /// The vector width libtorch sums with (`agent::sums`).
+    lanes: usize,
+    online: Vec<Layer>,
+    /// The target net's (weight, bias) per layer.
+    target: Vec<(Tensor, Tensor)>,
+    /// obs_dim, each hidden width, n_actions.
+    widths: Vec<usize>,
+    /// The rows the buffers hold (B; the online forward takes 2B).
+    rows: usize,
+    /// s then s′, `[2B, obs_dim]`.
+    x: Aligned,
+    /// Each online layer's output on s and s′, `[2B, width]`.
+    online_out: Vec<Aligned>,
+    /// Each target layer's output on s′, `[B, width]`.
+    target_out: Vec<Aligned>,
+    /// ∂loss/∂z of the layer being stepped back through, and of the one below.
+    dz: Aligned,
+    dh: Aligned,
+}
+
+impl DirectUpdate {
+    /// For `online` (its gradient buffers from `grad_of`) and `target`;
+    /// `None` for a dueling net, a layer without bias or narrower than 2,
+    /// a net off the CPU, or a libtorch without a BLAS to call or with a
+    /// summation order `agent::sums` does not know.
+    pub fn new(online: &Mlp, target: &Mlp, grad_of: impl Fn(&str) -> Option<Tensor>) -> Option<Self> {
+        let (blas, lanes) = (Blas::find()?, sums::lanes()?);
+        if online.streams().is_some() || target.streams().is_some() {
+            return None;
+        }
+        let mut widths = Vec::new();
+        let mut layers = Vec::new();
+        for (i, layer) in online.layers().iter().enumerate() {
+            let bias = layer.bs.as_ref()?.shallow_clone();
+            let name = format!("layer{i}");
+            let (grad_weight, grad_bias) = (
+                grad_of(&format!("{name}.weight"))?,
+                grad_of(&format!("{name}.bias"))?,
+            );
+            let [fan_out, fan_in] = layer.ws.size()[..] else {
+                return None;
+            };
+            // A one-wide layer's bias gradient is a sum libtorch orders
+            // another way (`agent::sums`).
+            if fan_out < 2 || fan_in < 2 {
+                return None;
+            }
+            if widths.is_empty() {
+                widths.push(fan_in as usize);
+            }
+            (widths.last() == Some(&(fan_in as usize))).then_some(())?;
+            widths.push(fan_out as usize);
+            let all = [&layer.ws, &bias, &grad_weight, &grad_bias];
+            all.iter().all(|t| f32s(t).is_some()).then_some(())?;
+            (grad_weight.size() == layer.ws.size() && grad_bias.size() == bias.size()).then_some(())?;
+            layers.push(Layer {
+                weight: layer.ws.shallow_clone(),
+                bias,
+                grad_weight,
+                grad_bias,
+            });
+        }
+        let target: Option<Vec<(Tensor, Tensor)>> = target
+            .layers()
+            .iter()
+            .zip(&layers)
+            .map(|(t, o)| {
+                let bias = t.bs.as_ref()?;
+                (t.ws.size() == o.weight.size() && f32s(&t.ws).is_some() && f32s(bias).is_some())
+                    .then(|| (t.ws.shallow_clone(), bias.shallow_clone()))
+            })
+            .collect();
+        let target = target?;
+        (!layers.is_empty() && target.len() == layers.len()).then(|| Self {
+            blas,
+            lanes,
+            online: layers,
+            target,
+            widths,
+            rows: 0,
+            x: Aligned::zeros(0),
+            online_out: Vec::new(),
+            target_out: Vec::new(),
+            dz: Aligned::zeros(0),
+            dh: Aligned::zeros(0),
+        })
+    }
+
+    fn size_for(&mut self, rows: usize) {
+        if self.rows == rows {
+            return;
+        }
+        let w = &self.widths;
+        self.x = Aligned::zeros(2 * rows * w[0]);
+        self.online_out = w[1..].iter().map(|&n| Aligned::zeros(2 * rows * n)).collect();
+        self.target_out = w[1..].iter().map(|&n| Aligned::zeros(rows * n)).collect();
+        let widest = w.iter().copied().max().unwrap_or(0);
+        self.dz = Aligned::zeros(rows * widest);
+        self.dh = Aligned::zeros(rows * widest);
+        self.rows = rows;
+    }
+
+    /// Writes ∂loss/∂θ of the batch's TD loss into the online net's
+    /// gradient buffers; returns Q(s, a) and the targets y per row. `None`
+    /// (nothing written) when the batch's shapes or actions do not fit.
+    pub fn gradient(
+        &mut self,
+        batch: &Batch,
+        rows: &Rows,
+        double: bool,
+        gamma: f64,
+        loss: Loss,
+    ) -> Option<(Vec<f32>, Vec<f32>)> {
+        let b = rows.len();
+        let obs_dim = self.widths[0];
+        let n = *self.widths.last()?;
+        let shape = [b as i64, obs_dim as i64];
+        if b == 0 || batch.obs.size() != shape || batch.next_obs.size() != shape || !rows.actions_below(n) {
+            return None;
+        }
+        let (obs, next_obs) = (f32s(&batch.obs)?, f32s(&batch.next_obs)?);
+        self.size_for(b);
+        let x = self.x.as_mut_slice();
+        x[..b * obs_dim].copy_from_slice(obs);
+        x[b * obs_dim..].copy_from_slice(next_obs);
+        let last = self.online.len() - 1;
+        let blas = self.blas;
+
+        // The target net on s′.
+        for (l, (w, bias)) in self.target.iter().enumerate() {
+            let (below, here) = self.target_out.split_at_mut(l);
+            let input = match below.last() {
+                None => &self.x.as_slice()[b * obs_dim..],
+                Some(h) => h.as_slice(),
+            };
+            let z = here[0].as_mut_slice();
+            blas.linear(input, f32s(w)?, f32s(bias)?, z, b);
+            if l < last {
+                relu(z);
+            }
+        }
+        // The online net on s and s′ (s alone for DQN).
+        let online_rows = if double { 2 * b } else { b };
+        for (l, layer) in self.online.iter().enumerate() {
+            let (below, here) = self.online_out.split_at_mut(l);
+            let input = match below.last() {
+                None => self.x.as_slice(),
+                Some(h) => h.as_slice(),
+            };
+            let width = self.widths[l];
+            let z = &mut here[0].as_mut_slice()[..online_rows * self.widths[l + 1]];
+            blas.linear(
+                &input[..online_rows * width],
+                f32s(&layer.weight)?,
+                f32s(&layer.bias)?,
+                z,
+                online_rows,
+            );
+            if l < last {
+                relu(z);
+            }
+        }
+
+        let q_out = self.online_out[last].as_slice();
+        let next_q_online = double.then(|| &q_out[b * n..2 * b * n]);
+        let y = rows.targets(self.target_out[last].as_slice(), next_q_online, n, gamma);
+        let (q, dq) = rows.q_and_gradient(&q_out[..b * n], &y, n, loss);
+
+        // Back through the layers, each weight and bias gradient straight
+        // into the optimiser's buffer.
+        self.dz.as_mut_slice()[..b * n].copy_from_slice(&dq);
+        for l in (0..=last).rev() {
+            let (fan_in, fan_out) = (self.widths[l], self.widths[l + 1]);
+            let layer = &self.online[l];
+            let h = match l {
+                0 => &self.x.as_slice()[..b * fan_in],
+                _ => &self.online_out[l - 1].as_slice()[..b * fan_in],
+            };
+            let dz = &self.dz.as_slice()[..b * fan_out];
+            blas.weight_gradient(dz, h, f32s_mut(&layer.grad_weight)?, b);
+            sums::column_sums(dz, b, f32s_mut(&layer.grad_bias)?, self.lanes);
+            if l > 0 {
+                let dh = &mut self.dh.as_mut_slice()[..b * fan_in];
+                blas.input_gradient(dz, f32s(&layer.weight)?, dh, b);
+                // h = relu(z) > 0 exactly where z > 0 (threshold_backward).
+                for (g, &v) in dh.iter_mut().zip(h) {
+                    *g = if v <= 0.0 { 0.0 } else { *g };
+                }
+                std::mem::swap(&mut self.dz, &mut self.dh);
+            }
+        }
+        Some((q, y))
+    }
+}
