@@ -30,13 +30,13 @@ BASE = ROOT / "configs" / "cartpole_ddqn_fast.toml"
 
 CANDIDATES = {
     # Each line was a step of the search; the shipped config is the winner.
-    "shipped (256-256 He init, lr 2e-3, soft tau 0.05 every 15)": [],
-    "hard target every 250 (the pick before He init)": ["tau=1.0", "target_network_frequency=250"],
+    "shipped (256-256 He init, lr 4e-3, hard target every 250)": [],
+    "lr 2e-3, soft tau 0.05 every 15 (shipped until this run)": ["learning_rate=2e-3", "tau=0.05", "target_network_frequency=15"],
     "weight_init pytorch (nn.Linear's default)": ["weight_init=pytorch"],
     "net 128-128": ["hidden=[128, 128]"],
-    "lr 1e-3": ["learning_rate=1e-3"],
-    "lr 4e-3": ["learning_rate=4e-3"],
-    "soft tau 0.1 every 15": ["tau=0.1"],
+    "lr 2e-3": ["learning_rate=2e-3"],
+    "lr 8e-3": ["learning_rate=8e-3"],
+    "soft tau 0.1 every 15": ["tau=0.1", "target_network_frequency=15"],
     "eps over 25 %": ["exploration_fraction=0.25"],
 }
 
