@@ -9,7 +9,9 @@
 //! their checkpoint names stay as `model::Mlp` builds them, the forward
 //! pass is the network's own (`Mlp::forward_keeping`), and
 //! `matches_autograd` below checks every gradient against autograd's.
-//! [`Gradient`] is the one choice between this and autograd (conv nets).
+//! [`Gradient`] is the one choice between this and autograd (conv nets);
+//! a plain MLP on the CPU goes one step further, with no libtorch call at
+//! all (`agent::direct`, the same bits).
 //!
 //! ```text
 //! forward:   h_0 = s,  z_l = h_{l-1} W_lᵀ + b_l,  h_l = relu(z_l),  Q = z_L

@@ -8,16 +8,21 @@
 //! third of the update (`cargo bench --bench hot_path`). Here the same
 //! `sgemm_` is called with the arguments libtorch would pick for
 //! row-major operands (`aten/src/ATen/native/LinearAlgebra.cpp`,
-//! `addmm_impl_cpu_`, and `cpublas::gemm`), on buffers aligned as
-//! libtorch aligns its own (64 bytes), so the products come out in the
-//! same bits (`tests::same_bits_as_libtorch`).
+//! `addmm_impl_cpu_`, and `cpublas::gemm`), on the same weight and
+//! gradient memory and on activation buffers aligned as libtorch aligns the
+//! tensors it allocates (64 bytes), so the products come out in the same
+//! bits (`tests::same_bits_as_libtorch`).
 //!
-//! The symbol is looked up when first needed (`dlsym`), not linked: a
-//! libtorch without a Fortran BLAS interface leaves [`Blas::find`] `None`
-//! and the update on libtorch calls.
+//! The symbol is looked up when first needed (`dlsym`), not linked, and
+//! trusted only after three small products through it equal libtorch's bit
+//! for bit: a libtorch without a Fortran BLAS interface, or a process whose
+//! first `sgemm_` is some other BLAS, leaves [`Blas::find`] `None` and the
+//! update on libtorch calls.
 
 use std::ffi::{c_char, c_int};
 use std::sync::OnceLock;
+
+use tch::Tensor;
 
 /// Fortran BLAS `sgemm`: C ← α op(A) op(B) + β C, column-major, 32-bit ints
 /// (MKL's LP64 interface, which libtorch calls).
@@ -44,19 +49,25 @@ pub struct Blas {
 }
 
 impl Blas {
-    /// libtorch's `sgemm_`, when this process has one.
+    /// libtorch's `sgemm_`, when this process has one that computes what
+    /// libtorch's products do.
     pub fn find() -> Option<Blas> {
         static FOUND: OnceLock<Option<Blas>> = OnceLock::new();
         *FOUND.get_or_init(|| {
             // libtorch is loaded by now (tch links it); make sure of it.
             let _ = tch::get_num_threads();
             // SAFETY: dlsym with a NUL-terminated name; the pointer, when
-            // not null, is the Fortran sgemm, whose signature is `Sgemm`.
+            // not null, is a Fortran sgemm, whose signature is `Sgemm`
+            // (checked on small products below before it is trusted).
             let symbol = unsafe { libc::dlsym(libc::RTLD_DEFAULT, c"sgemm_".as_ptr()) };
-            (!symbol.is_null()).then(|| Blas {
+            if symbol.is_null() {
+                return None;
+            }
+            let blas = Blas {
                 // SAFETY: as above.
                 sgemm: unsafe { std::mem::transmute::<*mut libc::c_void, Sgemm>(symbol) },
-            })
+            };
+            agrees_with_libtorch(&blas).then_some(blas)
         })
     }
 
@@ -169,6 +180,36 @@ impl Blas {
     }
 }
 
+/// True when `blas`'s three products equal libtorch's `linear`,
+/// `dz.t().mm(h)` and `dz.mm(W)` bit for bit on a small case.
+fn agrees_with_libtorch(blas: &Blas) -> bool {
+    let (rows, fan_in, fan_out) = (5usize, 3usize, 4usize);
+    let values =
+        |n: usize, k: usize| -> Vec<f32> { (0..n).map(|i| ((i * 37 + k) % 23) as f32 / 7.0 - 1.5).collect() };
+    let (x, w, bias, dz) = (
+        values(rows * fan_in, 1),
+        values(fan_out * fan_in, 2),
+        values(fan_out, 3),
+        values(rows * fan_out, 4),
+    );
+    let tensor = |v: &[f32], r: usize, c: usize| Tensor::from_slice(v).view([r as i64, c as i64]);
+    let (xt, wt, dzt) = (
+        tensor(&x, rows, fan_in),
+        tensor(&w, fan_out, fan_in),
+        tensor(&dz, rows, fan_out),
+    );
+    let host = |t: Tensor| super::rows::host_f32(&t.contiguous());
+    let mut z = Aligned::zeros(rows * fan_out);
+    blas.linear(&x, &w, &bias, z.as_mut_slice(), rows);
+    let mut dw = Aligned::zeros(fan_out * fan_in);
+    blas.weight_gradient(&dz, &x, dw.as_mut_slice(), rows);
+    let mut dh = Aligned::zeros(rows * fan_in);
+    blas.input_gradient(&dz, &w, dh.as_mut_slice(), rows);
+    host(xt.linear(&wt, Some(&Tensor::from_slice(&bias)))).as_deref() == Some(z.as_slice())
+        && host(dzt.tr().mm(&xt)).as_deref() == Some(dw.as_slice())
+        && host(dzt.mm(&wt)).as_deref() == Some(dh.as_slice())
+}
+
 /// f32 values starting on a 64-byte boundary, as libtorch's CPU allocator
 /// places a tensor's: MKL may pick its kernels by alignment, and the same
 /// kernels give the same bits.
@@ -207,7 +248,6 @@ impl Aligned {
 mod tests {
     use super::*;
     use crate::model::InitRng;
-    use tch::Tensor;
 
     fn values(t: &Tensor) -> Vec<f32> {
         crate::agent::rows::host_f32(&t.contiguous()).expect("CPU f32")

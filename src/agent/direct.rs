@@ -13,6 +13,8 @@
 //! (`tests::same_bits_as_the_libtorch_path`). Dueling and noisy nets, and
 //! any net off the CPU, stay on the libtorch path.
 
+use std::ffi::c_int;
+
 use tch::{Kind, Tensor};
 
 use super::blas::{Aligned, Blas};
@@ -36,21 +38,32 @@ fn f32s(t: &Tensor) -> Option<&[f32]> {
         return None;
     }
     let n = t.numel();
+    if n == 0 {
+        return Some(&[]);
+    }
     // SAFETY: a contiguous CPU f32 tensor holds `n` f32 at its data
     // pointer, alive while `t` is borrowed.
     Some(unsafe { std::slice::from_raw_parts(t.data_ptr() as *const f32, n) })
 }
 
-/// As [`f32s`], to write into (a gradient buffer: nothing else reads or
-/// writes it while the update runs).
+/// As [`f32s`], to write into.
+///
+/// # Safety
+/// No other reference to the tensor's memory may be alive while the slice
+/// is. Here: the online net's gradient views, disjoint slices of the
+/// optimiser's own gradient buffer, which nothing else reads or writes
+/// during an update (a group's batched products view the same memory, but
+/// `BatchedAgents::update` runs one path or the other, never both).
 #[allow(clippy::mut_from_ref)]
-fn f32s_mut(t: &Tensor) -> Option<&mut [f32]> {
+unsafe fn f32s_mut(t: &Tensor) -> Option<&mut [f32]> {
     if t.device() != tch::Device::Cpu || t.kind() != Kind::Float || !t.is_contiguous() {
         return None;
     }
     let n = t.numel();
-    // SAFETY: as in `f32s`; the gradient views handed to this path are
-    // disjoint and only this update touches them until it returns.
+    if n == 0 {
+        return Some(&mut []);
+    }
+    // SAFETY: as in `f32s`, with the caller's promise above.
     Some(unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) })
 }
 
@@ -119,7 +132,10 @@ impl DirectUpdate {
             widths.push(fan_out as usize);
             let all = [&layer.ws, &bias, &grad_weight, &grad_bias];
             all.iter().all(|t| f32s(t).is_some()).then_some(())?;
-            (grad_weight.size() == layer.ws.size() && grad_bias.size() == bias.size()).then_some(())?;
+            let shapes_fit = bias.size() == [fan_out]
+                && grad_weight.size() == layer.ws.size()
+                && grad_bias.size() == bias.size();
+            shapes_fit.then_some(())?;
             layers.push(Layer {
                 weight: layer.ws.shallow_clone(),
                 bias,
@@ -133,7 +149,8 @@ impl DirectUpdate {
             .zip(&layers)
             .map(|(t, o)| {
                 let bias = t.bs.as_ref()?;
-                (t.ws.size() == o.weight.size() && f32s(&t.ws).is_some() && f32s(bias).is_some())
+                let fits = t.ws.size() == o.weight.size() && bias.size() == o.bias.size();
+                (fits && f32s(&t.ws).is_some() && f32s(bias).is_some())
                     .then(|| (t.ws.shallow_clone(), bias.shallow_clone()))
             })
             .collect();
@@ -169,7 +186,11 @@ impl DirectUpdate {
 
     /// Writes ∂loss/∂θ of the batch's TD loss into the online net's
     /// gradient buffers; returns Q(s, a) and the targets y per row. `None`
-    /// (nothing written) when the batch's shapes or actions do not fit.
+    /// (nothing written: every check comes before the first write) when the
+    /// batch's shapes or actions do not fit, a product would be too large
+    /// for BLAS's 32-bit sizes, or libtorch would sum a bias gradient on
+    /// several threads (32 768 values or more with more than one thread:
+    /// an order `agent::sums` does not follow).
     pub fn gradient(
         &mut self,
         batch: &Batch,
@@ -185,30 +206,53 @@ impl DirectUpdate {
         if b == 0 || batch.obs.size() != shape || batch.next_obs.size() != shape || !rows.actions_below(n) {
             return None;
         }
+        let widest = self.widths.iter().copied().max()?;
+        let values = b.checked_mul(2 * widest)?;
+        let summed = b * self.widths[1..].iter().copied().max()?;
+        if values > c_int::MAX as usize || (summed >= 32_768 && tch::get_num_threads() > 1) {
+            return None;
+        }
         let (obs, next_obs) = (f32s(&batch.obs)?, f32s(&batch.next_obs)?);
         self.size_for(b);
+        let online: Vec<(&[f32], &[f32])> = self
+            .online
+            .iter()
+            .map(|l| Some((f32s(&l.weight)?, f32s(&l.bias)?)))
+            .collect::<Option<_>>()?;
+        let target: Vec<(&[f32], &[f32])> = self
+            .target
+            .iter()
+            .map(|(w, bias)| Some((f32s(w)?, f32s(bias)?)))
+            .collect::<Option<_>>()?;
+        // SAFETY: the gradient views are disjoint and nothing else touches
+        // them while these slices live (see `f32s_mut`).
+        let mut grads: Vec<(&mut [f32], &mut [f32])> = self
+            .online
+            .iter()
+            .map(|l| unsafe { Some((f32s_mut(&l.grad_weight)?, f32s_mut(&l.grad_bias)?)) })
+            .collect::<Option<_>>()?;
         let x = self.x.as_mut_slice();
         x[..b * obs_dim].copy_from_slice(obs);
         x[b * obs_dim..].copy_from_slice(next_obs);
-        let last = self.online.len() - 1;
+        let last = online.len() - 1;
         let blas = self.blas;
 
         // The target net on s′.
-        for (l, (w, bias)) in self.target.iter().enumerate() {
+        for (l, &(w, bias)) in target.iter().enumerate() {
             let (below, here) = self.target_out.split_at_mut(l);
             let input = match below.last() {
                 None => &self.x.as_slice()[b * obs_dim..],
                 Some(h) => h.as_slice(),
             };
             let z = here[0].as_mut_slice();
-            blas.linear(input, f32s(w)?, f32s(bias)?, z, b);
+            blas.linear(input, w, bias, z, b);
             if l < last {
                 relu(z);
             }
         }
         // The online net on s and s′ (s alone for DQN).
         let online_rows = if double { 2 * b } else { b };
-        for (l, layer) in self.online.iter().enumerate() {
+        for (l, &(w, bias)) in online.iter().enumerate() {
             let (below, here) = self.online_out.split_at_mut(l);
             let input = match below.last() {
                 None => self.x.as_slice(),
@@ -216,13 +260,7 @@ impl DirectUpdate {
             };
             let width = self.widths[l];
             let z = &mut here[0].as_mut_slice()[..online_rows * self.widths[l + 1]];
-            blas.linear(
-                &input[..online_rows * width],
-                f32s(&layer.weight)?,
-                f32s(&layer.bias)?,
-                z,
-                online_rows,
-            );
+            blas.linear(&input[..online_rows * width], w, bias, z, online_rows);
             if l < last {
                 relu(z);
             }
@@ -238,17 +276,17 @@ impl DirectUpdate {
         self.dz.as_mut_slice()[..b * n].copy_from_slice(&dq);
         for l in (0..=last).rev() {
             let (fan_in, fan_out) = (self.widths[l], self.widths[l + 1]);
-            let layer = &self.online[l];
+            let (grad_weight, grad_bias) = &mut grads[l];
             let h = match l {
                 0 => &self.x.as_slice()[..b * fan_in],
                 _ => &self.online_out[l - 1].as_slice()[..b * fan_in],
             };
             let dz = &self.dz.as_slice()[..b * fan_out];
-            blas.weight_gradient(dz, h, f32s_mut(&layer.grad_weight)?, b);
-            sums::column_sums(dz, b, f32s_mut(&layer.grad_bias)?, self.lanes);
+            blas.weight_gradient(dz, h, grad_weight, b);
+            sums::column_sums(dz, b, grad_bias, self.lanes);
             if l > 0 {
                 let dh = &mut self.dh.as_mut_slice()[..b * fan_in];
-                blas.input_gradient(dz, f32s(&layer.weight)?, dh, b);
+                blas.input_gradient(dz, online[l].0, dh, b);
                 // h = relu(z) > 0 exactly where z > 0 (threshold_backward).
                 for (g, &v) in dh.iter_mut().zip(h) {
                     *g = if v <= 0.0 { 0.0 } else { *g };

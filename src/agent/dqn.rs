@@ -304,7 +304,8 @@ impl DqnAgent {
     }
 
     /// The update's gradient for an MLP on the CPU with the fewest
-    /// libtorch calls (`None`, nothing done, for anything else): one
+    /// libtorch calls (`None`, nothing done, for anything else): a plain
+    /// MLP's takes none at all where `agent::direct` applies; otherwise one
     /// forward of s and s′ together through the online net (`[2B, obs]`:
     /// one pass over its weights where Double DQN needs both), one of s′
     /// through the target net, the per-row arithmetic in plain loops
@@ -397,7 +398,8 @@ impl DqnAgent {
     }
 
     /// Makes [`DqnAgent::update`] take the libtorch path even where the
-    /// direct one applies (for comparisons: tests and benchmarks).
+    /// direct one applies (for comparisons: tests and benchmarks), until
+    /// the next [`DqnAgent::rebase`], which sets the path up afresh.
     pub fn use_libtorch_update(&mut self) {
         self.direct = None;
     }

@@ -14,23 +14,36 @@ use std::sync::OnceLock;
 
 use tch::{Kind, Tensor};
 
-/// Rows summed in turn before their total moves up a level.
-const RUN: usize = 16;
 /// Levels of running totals.
 const LEVELS: usize = 4;
 
+/// log2 of the rows summed in turn before their total moves up a level:
+/// 4 (runs of 16) up to 2^19 rows, longer beyond (libtorch's
+/// `max(4, CeilLog2(n) / 4)`).
+fn run_power(n: usize) -> u32 {
+    let ceil_log2 = if n <= 1 {
+        0
+    } else {
+        usize::BITS - (n - 1).leading_zeros()
+    };
+    (ceil_log2 / LEVELS as u32).max(4)
+}
+
 /// Σ over `n` rows of `row(i)` (each `cols` wide) into `out`, as
-/// libtorch's `multi_row_sum`: runs of 16 rows into level 0, each
-/// level's total moved up while the row count is a multiple of 16 there.
+/// libtorch's `multi_row_sum`: runs of 16 rows (more for very long
+/// columns) into level 0, each level's total moved up while the row count
+/// is a multiple of the run there.
 fn cascade<'a>(out: &mut [f32], n: usize, row: impl Fn(usize) -> &'a [f32]) {
     let cols = out.len();
     if cols == 0 {
         return;
     }
+    let power = run_power(n);
+    let run = 1usize << power;
     let mut acc = vec![0f32; LEVELS * cols];
     let mut i = 0;
-    while i + RUN <= n {
-        for _ in 0..RUN {
+    while i + run <= n {
+        for _ in 0..run {
             for (a, v) in acc[..cols].iter_mut().zip(row(i)) {
                 *a += v;
             }
@@ -43,7 +56,7 @@ fn cascade<'a>(out: &mut [f32], n: usize, row: impl Fn(usize) -> &'a [f32]) {
                 *a += *b;
                 *b = 0.0;
             }
-            let mask = (RUN - 1) << (level * RUN.trailing_zeros() as usize);
+            let mask = (run - 1) << (level * power as usize);
             if i & mask != 0 {
                 break;
             }
@@ -139,10 +152,16 @@ mod tests {
     use crate::model::InitRng;
 
     /// The bias gradients' sums equal libtorch's bit for bit at the
-    /// widths and batch sizes the updates use and at odd ones.
+    /// widths and batch sizes the updates use and at odd ones (on one
+    /// thread, as `agent::direct` sums them; see its note on threads).
     #[test]
     fn same_bits_as_libtorchs_sum() {
+        tch::set_num_threads(1);
         let lanes = lanes().expect("libtorch's sum order is one of the two known");
+        assert_eq!(
+            (run_power(64), run_power(1 << 16), run_power((1 << 20) + 1)),
+            (4, 4, 5)
+        );
         let mut rng = InitRng::new(8);
         for rows in [1usize, 3, 16, 17, 32, 64, 100, 256, 300] {
             // (One column is summed another way, as a contiguous run:

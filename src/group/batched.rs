@@ -1,8 +1,11 @@
 //! K MLP agents trained in one set of batched tensors. For networks this
-//! small libtorch's per-call cost, not the arithmetic, sets the time of an
-//! update (a 16-64-16 step is ~90 µs where its products need ~10 µs), so
+//! small libtorch's per-call cost, not the arithmetic, set the time of an
+//! update (a 16-64-16 step was ~90 µs where its products need ~10 µs), so
 //! K agents' forward and backward passes as `[K, …]` batched products cost
-//! about what one agent's do.
+//! about what one agent's did. Since an agent's own update stopped calling
+//! libtorch (`agent::direct`: 28.6 µs at 16-64-16), K of those beat the
+//! batched products at every K, and `BatchedAgents::update` takes them
+//! where every agent has one; acting stays one batched greedy call.
 //!
 //! Each agent stays an ordinary `DqnAgent`: its weights, target weights,
 //! gradient buffer and Adam moments are re-seated (`DqnAgent::rebase`) as

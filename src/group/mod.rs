@@ -8,10 +8,14 @@
 //! random stream:
 //! - batched (`batched.rs`): fresh MLP runs that stop only at
 //!   `total_timesteps` are split into one chunk per thread; a chunk's seeds
-//!   step in lockstep, their networks' forward and backward passes done in
-//!   one set of `[K, …]` tensors; a seed's numbers equal its lone run's to
-//!   float tolerance (the products are batched, so rounding can differ),
-//!   not necessarily bit for bit.
+//!   step in lockstep, their weights in one set of `[K, …]` tensors and
+//!   their actions chosen by one batched greedy call. Each agent's update
+//!   is its own libtorch-free one (`agent::direct`) where that applies, so
+//!   a step is its lone run's bit for bit; else the forward and backward
+//!   passes of all K run as batched products, equal to the lone run's to
+//!   float tolerance. Either way a seed's run equals its lone run's to
+//!   float tolerance, not necessarily bit for bit (a batched greedy call
+//!   can break a near-tie the other way).
 //! - threads: anything else (conv nets, tables, resumes, early stops): each
 //!   seed runs exactly the code a single `trainer train --seed S` runs, so
 //!   its returns are those of the seed alone, bit for bit (tested).
