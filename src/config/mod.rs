@@ -648,4 +648,25 @@ mod tests {
             );
         }
     }
+
+    #[test]
+    fn a_shift_wider_than_a_quarter_frame_is_refused_in_one_line() {
+        let at = |shift: &str| {
+            let sets = [format!("augment_shift={shift}")];
+            load_or(None, builtin(Some(EnvId::CartPolePixels), None), &sets)
+        };
+        assert_eq!(at("3").expect("3 of 60 pixels").pixels.augment_shift, 3);
+        let err = at("16").err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(
+            err.contains("augment_shift = 16 is outside [0, 15] (a quarter of frame_size = 60)")
+                && !err.contains('\n'),
+            "{err}"
+        );
+        let cartpole = load_or(
+            None,
+            builtin(Some(EnvId::CartPole), None),
+            &["augment_shift=3".to_string()],
+        );
+        assert!(cartpole.is_err(), "a vector env has no frames to shift");
+    }
 }

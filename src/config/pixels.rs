@@ -26,6 +26,10 @@ pub struct PixelKeys {
     /// scene's pixels, x right, y down), scaled to `frame_size` ×
     /// `frame_size`; `[]`: the whole scene.
     pub frame_crop: Vec<usize>,
+    /// DrQ's random shift of sampled states, in pixels (each state's frames
+    /// padded by this much, edges repeated, and cropped back at a random
+    /// offset; a state and its next state shifted apart); 0: off.
+    pub augment_shift: usize,
 }
 
 impl Default for PixelKeys {
@@ -36,6 +40,7 @@ impl Default for PixelKeys {
             action_repeat: 4,
             clip_rewards: false,
             frame_crop: Vec::new(),
+            augment_shift: 0,
         }
     }
 }
@@ -62,7 +67,16 @@ impl PixelKeys {
             ));
         }
         check::count("frame_stack", self.frame_stack as u64, 1, 16)?;
-        check::count("action_repeat", self.action_repeat as u64, 1, 100)
+        check::count("action_repeat", self.action_repeat as u64, 1, 100)?;
+        if self.augment_shift > self.frame_size / 4 {
+            return Err(format!(
+                "augment_shift = {} is outside [0, {}] (a quarter of frame_size = {})",
+                self.augment_shift,
+                self.frame_size / 4,
+                self.frame_size
+            ));
+        }
+        Ok(())
     }
 
     /// `frame_crop` against the scene of `env`: `[]`, or four values

@@ -2,8 +2,10 @@
 //! ring; `frames` holds stacked-frame observations one frame a transition.
 //! [`Replay`] is whichever of the two a run's env needs. Both store one
 //! step a slot and can draw in proportion to priorities (`prioritized`,
-//! on a `sum_tree`) and put n-step returns together as they draw (`n_step`).
+//! on a `sum_tree`) and put n-step returns together as they draw (`n_step`);
+//! `augment` shifts sampled frames at random (DrQ).
 
+pub mod augment;
 pub mod frames;
 pub mod n_step;
 pub mod prioritized;

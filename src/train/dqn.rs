@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use tch::Tensor;
 
 use super::{Outcome, open_log, status_line, write_plot};
 use crate::agent::DqnAgent;
@@ -18,7 +19,7 @@ use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::model::{InitRng, QNetwork};
-use crate::replay::{Batch, FrameReplay, Replay, ReplayBuffer, Sampling, Transition};
+use crate::replay::{Batch, FrameReplay, Replay, ReplayBuffer, Sampling, Transition, augment};
 use crate::run_dir::RunDir;
 use crate::schedule;
 use crate::shaping::{Potential, Shaper};
@@ -290,10 +291,25 @@ impl<'a> DqnRun<'a> {
                 .is_multiple_of(self.cfg.dqn.target_network_frequency)
     }
 
-    /// A minibatch from this run's replay, with this run's generator.
+    /// A minibatch from this run's replay, with this run's generator
+    /// (its states shifted at random where `augment_shift` asks).
     pub fn sample(&mut self) -> Batch {
         let beta = self.priority_beta();
-        self.buffer.sample(self.cfg.dqn.batch_size, beta, &mut self.rng)
+        let mut batch = self.buffer.sample(self.cfg.dqn.batch_size, beta, &mut self.rng);
+        let pad = self.cfg.pixels.augment_shift;
+        if pad > 0 && self.cfg.common.env.is_pixels() {
+            let (size, stack) = (self.cfg.pixels.frame_size, self.cfg.pixels.frame_stack);
+            for states in [&mut batch.obs, &mut batch.next_obs] {
+                // The frame replay's states: contiguous u8 `[B, stack · size²]`.
+                let n = states.numel();
+                let mut values = vec![0u8; n];
+                if states.f_copy_data(&mut values, n).is_ok() {
+                    augment::random_shift(&mut values, size, stack, pad, &mut self.rng);
+                    *states = Tensor::from_slice(&values).view(states.size().as_slice());
+                }
+            }
+        }
+        batch
     }
 
     /// Prioritised replay's β now: from `priority_beta` at the start to 1
@@ -605,6 +621,45 @@ mod tests {
             "reported returns are unshaped"
         );
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// With `augment_shift`, the run's batches are its replay's states
+    /// shifted: the same draw without it gives other frames of the same
+    /// shape and the same rewards.
+    #[test]
+    fn augment_shift_shifts_the_sampled_frames() {
+        let batch_of = |shift: usize| {
+            let set: Vec<String> = [
+                "env=cartpole-pixels",
+                "network=cnn2013",
+                "frame_size=36",
+                "learning_starts=1000",
+                "total_timesteps=300",
+                "tensorboard=false",
+                &format!("augment_shift={shift}"),
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+            let cfg = crate::config::load(None, &set).expect("config");
+            let dir = std::env::temp_dir().join(format!("trainer-shift-{shift}-{}", std::process::id()));
+            let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
+            let mut dqn = DqnRun::new(&cfg, &run, Verbosity::Quiet).expect("run");
+            for _ in 0..200 {
+                dqn.step().expect("step");
+            }
+            let batch = dqn.sample();
+            std::fs::remove_dir_all(&dir).ok();
+            batch
+        };
+        let (plain, shifted) = (batch_of(0), batch_of(6));
+        assert_eq!(plain.obs.size(), shifted.obs.size());
+        assert!(
+            plain.rewards.equal(&shifted.rewards),
+            "the same transitions drawn"
+        );
+        assert!(!plain.obs.equal(&shifted.obs), "the states are shifted");
+        assert!(!plain.next_obs.equal(&shifted.next_obs), "the next states too");
     }
 
     #[test]
