@@ -61,7 +61,7 @@ pub fn dqn_needs(cfg: &Config, obs_dim: usize, n_actions: usize) -> Vec<Need> {
     let buffer = dqn.buffer_size as f64;
     let replay = if cfg.common.env.is_pixels() {
         // One u8 frame a transition plus its action, reward, flags and episode start.
-        let frame = (cfg.pixels.frame_size * cfg.pixels.frame_size) as f64;
+        let frame = (cfg.pixels.frame_size * cfg.pixels.width()) as f64;
         buffer * (frame + 32.0)
     } else {
         // obs and next_obs as f32, action i64, reward and terminated f32, episode_over.
@@ -91,11 +91,18 @@ pub fn dqn_needs(cfg: &Config, obs_dim: usize, n_actions: usize) -> Vec<Need> {
         Need {
             setting: match dqn.network {
                 Network::Mlp => format!("hidden = {:?}", dqn.hidden),
-                net => format!(
-                    "network = '{}' on frame_size = {}",
-                    net.name(),
-                    cfg.pixels.frame_size
-                ),
+                net => {
+                    let p = &cfg.pixels;
+                    let width = match p.frame_width {
+                        0 => String::new(),
+                        w => format!(", frame_width = {w}"),
+                    };
+                    format!(
+                        "network = '{}' on frame_size = {}{width}",
+                        net.name(),
+                        p.frame_size
+                    )
+                }
             },
             what: "the networks and their optimiser state",
             bytes: networks,
@@ -127,7 +134,7 @@ pub fn table_needs(bins: &[usize], n_actions: usize, jobs: usize) -> Vec<Need> {
 
 /// The network's weight count, and the widest layer's width.
 fn parameters(cfg: &Config, obs_dim: usize, n_actions: usize) -> (f64, f64) {
-    let size = cfg.pixels.frame_size as f64;
+    let (height, width) = (cfg.pixels.frame_size as f64, cfg.pixels.width() as f64);
     let stack = cfg.pixels.frame_stack as f64;
     let conv = |k: f64, s: f64, x: f64| ((x - k) / s).floor() + 1.0;
     let n = n_actions as f64;
@@ -146,17 +153,17 @@ fn parameters(cfg: &Config, obs_dim: usize, n_actions: usize) -> (f64, f64) {
             (dense(cfg, obs_dim as f64, &hidden, n), widest.max(n * atoms))
         }
         Network::Cnn2013 => {
-            let side = conv(4.0, 2.0, conv(8.0, 4.0, size));
-            let flat = 32.0 * side * side;
+            let side = |x: f64| conv(4.0, 2.0, conv(8.0, 4.0, x));
+            let flat = 32.0 * side(height) * side(width);
             let params = 16.0 * stack * 64.0 + 32.0 * 16.0 * 16.0 + dense(cfg, flat, &[256.0], n);
-            (params, stack * size * size)
+            (params, stack * height * width)
         }
         Network::Nature => {
-            let side = conv(3.0, 1.0, conv(4.0, 2.0, conv(8.0, 4.0, size)));
-            let flat = 64.0 * side * side;
+            let side = |x: f64| conv(3.0, 1.0, conv(4.0, 2.0, conv(8.0, 4.0, x)));
+            let flat = 64.0 * side(height) * side(width);
             let params =
                 32.0 * stack * 64.0 + 64.0 * 32.0 * 16.0 + 64.0 * 64.0 * 9.0 + dense(cfg, flat, &[512.0], n);
-            (params, stack * size * size)
+            (params, stack * height * width)
         }
     }
 }

@@ -239,6 +239,7 @@ fn an_atari_game_goes_through_the_pixel_pipeline_and_trains() {
     assert_eq!(spec.n_actions, 6);
     let settings = PixelSettings {
         frame_size: 84,
+        frame_width: 84,
         frame_stack: 4,
         action_repeat: 1,
         crop: None,

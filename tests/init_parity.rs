@@ -87,12 +87,17 @@ fn libtorch_built(arch: &Architecture, n_actions: i64, seed: i64) -> nn::VarStor
                 linear(&root / format!("layer{i}"), from, to, *init);
             }
         }
-        Architecture::Conv { network, stack, size } => {
+        Architecture::Conv {
+            network,
+            stack,
+            height,
+            width,
+        } => {
             let (layers, fc): (&[(i64, i64, i64)], i64) = match network {
                 Network::Nature => (&[(32, 8, 4), (64, 4, 2), (64, 3, 1)], 512),
                 _ => (&[(16, 8, 4), (32, 4, 2)], 256),
             };
-            let (mut channels, mut side) = (*stack as i64, *size as i64);
+            let (mut channels, mut rows, mut columns) = (*stack as i64, *height as i64, *width as i64);
             for (i, &(filters, kernel, stride)) in layers.iter().enumerate() {
                 let bound = 1.0 / ((channels * kernel * kernel) as f64).sqrt();
                 let config = nn::ConvConfig {
@@ -105,9 +110,13 @@ fn libtorch_built(arch: &Architecture, n_actions: i64, seed: i64) -> nn::VarStor
                     ..Default::default()
                 };
                 nn::conv2d(&root / format!("conv{i}"), channels, filters, kernel, config);
-                (channels, side) = (filters, (side - kernel) / stride + 1);
+                (channels, rows, columns) = (
+                    filters,
+                    (rows - kernel) / stride + 1,
+                    (columns - kernel) / stride + 1,
+                );
             }
-            linear(&root / "fc", channels * side * side, fc, WeightInit::Pytorch);
+            linear(&root / "fc", channels * rows * columns, fc, WeightInit::Pytorch);
             linear(&root / "out", fc, n_actions, WeightInit::Pytorch);
         }
     }
@@ -129,12 +138,14 @@ fn networks_equal_libtorchs_from_the_same_seed() {
         Architecture::Conv {
             network: Network::Cnn2013,
             stack: 4,
-            size: 84,
+            height: 84,
+            width: 84,
         },
         Architecture::Conv {
             network: Network::Nature,
             stack: 2,
-            size: 64,
+            height: 64,
+            width: 52,
         },
     ];
     for (k, arch) in archs.iter().enumerate() {

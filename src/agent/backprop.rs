@@ -342,7 +342,8 @@ mod tests {
         let arch = crate::model::Architecture::Conv {
             network: crate::config::Network::Cnn2013,
             stack: 2,
-            size: 36,
+            height: 36,
+            width: 36,
         };
         let conv = QNetwork::build(&arch, 2, tch::Device::Cpu, &mut rng).expect("conv");
         let opt = Optimizer::new(

@@ -346,7 +346,7 @@ impl Recorder {
         } else {
             Canvas::new(scene.width, scene.height)
         };
-        let view = pixels.map(|p| AgentView::new(p, height));
+        let view = pixels.map(|p| AgentView::new(p, (scene_width, height)));
         let width = scene_width + view.as_ref().map_or(0, |v| v.width());
         let palette = match view {
             Some(_) => render::gif::palette_with_greys(scene.colors, 64),
@@ -446,10 +446,11 @@ fn blit(from: &Canvas, to: &mut Canvas, x: usize, y: usize) {
 }
 
 /// How a pixel agent's observation is laid out beside the scene: the
-/// `stack` frames of `size`² grey levels in a grid of two columns (one for
-/// a single frame), each pixel a `zoom` × `zoom` block, `GAP` pixels apart.
+/// `stack` frames of `width` × `height` grey levels in a grid of two columns
+/// (one for a single frame), each pixel a `zoom` × `zoom` block, `GAP` pixels apart.
 struct AgentView {
-    size: usize,
+    width: usize,
+    height: usize,
     stack: usize,
     columns: usize,
     zoom: usize,
@@ -458,13 +459,20 @@ struct AgentView {
 const GAP: usize = 8;
 
 impl AgentView {
-    /// The largest whole zoom at which the grid fits the scene's `height`.
-    fn new(p: crate::env::PixelSettings, height: usize) -> Self {
+    /// The largest whole zoom at which the grid fits the scene's height and
+    /// is no wider than the scene's longer side (wide frames would otherwise
+    /// make the panel several scenes wide).
+    fn new(p: crate::env::PixelSettings, (width, height): (usize, usize)) -> Self {
         let columns = p.frame_stack.min(2);
         let rows = p.frame_stack.div_ceil(columns);
-        let zoom = (height.saturating_sub(GAP * (rows + 1)) / (rows * p.frame_size)).max(1);
+        let fits =
+            |room: usize, count: usize, side: usize| room.saturating_sub(GAP * (count + 1)) / (count * side);
+        let zoom = fits(height, rows, p.frame_size)
+            .min(fits(width.max(height), columns, p.frame_width))
+            .max(1);
         Self {
-            size: p.frame_size,
+            width: p.frame_width,
+            height: p.frame_size,
             stack: p.frame_stack,
             columns,
             zoom,
@@ -473,7 +481,7 @@ impl AgentView {
 
     /// Width of the panel, gaps included.
     fn width(&self) -> usize {
-        self.columns * (self.size * self.zoom + GAP) + GAP
+        self.columns * (self.width * self.zoom + GAP) + GAP
     }
 
     /// Draws the stack `obs` (oldest frame first, grey levels in [0, 255])
@@ -484,15 +492,18 @@ impl AgentView {
             let row = (y * canvas.width + left) * 3;
             canvas.pixels[row..row + self.width() * 3].fill(ground);
         }
-        let frame = self.size * self.size;
+        let frame = self.width * self.height;
         for (k, grey) in obs.chunks(frame).take(self.stack).enumerate() {
             let (x0, y0) = (
-                left + GAP + (k % self.columns) * (self.size * self.zoom + GAP),
-                GAP + (k / self.columns) * (self.size * self.zoom + GAP),
+                left + GAP + (k % self.columns) * (self.width * self.zoom + GAP),
+                GAP + (k / self.columns) * (self.height * self.zoom + GAP),
             );
             for (i, &g) in grey.iter().enumerate() {
                 let g = g.clamp(0.0, 255.0) as u8;
-                let (px, py) = (x0 + (i % self.size) * self.zoom, y0 + (i / self.size) * self.zoom);
+                let (px, py) = (
+                    x0 + (i % self.width) * self.zoom,
+                    y0 + (i / self.width) * self.zoom,
+                );
                 for dy in 0..self.zoom {
                     let at = ((py + dy) * canvas.width + px) * 3;
                     if let Some(block) = canvas.pixels.get_mut(at..at + self.zoom * 3) {

@@ -77,7 +77,8 @@ fn architecture(cfg: &Config, n_actions: usize) -> serde_json::Value {
         json!({
             "kind": "frames",
             "stack": cfg.pixels.frame_stack,
-            "size": cfg.pixels.frame_size,
+            "height": cfg.pixels.frame_size,
+            "width": cfg.pixels.width(),
             "conv_strides": shapes.iter().map(|s| s.2).collect::<Vec<_>>(),
         })
     } else {

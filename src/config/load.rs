@@ -122,7 +122,12 @@ fn load_with(
         && PixelKeys::applies(&config.common).is_ok()
         && config.dqn.network.is_conv()
     {
-        super::conv_sees_whole_frame(config.dqn.network, config.pixels.frame_size)
+        let p = &config.pixels;
+        super::conv_sees_whole_frame(config.dqn.network, "frame_size", p.frame_size)
+            .and_then(|()| match p.frame_width {
+                0 => Ok(()),
+                width => super::conv_sees_whole_frame(config.dqn.network, "frame_width", width),
+            })
             .map_err(|m| sources.blame_message(m))?;
     }
     Ok(config)

@@ -76,7 +76,8 @@ pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
 /// 40 × 40 the 2013 net never sees Catch's bottom row, the paddle's).
 /// Checked for new runs only: a run folder made before the check still
 /// evaluates, exports and resumes.
-pub(crate) fn conv_sees_whole_frame(network: Network, frame_size: usize) -> Result<(), String> {
+/// `key` names the side (`frame_size`, the height, or `frame_width`).
+pub(crate) fn conv_sees_whole_frame(network: Network, key: &str, frame_size: usize) -> Result<(), String> {
     let covered = |size: usize| {
         let (shapes, _) = crate::model::layered::conv_shapes(network);
         let mut side = size as i64;
@@ -95,7 +96,7 @@ pub(crate) fn conv_sees_whole_frame(network: Network, frame_size: usize) -> Resu
         .map(|s| s.to_string())
         .collect();
     Err(format!(
-        "frame_size = {frame_size}: the {} layers' strides leave its last rows and columns unseen; \
+        "{key} = {frame_size}: the {} layers' strides leave its last rows and columns unseen; \
          sizes they cover to the edge near it: {}",
         network.name(),
         near.join(", ")
@@ -626,6 +627,45 @@ mod tests {
     }
 
     #[test]
+    fn a_frame_width_is_checked_as_the_height_is_and_reaches_the_env() {
+        let at = |width: &str| {
+            let sets = [format!("frame_width={width}"), "frame_size=36".to_string()];
+            load_or(None, builtin(Some(EnvId::CartPolePixels), None), &sets)
+        };
+        let wide = at("124").expect("124 = 8 + 4 · 29, then 30 = 4 + 2 · 13: covered");
+        let settings = wide.pixel_settings();
+        assert_eq!((settings.frame_width, settings.frame_size), (124, 36));
+        assert_eq!(at("0").expect("0: square").pixel_settings().frame_width, 36);
+        let refused = |width: &str| at(width).err().map(|e| e.to_string()).unwrap_or_default();
+        assert_eq!(
+            refused("120"),
+            "--set frame_width=120: frame_width = 120: the cnn2013 layers' strides leave its last rows and columns unseen; \
+             sizes they cover to the edge near it: 108, 116, 124, 132"
+        );
+        assert!(
+            refused("20").starts_with("--set frame_width=20: frame_width = 20 is outside [36, 512]"),
+            "{}",
+            refused("20")
+        );
+        let err = load_or(
+            None,
+            builtin(Some(EnvId::CartPolePixels), None),
+            &[
+                "frame_size=60".to_string(),
+                "frame_width=44".to_string(),
+                "augment_shift=12".to_string(),
+            ],
+        )
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+        assert!(
+            err.contains("augment_shift = 12 is outside [0, 11] (a quarter of frame_width = 44)"),
+            "the narrower side bounds the shift: {err}"
+        );
+    }
+
+    #[test]
     fn a_crop_outside_the_scene_or_empty_is_refused_and_a_good_one_reaches_the_env() {
         let at = |crop: &str| {
             let sets = [format!("frame_crop={crop}")];
@@ -655,10 +695,10 @@ mod tests {
             let sets = [format!("augment_shift={shift}")];
             load_or(None, builtin(Some(EnvId::CartPolePixels), None), &sets)
         };
-        assert_eq!(at("3").expect("3 of 60 pixels").pixels.augment_shift, 3);
+        assert_eq!(at("3").expect("3 of 36 pixels").pixels.augment_shift, 3);
         let err = at("16").err().map(|e| e.to_string()).unwrap_or_default();
         assert!(
-            err.contains("augment_shift = 16 is outside [0, 15] (a quarter of frame_size = 60)")
+            err.contains("augment_shift = 16 is outside [0, 9] (a quarter of frame_size = 36)")
                 && !err.contains('\n'),
             "{err}"
         );

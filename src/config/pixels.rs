@@ -12,8 +12,11 @@ use crate::env::{EnvId, PixelSettings};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PixelKeys {
-    /// Side of the square greyscale frame, in pixels.
+    /// Height of the greyscale frame in pixels, and its width unless
+    /// `frame_width` is given.
     pub frame_size: usize,
+    /// Width of the frame in pixels; 0: `frame_size` (a square frame).
+    pub frame_width: usize,
     /// Frames stacked into one observation.
     pub frame_stack: usize,
     /// Environment steps each action is repeated for, rewards summed.
@@ -23,8 +26,8 @@ pub struct PixelKeys {
     /// best weights stay raw.
     pub clip_rewards: bool,
     /// The part `[x0, y0, x1, y1]` of the scene the frame shows (the
-    /// scene's pixels, x right, y down), scaled to `frame_size` ×
-    /// `frame_size`; `[]`: the whole scene.
+    /// scene's pixels, x right, y down), scaled to the frame's width ×
+    /// height; `[]`: the whole scene.
     pub frame_crop: Vec<usize>,
     /// DrQ's random shift of sampled states, in pixels (each state's frames
     /// padded by this much, edges repeated, and cropped back at a random
@@ -36,6 +39,7 @@ impl Default for PixelKeys {
     fn default() -> Self {
         Self {
             frame_size: 84,
+            frame_width: 0,
             frame_stack: 4,
             action_repeat: 4,
             clip_rewards: false,
@@ -59,6 +63,15 @@ impl PixelKeys {
         }
     }
 
+    /// The frame's width in pixels.
+    pub fn width(&self) -> usize {
+        if self.frame_width == 0 {
+            self.frame_size
+        } else {
+            self.frame_width
+        }
+    }
+
     pub fn validate(&self) -> Result<(), String> {
         if !(36..=512).contains(&self.frame_size) {
             return Err(format!(
@@ -66,14 +79,24 @@ impl PixelKeys {
                 self.frame_size
             ));
         }
+        if self.frame_width != 0 && !(36..=512).contains(&self.frame_width) {
+            return Err(format!(
+                "frame_width = {} is outside [36, 512] (the conv nets need at least 36 pixels; 0: frame_size)",
+                self.frame_width
+            ));
+        }
         check::count("frame_stack", self.frame_stack as u64, 1, 16)?;
         check::count("action_repeat", self.action_repeat as u64, 1, 100)?;
-        if self.augment_shift > self.frame_size / 4 {
+        let (side, name) = if self.width() < self.frame_size {
+            (self.width(), "frame_width")
+        } else {
+            (self.frame_size, "frame_size")
+        };
+        if self.augment_shift > side / 4 {
             return Err(format!(
-                "augment_shift = {} is outside [0, {}] (a quarter of frame_size = {})",
+                "augment_shift = {} is outside [0, {}] (a quarter of {name} = {side})",
                 self.augment_shift,
-                self.frame_size / 4,
-                self.frame_size
+                side / 4,
             ));
         }
         Ok(())
@@ -104,6 +127,7 @@ impl PixelKeys {
     pub fn settings(&self) -> PixelSettings {
         PixelSettings {
             frame_size: self.frame_size,
+            frame_width: self.width(),
             frame_stack: self.frame_stack,
             action_repeat: self.action_repeat,
             crop: <[usize; 4]>::try_from(self.frame_crop.as_slice()).ok(),

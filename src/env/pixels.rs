@@ -1,6 +1,6 @@
 //! Pixel observations for any env with a scene, as the Atari DQN pipeline
 //! prepares them: draw the state with our rasteriser straight at
-//! `frame_size` × `frame_size` (each pixel the exact area of each shape it
+//! `frame_width` × `frame_size` (each pixel the exact area of each shape it
 //! covers: what drawing the full-size scene and averaging it down gives,
 //! without drawing 240 000 pixels to keep 7 056), convert to greyscale,
 //! stack the last `frame_stack`
@@ -27,7 +27,10 @@ use crate::render::{self, Canvas, Scene};
 /// How the wrapper turns states into observations.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PixelSettings {
+    /// The frame's height in pixels.
     pub frame_size: usize,
+    /// The frame's width in pixels.
+    pub frame_width: usize,
     pub frame_stack: usize,
     pub action_repeat: usize,
     /// The part `[x0, y0, x1, y1]` of the scene (or the env's image) the
@@ -40,6 +43,7 @@ impl Default for PixelSettings {
     fn default() -> Self {
         Self {
             frame_size: 84,
+            frame_width: 84,
             frame_stack: 4,
             action_repeat: 4,
             crop: None,
@@ -96,7 +100,7 @@ impl PixelEnv {
         let (width, height) = (scene.width, scene.height);
         let mut env = Self::with_source(inner, id.name(), Source::Scene(scene), width, height, settings);
         let [x0, y0, x1, y1] = crop_within(settings.crop, width, height).map(|v| v as f64);
-        env.canvas = Canvas::window(settings.frame_size, settings.frame_size, [x0, y0, x1, y1]);
+        env.canvas = Canvas::window(settings.frame_width, settings.frame_size, [x0, y0, x1, y1]);
         env
     }
 
@@ -131,7 +135,7 @@ impl PixelEnv {
         };
         let [x0, y0, x1, y1] = crop_within(settings.crop, width, height);
         Self {
-            columns: spans(x0, x1, settings.frame_size),
+            columns: spans(x0, x1, settings.frame_width),
             rows: spans(y0, y1, settings.frame_size),
             canvas: Canvas::new(width, height),
             last_obs: Vec::new(),
@@ -220,7 +224,7 @@ impl Env for PixelEnv {
     }
 
     fn observation_dim(&self) -> usize {
-        self.settings.frame_stack * self.settings.frame_size * self.settings.frame_size
+        self.settings.frame_stack * self.settings.frame_size * self.settings.frame_width
     }
 
     fn n_actions(&self) -> usize {
@@ -292,6 +296,7 @@ mod tests {
     fn small() -> PixelSettings {
         PixelSettings {
             frame_size: 42,
+            frame_width: 50,
             frame_stack: 3,
             action_repeat: 2,
             crop: None,
@@ -309,7 +314,7 @@ mod tests {
     #[test]
     fn frames_shift_through_the_stack_and_each_action_repeats() {
         let settings = small();
-        let frame = settings.frame_size * settings.frame_size;
+        let frame = settings.frame_size * settings.frame_width;
         let mut env = wrapped(3, settings);
         let mut plain = CartPole::new(3);
         let first = env.reset();
@@ -402,14 +407,14 @@ mod tests {
     }
 
     /// The part `[x0, y0, x1, y1]` of the big frame averaged over each
-    /// small pixel's exact footprint (fractional source pixels weighted by
-    /// their overlap), in luma.
-    fn box_filtered(big: &Canvas, size: usize, [x0, y0, x1, y1]: [usize; 4]) -> Vec<f64> {
+    /// pixel's exact footprint in a `width` × `height` frame (fractional
+    /// source pixels weighted by their overlap), in luma.
+    fn box_filtered(big: &Canvas, (width, height): (usize, usize), [x0, y0, x1, y1]: [usize; 4]) -> Vec<f64> {
         let luma = |x: usize, y: usize| {
             let p = big.pixel(x, y);
             (299.0 * p[0] as f64 + 587.0 * p[1] as f64 + 114.0 * p[2] as f64) / 1000.0
         };
-        let weights = |i: usize, start: usize, end: usize| -> Vec<(usize, f64)> {
+        let weights = |i: usize, start: usize, end: usize, size: usize| -> Vec<(usize, f64)> {
             let from = (end - start) as f64;
             let (lo, hi) = (
                 start as f64 + i as f64 * from / size as f64,
@@ -419,12 +424,12 @@ mod tests {
                 .map(|j| (j, (hi.min(j as f64 + 1.0) - lo.max(j as f64)).max(0.0)))
                 .collect()
         };
-        let mut out = Vec::with_capacity(size * size);
-        for y in 0..size {
-            for x in 0..size {
+        let mut out = Vec::with_capacity(width * height);
+        for y in 0..height {
+            for x in 0..width {
                 let (mut sum, mut area) = (0.0, 0.0);
-                for &(sy, wy) in &weights(y, y0, y1) {
-                    for &(sx, wx) in &weights(x, x0, x1) {
+                for &(sy, wy) in &weights(y, y0, y1, height) {
+                    for &(sx, wx) in &weights(x, x0, x1, width) {
                         sum += wx * wy * luma(sx, sy);
                         area += wx * wy;
                     }
@@ -448,7 +453,8 @@ mod tests {
             let scene = render::scene(id).expect("scene");
             let whole = [0, 0, scene.width, scene.height];
             // A crop: CartPole's band from the pole's highest tip to below the
-            // cart, squeezed unevenly into the square; elsewhere an inner part.
+            // cart, squeezed unevenly into the square or kept nearer its shape
+            // in a wide frame; elsewhere an inner part.
             let crop = match id {
                 EnvId::CartPolePixels => [0, 160, 600, 320],
                 _ => [
@@ -458,9 +464,15 @@ mod tests {
                     scene.height,
                 ],
             };
-            for (size, crop) in [(84, whole), (40, whole), (60, crop)] {
+            for (size, crop) in [
+                ((84, 84), whole),
+                ((40, 40), whole),
+                ((60, 60), crop),
+                ((124, 36), crop),
+            ] {
                 let settings = PixelSettings {
-                    frame_size: size,
+                    frame_width: size.0,
+                    frame_size: size.1,
                     frame_stack: 1,
                     action_repeat: 1,
                     crop: (crop != whole).then_some(crop),
@@ -491,7 +503,7 @@ mod tests {
                 let mean = total / count as f64;
                 let share = off as f64 / count as f64;
                 eprintln!(
-                    "{id} at {size} of {crop:?}: worst {worst:.1}, mean {mean:.3}, share over 4 levels {share:.5}"
+                    "{id} at {size:?} of {crop:?}: worst {worst:.1}, mean {mean:.3}, share over 4 levels {share:.5}"
                 );
                 // The big frame's own edges are anti-aliased by distance, not
                 // area (a few levels); where two shapes' edges share a small
@@ -500,7 +512,7 @@ mod tests {
                 // overlap twice (up to ~40 levels, a handful of pixels a frame).
                 assert!(
                     worst <= 48.0 && mean <= 0.15 && share <= 0.008,
-                    "{id} at {size} of {crop:?}: worst {worst:.1}, mean {mean:.3}, {share:.5} of pixels off by more than 4"
+                    "{id} at {size:?} of {crop:?}: worst {worst:.1}, mean {mean:.3}, {share:.5} of pixels off by more than 4"
                 );
             }
         }

@@ -127,16 +127,17 @@ enum Head {
 struct ConvStack {
     layers: Vec<nn::Conv2D>,
     stack: i64,
-    size: i64,
+    height: i64,
+    width: i64,
 }
 
 impl ConvStack {
-    /// Grey levels `[B, stack·size²]` (u8 or f32) → features `[B, flat]`.
+    /// Grey levels `[B, stack·height·width]` (u8 or f32) → features `[B, flat]`.
     fn forward(&self, x: &Tensor) -> Tensor {
-        let mut h = x
-            .to_kind(Kind::Float)
-            .g_div_scalar(255.0)
-            .view([-1, self.stack, self.size, self.size]);
+        let mut h =
+            x.to_kind(Kind::Float)
+                .g_div_scalar(255.0)
+                .view([-1, self.stack, self.height, self.width]);
         for layer in &self.layers {
             h = h.apply(layer).relu();
         }
@@ -165,18 +166,18 @@ pub fn conv_shapes(network: Network) -> (&'static [(i64, i64, i64)], i64) {
     }
 }
 
-/// The conv layers of `network` on `stack` frames of `size`², drawn from
+/// The conv layers of `network` on `stack` frames of `height` × `width`, drawn from
 /// `rng` (bias first, as libtorch's `nn::conv2d` draws), their flattened
 /// output width and the hidden FC width that follows.
 fn conv_stack(
     path: &nn::Path,
     network: Network,
     stack: i64,
-    size: i64,
+    (height, width): (i64, i64),
     rng: &mut InitRng,
 ) -> Result<(ConvStack, i64, i64), tch::TchError> {
     let (shapes, fc) = conv_shapes(network);
-    let (mut channels, mut side) = (stack, size);
+    let (mut channels, mut rows, mut columns) = (stack, height, width);
     let mut layers = Vec::new();
     for (i, &(filters, kernel, stride)) in shapes.iter().enumerate() {
         let config = nn::ConvConfig {
@@ -200,9 +201,19 @@ fn conv_stack(
                 .f_copy_(&rng.uniform_tensor(&layer.ws.size(), bound, device)?)
         })?;
         layers.push(layer);
-        (channels, side) = (filters, (side - kernel) / stride + 1);
+        (channels, rows, columns) = (
+            filters,
+            (rows - kernel) / stride + 1,
+            (columns - kernel) / stride + 1,
+        );
     }
-    Ok((ConvStack { layers, stack, size }, channels * side * side, fc))
+    let convs = ConvStack {
+        layers,
+        stack,
+        height,
+        width,
+    };
+    Ok((convs, channels * rows * columns, fc))
 }
 
 impl LayeredNet {
@@ -216,8 +227,14 @@ impl LayeredNet {
         rng: &mut InitRng,
     ) -> Result<Self, tch::TchError> {
         let (convs, input, hidden, names, init) = match arch {
-            Architecture::Conv { network, stack, size } => {
-                let (stack, flat, fc) = conv_stack(path, *network, *stack as i64, *size as i64, rng)?;
+            Architecture::Conv {
+                network,
+                stack,
+                height,
+                width,
+            } => {
+                let side = (*height as i64, *width as i64);
+                let (stack, flat, fc) = conv_stack(path, *network, *stack as i64, side, rng)?;
                 let names = vec!["fc".to_string(), "out".to_string()];
                 (Some(stack), flat, vec![fc], names, WeightInit::Pytorch)
             }

@@ -196,7 +196,8 @@ pub enum Architecture {
     Conv {
         network: Network,
         stack: usize,
-        size: usize,
+        height: usize,
+        width: usize,
     },
 }
 
@@ -207,7 +208,8 @@ impl Architecture {
             Architecture::Conv {
                 network: cfg.dqn.network,
                 stack: cfg.pixels.frame_stack,
-                size: cfg.pixels.frame_size,
+                height: cfg.pixels.frame_size,
+                width: cfg.pixels.width(),
             }
         } else {
             Architecture::Mlp {
@@ -222,8 +224,13 @@ impl Architecture {
     pub fn describe(&self, n_actions: usize) -> String {
         match self {
             Architecture::Mlp { obs_dim, hidden, .. } => format!("{obs_dim} → {hidden:?} → {n_actions}"),
-            Architecture::Conv { network, stack, size } => {
-                format!("{} on {stack}×{size}×{size} → {n_actions}", network.name())
+            Architecture::Conv {
+                network,
+                stack,
+                height,
+                width,
+            } => {
+                format!("{} on {stack}×{height}×{width} → {n_actions}", network.name())
             }
         }
     }
@@ -461,7 +468,8 @@ mod tests {
             let arch = Architecture::Conv {
                 network,
                 stack: 4,
-                size: 84,
+                height: 84,
+                width: 84,
             };
             let q = QNetwork::build(&arch, 3, Device::Cpu, &mut InitRng::new(0)).expect("net");
             let frames = Tensor::zeros([5, 4 * 84 * 84], (Kind::Uint8, Device::Cpu));
@@ -481,7 +489,8 @@ mod tests {
         let arch = Architecture::Conv {
             network: Network::Nature,
             stack: 4,
-            size: 84,
+            height: 84,
+            width: 84,
         };
         let conv = QNetwork::build(&arch, 2, Device::Cpu, &mut InitRng::new(2)).expect("net");
         for (name, t) in mlp.vs.variables().into_iter().chain(conv.vs.variables()) {

@@ -95,7 +95,11 @@ class TrainerQNet(nn.Module):
         noisy = arch["noisy"]
         self.frames = arch["input"]["kind"] == "frames"
         if self.frames:
-            self.stack, self.size = arch["input"]["stack"], arch["input"]["size"]
+            inp = arch["input"]
+            self.stack = inp["stack"]
+            # Exports before frame_width gave one side, "size".
+            self.height = inp.get("height", inp.get("size"))
+            self.width = inp.get("width", self.height)
             strides = arch["input"]["conv_strides"]
             for i, stride in enumerate(strides):
                 out_c, in_c, k, _ = shapes[f"conv{i}.weight"]
@@ -121,7 +125,7 @@ class TrainerQNet(nn.Module):
     def logits(self, obs):
         h = obs.float()
         if self.frames:
-            h = (h / 255.0).view(-1, self.stack, self.size, self.size)
+            h = (h / 255.0).view(-1, self.stack, self.height, self.width)
             for i in range(self.n_conv):
                 h = torch.relu(getattr(self, f"conv{i}")(h))
             h = h.flatten(1)

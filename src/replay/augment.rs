@@ -9,23 +9,29 @@
 
 use rand::Rng;
 
-/// Shifts one square frame of side `size` by `(dx, dy)` pixels, each in
+/// Shifts one frame of `width` × `height` by `(dx, dy)` pixels, each in
 /// `−pad..=pad`, into `out`: out(x, y) = frame(x + dx, y + dy), coordinates
 /// clamped to the frame (the padding repeats the edge).
-fn shift_frame(frame: &[u8], size: usize, dx: isize, dy: isize, out: &mut [u8]) {
-    let clamp = |v: isize| v.clamp(0, size as isize - 1) as usize;
-    for y in 0..size {
-        let src = clamp(y as isize + dy) * size;
-        for x in 0..size {
-            out[y * size + x] = frame[src + clamp(x as isize + dx)];
+fn shift_frame(frame: &[u8], (width, height): (usize, usize), dx: isize, dy: isize, out: &mut [u8]) {
+    let clamp = |v: isize, side: usize| v.clamp(0, side as isize - 1) as usize;
+    for y in 0..height {
+        let src = clamp(y as isize + dy, height) * width;
+        for x in 0..width {
+            out[y * width + x] = frame[src + clamp(x as isize + dx, width)];
         }
     }
 }
 
-/// Shifts every state of `states` (`[B, stack, size, size]`, row-major)
+/// Shifts every state of `states` (`[B, stack, height, width]`, row-major)
 /// by its own random offset in `−pad..=pad` on each axis, drawn from `rng`.
-pub fn random_shift(states: &mut [u8], size: usize, stack: usize, pad: usize, rng: &mut impl Rng) {
-    let frame_len = size * size;
+pub fn random_shift(
+    states: &mut [u8],
+    (width, height): (usize, usize),
+    stack: usize,
+    pad: usize,
+    rng: &mut impl Rng,
+) {
+    let frame_len = width * height;
     let state_len = stack * frame_len;
     if pad == 0 || state_len == 0 {
         return;
@@ -38,7 +44,7 @@ pub fn random_shift(states: &mut [u8], size: usize, stack: usize, pad: usize, rn
             rng.random_range(-pad..=pad) as isize,
         );
         for frame in state.chunks_exact_mut(frame_len) {
-            shift_frame(frame, size, dx, dy, &mut scratch);
+            shift_frame(frame, (width, height), dx, dy, &mut scratch);
             frame.copy_from_slice(&scratch);
         }
     }
@@ -50,29 +56,30 @@ mod tests {
     use rand::SeedableRng;
     use rand::rngs::StdRng;
 
-    /// A frame whose pixel (x, y) is 10·y + x.
-    fn ramp(size: usize) -> Vec<u8> {
-        (0..size * size)
-            .map(|i| (10 * (i / size) + i % size) as u8)
+    /// A `width` × `height` frame whose pixel (x, y) is 10·y + x.
+    fn ramp((width, height): (usize, usize)) -> Vec<u8> {
+        (0..width * height)
+            .map(|i| (10 * (i / width) + i % width) as u8)
             .collect()
     }
 
     #[test]
     fn a_shift_moves_the_frame_and_repeats_its_edge() {
-        let size = 6;
-        let mut out = vec![0; 36];
+        // 6 wide, 4 tall.
+        let size = (6, 4);
+        let mut out = vec![0; 24];
         shift_frame(&ramp(size), size, 2, -1, &mut out);
         // Row 0 reads row −1, clamped to row 0; column x reads x + 2.
         assert_eq!(&out[..6], &[2, 3, 4, 5, 5, 5]);
         assert_eq!(&out[6..12], &[2, 3, 4, 5, 5, 5]);
-        assert_eq!(&out[30..], &[42, 43, 44, 45, 45, 45]);
+        assert_eq!(&out[18..], &[22, 23, 24, 25, 25, 25]);
         shift_frame(&ramp(size), size, 0, 0, &mut out);
         assert_eq!(out, ramp(size));
     }
 
     #[test]
     fn a_states_frames_share_one_offset_and_offsets_cover_the_range() {
-        let (size, stack, pad) = (8, 3, 2);
+        let (size, stack, pad) = ((8, 8), 3, 2);
         let mut rng = StdRng::seed_from_u64(4);
         let mut seen = std::collections::BTreeSet::new();
         for _ in 0..200 {

@@ -90,7 +90,7 @@ impl<'a> DqnRun<'a> {
         let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
         let sampling = Sampling::from_config(cfg);
         let buffer = if cfg.common.env.is_pixels() {
-            let frame = cfg.pixels.frame_size * cfg.pixels.frame_size;
+            let frame = cfg.pixels.frame_size * cfg.pixels.width();
             Replay::Frames(FrameReplay::with_sampling(
                 cfg.dqn.buffer_size,
                 cfg.pixels.frame_stack,
@@ -298,9 +298,10 @@ impl<'a> DqnRun<'a> {
         let mut batch = self.buffer.sample(self.cfg.dqn.batch_size, beta, &mut self.rng);
         let pad = self.cfg.pixels.augment_shift;
         if pad > 0 && self.cfg.common.env.is_pixels() {
-            let (size, stack) = (self.cfg.pixels.frame_size, self.cfg.pixels.frame_stack);
+            let p = &self.cfg.pixels;
+            let (size, stack) = ((p.width(), p.frame_size), p.frame_stack);
             for states in [&mut batch.obs, &mut batch.next_obs] {
-                // The frame replay's states: contiguous u8 `[B, stack · size²]`.
+                // The frame replay's states: contiguous u8 `[B, stack · height · width]`.
                 let n = states.numel();
                 let mut values = vec![0u8; n];
                 if states.f_copy_data(&mut values, n).is_ok() {
@@ -633,6 +634,7 @@ mod tests {
                 "env=cartpole-pixels",
                 "network=cnn2013",
                 "frame_size=36",
+                "frame_width=44",
                 "learning_starts=1000",
                 "total_timesteps=300",
                 "tensorboard=false",
@@ -654,6 +656,7 @@ mod tests {
         };
         let (plain, shifted) = (batch_of(0), batch_of(6));
         assert_eq!(plain.obs.size(), shifted.obs.size());
+        assert_eq!(plain.obs.size()[1], 4 * 36 * 44, "four 44 × 36 frames a state");
         assert!(
             plain.rewards.equal(&shifted.rewards),
             "the same transitions drawn"
