@@ -123,10 +123,16 @@ fn load_with(
         && config.dqn.network.is_conv()
     {
         let p = &config.pixels;
-        super::conv_sees_whole_frame(config.dqn.network, "frame_size", p.frame_size)
+        let net = config.dqn.network;
+        let rows = if p.frame_width == 0 {
+            "rows and columns"
+        } else {
+            "rows"
+        };
+        super::conv_sees_whole_frame(net, ("frame_size", rows), p.frame_size)
             .and_then(|()| match p.frame_width {
                 0 => Ok(()),
-                width => super::conv_sees_whole_frame(config.dqn.network, "frame_width", width),
+                width => super::conv_sees_whole_frame(net, ("frame_width", "columns"), width),
             })
             .map_err(|m| sources.blame_message(m))?;
     }

@@ -76,8 +76,13 @@ pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
 /// 40 × 40 the 2013 net never sees Catch's bottom row, the paddle's).
 /// Checked for new runs only: a run folder made before the check still
 /// evaluates, exports and resumes.
-/// `key` names the side (`frame_size`, the height, or `frame_width`).
-pub(crate) fn conv_sees_whole_frame(network: Network, key: &str, frame_size: usize) -> Result<(), String> {
+/// `key` names the side (`frame_size`, the height, or `frame_width`), and
+/// `unseen` what the strides would skip of it (`rows`, `columns`, or both).
+pub(crate) fn conv_sees_whole_frame(
+    network: Network,
+    (key, unseen): (&str, &str),
+    frame_size: usize,
+) -> Result<(), String> {
     let covered = |size: usize| {
         let (shapes, _) = crate::model::layered::conv_shapes(network);
         let mut side = size as i64;
@@ -96,7 +101,7 @@ pub(crate) fn conv_sees_whole_frame(network: Network, key: &str, frame_size: usi
         .map(|s| s.to_string())
         .collect();
     Err(format!(
-        "{key} = {frame_size}: the {} layers' strides leave its last rows and columns unseen; \
+        "{key} = {frame_size}: the {} layers' strides leave its last {unseen} unseen; \
          sizes they cover to the edge near it: {}",
         network.name(),
         near.join(", ")
@@ -639,7 +644,7 @@ mod tests {
         let refused = |width: &str| at(width).err().map(|e| e.to_string()).unwrap_or_default();
         assert_eq!(
             refused("120"),
-            "--set frame_width=120: frame_width = 120: the cnn2013 layers' strides leave its last rows and columns unseen; \
+            "--set frame_width=120: frame_width = 120: the cnn2013 layers' strides leave its last columns unseen; \
              sizes they cover to the edge near it: 108, 116, 124, 132"
         );
         assert!(

@@ -15,20 +15,50 @@ pub const COLORS: &[Rgb] = &[BLACK, WHITE];
 pub fn draw(state: &[f64], canvas: &mut Canvas) {
     canvas.clear(BLACK);
     let (ball, paddle) = ((state[0], state[1]), (state[2], (ROWS - 1) as f64));
-    let cell = |(column, row): (f64, f64), rows: f64| {
-        let (x, y) = (column * CELL as f64, row * CELL as f64);
-        (x, y, x + CELL as f64, y + rows * CELL as f64)
+    // Cells (column, row) from `a` to `b` inclusive, in scene pixels.
+    let cells = |a: (f64, f64), b: (f64, f64)| {
+        let c = CELL as f64;
+        let (x0, y0) = (a.0.min(b.0) * c, a.1.min(b.1) * c);
+        let (x1, y1) = ((a.0.max(b.0) + 1.0) * c, (a.1.max(b.1) + 1.0) * c);
+        (x0, y0, x1, y1)
     };
-    // A ball on or just above the paddle is one white rectangle: drawn as two,
-    // coverage blending would leave a grey seam where their edges meet inside
-    // a pixel of a frame drawn smaller than the scene.
-    if ball.0 == paddle.0 && ball.1 >= paddle.1 - 1.0 {
-        let (x0, y0, x1, y1) = cell(ball, paddle.1 - ball.1 + 1.0);
+    // A ball on the paddle or beside it along an edge is one white rectangle
+    // with it: drawn as two, coverage blending would leave a grey seam where
+    // their edges meet inside a pixel of a frame drawn smaller than the scene.
+    let (dx, dy) = ((ball.0 - paddle.0).abs(), (ball.1 - paddle.1).abs());
+    let rects = if dx + dy <= 1.0 {
+        vec![cells(ball, paddle)]
+    } else {
+        vec![cells(ball, ball), cells(paddle, paddle)]
+    };
+    for (x0, y0, x1, y1) in rects {
         canvas.fill_rect(x0, y0, x1, y1, WHITE);
-        return;
     }
-    for at in [ball, paddle] {
-        let (x0, y0, x1, y1) = cell(at, 1.0);
-        canvas.fill_rect(x0, y0, x1, y1, WHITE);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A ball beside or above the paddle, drawn into a 44 × 44 frame, is
+    /// white all through the pixels the two cells cover whole: no seam
+    /// where their shared edge falls inside a pixel (at x = 17.6, y = 39.6).
+    #[test]
+    fn a_ball_touching_the_paddle_leaves_no_seam() {
+        // (state, whole pixel columns, whole pixel rows) of the two cells together.
+        let cases = [
+            ([1.0, 9.0, 2.0], 9..26, 40..44),
+            ([1.0, 8.0, 1.0], 9..17, 36..44),
+            ([2.0, 9.0, 2.0], 18..26, 40..44),
+        ];
+        for (state, columns, rows) in cases {
+            let mut canvas = Canvas::window(44, 44, [0.0, 0.0, WIDTH as f64, HEIGHT as f64]);
+            draw(&state, &mut canvas);
+            for y in rows.clone() {
+                for x in columns.clone() {
+                    assert_eq!(canvas.pixel(x, y), WHITE, "{state:?} at ({x}, {y})");
+                }
+            }
+        }
     }
 }
