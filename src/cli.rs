@@ -11,7 +11,10 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};
 
-use crate::commands::{self, eval::Which};
+use crate::commands::{
+    self,
+    eval::{Edges, Which},
+};
 use crate::config::{Algo, DeviceChoice};
 use crate::env::EnvId;
 
@@ -131,9 +134,13 @@ pub struct EvalArgs {
     #[arg(long, value_name = "K", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub gif_every: u64,
     /// Draw the GIF's scene at this fraction of its full size (0.25 to 1;
-    /// 0.5 halves each side, for a file about half as large).
+    /// 0.5 halves each side, for a smaller file).
     #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = gif_scale)]
     pub gif_scale: f64,
+    /// The GIF scene's edges: crisp (no anti-aliasing, the scene's own
+    /// colours: a file about a third the size) or smooth (anti-aliased).
+    #[arg(long, value_enum, default_value = "crisp")]
+    pub gif_edges: Edges,
     /// Print the report as JSON instead of text.
     #[arg(long)]
     pub json: bool,

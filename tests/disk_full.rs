@@ -94,7 +94,8 @@ fn a_full_disk_is_a_one_line_error_that_leaves_whole_files_only() {
     };
     let gif = disk.0.join("CARTPOLE.gif");
     let out = common::trainer()
-        .args(["eval", "--episodes", "2", "--run"])
+        // Smooth edges: a crisp GIF of these short episodes fits the 60 KiB.
+        .args(["eval", "--episodes", "2", "--gif-edges", "smooth", "--run"])
         .arg(&trained)
         .arg("--gif")
         .arg(&gif)

@@ -76,8 +76,8 @@ fn eval_writes_a_gif_with_the_expected_frames_size_and_delays() {
 }
 
 /// `--gif-scale 0.5` draws the scene at half its size on each side (the
-/// same frames, each the exact area of the full scene it covers) into a
-/// smaller file; a scale outside [0.25, 1] is a one-line error.
+/// same frames, crisp: a pixel the colour of the shape covering half of it)
+/// into a smaller file; a scale outside [0.25, 1] is a one-line error.
 #[test]
 fn a_scaled_gif_is_smaller_and_a_bad_scale_is_refused() {
     let dir = common::temp_dir("eval-gif-scale");

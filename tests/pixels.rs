@@ -1,7 +1,7 @@
-//! Learning from pixels end to end: Double DQN with the 2013 conv net on
-//! `cartpole-pixels` trains for a few thousand steps on the CPU without
-//! error, its TD loss stays finite, its reported returns are the env's own
-//! (unclipped), and `trainer eval` plays the result.
+//! Learning from pixels end to end: the shipped `cartpole-pixels` config
+//! (Double DQN with C51 and the 2013 conv net) trains for a few thousand
+//! steps on the CPU without error, its loss stays finite, its reported
+//! returns are the env's own (unclipped), and `trainer eval` plays the result.
 
 mod common;
 
@@ -11,7 +11,7 @@ use trainer::run_dir::RunDir;
 use trainer::train;
 
 #[test]
-fn ddqn_on_cartpole_pixels_trains_with_a_finite_td_loss() {
+fn the_shipped_cartpole_pixels_config_trains_with_a_finite_loss() {
     let overrides: Vec<String> = [
         "total_timesteps=2000",
         "learning_starts=500",

@@ -30,6 +30,16 @@ pub enum Which {
     Latest,
 }
 
+/// How a GIF's scene draws its edges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Edges {
+    /// No anti-aliasing: the scene's own colours, about a third of the file
+    /// (10 CartPole episodes at 600 × 400: 1.3 MB against 4.2 MB).
+    Crisp,
+    /// Anti-aliased, as the pixel observations are drawn.
+    Smooth,
+}
+
 /// What to evaluate and record.
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
@@ -46,6 +56,8 @@ pub struct EvalOptions {
     pub gif_every: usize,
     /// The scene drawn at this fraction of its full size (0.25 to 1).
     pub gif_scale: f64,
+    /// The scene's edges: crisp (the default) or anti-aliased.
+    pub gif_edges: Edges,
 }
 
 /// A written GIF.
@@ -101,6 +113,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<u8> {
         gif_episodes: args.gif_episodes.map(|n| n as usize),
         gif_every: args.gif_every as usize,
         gif_scale: args.gif_scale,
+        gif_edges: args.gif_edges,
     };
     let report = evaluate(&opts);
     if interrupt::requested() {
@@ -307,9 +320,11 @@ struct Recorder {
     path: PathBuf,
     episodes: usize,
     every: usize,
+    /// Env steps between two recorded moments (a pixel env's action repeat).
+    steps_per_frame: usize,
     delay_cs: u16,
     frame_count: usize,
-    /// The label's episode, step and return, and frames since they were set.
+    /// The label's episode, step and return, and env steps since they were set.
     label: (usize, usize, f64),
     label_age: usize,
     draw_time: Duration,
@@ -337,21 +352,30 @@ impl Recorder {
             .round()
             .max(1.0) as u16;
         // At a smaller scale the scene is drawn straight at that size, each
-        // pixel the exact area it covers (as a pixel env's frames are).
+        // pixel the exact area it covers (as a pixel env's frames are), or
+        // crisp, the colour of a shape that covers half of it.
         let scale = opts.gif_scale.clamp(0.25, 1.0);
         let at = |n: usize| ((n as f64 * scale).round() as usize).max(1);
         let (scene_width, height) = (at(scene.width), at(scene.height));
+        let crisp = opts.gif_edges == Edges::Crisp;
         let scene_canvas = if scale < 1.0 {
             Canvas::scaled(scene_width, height, scene.width, scene.height)
         } else {
             Canvas::new(scene.width, scene.height)
-        };
+        }
+        .crisp(crisp);
+        let mut palette = render::gif::scene_palette(scene.colors, crisp);
         let view = pixels.map(|p| AgentView::new(p, (scene_width, height)));
+        if view.is_some() {
+            // The panel's ground right after the scene's colours (64 even
+            // grey levels need not hold it; blends past it may give way).
+            let ground = [PANEL_GROUND; 3];
+            if !palette.contains(&ground) {
+                palette.insert(scene.colors.len().min(palette.len()), ground);
+            }
+            palette = render::gif::with_greys(palette, 64);
+        }
         let width = scene_width + view.as_ref().map_or(0, |v| v.width());
-        let palette = match view {
-            Some(_) => render::gif::palette_with_greys(scene.colors, 64),
-            None => render::gif::palette(scene.colors),
-        };
         Ok(Self {
             scene,
             scene_canvas,
@@ -361,6 +385,7 @@ impl Recorder {
             path: path.to_path_buf(),
             episodes: opts.gif_episodes.unwrap_or(usize::MAX),
             every: opts.gif_every,
+            steps_per_frame,
             delay_cs,
             frame_count: 0,
             label: (1, 0, 0.0),
@@ -385,7 +410,8 @@ impl Recorder {
             self.label = (m.episode + 1, m.t, m.total);
             self.label_age = 0;
         }
-        self.label_age += self.every;
+        // Counted in env steps, so the label moves as often on a pixel run.
+        self.label_age += self.every * self.steps_per_frame;
         let (episode, t, total) = self.label;
         // The long label is 32 characters of 6 pixels at most: doubled where
         // the scene is 400 wide; a narrow scene (Catch's board) gets a short one.
@@ -457,6 +483,8 @@ struct AgentView {
 }
 
 const GAP: usize = 8;
+/// The panel's mid-grey ground, around and between the frames.
+const PANEL_GROUND: u8 = 96;
 
 impl AgentView {
     /// The largest whole zoom at which the grid fits the scene's height and
@@ -487,10 +515,9 @@ impl AgentView {
     /// Draws the stack `obs` (oldest frame first, grey levels in [0, 255])
     /// into `canvas` from column `left` on, on a mid-grey ground.
     fn draw(&self, obs: &[f32], canvas: &mut Canvas, left: usize) {
-        let ground = 96u8;
         for y in 0..canvas.height {
             let row = (y * canvas.width + left) * 3;
-            canvas.pixels[row..row + self.width() * 3].fill(ground);
+            canvas.pixels[row..row + self.width() * 3].fill(PANEL_GROUND);
         }
         let frame = self.width * self.height;
         for (k, grey) in obs.chunks(frame).take(self.stack).enumerate() {

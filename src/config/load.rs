@@ -143,7 +143,8 @@ fn load_with(
 /// `table` where neither the file nor `--set` gave them:
 /// - `algo = "rainbow"`: every component on ([`rainbow::PRESET`]);
 /// - C51's support: a bound not given comes from the returns the env
-///   allows at this γ ([`EnvId::return_range`](crate::env::EnvId::return_range));
+///   allows at this γ, an agent step summing `action_repeat` env rewards on
+///   a pixel env unless `clip_rewards` ([`EnvId::return_range`](crate::env::EnvId::return_range));
 /// - noisy nets on: ε 0 (`start_e` and `end_e`), unless `--set` gives either,
 ///   or the file is one that turns noisy nets on (`noisy = true` or
 ///   `algo = "rainbow"`) and sets either (a run folder's `config.toml`).
@@ -163,8 +164,23 @@ fn fill_extension_defaults(
             }
         }
     }
-    // Envs trainer does not know keep C51's own default support.
-    if let Some((lo, hi)) = common.env.return_range(common.gamma) {
+    // Envs trainer does not know keep C51's own default support. A pixel
+    // env's agent step sums `action_repeat` rewards, unless they are clipped.
+    let defaults = PixelKeys::default();
+    let clipped = table
+        .get("clip_rewards")
+        .and_then(toml::Value::as_bool)
+        .unwrap_or(defaults.clip_rewards);
+    let repeat = if common.env.is_pixels() && !clipped {
+        table
+            .get("action_repeat")
+            .and_then(toml::Value::as_integer)
+            .and_then(|n| usize::try_from(n).ok())
+            .unwrap_or(defaults.action_repeat)
+    } else {
+        1
+    };
+    if let Some((lo, hi)) = common.env.return_range(common.gamma, repeat) {
         for (key, bound) in [("v_min", lo), ("v_max", hi)] {
             table.entry(key).or_insert(toml::Value::Float(bound));
         }

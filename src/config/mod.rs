@@ -582,6 +582,22 @@ mod tests {
         );
         let acrobot = on(builtin(Some(EnvId::Acrobot), None), &["distributional=true"]).expect("acrobot");
         assert!((acrobot.rainbow.v_min + 100.0).abs() < 1e-6 && acrobot.rainbow.v_max == 0.0);
+        // An agent step of a pixel env sums action_repeat env steps' rewards, unless clipped.
+        let pixels = builtin(Some(EnvId::MountainCarPixels), None);
+        for (set, want) in [
+            ("action_repeat=4", -400.0),
+            ("action_repeat=2", -200.0),
+            ("clip_rewards=true", -100.0),
+        ] {
+            let r = on(pixels, &["distributional=true", "gamma=0.99", set])
+                .expect(set)
+                .rainbow;
+            assert!(
+                (r.v_min - want).abs() < 1e-6 && r.v_max == 0.0,
+                "{set}: {}",
+                r.v_min
+            );
+        }
         let given = with(&["distributional=true", "v_min=-5", "v_max=5"])
             .expect("given")
             .rainbow;

@@ -51,8 +51,10 @@ pub struct RainbowKeys {
     pub distributional: bool,
     /// C51: atoms of the support (51 in the paper).
     pub n_atoms: usize,
-    /// C51: the lowest return of the support. When neither bound is given,
-    /// both come from the env's reward range and γ (CartPole: [0, 1/(1 − γ)]).
+    /// C51: the lowest return of the support. A bound not given comes from
+    /// the env's reward range, γ and the rewards an agent step sums
+    /// (CartPole: [0, 1/(1 − γ)]; cartpole-pixels, 4 env steps an agent
+    /// step: [0, 4/(1 − γ)]).
     pub v_min: f64,
     /// C51: the highest return of the support.
     pub v_max: f64,

@@ -72,12 +72,14 @@ impl EnvId {
     }
 
     /// The discounted returns an episode can have at discount `gamma`
-    /// (C51's default support): CartPole [0, 1/(1 − γ)] (+1 a step),
-    /// MountainCar and Acrobot [−1/(1 − γ), 0] (−1 a step), Catch [−1, 1]
-    /// (one reward, at the end). γ is capped at 0.999 so that γ = 1 stays
+    /// (C51's default support), where each agent step sums `repeat` env
+    /// steps' rewards (a pixel env's unclipped `action_repeat`, else 1):
+    /// CartPole [0, repeat/(1 − γ)] (+1 an env step), MountainCar and
+    /// Acrobot [−repeat/(1 − γ), 0] (−1 an env step), Catch [−1, 1] (one
+    /// reward, at the end). γ is capped at 0.999 so that γ = 1 stays
     /// finite. None for envs trainer does not know (Gymnasium's, a user's).
-    pub fn return_range(self, gamma: f64) -> Option<(f64, f64)> {
-        let horizon = 1.0 / (1.0 - gamma.min(0.999));
+    pub fn return_range(self, gamma: f64, repeat: usize) -> Option<(f64, f64)> {
+        let horizon = repeat.max(1) as f64 / (1.0 - gamma.min(0.999));
         match self.base() {
             EnvId::CartPole => Some((0.0, horizon)),
             EnvId::Catch => Some((-1.0, 1.0)),

@@ -8,6 +8,13 @@
 //! so a shape costs one distance per edge per pixel of its bounding box —
 //! cheap enough to draw every frame of a GIF.
 //!
+//! A [`Canvas::crisp`] canvas draws without anti-aliasing: a pixel takes
+//! the shape's colour when at least half of it is covered, nothing else,
+//! so a scene keeps to its own few colours and a small move changes only
+//! the pixels an edge crosses (what lets a GIF of ten CartPole episodes
+//! stay small); a line keeps at least one pixel's width. The pixel
+//! observations are never crisp.
+//!
 //! A [`Canvas::scaled`] canvas draws a scene given in its full-size
 //! coordinates straight at a small size (a pixel observation, 84 × 84 for
 //! a 600 × 400 scene): points are scaled on the way in and each pixel takes
@@ -34,6 +41,8 @@ pub struct Canvas {
     scale: Option<(f64, f64)>,
     /// The scene point drawn at this canvas's top-left corner (a window's).
     origin: (f64, f64),
+    /// Coverage rounded to none or all (see the module note).
+    crisp: bool,
 }
 
 impl Canvas {
@@ -44,7 +53,14 @@ impl Canvas {
             pixels: vec![255; width * height * 3],
             scale: None,
             origin: (0.0, 0.0),
+            crisp: false,
         }
+    }
+
+    /// This canvas, drawing without anti-aliasing from now on where `crisp`
+    /// (see the module note).
+    pub fn crisp(self, crisp: bool) -> Self {
+        Self { crisp, ..self }
     }
 
     /// A `width` × `height` canvas that takes coordinates of a
@@ -84,7 +100,10 @@ impl Canvas {
     /// Mixes `color` into (x, y) with weight `alpha` in [0, 1].
     fn blend(&mut self, x: usize, y: usize, color: Rgb, alpha: f64) {
         let i = (y * self.width + x) * 3;
-        if alpha >= 1.0 {
+        if self.crisp && alpha < 0.5 {
+            return;
+        }
+        if alpha >= 1.0 || self.crisp {
             self.pixels[i..i + 3].copy_from_slice(&color);
             return;
         }
@@ -173,6 +192,12 @@ impl Canvas {
 
     /// A line of the given width, with square ends at the end points.
     pub fn line(&mut self, from: (f64, f64), to: (f64, f64), width: f64, color: Rgb) {
+        // Crisp at a smaller size, a line keeps one pixel's width: thinner,
+        // it covers no pixel by half and vanishes (CartPole's track below 0.5).
+        let width = match self.scale {
+            Some((sx, sy)) if self.crisp => width.max(1.0 / sx.min(sy)),
+            _ => width,
+        };
         let (dx, dy) = (to.0 - from.0, to.1 - from.1);
         let len = (dx * dx + dy * dy).sqrt();
         if len == 0.0 {
@@ -314,6 +339,41 @@ mod tests {
         // Column 6 is half covered (the edge at x = 6.5 halves it): grey.
         let grey = c.pixel(6, 3)[0];
         assert!((120..=135).contains(&grey), "{grey}");
+    }
+
+    #[test]
+    fn a_crisp_canvas_gives_a_pixel_the_colour_when_half_of_it_is_covered() {
+        let mut c = Canvas::new(10, 10).crisp(true);
+        c.fill_rect(2.0, 2.0, 6.5, 6.0, BLACK);
+        c.fill_rect(2.0, 7.0, 6.4, 9.0, BLACK);
+        assert_eq!(c.pixel(6, 3), BLACK, "half covered");
+        assert_eq!(c.pixel(6, 8), WHITE, "0.4 covered");
+        // A whole scene, at full size and scaled down, keeps to the scene's colours.
+        let scene = crate::render::scene(crate::env::EnvId::CartPole).expect("scene");
+        for mut canvas in [
+            Canvas::new(scene.width, scene.height).crisp(true),
+            Canvas::scaled(240, 160, scene.width, scene.height).crisp(true),
+        ] {
+            (scene.draw)(&[0.3, 0.0, 0.17, 0.0], &mut canvas);
+            let stray = canvas
+                .pixels
+                .chunks_exact(3)
+                .find(|p| !scene.colors.contains(&[p[0], p[1], p[2]]));
+            assert_eq!(stray, None, "{}x{}", canvas.width, canvas.height);
+        }
+        // One-pixel lines of a scene drawn crisp at 0.4 and 0.5 of its size stay.
+        let mut small = Canvas::scaled(240, 160, 600, 400).crisp(true);
+        small.line((0.0, 299.5), (600.0, 299.5), 1.0, BLACK);
+        assert!(
+            (118..122).any(|y| small.pixel(10, y) == BLACK),
+            "the track at 0.4"
+        );
+        let mut half = Canvas::scaled(300, 200, 600, 400).crisp(true);
+        half.line((565.5, 100.0), (565.5, 150.0), 1.0, BLACK);
+        assert!(
+            (281..285).any(|x| half.pixel(x, 60) == BLACK),
+            "a flag pole at 0.5"
+        );
     }
 
     #[test]

@@ -1,11 +1,15 @@
 //! Animated GIFs of rendered frames, with one global palette.
 //!
-//! The palette is built from the scene's colours and the blends between
-//! every pair of them (anti-aliased edges are such blends), and each frame
-//! is mapped onto it through a lookup table filled as colours appear. After
-//! the first frame only the rectangle that changed is stored, and inside it
-//! the pixels that did not change are transparent, which LZW packs into
-//! almost nothing: that is what keeps a 5 000-frame CartPole GIF shareable.
+//! The palette is the scene's colours (a [`Canvas::crisp`] drawing uses no
+//! others) or those and the blends between every pair of them (anti-aliased
+//! edges are such blends), and each frame is mapped onto it through a
+//! lookup table filled as colours appear. After the first frame only the
+//! rectangle that changed is stored, and inside it the pixels that did not
+//! change are transparent, which LZW packs into almost nothing: that is
+//! what keeps a 5 000-frame CartPole GIF shareable. The transparent index
+//! is the one right after the palette's colours, so a frame of a crisp
+//! scene's 4 colours has an LZW minimum code size of 3, not 8: its codes
+//! start 4 bits wide, not 9.
 //! The rectangle is found on the RGB frames (row slices compared, so memcmp
 //! does the work) and only its pixels are palette-mapped and compressed,
 //! so a frame costs about what changed in it, not the whole canvas.
@@ -21,14 +25,15 @@ use super::canvas::{Canvas, Rgb};
 use crate::error::{Error, Result};
 use crate::files::Partial;
 
-/// The palette index kept free to mean "unchanged from the last frame".
-const TRANSPARENT: u8 = 255;
+/// The most colours a palette holds: one of a GIF's 256 indices stays
+/// free to mean "unchanged from the last frame".
+const MAX_COLORS: usize = 255;
 
 /// Up to 255 colours: the scene's, plus evenly spaced blends of each pair.
 pub fn palette(colors: &[Rgb]) -> Vec<Rgb> {
     let mut out: Vec<Rgb> = Vec::new();
     let add = |c: Rgb, out: &mut Vec<Rgb>| {
-        if out.len() < TRANSPARENT as usize && !out.contains(&c) {
+        if out.len() < MAX_COLORS && !out.contains(&c) {
             out.push(c);
         }
     };
@@ -36,7 +41,7 @@ pub fn palette(colors: &[Rgb]) -> Vec<Rgb> {
         add(c, &mut out);
     }
     let pairs = (colors.len() * colors.len().saturating_sub(1) / 2).max(1);
-    let levels = ((TRANSPARENT as usize - colors.len()) / pairs).max(1) + 1;
+    let levels = ((MAX_COLORS.saturating_sub(colors.len())) / pairs).max(1) + 1;
     for i in 0..colors.len() {
         for j in i + 1..colors.len() {
             for k in 1..levels {
@@ -50,13 +55,19 @@ pub fn palette(colors: &[Rgb]) -> Vec<Rgb> {
     out
 }
 
-/// [`palette`] of `colors` with room kept for `greys` evenly spaced grey
-/// levels, black to white (for the frames a pixel agent sees, drawn beside
-/// the scene).
-pub fn palette_with_greys(colors: &[Rgb], greys: usize) -> Vec<Rgb> {
-    let greys = greys.clamp(2, TRANSPARENT as usize - colors.len());
-    let mut out = palette(colors);
-    out.truncate(TRANSPARENT as usize - greys);
+/// The palette of a scene of `colors`: those alone where it is drawn
+/// crisp, with their blends where anti-aliased.
+pub fn scene_palette(colors: &[Rgb], crisp: bool) -> Vec<Rgb> {
+    if crisp { colors.to_vec() } else { palette(colors) }
+}
+
+/// `palette` with `greys` evenly spaced grey levels added, black to white
+/// (for the frames a pixel agent sees, drawn beside the scene), its last
+/// colours given up where all would not fit.
+pub fn with_greys(palette: Vec<Rgb>, greys: usize) -> Vec<Rgb> {
+    let greys = greys.clamp(2, MAX_COLORS);
+    let mut out = palette;
+    out.truncate(MAX_COLORS - greys);
     for k in 0..greys {
         let g = (255 * k / (greys - 1)) as u8;
         if !out.contains(&[g, g, g]) {
@@ -74,6 +85,8 @@ pub struct GifWriter {
     partial: Partial,
     encoder: Encoder<BufWriter<File>>,
     palette: Vec<Rgb>,
+    /// The index that means "unchanged": the first one past the palette.
+    transparent: u8,
     /// Palette index + 1 for each 24-bit colour seen so far (0: not yet looked up).
     lookup: Vec<u8>,
     width: usize,
@@ -83,13 +96,19 @@ pub struct GifWriter {
 }
 
 impl GifWriter {
-    /// Creates `path` for `width` × `height` frames over `palette(colors)`.
+    /// Creates `path` for `width` × `height` frames over `palette(colors)`
+    /// (anti-aliased drawings).
     pub fn create(path: &Path, width: usize, height: usize, colors: &[Rgb]) -> Result<Self> {
         Self::with_palette(path, width, height, palette(colors))
     }
 
-    /// As [`GifWriter::create`], over the colours `palette` (at most 255).
-    pub fn with_palette(path: &Path, width: usize, height: usize, palette: Vec<Rgb>) -> Result<Self> {
+    /// As [`GifWriter::create`], over the colours `palette` (the first 255;
+    /// a crisp drawing's are the scene's colours alone).
+    pub fn with_palette(path: &Path, width: usize, height: usize, mut palette: Vec<Rgb>) -> Result<Self> {
+        palette.truncate(MAX_COLORS);
+        if palette.is_empty() {
+            palette.push([255, 255, 255]);
+        }
         let too_big = |_| {
             Error::Input(format!(
                 "--gif {}: frames of {width}×{height} are too large",
@@ -110,6 +129,7 @@ impl GifWriter {
             path: path.to_path_buf(),
             partial,
             encoder,
+            transparent: palette.len() as u8,
             palette,
             lookup: vec![0; 1 << 24],
             width,
@@ -157,7 +177,7 @@ impl GifWriter {
                     let row = (y * w + x0) * 3..(y * w + x1) * 3;
                     for (now, was) in rgb[row.clone()].chunks_exact(3).zip(prev[row].chunks_exact(3)) {
                         sub.push(if now == was {
-                            TRANSPARENT
+                            self.transparent
                         } else {
                             self.index_of([now[0], now[1], now[2]])
                         });
@@ -169,7 +189,7 @@ impl GifWriter {
                     top: y0 as u16,
                     width: (x1 - x0) as u16,
                     height: (y1 - y0) as u16,
-                    transparent: Some(TRANSPARENT),
+                    transparent: Some(self.transparent),
                     buffer: Cow::Owned(sub),
                     ..Frame::default()
                 }
@@ -306,45 +326,64 @@ mod tests {
     fn cartpole_frames_decode_pixel_for_pixel_to_the_full_frames_they_encode() {
         let dir = std::env::temp_dir().join(format!("trainer-gif-cp-{}", std::process::id()));
         std::fs::create_dir_all(&dir).ok();
-        let path = dir.join("cp.gif");
         let scene = crate::render::scene(crate::env::EnvId::CartPole).expect("scene");
-        let mut writer = GifWriter::create(&path, scene.width, scene.height, scene.colors).expect("create");
-        let mut canvas = Canvas::new(scene.width, scene.height);
-        let mut expected = Vec::new();
-        for i in 0..80 {
-            let t = i as f64 * 0.05;
-            // Small moves, a jump across the track, a repeated frame, a label that changes.
-            let x = if i == 40 { -2.0 } else { 0.3 * t.sin() };
-            let state = [x, 0.0, 0.15 * (2.0 * t).cos(), 0.0];
-            (scene.draw)(&state, &mut canvas);
-            canvas.text(8, 8, 2, &format!("STEP {}", i / 10), BLACK);
-            // What the GIF must show: each pixel's palette colour.
-            let mapped: Vec<u8> = canvas
-                .pixels
-                .chunks_exact(3)
-                .flat_map(|p| {
-                    let i = writer.index_of([p[0], p[1], p[2]]) as usize;
-                    writer.palette[i]
-                })
-                .collect();
-            let repeats = if i == 20 { 2 } else { 1 };
-            for _ in 0..repeats {
-                writer.add(&canvas, 2).expect("frame");
-                expected.push(mapped.clone());
+        let mut bytes = Vec::new();
+        for crisp in [false, true] {
+            let path = dir.join(format!("cp-{crisp}.gif"));
+            let palette = scene_palette(scene.colors, crisp);
+            let mut writer =
+                GifWriter::with_palette(&path, scene.width, scene.height, palette).expect("create");
+            let mut canvas = Canvas::new(scene.width, scene.height).crisp(crisp);
+            let mut expected = Vec::new();
+            for i in 0..80 {
+                let t = i as f64 * 0.05;
+                // Small moves, a jump across the track, a repeated frame, a label that changes.
+                let x = if i == 40 { -2.0 } else { 0.3 * t.sin() };
+                let state = [x, 0.0, 0.15 * (2.0 * t).cos(), 0.0];
+                (scene.draw)(&state, &mut canvas);
+                canvas.text(8, 8, 2, &format!("STEP {}", i / 10), BLACK);
+                // What the GIF must show: each pixel's palette colour (a crisp frame's own).
+                let mapped: Vec<u8> = canvas
+                    .pixels
+                    .chunks_exact(3)
+                    .flat_map(|p| {
+                        let i = writer.index_of([p[0], p[1], p[2]]) as usize;
+                        writer.palette[i]
+                    })
+                    .collect();
+                assert!(
+                    !crisp || mapped == canvas.pixels,
+                    "frame {i}: a crisp frame is its palette's"
+                );
+                let repeats = if i == 20 { 2 } else { 1 };
+                for _ in 0..repeats {
+                    writer.add(&canvas, 2).expect("frame");
+                    expected.push(mapped.clone());
+                }
             }
+            writer.finish().expect("finish");
+            let (screens, _) = decode_screens(&path);
+            assert_eq!(screens.len(), 81);
+            for (i, (got, want)) in screens.iter().zip(&expected).enumerate() {
+                let wrong = got
+                    .chunks_exact(3)
+                    .zip(want.chunks_exact(3))
+                    .filter(|(a, b)| a != b)
+                    .count();
+                assert_eq!(
+                    wrong, 0,
+                    "crisp {crisp}, frame {i}: {wrong} pixels differ from the full frame"
+                );
+            }
+            bytes.push(std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0));
         }
-        writer.finish().expect("finish");
-        let (screens, _) = decode_screens(&path);
-        assert_eq!(screens.len(), 81);
-        let expected_screens = expected;
-        for (i, (got, want)) in screens.iter().zip(&expected_screens).enumerate() {
-            let wrong = got
-                .chunks_exact(3)
-                .zip(want.chunks_exact(3))
-                .filter(|(a, b)| a != b)
-                .count();
-            assert_eq!(wrong, 0, "frame {i}: {wrong} pixels differ from the full frame");
-        }
+        // Crisp frames change fewer pixels and start from 3-bit codes (transparent is index 4).
+        assert!(
+            2 * bytes[1] < bytes[0],
+            "crisp {} B against smooth {} B",
+            bytes[1],
+            bytes[0]
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }
