@@ -1,8 +1,7 @@
 //! The DQN hot path, piece by piece, on one libtorch thread: microseconds
 //! per Double DQN update (target, loss, gradient, Adam on a batch of 64)
-//! and per sampled batch for the 16-64-16 and 256-256 networks, K such
-//! updates batched for a group of seeds against one at a time, per
-//! greedy action, and CartPole environment steps per second; for pixels, milliseconds per
+//! and per sampled batch for the 16-64-16 and 256-256 networks, on each
+//! of the two update paths (direct and autograd), per greedy action, and CartPole environment steps per second; for pixels, milliseconds per
 //! update of each conv net on a batch of 32 stacked frames and per
 //! `cartpole-pixels` step (draw, grey, shrink, stack); and what each DQN
 //! extension costs per update (sampling, update, priority update) against
@@ -15,7 +14,6 @@ use rand::rngs::StdRng;
 use trainer::agent::dqn::DqnAgent;
 use trainer::config;
 use trainer::env;
-use trainer::group::batched::BatchedAgents;
 use trainer::model::InitRng;
 use trainer::replay::uniform::ReplayBuffer;
 use trainer::replay::{FrameReplay, Sampling, Transition};
@@ -45,10 +43,11 @@ fn main() {
         // on libtorch calls (where the direct path does not apply).
         let batches: Vec<_> = (0..64).map(|_| buffer.sample(64, &mut rng)).collect();
         let update_us = |direct: bool| {
-            let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
+            let mut cfg = cfg.clone();
             if !direct {
-                agent.use_libtorch_update();
+                cfg.dqn.update = config::UpdateChoice::Autograd;
             }
+            let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
             let mut k = 0;
             median_us(2000, || {
                 k += 1;
@@ -56,10 +55,12 @@ fn main() {
             })
         };
         let (us, on_libtorch) = (update_us(true), update_us(false));
-        println!("ddqn update, net {hidden}, batch 64: {us:.1} µs (on libtorch calls: {on_libtorch:.1} µs)");
+        println!(
+            "ddqn update, net {hidden}, batch 64: {us:.1} µs on the direct path (autograd: {on_libtorch:.1} µs)"
+        );
         let floor = matmul_floor(&cfg.dqn.hidden, 64);
         println!(
-            "  its matrix products alone (bare libtorch, same shapes): {floor:.1} µs; the update runs at {:.0} % of that floor ({:.0} % on libtorch calls)",
+            "  its matrix products alone (bare libtorch, same shapes): {floor:.1} µs; the update runs at {:.0} % of that floor ({:.0} % on autograd)",
             100.0 * floor / us,
             100.0 * floor / on_libtorch
         );
@@ -74,7 +75,6 @@ fn main() {
         });
         println!("greedy action, net {hidden}: {act_us:.2} µs");
     }
-    batched_updates(&mut buffer, &mut rng);
     extensions();
     conv_updates();
     let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default()).expect("builds");
@@ -135,41 +135,6 @@ fn matmul_floor(hidden: &[i64], b: i64) -> f64 {
     })
 }
 
-/// Many seeds' updates through the batched products
-/// (`trainer::group::batched`, on libtorch calls) against the same updates
-/// one agent at a time (each agent's direct update, as a group now takes
-/// them): µs per round of K Double DQN updates (16-64-16, batch 64), each
-/// agent on its own freshly sampled batch.
-fn batched_updates(buffer: &mut ReplayBuffer, rng: &mut StdRng) {
-    let cfg = config::load(None, &[]).expect("the default config");
-    for k in [1usize, 2, 5, 10] {
-        let make = || -> Vec<DqnAgent> {
-            (0..k as u64)
-                .map(|s| DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(s)).expect("agent"))
-                .collect()
-        };
-        let mut alone = make();
-        let one_at_a_time = median_us(200, || {
-            for agent in alone.iter_mut() {
-                let batch = buffer.sample(64, rng);
-                agent.update(&batch);
-            }
-        });
-        let mut together = make();
-        let mut refs: Vec<&mut DqnAgent> = together.iter_mut().collect();
-        let group = BatchedAgents::adopt(&mut refs).expect("batched");
-        refs.iter_mut().for_each(|a| a.use_libtorch_update());
-        let batched = median_us(200, || {
-            let batches: Vec<_> = (0..k).map(|_| buffer.sample(64, rng)).collect();
-            group.update(&mut refs, &batches);
-        });
-        println!(
-            "{k:>2} ddqn updates, net [16, 64, 16]: one agent at a time (direct) {one_at_a_time:.0} µs, batched products {batched:.0} µs ({:.2}x the time)",
-            batched / one_at_a_time
-        );
-    }
-}
-
 /// µs per training step of each DQN extension on the default CartPole
 /// config (16-64-16, batch 64): sampling a batch, the update and, for
 /// prioritised replay, the priority update, from a buffer of 100 000
@@ -196,9 +161,9 @@ fn extensions() {
         let prioritized = cfg.rainbow.prioritized();
         let us = median_us(1000, || {
             let batch = buffer.sample_weighted(64, 0.7, &mut rng);
-            let stats = agent.update(&batch);
+            let stats = agent.update(&batch).expect("update");
             if prioritized {
-                buffer.update_priorities(&batch.slots, &stats.errors());
+                buffer.update_priorities(&batch.slots, &stats.errors().expect("errors"));
             }
         });
         if name == "ddqn" {

@@ -183,6 +183,21 @@ impl Counters {
         if ints.len() != 3 || floats.len() != 2 || ints.iter().take(2).any(|&v| v < 0) {
             return Err("'loop.counters' or 'loop.floats' has the wrong length or a negative count".into());
         }
+        // What a run can have done: at most one episode a step, a solved
+        // episode among them, finite seconds, and fewer steps than 2^50
+        // (a century at 300 000 steps a second).
+        let (step, episodes, solved) = (ints[0], ints[1], ints[2]);
+        if step > 1 << 50 || episodes > step || solved > episodes {
+            return Err(format!(
+                "'loop.counters' claims step {step}, {episodes} episodes, solved at episode {solved}: no run gets there (at most one episode a step, steps below 2^50)"
+            ));
+        }
+        if !floats[1].is_finite() || floats[1] < 0.0 || floats[0].is_infinite() {
+            return Err(format!(
+                "'loop.floats' claims best score {} and {} wall seconds: a score is finite (or NaN for none), seconds finite and not negative",
+                floats[0], floats[1]
+            ));
+        }
         Ok(Self {
             global_step: ints[0] as u64,
             episodes: ints[1] as u64,
@@ -265,5 +280,24 @@ mod tests {
         let none = Counters::default();
         let named = none.to_named().into_iter().collect();
         assert_eq!(Counters::from_named(&named), Ok(none));
+    }
+
+    #[test]
+    fn counters_no_run_can_reach_are_refused() {
+        let claim = |step: u64, episodes: u64, wall: f64| {
+            let c = Counters {
+                global_step: step,
+                episodes,
+                solved_at_episode: None,
+                best_score: None,
+                wall_seconds: wall,
+            };
+            Counters::from_named(&c.to_named().into_iter().collect())
+        };
+        assert!(claim(1 << 62, 10, 1.0).is_err_and(|m| m.contains("claims step 4611686018427387904")));
+        assert!(claim(100, 101, 1.0).is_err_and(|m| m.contains("at most one episode a step")));
+        assert!(claim(100, 10, f64::NAN).is_err_and(|m| m.contains("NaN wall seconds")));
+        assert!(claim(100, 10, -1.0).is_err());
+        assert!(claim(100, 10, 1.0).is_ok());
     }
 }

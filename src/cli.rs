@@ -128,18 +128,18 @@ pub struct EvalArgs {
     #[arg(long, value_name = "FILE")]
     pub gif: Option<PathBuf>,
     /// Record only the first N episodes into the GIF.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "N", requires = "gif", value_parser = clap::value_parser!(u64).range(1..))]
     pub gif_episodes: Option<u64>,
     /// Keep every K-th frame in the GIF (each shown K times as long).
-    #[arg(long, value_name = "K", default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, value_name = "K", default_value_t = 1, requires = "gif", value_parser = clap::value_parser!(u64).range(1..))]
     pub gif_every: u64,
     /// Draw the GIF's scene at this fraction of its full size (0.25 to 1;
     /// 0.5 halves each side, for a smaller file).
-    #[arg(long, value_name = "S", default_value_t = 1.0, value_parser = gif_scale)]
+    #[arg(long, value_name = "S", default_value_t = 1.0, requires = "gif", value_parser = gif_scale)]
     pub gif_scale: f64,
     /// The GIF scene's edges: crisp (no anti-aliasing, the scene's own
     /// colours: a file about a third the size) or smooth (anti-aliased).
-    #[arg(long, value_enum, default_value = "crisp")]
+    #[arg(long, value_enum, default_value = "crisp", requires = "gif")]
     pub gif_edges: Edges,
     /// Print the report as JSON instead of text.
     #[arg(long)]
@@ -166,10 +166,6 @@ pub struct TrainArgs {
     /// intervals, curves.png). --run-dir names the group folder.
     #[arg(long, value_name = "SEEDS", conflicts_with_all = ["seed", "resume"])]
     pub seeds: Option<String>,
-    /// With --seeds: train the seeds on threads, each exactly as alone (bit
-    /// for bit), even where their MLPs could be trained batched.
-    #[arg(long, requires = "seeds")]
-    pub no_batch: bool,
     /// With --seeds, on threads: runs trained at once (default: the CPU's cores).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1024))]
     pub jobs: Option<u64>,

@@ -57,6 +57,10 @@ pub struct EvalSummary {
     pub returns: Vec<f64>,
     pub mean: f64,
     pub std: f64,
+    /// The update path that trained the weights (`direct`, `autograd (why)`),
+    /// written at the end of training; absent for tables and older runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub update: Option<String>,
 }
 
 impl EvalSummary {
@@ -69,6 +73,7 @@ impl EvalSummary {
             returns,
             mean,
             std,
+            update: None,
         }
     }
 

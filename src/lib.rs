@@ -28,6 +28,7 @@ pub mod float_mode;
 pub mod greedy;
 pub mod group;
 pub mod interrupt;
+pub mod lock;
 pub mod memory;
 pub mod metrics;
 pub mod model;

@@ -4,9 +4,9 @@
 //!
 //! `runs/<env>__<algo>__<seed>__<unix time>/` by default. A folder is
 //! reused without `--force` only when it holds nothing but what a start that
-//! failed before its first episode leaves (the config.toml we wrote, a
-//! metrics.csv without rows, event files); anything else (a checkpoint, an
-//! episode, a plot, GIFs, a sweep's tables, files of one's own) needs
+//! failed or was killed before its first checkpoint leaves (the config.toml
+//! we wrote, metrics.csv, event files, temporaries); anything else (a
+//! checkpoint, a plot, GIFs, a sweep's tables, files of one's own) needs
 //! `--force`, which replaces the run's files and keeps the others.
 
 use std::path::{Path, PathBuf};
@@ -29,8 +29,8 @@ impl RunDir {
     /// A folder that holds a run is refused unless `force`, which first
     /// removes what a run writes (config, metrics, event files, plots,
     /// checkpoints, eval.json, GIFs, a sweep's tables) and leaves other
-    /// files alone. A folder holding only what a failed start left (no
-    /// checkpoint, no finished episode) is reused without `force`.
+    /// files alone. A folder holding only what a failed or killed start
+    /// left (no checkpoint) is reused without `force`.
     pub fn create(dir: Option<&Path>, cfg: &Config, force: bool) -> Result<Self> {
         let root = match dir {
             Some(d) => d.to_path_buf(),
@@ -46,8 +46,9 @@ impl RunDir {
         let entries = run.entries()?;
         if !entries.is_empty() {
             let others: Vec<&String> = entries.iter().filter(|n| !is_run_output(n)).collect();
-            let reusable =
-                entries.iter().all(|n| run.left_by_a_failed_start(n)) && run.finished_episodes() == 0;
+            // A start killed before its first checkpoint can be neither
+            // resumed nor lost: nothing it did was saved.
+            let reusable = entries.iter().all(|n| run.left_by_a_failed_start(n));
             if !force && !reusable {
                 let what = match others.first() {
                     Some(name) => format!("files of its own ({name})"),
@@ -76,6 +77,7 @@ impl RunDir {
             Ok(dir) => Ok(dir
                 .filter_map(|e| e.ok())
                 .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n != crate::lock::LOCK_FILE)
                 .collect()),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
             Err(e) => Err(Error::io(&self.root, e)),
@@ -93,18 +95,21 @@ impl RunDir {
         }
     }
 
-    /// Rows of `metrics.csv` (0 when it is missing or holds only the header).
-    fn finished_episodes(&self) -> usize {
-        std::fs::read_to_string(self.metrics_csv())
-            .map(|t| t.lines().skip(1).filter(|l| !l.trim().is_empty()).count())
-            .unwrap_or(0)
+    /// Removes what a run writes in this folder (and its lock file),
+    /// leaving every other file; for a group's `--force`, under the group's lock.
+    pub fn remove_run_files(&self) -> Result<()> {
+        self.remove_outputs(&self.entries()?)?;
+        let _ = std::fs::remove_file(self.root.join(crate::lock::LOCK_FILE));
+        Ok(())
     }
 
-    /// Removes what an earlier run wrote among `entries`.
+    /// Removes what an earlier run wrote among `entries` (a link among
+    /// them is removed, never followed).
     fn remove_outputs(&self, entries: &[String]) -> Result<()> {
         for name in entries.iter().filter(|n| is_run_output(n)) {
             let path = self.root.join(name);
-            let removed = if path.is_dir() {
+            let is_dir = std::fs::symlink_metadata(&path).is_ok_and(|m| m.is_dir());
+            let removed = if is_dir {
                 std::fs::remove_dir_all(&path)
             } else {
                 std::fs::remove_file(&path)
@@ -112,6 +117,24 @@ impl RunDir {
             removed.map_err(|e| Error::io(&path, e))?;
         }
         Ok(())
+    }
+
+    /// Whether the folder holds a saved state to resume from.
+    pub fn has_resume_state(&self) -> bool {
+        self.resume_state().is_file()
+    }
+
+    /// A run folder whose start was killed before its first checkpoint:
+    /// its config.toml, no saved state, nothing but what such a start leaves.
+    pub fn never_saved(dir: &Path) -> bool {
+        let run = Self {
+            root: dir.to_path_buf(),
+        };
+        run.config().is_file()
+            && !run.has_resume_state()
+            && run
+                .entries()
+                .is_ok_and(|names| names.iter().all(|n| run.left_by_a_failed_start(n)))
     }
 
     /// An existing run folder to resume: it must hold `config.toml` and
@@ -168,7 +191,7 @@ impl RunDir {
 
 /// `runs/<env>__<algo>__<seed>__<unix time>`, with `__2`, `__3`, ... when
 /// a run of the same second already took the name.
-fn default_root(cfg: &Config) -> PathBuf {
+pub fn default_root(cfg: &Config) -> PathBuf {
     let secs = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map(|d| d.as_secs())

@@ -139,7 +139,7 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
         ),
         (
             vec!["train", "--set", "bins=20,20"],
-            "bins = 20,20 is not a TOML value; write a list as [20, 20]",
+            "bins = 20,20 is not a TOML value; write a list in brackets, each number within 64 bits, as [20, 20]",
         ),
         (
             vec!["sweep", "--episodes", "0"],

@@ -214,8 +214,8 @@ fn bad_run_folders_and_checkpoints_are_one_line_errors() {
 }
 
 /// A run folder eval cannot write to (here: `eval.json` is a folder, which
-/// root cannot write over either) still gets its returns printed, then a
-/// one-line error that says they were not recorded.
+/// is never replaced) still gets its returns printed, then a one-line
+/// error that says they were not recorded (exit 2: the folder is bad input).
 #[test]
 fn eval_prints_the_returns_when_it_cannot_record_them() {
     let dir = common::temp_dir("eval-unwritable");
@@ -236,9 +236,10 @@ fn eval_prints_the_returns_when_it_cannot_record_them() {
         stdout.contains("episode   2: return") && stdout.contains("mean"),
         "{stdout}"
     );
-    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(
-        stderr.starts_with("error: the evaluation above was printed but not recorded in the run folder: "),
+        stderr.starts_with("error: the evaluation above was printed but not recorded in the run folder: ")
+            && stderr.contains("eval.json is a folder, not a regular file"),
         "{stderr}"
     );
     assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");

@@ -1,9 +1,8 @@
 //! `trainer train --seeds`: a group folder with one ordinary run folder per
-//! seed, on threads each seed's returns exactly those of the seed trained
-//! alone, batched a group whose seeds eval loads, the report (summary.json,
-//! summary.md, curves.png), Ctrl-C and --resume of the whole group, and
-//! `trainer compare`. (That batched agents match lone ones to float
-//! tolerance is tested beside the code, in src/group/batched.rs.)
+//! seed, each seed's returns exactly those of the seed trained alone (one
+//! machine, one update path), seeds that eval loads, the report
+//! (summary.json, summary.md, curves.png), Ctrl-C and --resume of the whole
+//! group, and `trainer compare`.
 
 mod common;
 
@@ -41,16 +40,7 @@ fn a_group_trains_every_seed_as_alone_and_reports_over_them() {
         "eval_during_episodes=2",
     ];
     let out = common::trainer()
-        .args([
-            "train",
-            "--quiet",
-            "--seeds",
-            "0-2",
-            "--no-batch",
-            "--jobs",
-            "2",
-            "--run-dir",
-        ])
+        .args(["train", "--quiet", "--seeds", "0-2", "--jobs", "2", "--run-dir"])
         .arg(&group)
         .args(set)
         .output()
@@ -104,28 +94,25 @@ fn a_group_trains_every_seed_as_alone_and_reports_over_them() {
         .expect("eval runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 
-    // The same group batched: every seed trained, evaluated and loadable.
-    let batched = dir.join("b");
+    // The default jobs (the CPU's cores): the run says how it trains and with which update.
+    let threaded = dir.join("b");
     let out = common::trainer()
         .args(["train", "--seeds", "0-2", "--run-dir"])
-        .arg(&batched)
+        .arg(&threaded)
         .args(set)
         .output()
         .expect("trainer runs");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(
-        stderr.contains("3 seeds, batched: ") && stderr.contains("in one set of [K, …] tensors"),
+        stderr.contains("each on its own thread as `trainer train --seed S` alone")
+            && stderr.contains("; update: direct"),
         "{stderr}"
     );
     for seed in 0..3 {
-        let run = seed_dir(&batched, seed);
+        let run = seed_dir(&threaded, seed);
         assert!(run.join("eval.json").is_file() && run.join("checkpoints/latest.safetensors").is_file());
-        assert_eq!(
-            returns(&run).last().map(|r| r.1 <= 3000),
-            Some(true),
-            "seed {seed}"
-        );
+        assert_eq!(returns(&run), returns(&seed_dir(&group, seed)), "seed {seed}");
     }
 
     // Two groups side by side.
@@ -158,7 +145,7 @@ fn a_group_trains_every_seed_as_alone_and_reports_over_them() {
 fn ctrl_c_saves_every_seed_and_resume_finishes_the_group() {
     let dir = common::temp_dir("group-interrupt");
     let child = common::trainer()
-        .args(["train", "--quiet", "--seeds", "0-3", "--run-dir"])
+        .args(["train", "--quiet", "--seeds", "0-3", "--jobs", "4", "--run-dir"])
         .arg(&dir)
         .args([
             "--set",
@@ -199,7 +186,10 @@ fn ctrl_c_saves_every_seed_and_resume_finishes_the_group() {
     let saved = (0..4)
         .filter(|&s| seed_dir(&dir, s).join("checkpoints/resume.safetensors").is_file())
         .count();
-    assert_eq!(saved, 4, "batched, every seed is under way and saves its state");
+    assert_eq!(
+        saved, 4,
+        "with --jobs 4, every seed is under way and saves its state"
+    );
 
     let out = common::trainer()
         .args(["train", "--quiet", "--resume"])

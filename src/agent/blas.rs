@@ -1,23 +1,25 @@
 //! The three matrix products of an MLP's update, as direct calls to the
-//! `sgemm_` that libtorch's own `addmm` and `mm` end in.
+//! `sgemm_` inside libtorch (Intel MKL in PyTorch's x86 wheels), with the
+//! arguments libtorch's own `addmm`/`mm` pick for row-major operands
+//! (`aten/src/ATen/native/LinearAlgebra.cpp`, `addmm_impl_cpu_`, and
+//! `cpublas::gemm`). libtorch's wrapping of each product (operand checks,
+//! the output's allocation, the dispatch) costs more than the product at
+//! a 16-64-16 net's shapes (`cargo bench --bench hot_path`).
 //!
-//! On the CPU, libtorch's `addmm`/`mm` check their operands, allocate the
-//! output, pick BLAS arguments from the strides and call the BLAS it was
-//! built with (Intel MKL in PyTorch's x86 wheels). At a 256-256 net's
-//! shapes that wrapping, with the element-wise calls around it, was a
-//! third of the update (`cargo bench --bench hot_path`). Here the same
-//! `sgemm_` is called with the arguments libtorch would pick for
-//! row-major operands (`aten/src/ATen/native/LinearAlgebra.cpp`,
-//! `addmm_impl_cpu_`, and `cpublas::gemm`), on the same weight and
-//! gradient memory and on activation buffers aligned as libtorch aligns the
-//! tensors it allocates (64 bytes), so the products come out in the same
-//! bits (`tests::same_bits_as_libtorch`).
+//! The symbol is resolved in libtorch's own library (`dlopen` of the
+//! already loaded `libtorch_cpu.so`, then `dlsym` on that handle), never
+//! process-wide: a process that also loads another BLAS (an ILP64 one, say,
+//! whose `sgemm_` takes 64-bit sizes) cannot hand us that one. libtorch
+//! itself calls this `sgemm_` with 32-bit sizes, which is what [`Sgemm`]
+//! declares; three small products are still checked against libtorch's
+//! (to float tolerance) before the path is trusted. Where there is no such
+//! library or symbol (macOS, whose libtorch is a `.dylib`; an aarch64 or
+//! other wheel built without a Fortran BLAS interface), [`Blas::find`] is
+//! `None` and the agent takes the autograd path, saying so in the run's
+//! first line.
 //!
-//! The symbol is looked up when first needed (`dlsym`), not linked, and
-//! trusted only after three small products through it equal libtorch's bit
-//! for bit: a libtorch without a Fortran BLAS interface, or a process whose
-//! first `sgemm_` is some other BLAS, leaves [`Blas::find`] `None` and the
-//! update on libtorch calls.
+//! Results agree with libtorch's to float tolerance, not to the bit: MKL
+//! picks its kernels by CPU, thread count and the operands' alignment.
 
 use std::ffi::{c_char, c_int};
 use std::sync::OnceLock;
@@ -49,17 +51,25 @@ pub struct Blas {
 }
 
 impl Blas {
-    /// libtorch's `sgemm_`, when this process has one that computes what
-    /// libtorch's products do.
+    /// libtorch's own `sgemm_`, when its library exports one that
+    /// computes what libtorch's products do.
     pub fn find() -> Option<Blas> {
         static FOUND: OnceLock<Option<Blas>> = OnceLock::new();
         *FOUND.get_or_init(|| {
             // libtorch is loaded by now (tch links it); make sure of it.
             let _ = tch::get_num_threads();
-            // SAFETY: dlsym with a NUL-terminated name; the pointer, when
-            // not null, is a Fortran sgemm, whose signature is `Sgemm`
-            // (checked on small products below before it is trusted).
-            let symbol = unsafe { libc::dlsym(libc::RTLD_DEFAULT, c"sgemm_".as_ptr()) };
+            // SAFETY: dlopen with RTLD_NOLOAD only returns a handle to a
+            // library already in the process (it loads nothing); dlsym on
+            // that handle searches that library and its dependencies.
+            let symbol = unsafe {
+                let handle = libc::dlopen(c"libtorch_cpu.so".as_ptr(), libc::RTLD_NOLOAD | libc::RTLD_LAZY);
+                if handle.is_null() {
+                    return None;
+                }
+                let symbol = libc::dlsym(handle, c"sgemm_".as_ptr());
+                libc::dlclose(handle);
+                symbol
+            };
             if symbol.is_null() {
                 return None;
             }
@@ -180,8 +190,16 @@ impl Blas {
     }
 }
 
+/// Whether `a` and `b` hold the same values to 1e-5 relative (and 1e-6 absolute).
+pub fn close(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len()
+        && a.iter()
+            .zip(b)
+            .all(|(x, y)| (x - y).abs() <= 1e-6 + 1e-5 * y.abs())
+}
+
 /// True when `blas`'s three products equal libtorch's `linear`,
-/// `dz.t().mm(h)` and `dz.mm(W)` bit for bit on a small case.
+/// `dz.t().mm(h)` and `dz.mm(W)` to float tolerance on a small case.
 fn agrees_with_libtorch(blas: &Blas) -> bool {
     let (rows, fan_in, fan_out) = (5usize, 3usize, 4usize);
     let values =
@@ -205,14 +223,18 @@ fn agrees_with_libtorch(blas: &Blas) -> bool {
     blas.weight_gradient(&dz, &x, dw.as_mut_slice(), rows);
     let mut dh = Aligned::zeros(rows * fan_in);
     blas.input_gradient(&dz, &w, dh.as_mut_slice(), rows);
-    host(xt.linear(&wt, Some(&Tensor::from_slice(&bias)))).as_deref() == Some(z.as_slice())
-        && host(dzt.tr().mm(&xt)).as_deref() == Some(dw.as_slice())
-        && host(dzt.mm(&wt)).as_deref() == Some(dh.as_slice())
+    let agrees = |t: Tensor, ours: &Aligned| host(t).is_some_and(|v| close(ours.as_slice(), &v));
+    agrees(xt.linear(&wt, Some(&Tensor::from_slice(&bias))), &z)
+        && agrees(dzt.tr().mm(&xt), &dw)
+        && agrees(dzt.mm(&wt), &dh)
 }
 
 /// f32 values starting on a 64-byte boundary, as libtorch's CPU allocator
-/// places a tensor's: MKL may pick its kernels by alignment, and the same
-/// kernels give the same bits.
+/// places a tensor's (MKL's fastest kernels want it). With
+/// `TRAINER_MISALIGN=1` every buffer starts 4 bytes past the boundary
+/// instead, so that a test which holds only for one of MKL's kernel
+/// choices fails where it can be seen (`scripts/test` runs the lib tests
+/// so once).
 pub struct Aligned {
     store: Vec<f32>,
     start: usize,
@@ -222,8 +244,11 @@ pub struct Aligned {
 impl Aligned {
     /// `len` zeros.
     pub fn zeros(len: usize) -> Self {
-        let store = vec![0f32; len + 16];
-        let start = store.as_ptr().align_offset(64).min(16);
+        static SHIFT: OnceLock<usize> = OnceLock::new();
+        let shift = *SHIFT
+            .get_or_init(|| usize::from(std::env::var_os("TRAINER_MISALIGN").is_some_and(|v| v == "1")));
+        let store = vec![0f32; len + 17];
+        let start = store.as_ptr().align_offset(64).min(16) + shift;
         Self { store, start, len }
     }
 
@@ -259,10 +284,10 @@ mod tests {
         a
     }
 
-    /// Each product equals libtorch's, bit for bit, at the update's shapes
-    /// (the 4-input first layer, the 2-action last, 64 and 128 rows).
+    /// Each product equals libtorch's to 1e-5 relative at the update's
+    /// shapes (the 4-input first layer, the 2-action last, 64 and 128 rows).
     #[test]
-    fn same_bits_as_libtorch() {
+    fn the_products_are_libtorchs() {
         let Some(blas) = Blas::find() else {
             eprintln!("this libtorch has no sgemm_: nothing to compare");
             return;
@@ -293,9 +318,8 @@ mod tests {
                 z.as_mut_slice(),
                 r,
             );
-            assert_eq!(
-                z.as_slice(),
-                values(&x.linear(&w, Some(&b))).as_slice(),
+            assert!(
+                close(z.as_slice(), &values(&x.linear(&w, Some(&b)))),
                 "linear {fan_in}→{fan_out}, {rows} rows"
             );
             let mut dw = Aligned::zeros((fan_in * fan_out) as usize);
@@ -305,9 +329,8 @@ mod tests {
                 dw.as_mut_slice(),
                 r,
             );
-            assert_eq!(
-                dw.as_slice(),
-                values(&dz.tr().mm(&x)).as_slice(),
+            assert!(
+                close(dw.as_slice(), &values(&dz.tr().mm(&x))),
                 "dW {fan_in}→{fan_out}, {rows} rows"
             );
             let mut dh = Aligned::zeros(r * fan_in as usize);
@@ -317,20 +340,29 @@ mod tests {
                 dh.as_mut_slice(),
                 r,
             );
-            assert_eq!(
-                dh.as_slice(),
-                values(&dz.mm(&w)).as_slice(),
+            assert!(
+                close(dh.as_slice(), &values(&dz.mm(&w))),
                 "dh {fan_in}→{fan_out}, {rows} rows"
             );
         }
     }
 
     #[test]
-    fn aligned_buffers_start_on_64_bytes() {
+    fn aligned_buffers_start_on_64_bytes_unless_misaligned_on_purpose() {
+        let misaligned = std::env::var_os("TRAINER_MISALIGN").is_some_and(|v| v == "1");
         for n in [0, 1, 17, 1000] {
             let a = Aligned::zeros(n);
             assert_eq!(a.len(), n);
-            assert_eq!(a.as_slice().as_ptr() as usize % 64, 0);
+            let offset = a.as_slice().as_ptr() as usize % 64;
+            assert_eq!(offset, if misaligned { 4 } else { 0 });
+        }
+    }
+
+    #[test]
+    fn the_blas_is_found_in_libtorchs_own_library() {
+        // PyTorch's x86-64 Linux wheels carry MKL inside libtorch_cpu.so.
+        if cfg!(all(target_os = "linux", target_arch = "x86_64")) {
+            assert!(Blas::find().is_some(), "libtorch_cpu.so exports sgemm_");
         }
     }
 }

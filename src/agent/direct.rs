@@ -1,17 +1,19 @@
-//! A plain MLP's DQN / Double DQN gradient on the CPU with no libtorch
-//! call between the sampled batch and the optimiser's step.
+//! The fast update path: a plain MLP's DQN / Double DQN gradient on the
+//! CPU with no libtorch call between the sampled batch and the optimiser's
+//! step. The forward passes (the target net on s′, the online net on s and,
+//! for Double DQN, s′ in the same product), the per-row target and loss
+//! gradient (`agent::rows`) and the backward pass run on buffers this
+//! struct keeps; the 14 matrix products go to the BLAS libtorch carries
+//! (`agent::blas`); bias copies, ReLU, its mask and the bias gradients'
+//! column sums are loops. At these sizes (16-64-16 on a batch of 64) the
+//! wrapping of libtorch's calls costs more than their arithmetic
+//! (`cargo bench --bench hot_path` measures both paths).
 //!
-//! The same steps as `DqnAgent::update_mlp_on_cpu` (the target net's
-//! forward of s′, the online net's of s and s′ together, the per-row
-//! arithmetic of `agent::rows`, the written-out backward of
-//! `agent::backprop`), on buffers this struct keeps: the products go to
-//! the BLAS libtorch carries (`agent::blas`), bias copies, ReLU and its
-//! mask are loops here, the bias gradients are summed in libtorch's order
-//! (`agent::sums`). A 256-256 update spent a third
-//! of its time in the ~40 libtorch calls around its 14 products; this
-//! path makes none of them and gives the same bits
-//! (`tests::same_bits_as_the_libtorch_path`). Dueling and noisy nets, and
-//! any net off the CPU, stay on the libtorch path.
+//! The agent picks this path once, when it is built (`agent::dqn::UpdatePath`),
+//! for a plain MLP (no dueling, noisy or C51 head) on the CPU; everything
+//! else takes autograd. Both paths compute the same mathematics, so they
+//! agree to float tolerance, not to the bit: their products and sums may
+//! round in another order (`agent::dqn`'s tests compare them).
 
 use std::ffi::c_int;
 
@@ -19,8 +21,9 @@ use tch::{Kind, Tensor};
 
 use super::blas::{Aligned, Blas};
 use super::rows::Rows;
-use super::sums;
+use super::target::Target;
 use crate::config::Loss;
+use crate::error::{Error, Result};
 use crate::model::Mlp;
 use crate::replay::Batch;
 
@@ -52,8 +55,7 @@ fn f32s(t: &Tensor) -> Option<&[f32]> {
 /// No other reference to the tensor's memory may be alive while the slice
 /// is. Here: the online net's gradient views, disjoint slices of the
 /// optimiser's own gradient buffer, which nothing else reads or writes
-/// during an update (a group's batched products view the same memory, but
-/// `BatchedAgents::update` runs one path or the other, never both).
+/// during an update.
 #[allow(clippy::mut_from_ref)]
 unsafe fn f32s_mut(t: &Tensor) -> Option<&mut [f32]> {
     if t.device() != tch::Device::Cpu || t.kind() != Kind::Float || !t.is_contiguous() {
@@ -75,11 +77,19 @@ fn relu(z: &mut [f32]) {
     }
 }
 
+/// Σ over the `rows` rows of `m` (`[rows, out.len()]`, row-major) into `out`.
+fn column_sums(m: &[f32], rows: usize, out: &mut [f32]) {
+    out.fill(0.0);
+    for row in m.chunks_exact(out.len()).take(rows) {
+        for (o, v) in out.iter_mut().zip(row) {
+            *o += v;
+        }
+    }
+}
+
 /// The online and target layers of a plain MLP and the update's buffers.
 pub struct DirectUpdate {
     blas: Blas,
-    /// The vector width libtorch sums with (`agent::sums`).
-    lanes: usize,
     online: Vec<Layer>,
     /// The target net's (weight, bias) per layer.
     target: Vec<(Tensor, Tensor)>,
@@ -99,43 +109,52 @@ pub struct DirectUpdate {
 }
 
 impl DirectUpdate {
-    /// For `online` (its gradient buffers from `grad_of`) and `target`;
-    /// `None` for a dueling net, a layer without bias or narrower than 2,
-    /// a net off the CPU, or a libtorch without a BLAS to call or with a
-    /// summation order `agent::sums` does not know.
-    pub fn new(online: &Mlp, target: &Mlp, grad_of: impl Fn(&str) -> Option<Tensor>) -> Option<Self> {
-        let (blas, lanes) = (Blas::find()?, sums::lanes()?);
+    /// For `online` (its gradient buffers from `grad_of`) and `target`, on
+    /// batches of up to `batch_size` rows; the error says why the path
+    /// cannot run (it names what the caller then tells the user).
+    pub fn new(
+        online: &Mlp,
+        target: &Mlp,
+        batch_size: usize,
+        grad_of: impl Fn(&str) -> Option<Tensor>,
+    ) -> std::result::Result<Self, String> {
+        let blas = Blas::find().ok_or("this libtorch exports no LP64 sgemm_ to call")?;
         if online.streams().is_some() || target.streams().is_some() {
-            return None;
+            return Err("dueling heads".into());
         }
         let mut widths = Vec::new();
         let mut layers = Vec::new();
         for (i, layer) in online.layers().iter().enumerate() {
-            let bias = layer.bs.as_ref()?.shallow_clone();
             let name = format!("layer{i}");
-            let (grad_weight, grad_bias) = (
-                grad_of(&format!("{name}.weight"))?,
-                grad_of(&format!("{name}.bias"))?,
+            let bias = layer
+                .bs
+                .as_ref()
+                .ok_or(format!("{name} has no bias"))?
+                .shallow_clone();
+            let grads = (
+                grad_of(&format!("{name}.weight")),
+                grad_of(&format!("{name}.bias")),
             );
-            let [fan_out, fan_in] = layer.ws.size()[..] else {
-                return None;
+            let (Some(grad_weight), Some(grad_bias)) = grads else {
+                return Err(format!("the optimiser holds no gradient for {name}"));
             };
-            // A one-wide layer's bias gradient is a sum libtorch orders
-            // another way (`agent::sums`).
-            if fan_out < 2 || fan_in < 2 {
-                return None;
-            }
+            let [fan_out, fan_in] = layer.ws.size()[..] else {
+                return Err(format!("{name}'s weight is not a matrix"));
+            };
             if widths.is_empty() {
                 widths.push(fan_in as usize);
             }
-            (widths.last() == Some(&(fan_in as usize))).then_some(())?;
+            if widths.last() != Some(&(fan_in as usize)) {
+                return Err(format!("{name} does not take the layer below's width"));
+            }
             widths.push(fan_out as usize);
             let all = [&layer.ws, &bias, &grad_weight, &grad_bias];
-            all.iter().all(|t| f32s(t).is_some()).then_some(())?;
             let shapes_fit = bias.size() == [fan_out]
                 && grad_weight.size() == layer.ws.size()
                 && grad_bias.size() == bias.size();
-            shapes_fit.then_some(())?;
+            if !all.iter().all(|t| f32s(t).is_some()) || !shapes_fit {
+                return Err("a layer is not a contiguous f32 CPU tensor".into());
+            }
             layers.push(Layer {
                 weight: layer.ws.shallow_clone(),
                 bias,
@@ -154,10 +173,18 @@ impl DirectUpdate {
                     .then(|| (t.ws.shallow_clone(), bias.shallow_clone()))
             })
             .collect();
-        let target = target?;
-        (!layers.is_empty() && target.len() == layers.len()).then(|| Self {
+        let target = target.ok_or("the target net is not the online net's shape")?;
+        if layers.is_empty() || target.len() != layers.len() {
+            return Err("the nets have no layers".into());
+        }
+        let widest = widths.iter().copied().max().unwrap_or(0);
+        if batch_size.saturating_mul(2 * widest) > c_int::MAX as usize {
+            return Err(format!(
+                "batch_size = {batch_size} at width {widest} outgrows BLAS's 32-bit sizes"
+            ));
+        }
+        Ok(Self {
             blas,
-            lanes,
             online: layers,
             target,
             widths,
@@ -185,52 +212,54 @@ impl DirectUpdate {
     }
 
     /// Writes ∂loss/∂θ of the batch's TD loss into the online net's
-    /// gradient buffers; returns Q(s, a) and the targets y per row. `None`
-    /// (nothing written: every check comes before the first write) when the
-    /// batch's shapes or actions do not fit, a product would be too large
-    /// for BLAS's 32-bit sizes, or libtorch would sum a bias gradient on
-    /// several threads (32 768 values or more with more than one thread:
-    /// an order `agent::sums` does not follow).
+    /// gradient buffers; returns Q(s, a) and the targets y per row. A batch
+    /// that does not fit the nets is an error, and nothing is written then
+    /// (every check comes before the first write).
     pub fn gradient(
         &mut self,
         batch: &Batch,
-        rows: &Rows,
-        double: bool,
+        rule: Target,
         gamma: f64,
         loss: Loss,
-    ) -> Option<(Vec<f32>, Vec<f32>)> {
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
+        let misfit = |what: &str| Error::Failed(format!("the direct update was handed {what}"));
+        let rows = Rows::of(batch).ok_or_else(|| misfit("a batch that is not contiguous CPU rows"))?;
         let b = rows.len();
         let obs_dim = self.widths[0];
-        let n = *self.widths.last()?;
+        let n = self.widths[self.widths.len() - 1];
         let shape = [b as i64, obs_dim as i64];
         if b == 0 || batch.obs.size() != shape || batch.next_obs.size() != shape || !rows.actions_below(n) {
-            return None;
+            return Err(misfit("a batch of another shape than its nets'"));
         }
-        let widest = self.widths.iter().copied().max()?;
-        let values = b.checked_mul(2 * widest)?;
-        let summed = b * self.widths[1..].iter().copied().max()?;
-        if values > c_int::MAX as usize || (summed >= 32_768 && tch::get_num_threads() > 1) {
-            return None;
+        if b.saturating_mul(2 * self.widths.iter().copied().max().unwrap_or(0)) > c_int::MAX as usize {
+            return Err(misfit("a batch too large for BLAS's 32-bit sizes"));
         }
-        let (obs, next_obs) = (f32s(&batch.obs)?, f32s(&batch.next_obs)?);
+        let not_f32 = || misfit("tensors that are not contiguous f32 CPU tensors");
+        let (obs, next_obs) = (
+            f32s(&batch.obs).ok_or_else(not_f32)?,
+            f32s(&batch.next_obs).ok_or_else(not_f32)?,
+        );
         self.size_for(b);
         let online: Vec<(&[f32], &[f32])> = self
             .online
             .iter()
             .map(|l| Some((f32s(&l.weight)?, f32s(&l.bias)?)))
-            .collect::<Option<_>>()?;
+            .collect::<Option<_>>()
+            .ok_or_else(not_f32)?;
         let target: Vec<(&[f32], &[f32])> = self
             .target
             .iter()
             .map(|(w, bias)| Some((f32s(w)?, f32s(bias)?)))
-            .collect::<Option<_>>()?;
+            .collect::<Option<_>>()
+            .ok_or_else(not_f32)?;
         // SAFETY: the gradient views are disjoint and nothing else touches
         // them while these slices live (see `f32s_mut`).
         let mut grads: Vec<(&mut [f32], &mut [f32])> = self
             .online
             .iter()
             .map(|l| unsafe { Some((f32s_mut(&l.grad_weight)?, f32s_mut(&l.grad_bias)?)) })
-            .collect::<Option<_>>()?;
+            .collect::<Option<_>>()
+            .ok_or_else(not_f32)?;
         let x = self.x.as_mut_slice();
         x[..b * obs_dim].copy_from_slice(obs);
         x[b * obs_dim..].copy_from_slice(next_obs);
@@ -251,7 +280,10 @@ impl DirectUpdate {
             }
         }
         // The online net on s and s′ (s alone for DQN).
-        let online_rows = if double { 2 * b } else { b };
+        let online_rows = match rule {
+            Target::Double => 2 * b,
+            Target::Dqn => b,
+        };
         for (l, &(w, bias)) in online.iter().enumerate() {
             let (below, here) = self.online_out.split_at_mut(l);
             let input = match below.last() {
@@ -267,8 +299,8 @@ impl DirectUpdate {
         }
 
         let q_out = self.online_out[last].as_slice();
-        let next_q_online = double.then(|| &q_out[b * n..2 * b * n]);
-        let y = rows.targets(self.target_out[last].as_slice(), next_q_online, n, gamma);
+        let next_q_online = rule.needs_online_next().then(|| &q_out[b * n..2 * b * n]);
+        let y = rows.targets(rule, self.target_out[last].as_slice(), next_q_online, n, gamma);
         let (q, dq) = rows.q_and_gradient(&q_out[..b * n], &y, n, loss);
 
         // Back through the layers, each weight and bias gradient straight
@@ -283,7 +315,7 @@ impl DirectUpdate {
             };
             let dz = &self.dz.as_slice()[..b * fan_out];
             blas.weight_gradient(dz, h, grad_weight, b);
-            sums::column_sums(dz, b, grad_bias, self.lanes);
+            column_sums(dz, b, grad_bias);
             if l > 0 {
                 let dh = &mut self.dh.as_mut_slice()[..b * fan_in];
                 blas.input_gradient(dz, online[l].0, dh, b);
@@ -294,6 +326,6 @@ impl DirectUpdate {
                 std::mem::swap(&mut self.dz, &mut self.dh);
             }
         }
-        Some((q, y))
+        Ok((q, y))
     }
 }

@@ -1,102 +1,128 @@
-//! DQN and Double DQN: the TD target, the gradient step and the target-network
-//! sync, in the order the papers write them.
+//! DQN and Double DQN: the agent that owns the online and target
+//! Q-networks and their optimiser, and one update (target y, the gradient
+//! of loss(Q(s, a), y), the optimiser's step) through one of two paths,
+//! chosen once when the agent is built and named in the run's first line
+//! and its `eval.json` ([`UpdatePath`]):
 //!
-//! ```text
-//! DQN:         y = r + γ (1 − terminated) · max_a' Q_target(s', a')
-//! Double DQN:  y = r + γ (1 − terminated) · Q_target(s', argmax_a Q_online(s', a))
-//! loss = MSE or Huber(Q_online(s, a), y);  θ ← optimiser step
-//! target sync: θ' ← τ θ + (1 − τ) θ'   (τ = 1 is a hard copy)
-//! ```
+//! - **direct** (`agent::direct`): a plain MLP on the CPU, the gradient
+//!   written out on the agent's own buffers with no libtorch call;
+//! - **autograd**: anything else (conv nets, dueling, noisy or C51 heads,
+//!   a GPU), the loss recorded and differentiated by libtorch.
 //!
-//! Only `terminated` zeroes the bootstrap: a transition cut by the time limit
-//! still bootstraps from s'. With n-step returns (`replay::n_step`) r is the
-//! window's discounted sum and γ becomes γ^m, row by row.
-//!
-//! An MLP's gradient is written out, a conv net's comes from autograd
-//! (`agent::backprop::Gradient`); both land in the optimiser's flat
-//! gradient buffer. On the CPU an MLP's per-row steps (the target, Q(s, a),
-//! ∂loss/∂Q) are plain loops (`agent::rows`) instead of small tensor calls. A C51 head (`distributional = true`) learns by the
-//! cross-entropy to its projected target (`agent::distributional`), through
-//! autograd, with Double DQN's choice of a' under `ddqn` and `rainbow`.
-//! Noisy layers draw new noise for every update (online and target nets
-//! apart) and for every acting step; within an update the online net's one
-//! draw serves both Q(s, a) and Double DQN's choice of a′ (the NoisyNet
-//! paper draws a third sample for the latter).
+//! `update = "auto"` (the default) takes direct where it can run; `direct`
+//! is refused in one line where it cannot, `autograd` forces the general
+//! path. The mathematics (targets, losses, Polyak) are the pure functions
+//! of `agent::target` and `agent::loss`, shared by both paths, which agree
+//! to float tolerance (tests below). A C51 head learns by the
+//! cross-entropy to its projected target (`agent::distributional`). Noisy
+//! layers draw new noise for every update (online and target nets apart)
+//! and for every acting step; within an update the online net's one draw
+//! serves both Q(s, a) and Double DQN's choice of a′ (the NoisyNet paper
+//! draws a third sample for the latter).
 
 use std::collections::HashMap;
 
 use tch::{Kind, Tensor, nn};
 
-use crate::agent::backprop::{Gradient, td_loss};
 use crate::agent::direct::DirectUpdate;
 use crate::agent::distributional;
-use crate::agent::rows::{self, Rows};
+use crate::agent::loss::weighted_td_loss;
+use crate::agent::target::{self, Target, polyak_update, row_discounts};
 use crate::checkpoint;
-use crate::config::{Config, Loss};
+use crate::config::{Config, Loss, UpdateChoice};
+use crate::error::{Error, Result};
 use crate::model::layered::LayeredNet;
 use crate::model::{InitRng, NoiseRng, QNetwork};
 use crate::optim::Optimizer;
 use crate::replay::Batch;
 
-/// y = r + γ (1 − terminated) · next_value, all shaped `[B]`.
-pub fn bootstrap(rewards: &Tensor, terminated: &Tensor, gamma: f64, next_value: &Tensor) -> Tensor {
-    rewards + (1.0 - terminated) * next_value * gamma
+/// How an update computes its gradient: chosen once, in [`DqnAgent::new`].
+pub enum UpdatePath {
+    /// A plain MLP on the CPU, no libtorch call (`agent::direct`).
+    Direct(Box<DirectUpdate>),
+    /// libtorch's autograd, for any network on any device.
+    Autograd,
 }
 
-/// The bootstrap's discount per row, (1 − terminated) · γ^m: `[B]`.
-fn row_discounts(batch: &Batch, gamma: f64) -> Tensor {
-    let alive = 1.0 - &batch.terminated;
-    match &batch.discounts {
-        Some(d) => alive * d,
-        None => alive * gamma,
+/// Why the direct path cannot run `cfg`'s network, judged from the config
+/// alone (`None`: it can, given a BLAS).
+pub fn direct_unavailable(cfg: &Config, device: tch::Device) -> Option<String> {
+    let r = &cfg.rainbow;
+    let why = if cfg.dqn.network.is_conv() {
+        format!("a {} conv net", cfg.dqn.network.name())
+    } else if r.distributional {
+        "a C51 head".to_string()
+    } else if r.noisy {
+        "noisy layers".to_string()
+    } else if r.dueling {
+        "dueling heads".to_string()
+    } else if device != tch::Device::Cpu {
+        format!("device {device:?}")
+    } else {
+        return None;
+    };
+    Some(why)
+}
+
+/// The path `cfg.dqn.update` asks for on `device`, decided from the
+/// config alone, so that a run can name it before it builds anything.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Plan {
+    Direct,
+    /// Autograd, and why (the network's kind, or the key that forced it).
+    Autograd(String),
+}
+
+impl std::fmt::Display for Plan {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Plan::Direct => f.write_str("direct"),
+            Plan::Autograd(why) => write!(f, "autograd ({why})"),
+        }
     }
 }
 
-/// DQN's value of s′: the target net both picks and values a′, `[B]`.
-pub fn dqn_next_value(next_q_target: &Tensor) -> Tensor {
-    next_q_target.max_dim(1, false).0
-}
-
-/// Double DQN's value of s′: the online net picks a′, the target net values it.
-pub fn double_dqn_next_value(next_q_target: &Tensor, next_q_online: &Tensor) -> Tensor {
-    let next_action = next_q_online.argmax(1, true);
-    next_q_target.gather(1, &next_action, false).squeeze_dim(1)
-}
-
-/// DQN's target: the target net both picks and values the next action.
-pub fn dqn_target(rewards: &Tensor, terminated: &Tensor, gamma: f64, next_q_target: &Tensor) -> Tensor {
-    bootstrap(rewards, terminated, gamma, &dqn_next_value(next_q_target))
-}
-
-/// Double DQN's target: the online net picks the next action, the target net values it.
-pub fn double_dqn_target(
-    rewards: &Tensor,
-    terminated: &Tensor,
-    gamma: f64,
-    next_q_target: &Tensor,
-    next_q_online: &Tensor,
-) -> Tensor {
-    bootstrap(
-        rewards,
-        terminated,
-        gamma,
-        &double_dqn_next_value(next_q_target, next_q_online),
-    )
-}
-
-/// θ' ← τ θ + (1 − τ) θ' for every pair, in place and without gradients.
-/// τ = 1 copies exactly.
-pub fn polyak_update(pairs: &[(Tensor, Tensor)], tau: f64) {
-    tch::no_grad(|| {
-        for (online, target) in pairs {
-            let mut target = target.shallow_clone();
-            if tau >= 1.0 {
-                target.copy_(online);
-            } else {
-                let _ = target.g_mul_scalar_(1.0 - tau).g_add_(&(online * tau));
-            }
-        }
+/// The plan for `cfg` on `device`; `update = "direct"` where the direct
+/// path cannot run is refused in one line.
+pub fn plan(cfg: &Config, device: tch::Device) -> Result<Plan> {
+    let unavailable = direct_unavailable(cfg, device).or_else(|| {
+        crate::agent::blas::Blas::find()
+            .is_none()
+            .then(|| "no BLAS in libtorch to call directly".to_string())
     });
+    Ok(match (cfg.dqn.update, unavailable) {
+        (UpdateChoice::Autograd, _) => Plan::Autograd("update = \"autograd\"".to_string()),
+        (UpdateChoice::Auto | UpdateChoice::Direct, None) => Plan::Direct,
+        (UpdateChoice::Auto, Some(why)) => Plan::Autograd(why),
+        (UpdateChoice::Direct, Some(why)) => {
+            return Err(Error::Input(format!(
+                "update = \"direct\" runs a plain MLP on the CPU, and this run has {why}; allowed here: auto, autograd"
+            )));
+        }
+    })
+}
+
+/// The path `plan` chose, built on the agent's networks and optimiser.
+fn build_path(
+    cfg: &Config,
+    plan: &Plan,
+    online: &QNetwork,
+    target: &QNetwork,
+    optimizer: &Optimizer,
+) -> Result<UpdatePath> {
+    match plan {
+        Plan::Autograd(_) => Ok(UpdatePath::Autograd),
+        Plan::Direct => {
+            let (Some(o), Some(t)) = (online.as_mlp(), target.as_mlp()) else {
+                return Err(Error::Failed(
+                    "the direct update was planned for a network that is not a plain MLP".into(),
+                ));
+            };
+            DirectUpdate::new(o, t, cfg.dqn.batch_size, |name| optimizer.grad_of(name))
+                .map(|d| UpdatePath::Direct(Box::new(d)))
+                .map_err(|why| Error::Failed(format!("the direct update cannot run: {why}")))
+        }
+    }
 }
 
 /// What one gradient step saw, before the step: Q(s, a) and the targets
@@ -124,27 +150,18 @@ impl UpdateStats {
         }
     }
 
-    /// Another handle on the same tensors.
-    pub fn shallow_clone(&self) -> Self {
-        Self {
-            q: self.q.shallow_clone(),
-            seen: match &self.seen {
-                Seen::Scalar { target, loss } => Seen::Scalar {
-                    target: target.shallow_clone(),
-                    loss: *loss,
-                },
-                Seen::Distributional { cross_entropy } => Seen::Distributional {
-                    cross_entropy: cross_entropy.shallow_clone(),
-                },
-            },
-            weights: self.weights.as_ref().map(Tensor::shallow_clone),
-        }
+    /// With the batch's importance weights (prioritised replay).
+    fn weighted(mut self, weights: Option<&Tensor>) -> Self {
+        self.weights = weights.map(Tensor::shallow_clone);
+        self
     }
 
     /// The batch's mean TD loss (C51: the mean cross-entropy), unweighted.
     pub fn td_loss(&self) -> f64 {
         match &self.seen {
-            Seen::Scalar { target, loss } => td_loss(*loss, &self.q, target).double_value(&[]),
+            Seen::Scalar { target, loss } => {
+                crate::agent::loss::td_loss(*loss, &self.q, target).double_value(&[])
+            }
             Seen::Distributional { cross_entropy } => cross_entropy.mean(Kind::Float).double_value(&[]),
         }
     }
@@ -156,12 +173,13 @@ impl UpdateStats {
 
     /// Each row's error, the priority it goes back into the replay with:
     /// |Q(s, a) − y|, or C51's cross-entropy (as Rainbow).
-    pub fn errors(&self) -> Vec<f32> {
+    pub fn errors(&self) -> Result<Vec<f32>> {
         let e = match &self.seen {
             Seen::Scalar { target, .. } => (&self.q - target).abs(),
             Seen::Distributional { cross_entropy } => cross_entropy.shallow_clone(),
         };
-        Vec::<f32>::try_from(e.to_device(tch::Device::Cpu)).unwrap_or_default()
+        Vec::<f32>::try_from(e.to_device(tch::Device::Cpu).to_kind(Kind::Float))
+            .map_err(|e| Error::Failed(format!("the update's errors could not be read back: {e}")))
     }
 
     /// The batch's mean importance weight (prioritised replay only).
@@ -177,14 +195,12 @@ pub struct DqnAgent {
     pub online: QNetwork,
     pub target: QNetwork,
     optimizer: Optimizer,
-    /// How ∂loss/∂θ is computed: written out for an MLP, autograd for a conv net.
-    gradient: Gradient,
-    /// A plain MLP's gradient on the CPU without libtorch calls (`agent::direct`).
-    direct: Option<DirectUpdate>,
+    path: UpdatePath,
+    /// The path's name, as the run's first line and `eval.json` show it.
+    path_name: String,
     /// (online, target) variables paired by name, for the target sync.
     pairs: Vec<(Tensor, Tensor)>,
-    /// Double DQN's target (the online net picks a'), else DQN's.
-    double: bool,
+    rule: Target,
     gamma: f64,
     loss: Loss,
     max_grad_norm: f64,
@@ -195,14 +211,15 @@ pub struct DqnAgent {
 
 impl DqnAgent {
     /// Fresh networks (the online net drawn from `rng`, the target a copy
-    /// of it) and optimiser, on `device`.
+    /// of it) and optimiser, on `device`, with the update path
+    /// `cfg.dqn.update` asks for (refused in one line where it cannot run).
     pub fn new(
         cfg: &Config,
         obs_dim: usize,
         n_actions: usize,
         device: tch::Device,
         rng: &mut InitRng,
-    ) -> Result<Self, tch::TchError> {
+    ) -> Result<Self> {
         let online = QNetwork::from_config(cfg, obs_dim, n_actions, device, rng)?;
         let mut target = QNetwork::from_config(cfg, obs_dim, n_actions, device, rng)?;
         target.vs.copy(&online.vs)?;
@@ -213,22 +230,28 @@ impl DqnAgent {
             online.vs.variables().into_iter().collect(),
         );
         let pairs = pair_by_name(&online.vs, &target.vs);
-        let gradient = Gradient::for_network(&online, &optimizer);
-        let direct = direct_update(&online, &target, &optimizer);
+        let plan = plan(cfg, device)?;
+        let path = build_path(cfg, &plan, &online, &target, &optimizer)?;
+        let path_name = plan.to_string();
         Ok(Self {
             online,
             target,
             optimizer,
-            gradient,
-            direct,
+            path,
+            path_name,
             pairs,
-            double: cfg.common.algo.is_double(),
+            rule: Target::of(cfg.common.algo),
             gamma: cfg.common.gamma,
             loss: cfg.dqn.loss,
             max_grad_norm: cfg.dqn.max_grad_norm,
             noise: NoiseRng::new(cfg.common.seed),
             noisy: cfg.rainbow.noisy,
         })
+    }
+
+    /// The update path's name: `direct`, or `autograd (why)`.
+    pub fn update_path(&self) -> &str {
+        &self.path_name
     }
 
     /// A new noise stream (a resumed run's, so that it does not replay the
@@ -244,185 +267,74 @@ impl DqnAgent {
         }
     }
 
-    /// The TD target for a batch under this agent's algorithm.
+    /// The TD target for a batch under this agent's rule, on tensors.
     pub fn td_target(&self, batch: &Batch) -> Tensor {
         tch::no_grad(|| {
             let next_q_target = self.target.forward(&batch.next_obs);
-            let next_value = if self.double {
-                double_dqn_next_value(&next_q_target, &self.online.forward(&batch.next_obs))
-            } else {
-                dqn_next_value(&next_q_target)
+            let next_q_online = match self.rule {
+                Target::Double => Some(self.online.forward(&batch.next_obs)),
+                Target::Dqn => None,
             };
-            match &batch.discounts {
-                None => bootstrap(&batch.rewards, &batch.terminated, self.gamma, &next_value),
-                Some(_) => &batch.rewards + row_discounts(batch, self.gamma) * next_value,
-            }
+            target::td_target(
+                self.rule,
+                &batch.rewards,
+                &batch.terminated,
+                batch.discounts.as_ref(),
+                self.gamma,
+                &next_q_target,
+                next_q_online.as_ref(),
+            )
         })
     }
 
-    /// One gradient step on a batch (moved to the networks' device first):
-    /// the target y, then Q(s, a) and the gradient of loss(Q(s, a), y),
-    /// then the optimiser's step.
-    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
-        let moved;
-        let device = self.online.vs.device();
-        let batch = if device == tch::Device::Cpu {
-            batch
-        } else {
-            moved = batch.to_device(device);
-            &moved
-        };
+    /// One gradient step on a batch: the target y, then Q(s, a) and the
+    /// gradient of loss(Q(s, a), y) through this agent's path, then the
+    /// optimiser's step.
+    pub fn update(&mut self, batch: &Batch) -> Result<UpdateStats> {
         if self.noisy {
             self.online.resample_noise(&mut self.noise);
             self.target.resample_noise(&mut self.noise);
         }
+        let stats = match &mut self.path {
+            UpdatePath::Direct(direct) => {
+                let (q, y) = direct.gradient(batch, self.rule, self.gamma, self.loss)?;
+                UpdateStats::new(Tensor::from_slice(&q), Tensor::from_slice(&y), self.loss)
+                    .weighted(batch.weights.as_ref())
+            }
+            UpdatePath::Autograd => {
+                let device = self.online.vs.device();
+                if device == tch::Device::Cpu {
+                    self.autograd_gradient(batch)
+                } else {
+                    self.autograd_gradient(&batch.to_device(device))
+                }
+            }
+        };
+        self.optimizer.step(self.max_grad_norm);
+        Ok(stats)
+    }
+
+    /// The autograd path's gradient into the optimiser's buffer: C51's
+    /// cross-entropy, or the TD loss of Q(s, a) against the tensor target.
+    fn autograd_gradient(&mut self, batch: &Batch) -> UpdateStats {
         if let (Some(online), Some(target)) = (self.online.as_layered(), self.target.as_layered())
             && online.atoms() > 1
         {
-            let chooser = if self.double { &self.online } else { &self.target };
-            let stats = c51_gradient(online, target, chooser, batch, self.gamma, &mut self.optimizer);
-            self.optimizer.step(self.max_grad_norm);
-            return stats;
+            let chooser = match self.rule {
+                Target::Double => &self.online,
+                Target::Dqn => &self.target,
+            };
+            return c51_gradient(online, target, chooser, batch, self.gamma, &mut self.optimizer);
         }
-        if let Some(stats) = self.update_mlp_on_cpu(batch) {
-            self.optimizer.step(self.max_grad_norm);
-            return stats;
-        }
-        let target = self.td_target(batch);
+        let y = self.td_target(batch);
         let q = self
-            .gradient
-            .q_and_gradient(&self.online, batch, &target, self.loss, &mut self.optimizer);
-        self.optimizer.step(self.max_grad_norm);
-        UpdateStats {
-            q,
-            seen: Seen::Scalar {
-                target,
-                loss: self.loss,
-            },
-            weights: batch.weights.as_ref().map(Tensor::shallow_clone),
-        }
-    }
-
-    /// The update's gradient for an MLP on the CPU with the fewest
-    /// libtorch calls (`None`, nothing done, for anything else): a plain
-    /// MLP's takes none at all where `agent::direct` applies; otherwise one
-    /// forward of s and s′ together through the online net (`[2B, obs]`:
-    /// one pass over its weights where Double DQN needs both), one of s′
-    /// through the target net, the per-row arithmetic in plain loops
-    /// (`agent::rows`), the written-out backward. The same arithmetic as
-    /// the tensor path below (its matrix products on 2B rows instead of
-    /// twice B may round differently on some CPU; on this one they do not).
-    fn update_mlp_on_cpu(&mut self, batch: &Batch) -> Option<UpdateStats> {
-        let Gradient::WrittenOut(mlp) = &self.gradient else {
-            return None;
-        };
-        if self.online.vs.device() != tch::Device::Cpu {
-            return None;
-        }
-        let rows = Rows::of(batch)?;
-        if let Some(direct) = &mut self.direct
-            && let Some((q, y)) = direct.gradient(batch, &rows, self.double, self.gamma, self.loss)
-        {
-            return Some(UpdateStats {
-                q: Tensor::from_slice(&q),
-                seen: Seen::Scalar {
-                    target: Tensor::from_slice(&y),
-                    loss: self.loss,
-                },
-                weights: batch.weights.as_ref().map(Tensor::shallow_clone),
-            });
-        }
-        let b = rows.len() as i64;
-        if batch.obs.size().first() != Some(&b) || batch.next_obs.size().first() != Some(&b) {
-            return None;
-        }
-        // The target net first: the online net's weights are then the
-        // freshest in cache for its forward, backward and optimiser step.
-        let next_q_target = tch::no_grad(|| self.target.forward(&batch.next_obs));
-        let n = match next_q_target.size()[..] {
-            [r, n] if r == b && n > 0 && rows.actions_below(n as usize) => n as usize,
-            _ => return None,
-        };
-        let next_q_target = rows::host_f32(&next_q_target)?;
-        let (q_all, inputs, next_q_online) = if self.double {
-            let (q_both, inputs) = mlp.forward(&Tensor::cat(&[&batch.obs, &batch.next_obs], 0));
-            let mut q_all = rows::host_f32(&q_both)?;
-            // The rows of s: views of the first B rows of each layer's input.
-            let inputs: Vec<Tensor> = inputs.iter().map(|h| h.narrow(0, 0, b)).collect();
-            let next_q_online = q_all.split_off(q_all.len() / 2);
-            (q_all, inputs, Some(next_q_online))
-        } else {
-            let (q_all, inputs) = mlp.forward(&batch.obs);
-            (rows::host_f32(&q_all)?, inputs, None)
-        };
-        let y = rows.targets(&next_q_target, next_q_online.as_deref(), n, self.gamma);
-        let (q, dq) = rows.q_and_gradient(&q_all, &y, n, self.loss);
-        mlp.backward(&inputs, Tensor::from_slice(&dq).view([b, n as i64]));
-        Some(UpdateStats {
-            q: Tensor::from_slice(&q),
-            seen: Seen::Scalar {
-                target: Tensor::from_slice(&y),
-                loss: self.loss,
-            },
-            weights: batch.weights.as_ref().map(Tensor::shallow_clone),
-        })
-    }
-
-    /// Moves the online weights, their gradient buffer and the optimiser's
-    /// moments into `online` (with `grad`, `m`, `v`) and the target weights
-    /// into `target`: views of `parameter_count()` values each, one agent's
-    /// slices of a group's buffers. Values are kept; this agent then reads
-    /// and updates its weights there.
-    pub fn rebase(&mut self, online: Tensor, grad: Tensor, m: Tensor, v: Tensor, target: Tensor) {
-        let layout = self.optimizer.layout();
-        self.optimizer.rebase(online, grad, m, v);
-        let vars = self.target.vs.variables();
-        tch::no_grad(|| {
-            for (name, offset, shape) in &layout {
-                if let Some(var) = vars.get(name) {
-                    let n: i64 = shape.iter().product();
-                    let slot = target.narrow(0, *offset, n).view(shape.as_slice());
-                    slot.shallow_clone().copy_(var);
-                    var.shallow_clone().set_data(&slot);
-                }
-            }
-        });
-        self.gradient = Gradient::for_network(&self.online, &self.optimizer);
-        self.direct = direct_update(&self.online, &self.target, &self.optimizer);
-    }
-
-    /// True when [`DqnAgent::update`] takes the libtorch-free CPU path
-    /// (`agent::direct`): a plain MLP on a libtorch with a BLAS to call.
-    pub fn updates_directly(&self) -> bool {
-        self.direct.is_some()
-    }
-
-    /// Makes [`DqnAgent::update`] take the libtorch path even where the
-    /// direct one applies (for comparisons: tests and benchmarks), until
-    /// the next [`DqnAgent::rebase`], which sets the path up afresh.
-    pub fn use_libtorch_update(&mut self) {
-        self.direct = None;
-    }
-
-    /// Values in the online network (and in each buffer `rebase` takes).
-    pub fn parameter_count(&self) -> i64 {
-        self.optimizer.len()
-    }
-
-    /// (name, offset, shape) of each online parameter in those buffers.
-    pub fn layout(&self) -> Vec<(String, i64, Vec<i64>)> {
-        self.optimizer.layout()
-    }
-
-    /// The optimiser's step from the gradient already in its buffer (for a
-    /// group that computed it for all its agents at once).
-    pub fn step_from_gradient(&mut self) {
-        self.optimizer.step(self.max_grad_norm);
-    }
-
-    /// The loss, discount and target rule, for computing updates elsewhere.
-    pub fn rule(&self) -> (Loss, f64, bool) {
-        (self.loss, self.gamma, self.double)
+            .online
+            .forward(&batch.obs)
+            .gather(1, &batch.actions, false)
+            .squeeze_dim(1);
+        let loss = weighted_td_loss(self.loss, &q, &y, batch.weights.as_ref());
+        self.optimizer.backward(&loss);
+        UpdateStats::new(q.detach(), y, self.loss).weighted(batch.weights.as_ref())
     }
 
     /// Moves the target network towards the online one by `tau` (1: copy).
@@ -450,18 +362,13 @@ impl DqnAgent {
         named: &HashMap<String, Tensor>,
         path: &std::path::Path,
         network: &str,
-    ) -> crate::Result<()> {
+    ) -> Result<()> {
         checkpoint::load_into(&self.online.vs, named, "online.", path, network)?;
         checkpoint::load_into(&self.target.vs, named, "target.", path, network)?;
         self.optimizer
             .load_state(named)
-            .map_err(|m| crate::Error::Input(format!("checkpoint {}: {m}", path.display())))
+            .map_err(|m| Error::Input(format!("checkpoint {}: {m}", path.display())))
     }
-}
-
-/// The libtorch-free CPU gradient of a plain MLP, where it applies.
-fn direct_update(online: &QNetwork, target: &QNetwork, optimizer: &Optimizer) -> Option<DirectUpdate> {
-    DirectUpdate::new(online.as_mlp()?, target.as_mlp()?, |name| optimizer.grad_of(name))
 }
 
 /// C51's gradient into `optimizer`'s buffer: the cross-entropy of
@@ -489,7 +396,7 @@ fn c51_gradient(
         distributional::project(
             &next_probs,
             &batch.rewards,
-            &row_discounts(batch, gamma),
+            &row_discounts(&batch.terminated, batch.discounts.as_ref(), gamma),
             target.support(),
         )
     });
@@ -534,43 +441,6 @@ mod tests {
     fn t2(v: &[f32], cols: i64) -> Tensor {
         Tensor::from_slice(v).view([-1, cols])
     }
-    fn vec(t: &Tensor) -> Vec<f32> {
-        Vec::<f32>::try_from(t).unwrap_or_default()
-    }
-
-    #[test]
-    fn dqn_and_ddqn_targets_differ_where_the_online_net_disagrees() {
-        let rewards = t1(&[1.0, 1.0]);
-        let terminated = t1(&[0.0, 0.0]);
-        // Row 0: the online net prefers action 0, the target net values action 1 higher.
-        // Row 1: both prefer action 1.
-        let next_q_target = t2(&[2.0, 5.0, 1.0, 3.0], 2);
-        let next_q_online = t2(&[9.0, 0.0, 0.0, 9.0], 2);
-        let dqn = vec(&dqn_target(&rewards, &terminated, 0.5, &next_q_target));
-        let ddqn = vec(&double_dqn_target(
-            &rewards,
-            &terminated,
-            0.5,
-            &next_q_target,
-            &next_q_online,
-        ));
-        assert_eq!(dqn, vec![1.0 + 0.5 * 5.0, 1.0 + 0.5 * 3.0]);
-        assert_eq!(ddqn, vec![1.0 + 0.5 * 2.0, 1.0 + 0.5 * 3.0]);
-    }
-
-    #[test]
-    fn terminated_zeroes_the_bootstrap_and_truncated_does_not() {
-        // The buffer stores `terminated` only: a truncated transition arrives as 0.
-        let rewards = t1(&[1.0, 1.0]);
-        let terminated = t1(&[1.0, 0.0]); // row 0 terminated, row 1 truncated
-        let next_q = t2(&[4.0, 4.0, 4.0, 4.0], 2);
-        let y = vec(&dqn_target(&rewards, &terminated, 0.9, &next_q));
-        assert_eq!(y[0], 1.0);
-        assert!((y[1] - (1.0 + 0.9 * 4.0)).abs() < 1e-6);
-        let y = vec(&double_dqn_target(&rewards, &terminated, 0.9, &next_q, &next_q));
-        assert_eq!(y[0], 1.0);
-        assert!((y[1] - (1.0 + 0.9 * 4.0)).abs() < 1e-6);
-    }
 
     fn agent(tau: f64) -> DqnAgent {
         let mut cfg = Config::default();
@@ -594,21 +464,13 @@ mod tests {
     }
 
     #[test]
-    fn soft_update_with_tau_one_equals_a_hard_copy() {
-        let mut soft = agent(1.0);
-        perturb(&soft);
-        assert!(!same_weights(&soft.online.vs, &soft.target.vs));
-        soft.sync_target(1.0);
-        assert!(same_weights(&soft.online.vs, &soft.target.vs));
-
+    fn the_target_sync_copies_with_tau_one_and_moves_a_tau_fraction_otherwise() {
         let mut hard = agent(1.0);
         perturb(&hard);
-        hard.target.vs.copy(&hard.online.vs).ok();
-        assert!(same_weights(&soft.target.vs, &hard.target.vs));
-    }
+        assert!(!same_weights(&hard.online.vs, &hard.target.vs));
+        hard.sync_target(1.0);
+        assert!(same_weights(&hard.online.vs, &hard.target.vs));
 
-    #[test]
-    fn soft_update_moves_a_tau_fraction_of_the_way() {
         let mut a = agent(0.1);
         let before: Vec<(Tensor, Tensor)> = a.pairs.iter().map(|(o, t)| (o.copy(), t.copy())).collect();
         perturb(&a);
@@ -634,62 +496,40 @@ mod tests {
     }
 
     #[test]
-    fn the_written_out_gradient_steps_as_autograd_does() {
-        // The last case: a dueling net, n-step discounts and importance weights.
-        for (algo, loss, max_grad_norm, extras) in [
-            (Algo::Ddqn, Loss::Mse, 0.0, false),
-            (Algo::Dqn, Loss::Huber, 0.5, false),
-            (Algo::Ddqn, Loss::Huber, 0.0, true),
-        ] {
-            let mut cfg = Config::default();
-            (cfg.common.algo, cfg.common.learning_rate) = (algo, 1e-2);
-            (cfg.dqn.loss, cfg.dqn.max_grad_norm) = (loss, max_grad_norm);
-            cfg.rainbow.dueling = extras;
-            let build = || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(5)).expect("agent");
-            let (mut manual, mut autograd) = (build(), build());
-            autograd.gradient = Gradient::Autograd;
-            assert!(
-                matches!(manual.gradient, Gradient::WrittenOut(_)),
-                "an MLP takes the written-out path"
-            );
-            let mut batch = fixed_batch();
-            if extras {
-                batch.discounts = Some(t1(&[0.99, 0.5, 0.970299]));
-                batch.weights = Some(t1(&[0.3, 1.0, 0.7]));
-            }
-            // The CPU path of an MLP is the one under test (it writes the
-            // gradient buffer only; the next update overwrites it).
-            assert!(
-                manual.update_mlp_on_cpu(&batch).is_some(),
-                "{algo:?} takes the row loops"
-            );
-            for _ in 0..20 {
-                let (a, b) = (manual.update(&batch), autograd.update(&batch));
-                assert!((a.td_loss() - b.td_loss()).abs() < 1e-5 && (a.q_mean() - b.q_mean()).abs() < 1e-5);
-                manual.sync_target(0.5);
-                autograd.sync_target(0.5);
-            }
-            let theirs = autograd.online.vs.variables();
-            for (name, ours) in manual.online.vs.variables() {
-                assert!(
-                    ours.allclose(&theirs[&name], 1e-4, 1e-6, false),
-                    "{algo:?} {loss:?} {name}"
-                );
-            }
-        }
+    fn each_network_takes_the_path_it_can_and_direct_is_refused_where_it_cannot_run() {
+        let build = |set: &[&str]| {
+            let overrides: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            let cfg = crate::config::load(None, &overrides).expect("config");
+            DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0))
+        };
+        let path = |set: &[&str]| {
+            build(set)
+                .map(|a| a.update_path().to_string())
+                .unwrap_or_default()
+        };
+        assert_eq!(path(&[]), "direct");
+        assert_eq!(path(&["update=autograd"]), "autograd (update = \"autograd\")");
+        assert_eq!(path(&["dueling=true"]), "autograd (dueling heads)");
+        assert_eq!(path(&["distributional=true"]), "autograd (a C51 head)");
+        assert_eq!(path(&["noisy=true"]), "autograd (noisy layers)");
+        let err = build(&["dueling=true", "update=direct"])
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert_eq!(
+            err,
+            "update = \"direct\" runs a plain MLP on the CPU, and this run has dueling heads; allowed here: auto, autograd"
+        );
     }
 
-    /// The libtorch-free gradient (`agent::direct`) steps exactly as the
-    /// libtorch path it stands in for: the same bits in every weight and
-    /// every Q(s, a) over 30 updates, for DQN and Double DQN, both losses,
-    /// clipping, n-step discounts with importance weights, a 16-64-16 and
-    /// a 256-256 net, batches of 64 rows and of 3.
+    /// The direct path against autograd on the same nets and batches: the
+    /// same Q(s, a) and weights to 1e-4 relative after 30 updates (the two
+    /// round their sums and products in other orders), and the same greedy
+    /// actions, for DQN and Double DQN, both losses, clipping, n-step
+    /// discounts with importance weights, 16-64-16 and 256-256 nets,
+    /// batches of 64 rows and of 3.
     #[test]
-    fn the_direct_gradient_gives_the_libtorch_paths_bits() {
-        if crate::agent::blas::Blas::find().is_none() {
-            eprintln!("this libtorch has no sgemm_: the direct path is off");
-            return;
-        }
+    fn the_direct_path_steps_as_autograd_does_to_float_tolerance() {
         let mut rng = InitRng::new(9);
         let mut draw =
             |shape: &[i64], scale: f64| rng.uniform_tensor(shape, scale, tch::Device::Cpu).expect("draw");
@@ -701,6 +541,7 @@ mod tests {
             draw(&[rows, 4], 1.0),
             draw(&[rows], 1.0).ge(0.6).to_kind(Kind::Float),
         );
+        let probe = draw(&[256, 4], 2.0);
         let discounts = draw(&[rows], 0.2) + 0.8;
         let weights = draw(&[rows], 0.5) + 0.5;
         for (algo, loss, max_grad_norm, hidden, extras) in [
@@ -710,15 +551,14 @@ mod tests {
             (Algo::Ddqn, Loss::Mse, 0.0, vec![64], true),
         ] {
             let mut cfg = Config::default();
-            (cfg.common.algo, cfg.common.learning_rate) = (algo, 1e-2);
+            (cfg.common.algo, cfg.common.learning_rate) = (algo, 1e-3);
             (cfg.dqn.loss, cfg.dqn.max_grad_norm, cfg.dqn.hidden) = (loss, max_grad_norm, hidden.clone());
-            let build = || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(3)).expect("agent");
-            let (mut direct, mut libtorch) = (build(), build());
-            libtorch.direct = None;
-            assert!(
-                direct.direct.is_some(),
-                "a plain MLP on the CPU takes the direct path"
-            );
+            let mut build = |update| {
+                cfg.dqn.update = update;
+                DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(3)).expect("agent")
+            };
+            let (mut direct, mut autograd) = (build(UpdateChoice::Auto), build(UpdateChoice::Autograd));
+            assert_eq!(direct.update_path(), "direct", "a plain MLP on the CPU");
             let mut small = fixed_batch();
             (big.discounts, big.weights) = match extras {
                 true => (Some(discounts.shallow_clone()), Some(weights.shallow_clone())),
@@ -730,64 +570,78 @@ mod tests {
             }
             for i in 0..30 {
                 let batch = if i % 3 == 2 { &small } else { &big };
-                let (a, b) = (direct.update(batch), libtorch.update(batch));
-                assert_eq!(vec(&a.q), vec(&b.q), "{algo:?} {hidden:?}: Q(s, a) at update {i}");
+                let (a, b) = (
+                    direct.update(batch).expect("direct"),
+                    autograd.update(batch).expect("autograd"),
+                );
+                assert!(
+                    a.q.allclose(&b.q, 1e-4, 1e-5, false),
+                    "{algo:?} {hidden:?}: Q(s, a) at update {i}"
+                );
+                assert!((a.td_loss() - b.td_loss()).abs() <= 1e-4 * (1.0 + b.td_loss().abs()));
                 direct.sync_target(0.5);
-                libtorch.sync_target(0.5);
+                autograd.sync_target(0.5);
             }
-            let theirs = libtorch.online.vs.variables();
+            let theirs = autograd.online.vs.variables();
             for (name, ours) in direct.online.vs.variables() {
-                assert_eq!(
-                    vec(&ours.flatten(0, -1)),
-                    vec(&theirs[&name].flatten(0, -1)),
+                assert!(
+                    ours.allclose(&theirs[&name], 1e-4, 1e-5, false),
                     "{algo:?} {hidden:?} {name}"
                 );
             }
+            let greedy = |a: &DqnAgent| a.online.forward(&probe).argmax(1, false);
+            assert!(
+                greedy(&direct).equal(&greedy(&autograd)),
+                "{algo:?} {hidden:?}: greedy actions"
+            );
+        }
+    }
+
+    /// Bits are a promise only for one path on one machine: two agents
+    /// built alike and fed alike end with the same weights, on each path.
+    #[test]
+    fn one_path_twice_gives_the_same_bits() {
+        for update in [UpdateChoice::Auto, UpdateChoice::Autograd] {
+            let mut cfg = Config::default();
+            cfg.dqn.update = update;
+            let build = || DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(3)).expect("agent");
+            let (mut a, mut b) = (build(), build());
+            for _ in 0..10 {
+                a.update(&fixed_batch()).expect("update");
+                b.update(&fixed_batch()).expect("update");
+            }
+            assert!(same_weights(&a.online.vs, &b.online.vs), "{update:?}");
         }
     }
 
     #[test]
     fn a_gradient_step_lowers_the_loss_on_a_fixed_batch() {
-        let mut cfg = Config::default();
-        cfg.common.learning_rate = 1e-2;
-        let mut a = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
-        let batch = Batch::new(
-            t2(&[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4], 4),
-            Tensor::from_slice(&[0i64, 1]).view([2, 1]),
-            t1(&[1.0, -1.0]),
-            t2(&[0.0; 8], 4),
-            t1(&[1.0, 1.0]),
-        );
-        let first = a.update(&batch).td_loss();
-        let mut last = first;
-        for _ in 0..50 {
-            last = a.update(&batch).td_loss();
+        for update in [UpdateChoice::Auto, UpdateChoice::Autograd] {
+            let mut cfg = Config::default();
+            (cfg.common.learning_rate, cfg.dqn.update) = (1e-2, update);
+            let mut a = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
+            let batch = Batch::new(
+                t2(&[0.1, 0.2, 0.3, 0.4, -0.1, -0.2, -0.3, -0.4], 4),
+                Tensor::from_slice(&[0i64, 1]).view([2, 1]),
+                t1(&[1.0, -1.0]),
+                t2(&[0.0; 8], 4),
+                t1(&[1.0, 1.0]),
+            );
+            let first = a.update(&batch).expect("update").td_loss();
+            let mut last = first;
+            for _ in 0..50 {
+                last = a.update(&batch).expect("update").td_loss();
+            }
+            assert!(last < first * 0.1, "{update:?}: loss {first} -> {last}");
         }
-        assert!(last < first * 0.1, "loss {first} -> {last}");
     }
 
     #[test]
-    fn n_step_discounts_take_the_place_of_gamma_row_by_row() {
-        let a = agent(1.0);
-        let mut batch = fixed_batch();
-        let one_step = a.td_target(&batch);
-        // Discounts of exactly γ give the one-step target.
-        batch.discounts = Some(Tensor::from_slice(&[0.99f32, 0.99, 0.99]));
-        assert!(a.td_target(&batch).allclose(&one_step, 1e-6, 1e-6, false));
-        // γ³ on row 2: its bootstrap shrinks by γ²; row 0 is terminated either way.
-        batch.discounts = Some(Tensor::from_slice(&[0.5f32, 0.99, 0.970299]));
-        let y = vec(&a.td_target(&batch));
-        let y1 = vec(&one_step);
-        assert_eq!(y[0], y1[0]);
-        let next_value = (y1[2] - 2.0) / 0.99;
-        assert!((y[2] - (2.0 + 0.970299 * next_value)).abs() < 1e-5);
-    }
-
-    #[test]
-    fn c51_and_noisy_agents_lower_their_loss_on_a_fixed_batch() {
+    fn c51_noisy_and_dueling_agents_lower_their_loss_on_a_fixed_batch() {
         for set in [
             &["distributional=true"][..],
             &["noisy=true"],
+            &["dueling=true"],
             &["algo=rainbow", "replay=uniform", "n_step=1"],
         ] {
             let overrides: Vec<String> = set
@@ -802,12 +656,12 @@ mod tests {
             let mut batch = fixed_batch();
             batch.terminated = t1(&[1.0, 1.0, 1.0]);
             batch.weights = Some(Tensor::from_slice(&[1.0f32, 0.5, 0.25]));
-            let first = a.update(&batch);
-            assert_eq!(first.errors().len(), 3);
+            let first = a.update(&batch).expect("update");
+            assert_eq!(first.errors().map(|e| e.len()).ok(), Some(3));
             assert_eq!(first.mean_weight(), Some((1.75f64 / 3.0) as f32 as f64));
             let mut last = first.td_loss();
             for _ in 0..100 {
-                last = a.update(&batch).td_loss();
+                last = a.update(&batch).expect("update").td_loss();
             }
             assert!(
                 last < first.td_loss() * 0.5,

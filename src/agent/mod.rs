@@ -1,18 +1,18 @@
-//! Agents: what learns from transitions. `dqn` holds DQN, Double DQN and
-//! their extensions, `backprop` the gradient they step along (written out
-//! for an MLP, autograd otherwise), `distributional` C51's target and loss,
-//! `rows` the per-row arithmetic of an MLP's update on the CPU, `direct`
-//! that update with its products as direct calls to libtorch's BLAS
-//! (`blas`) and bias gradients summed in libtorch's order (`sums`), `tabular`
-//! Q-learning and SARSA over a table.
+//! Agents: what learns from transitions. The maths are pure functions:
+//! `target` (the TD target, Polyak), `loss` (the TD loss and its gradient),
+//! `distributional` (C51's projection and cross-entropy). `dqn` is the
+//! agent that holds the networks and their optimiser and updates them
+//! through one of two paths, chosen once: autograd, or `direct` (a plain
+//! MLP on the CPU, its per-row steps in `rows` and its products on
+//! libtorch's BLAS through `blas`). `tabular` holds Q-learning and SARSA.
 
-pub mod backprop;
 pub mod blas;
 pub mod direct;
 pub mod distributional;
 pub mod dqn;
+pub mod loss;
 pub mod rows;
-pub mod sums;
 pub mod tabular;
+pub mod target;
 
 pub use dqn::DqnAgent;

@@ -1,18 +1,14 @@
-//! The per-row arithmetic of an MLP's DQN / Double DQN update on the CPU
-//! (the TD target from Q(s′), then Q(s, a) and ∂loss/∂Q) as plain loops
-//! over the batch's rows instead of a dozen libtorch calls.
-//!
-//! On a batch of 64 each of those calls does a few hundred flops, and
-//! between the update's matrix products each costs 2–4 µs of dispatch and
-//! allocation (`cargo bench --bench hot_path`, this CPU): together about
-//! 40 µs of a 256-256 net's update. The loops below do the same arithmetic
-//! in the same order and rounding as the tensor expressions in
-//! `agent::dqn` and `agent::backprop` (f64 constants rounded to f32 first,
-//! as libtorch does with a scalar), so they give the same bits
-//! (`same_bits_as_the_tensor_expressions` checks it).
+//! A batch's per-row values on the host, and the direct path's per-row
+//! steps of a DQN / Double DQN update (the TD target from Q(s′), then
+//! Q(s, a) and ∂loss/∂Q) as plain loops over them, through the pure
+//! functions of `agent::target` and `agent::loss`. On a batch of 64 each
+//! of these steps is a few hundred flops, less than one libtorch call
+//! costs (`cargo bench --bench hot_path` measures the update).
 
 use tch::{Kind, Tensor};
 
+use super::loss::row_gradient;
+use super::target::{Target, row_target};
 use crate::config::Loss;
 use crate::replay::Batch;
 
@@ -78,12 +74,11 @@ impl Rows {
         self.rewards.is_empty()
     }
 
-    /// The TD targets y, one per row, from Q_target(s′) and, for Double
-    /// DQN, Q_online(s′) (each `[B · n]`, row-major, n actions):
-    /// y = r + (1 − terminated) · γ^m · Q_target(s′, a′), with a′ the
-    /// first argmax of Q_online(s′) (Double DQN) or of Q_target(s′) (DQN).
+    /// The TD targets y, one per row, under `rule` from Q_target(s′) and,
+    /// for Double DQN, Q_online(s′) (each `[B · n]`, row-major, n actions).
     pub fn targets(
         &self,
+        rule: Target,
         next_q_target: &[f32],
         next_q_online: Option<&[f32]>,
         n: usize,
@@ -92,16 +87,15 @@ impl Rows {
         let gamma = gamma as f32;
         (0..self.len())
             .map(|i| {
-                let target = &next_q_target[i * n..(i + 1) * n];
-                let chooser = next_q_online.map_or(target, |q| &q[i * n..(i + 1) * n]);
-                let next_value = target[first_argmax(chooser)];
-                let alive = 1.0 - self.terminated[i];
-                // The same products in the same order as `dqn::bootstrap`
-                // and `dqn::row_discounts`.
-                match &self.discounts {
-                    None => self.rewards[i] + alive * next_value * gamma,
-                    Some(d) => self.rewards[i] + alive * d[i] * next_value,
-                }
+                let discount = self.discounts.as_ref().map_or(gamma, |d| d[i]);
+                row_target(
+                    rule,
+                    self.rewards[i],
+                    1.0 - self.terminated[i],
+                    discount,
+                    &next_q_target[i * n..(i + 1) * n],
+                    next_q_online.map(|q| &q[i * n..(i + 1) * n]),
+                )
             })
             .collect()
     }
@@ -111,25 +105,14 @@ impl Rows {
     /// importance weight where there are weights.
     pub fn q_and_gradient(&self, q_all: &[f32], y: &[f32], n: usize, loss: Loss) -> (Vec<f32>, Vec<f32>) {
         let b = self.len();
-        let scale = match loss {
-            Loss::Mse => (2.0 / b as f64) as f32,
-            Loss::Huber => (1.0 / b as f64) as f32,
-        };
         let mut q = Vec::with_capacity(b);
         let mut dq = vec![0f32; b * n];
         for i in 0..b {
             let a = self.actions[i] as usize;
             let q_sa = q_all[i * n + a];
-            let diff = q_sa - y[i];
-            let mut g = match loss {
-                Loss::Mse => diff * scale,
-                Loss::Huber => diff.clamp(-1.0, 1.0) * scale,
-            };
-            if let Some(w) = &self.weights {
-                g *= w[i];
-            }
+            let weight = self.weights.as_ref().map_or(1.0, |w| w[i]);
             q.push(q_sa);
-            dq[i * n + a] = g;
+            dq[i * n + a] = row_gradient(loss, q_sa - y[i], b, weight);
         }
         (q, dq)
     }
@@ -140,36 +123,33 @@ impl Rows {
     }
 }
 
-/// The index of the first largest value (libtorch's `argmax` on ties; a
-/// NaN counts as the largest, as there).
-fn first_argmax(values: &[f32]) -> usize {
-    let mut best = 0;
-    for (j, &v) in values.iter().enumerate().skip(1) {
-        let b = values[best];
-        if v > b || (v.is_nan() && !b.is_nan()) {
-            best = j;
-        }
-    }
-    best
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::backprop::loss_gradient;
-    use crate::agent::dqn::{bootstrap, double_dqn_next_value, dqn_next_value};
+    use crate::agent::loss::weighted_td_loss;
+    use crate::agent::target::td_target;
     use crate::model::InitRng;
 
     fn vec(t: &Tensor) -> Vec<f32> {
         host_f32(&t.contiguous()).expect("a CPU f32 tensor")
     }
 
-    /// Targets, Q(s, a) and ∂loss/∂Q from the loops equal, bit for bit,
-    /// the tensor expressions the update otherwise uses, for DQN and
-    /// Double DQN, one-step and n-step rows, both losses, with and
-    /// without importance weights; ties in Q(s′) included.
+    fn close(a: &[f32], b: &[f32], what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                "{what} row {i}: {x} against {y}"
+            );
+        }
+    }
+
+    /// Targets, Q(s, a) and ∂loss/∂Q from the loops against the tensor
+    /// target and autograd's gradient of the tensor loss (1e-5 relative),
+    /// for DQN and Double DQN, one-step and n-step rows, both losses,
+    /// with and without importance weights; ties in Q(s′) included.
     #[test]
-    fn same_bits_as_the_tensor_expressions() {
+    fn the_loops_agree_with_the_tensor_target_and_autograd() {
         let mut rng = InitRng::new(11);
         let (b, n) = (64i64, 3i64);
         let mut draw =
@@ -190,7 +170,7 @@ mod tests {
             .g_mul_scalar(1.499)
             .to_kind(Kind::Int64);
         let gamma = 0.99;
-        for double in [false, true] {
+        for rule in [Target::Dqn, Target::Double] {
             for n_step in [false, true] {
                 let mut batch = Batch::new(
                     Tensor::zeros([b, 1], (Kind::Float, tch::Device::Cpu)),
@@ -202,56 +182,46 @@ mod tests {
                 if n_step {
                     batch.discounts = Some(discounts.shallow_clone());
                 }
-                let next_value = if double {
-                    double_dqn_next_value(&next_q_target, &next_q_online)
-                } else {
-                    dqn_next_value(&next_q_target)
-                };
-                let want_y = if n_step {
-                    &rewards + (1.0 - &terminated) * &discounts * next_value
-                } else {
-                    bootstrap(&rewards, &terminated, gamma, &next_value)
-                };
+                let want_y = td_target(
+                    rule,
+                    &rewards,
+                    &terminated,
+                    batch.discounts.as_ref(),
+                    gamma,
+                    &next_q_target,
+                    Some(&next_q_online),
+                );
                 let rows = Rows::of(&batch).expect("CPU rows");
                 let online = vec(&next_q_online);
                 let y = rows.targets(
+                    rule,
                     &vec(&next_q_target),
-                    double.then_some(online.as_slice()),
+                    Some(online.as_slice()),
                     n as usize,
                     gamma,
                 );
-                assert_eq!(y, vec(&want_y), "targets: double {double}, n-step {n_step}");
+                close(&y, &vec(&want_y), &format!("targets: {rule:?}, n-step {n_step}"));
 
                 for (loss, weighted) in [(Loss::Mse, false), (Loss::Huber, false), (Loss::Huber, true)] {
                     batch.weights = weighted.then(|| weights.shallow_clone());
                     let rows = Rows::of(&batch).expect("CPU rows");
-                    let q = q_all.gather(1, &actions, false).squeeze_dim(1);
-                    let mut want_dq = loss_gradient(loss, &(&q - &want_y));
-                    if weighted {
-                        want_dq *= &weights;
-                    }
-                    let want_dq = q_all.zeros_like().scatter(1, &actions, &want_dq.unsqueeze(1));
+                    let leaf = q_all.copy().set_requires_grad(true);
+                    let q = leaf.gather(1, &actions, false).squeeze_dim(1);
+                    weighted_td_loss(loss, &q, &want_y, batch.weights.as_ref()).backward();
                     let (got_q, got_dq) = rows.q_and_gradient(&vec(&q_all), &y, n as usize, loss);
-                    assert_eq!(got_q, vec(&q), "{loss:?}");
-                    assert_eq!(got_dq, vec(&want_dq), "{loss:?} weighted {weighted}");
+                    close(&got_q, &vec(&q.detach()), &format!("{loss:?} Q"));
+                    close(
+                        &got_dq,
+                        &vec(&leaf.grad()),
+                        &format!("{loss:?} weighted {weighted}"),
+                    );
                 }
             }
         }
     }
 
     #[test]
-    fn the_first_largest_value_wins_as_in_libtorch() {
-        assert_eq!(first_argmax(&[1.0, 3.0, 3.0]), 1);
-        assert_eq!(first_argmax(&[2.0]), 0);
-        assert_eq!(first_argmax(&[1.0, f32::NAN, 5.0]), 1);
-        let t = Tensor::from_slice(&[1.0f32, 3.0, 3.0, f32::NAN, 7.0]);
-        assert_eq!(t.narrow(0, 0, 3).argmax(0, false).int64_value(&[]), 1);
-        assert_eq!(t.argmax(0, false).int64_value(&[]), 3);
-        assert_eq!(first_argmax(&vec(&t)), 3);
-    }
-
-    #[test]
-    fn gpu_or_odd_batches_are_left_to_the_tensor_path() {
+    fn batches_that_are_not_contiguous_cpu_rows_are_refused() {
         let f = |n: i64| Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
         let actions = Tensor::zeros([4, 1], (Kind::Int64, tch::Device::Cpu));
         assert!(Rows::of(&Batch::new(f(4), actions.shallow_clone(), f(4), f(4), f(4))).is_some());

@@ -115,6 +115,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<u8> {
         gif_scale: args.gif_scale,
         gif_edges: args.gif_edges,
     };
+    // eval.json and the GIF's copy go into the run folder: one writer at a
+    // time. A folder this process may not write is still evaluated.
+    let _lock = match opts.run.is_dir().then(|| crate::lock::run_folder(&opts.run)) {
+        Some(Ok(lock)) => Some(lock),
+        Some(Err(e @ Error::Input(_))) => return Err(e.into()),
+        _ => None,
+    };
     let report = evaluate(&opts);
     if interrupt::requested() {
         eprintln!("interrupted ({}); nothing recorded", interrupt::signal_name());
@@ -190,6 +197,12 @@ pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
     // The weights are overwritten from the file; the draw only shapes them.
     let net = QNetwork::from_config(cfg, obs_dim, n_actions, tch::Device::Cpu, &mut InitRng::new(0))?;
     checkpoint::load(&net.vs, path, &crate::model::describe(cfg, obs_dim, n_actions))?;
+    if !net.is_finite() {
+        return Err(Error::Input(format!(
+            "checkpoint {} holds NaN or infinite weights: there is no policy in it to evaluate or export (a run that diverged keeps its last finite checkpoint in latest.safetensors)",
+            path.display()
+        )));
+    }
     Ok(net)
 }
 

@@ -53,13 +53,15 @@ pub fn export(run: &Path, which: super::eval::Which, format: Format, out: Option
     super::eval::load_network(&cfg, &weights)?;
     let n_actions = env::make(cfg.common.env, 0, cfg.pixel_settings())?.n_actions();
     let out = out.map_or_else(|| run.join("export-torch"), Path::to_path_buf);
-    if out.is_file() {
+    if let Ok(meta) = std::fs::metadata(&out)
+        && !meta.is_dir()
+    {
         return Err(Error::Input(format!(
-            "--out {} is a file; give a folder",
+            "--out {} exists and is not a folder; give a folder to write the export into",
             out.display()
         )));
     }
-    std::fs::create_dir_all(&out).map_err(|e| Error::io(&out, e))?;
+    let _lock = crate::lock::FolderLock::acquire(&out)?;
     let bytes = std::fs::read(&weights).map_err(|e| Error::io(&weights, e))?;
     crate::files::write_whole(&out.join("model.safetensors"), &bytes)?;
     let arch = serde_json::to_string_pretty(&architecture(&cfg, n_actions))

@@ -66,6 +66,14 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
             ))
         }
     };
+    if out.exists() && !out.is_dir() {
+        return Err(crate::error::Error::Input(format!(
+            "sweep folder {} exists and is not a folder",
+            out.display()
+        ))
+        .into());
+    }
+    let _lock = crate::lock::FolderLock::acquire(&out)?;
     let dir = RunDir::create(Some(&out), &base, args.force)?;
     let threshold = env::make(base.common.env, 0, base.pixel_settings())?.reward_threshold();
     let started = std::time::Instant::now();

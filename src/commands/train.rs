@@ -14,6 +14,7 @@ use crate::sweep;
 use anyhow::Context as _;
 
 use crate::interrupt;
+use crate::lock;
 use crate::metrics::progress::Verbosity;
 use crate::run_dir::RunDir;
 use crate::train;
@@ -54,39 +55,66 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     if let Some(seeds) = &args.seeds {
         return train_group(seeds, &overrides, &args);
     }
-    let (cfg, run) = match &args.resume {
+    let mut resume = args.resume.is_some();
+    let (cfg, run, _lock) = match &args.resume {
+        Some(dir) if RunDir::never_saved(dir) => {
+            // Killed before its first checkpoint: nothing to continue, so
+            // the run starts again in its folder, from its own config.
+            let cfg = load_resumed(&RunDir { root: dir.clone() }.config(), &overrides)?;
+            preflight(&cfg, 1)?;
+            let lock = lock::run_folder(dir)?;
+            let run = RunDir::create(Some(dir), &cfg, true)?;
+            if !args.quiet {
+                eprintln!(
+                    "{} holds no saved state (its run stopped before its first checkpoint); training it again from step 0",
+                    dir.display()
+                );
+            }
+            resume = false;
+            (cfg, run, lock)
+        }
         Some(dir) => {
             let run = RunDir::open(dir)?;
-            let cfg = config::load_run(&run.config(), &overrides)?;
+            let cfg = load_resumed(&run.config(), &overrides)?;
             preflight(&cfg, 1)?;
+            let lock = lock::run_folder(&run.root)?;
             run.write_config(&cfg)?;
-            (cfg, run)
+            (cfg, run, lock)
         }
         None => {
             let cfg = config::load_or(args.config.as_deref(), builtin(&args), &overrides)?;
             preflight(&cfg, 1)?;
-            let run = RunDir::create(args.run_dir.as_deref(), &cfg, args.force)?;
-            (cfg, run)
+            let root = args
+                .run_dir
+                .clone()
+                .unwrap_or_else(|| crate::run_dir::default_root(&cfg));
+            if root.exists() && !root.is_dir() {
+                return Err(Error::Input(format!(
+                    "run folder {} exists and is not a folder",
+                    root.display()
+                ))
+                .into());
+            }
+            let lock = lock::run_folder(&root)?;
+            let run = RunDir::create(Some(&root), &cfg, args.force)?;
+            (cfg, run, lock)
         }
     };
     interrupt::install();
     let verbosity = verbosity(&args);
     if !args.quiet {
         eprintln!(
-            "{} {} on {} (seed {}) for up to {} steps in {}",
-            if args.resume.is_some() {
-                "resuming"
-            } else {
-                "training"
-            },
+            "{} {} on {} (seed {}) for up to {} steps in {}{}",
+            if resume { "resuming" } else { "training" },
             cfg.common.algo,
             cfg.common.env,
             cfg.common.seed,
             cfg.common.total_timesteps,
-            run.root.display()
+            run.root.display(),
+            update_note(&cfg)?
         );
     }
-    let outcome = train::train(&cfg, &run, verbosity, args.resume.is_some())?;
+    let outcome = train::train(&cfg, &run, verbosity, resume)?;
     if outcome.interrupted {
         eprintln!(
             "interrupted ({}) at step {} (episode {}); saved {}, {} and {}; continue with: trainer train --resume {}",
@@ -125,6 +153,69 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     Ok(0)
 }
 
+/// Keys a resumed run keeps from its own config.toml: they shape the
+/// networks, optimiser and replay its saved state holds, or what it learns on.
+const KEPT_ON_RESUME: &[&str] = &[
+    "env",
+    "algo",
+    "network",
+    "hidden",
+    "weight_init",
+    "optimizer",
+    "dueling",
+    "noisy",
+    "distributional",
+    "n_atoms",
+    "v_min",
+    "v_max",
+    "replay",
+    "n_step",
+    "bins",
+    "frame_size",
+    "frame_width",
+    "frame_stack",
+    "frame_crop",
+    "action_repeat",
+];
+
+/// A run folder's config.toml with `overrides`, refusing one that changes
+/// what the run is ([`KEPT_ON_RESUME`]) in one line that names the key.
+fn load_resumed(path: &Path, overrides: &[String]) -> Result<Config> {
+    let own: toml::Table = config::load_run(path, &[])?
+        .to_toml()
+        .parse()
+        .map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
+    for key in KEPT_ON_RESUME {
+        let Some((_, value)) = config::last_set(overrides, key).and_then(|o| o.split_once('=')) else {
+            continue;
+        };
+        let value = value.trim();
+        let given = format!("v = {value}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        let kept = own.get(*key);
+        if kept != Some(&given) {
+            let was = kept.map_or_else(|| "unset".to_string(), ToString::to_string);
+            return Err(Error::Input(format!(
+                "--resume: {key} is {was} in {}, and a resumed run keeps it (its saved state was trained with it); start a new run for {key} = {given}",
+                path.display()
+            )));
+        }
+    }
+    Ok(config::load_run(path, overrides)?)
+}
+
+/// `; update: direct` (the update path a network learner takes), or nothing for a table.
+fn update_note(cfg: &Config) -> Result<String> {
+    if cfg.common.algo.is_tabular() {
+        return Ok(String::new());
+    }
+    let device = cfg.dqn.device.resolve().map_err(Error::Input)?;
+    Ok(format!("; update: {}", crate::agent::dqn::plan(cfg, device)?))
+}
+
 /// What can still be wrong once the config reads well, checked before the
 /// run folder is touched: the device, and whether what the run allocates
 /// fits in the memory free here.
@@ -133,7 +224,8 @@ fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
     let mut needs = if cfg.common.algo.is_tabular() {
         memory::table_needs(&cfg.tabular.bins, env.n_actions(), 1)
     } else {
-        cfg.dqn.device.resolve().map_err(Error::Input)?;
+        let device = cfg.dqn.device.resolve().map_err(Error::Input)?;
+        crate::agent::dqn::plan(cfg, device)?;
         memory::dqn_needs(cfg, env.observation_dim(), env.n_actions())
     };
     if at_once > 1 {
@@ -151,7 +243,19 @@ fn train_group(spec: &str, overrides: &[String], args: &TrainArgs) -> anyhow::Re
     let cfg = config::load_or(args.config.as_deref(), builtin(args), overrides)?;
     let threads = threads(args.jobs, seeds.len());
     preflight(&cfg, threads)?;
-    let group = Group::create(args.run_dir.as_deref(), &cfg, &seeds, args.force)?;
+    let root = args
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| Group::default_root(&cfg, &seeds));
+    if root.exists() && !root.is_dir() {
+        return Err(Error::Input(format!(
+            "group folder {} exists and is not a folder",
+            root.display()
+        ))
+        .into());
+    }
+    let _lock = lock::FolderLock::acquire(&root)?;
+    let group = Group::create(Some(&root), &cfg, &seeds, args.force)?;
     let jobs = group
         .runs()
         .into_iter()
@@ -168,9 +272,10 @@ fn train_group(spec: &str, overrides: &[String], args: &TrainArgs) -> anyhow::Re
 /// resume state, or from the start when it never saved one).
 fn resume_group(dir: &Path, overrides: &[String], args: &TrainArgs) -> anyhow::Result<u8> {
     let group = Group::open(dir)?;
+    let _lock = lock::FolderLock::acquire(dir)?;
     let mut configs = Vec::new();
     for (_, run) in group.runs() {
-        configs.push((config::load_run(&run.config(), overrides)?, run));
+        configs.push((load_resumed(&run.config(), overrides)?, run));
     }
     let Some(cfg) = configs.first().map(|c| c.0.clone()) else {
         return Err(Error::Input(format!("group folder {} lists no seeds", dir.display())).into());
@@ -240,17 +345,7 @@ fn run_jobs(
 ) -> anyhow::Result<u8> {
     interrupt::install();
     let verbosity = verbosity(args);
-    let batch = !args.no_batch;
-    let how = match group::not_batchable(&jobs).filter(|_| batch) {
-        None if batch => format!(
-            "batched: {threads} thread{} each training its share of the seeds in one set of [K, …] tensors",
-            if threads == 1 { "" } else { "s" }
-        ),
-        why => format!(
-            "{threads} at a time, each on its own thread as `trainer train --seed S` alone{}",
-            why.map(|w| format!(" (not batched: {w})")).unwrap_or_default()
-        ),
-    };
+    let how = format!("{threads} at a time, each on its own thread as `trainer train --seed S` alone");
     if !args.quiet && jobs.is_empty() {
         eprintln!(
             "every seed in {} has finished; nothing to train",
@@ -258,15 +353,16 @@ fn run_jobs(
         );
     } else if !args.quiet {
         eprintln!(
-            "{verb} {} on {}: {} seeds, {how}, up to {} steps each, in {}",
+            "{verb} {} on {}: {} seeds, {how}, up to {} steps each, in {}{}",
             cfg.common.algo,
             cfg.common.env,
             jobs.len(),
             cfg.common.total_timesteps,
-            group.root.display()
+            group.root.display(),
+            update_note(cfg)?
         );
     }
-    let outcome = group::train_all(jobs, threads, batch, verbosity);
+    let outcome = group::train_all(jobs, threads, verbosity);
     for (seed, message) in &outcome.failed {
         eprintln!("error: seed {seed}: {message}");
     }

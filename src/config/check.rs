@@ -2,13 +2,29 @@
 //! that names the key, its value and what is allowed.
 
 /// `v` as a message shows it: as Rust writes it when that is short (`0.99`,
-/// `5000`), else in exponent form (`1e300`, not 301 digits).
+/// `5000`), else to 7 significant digits (`100` for 99.99999999999991) or in
+/// exponent form (`1e300`, not 301 digits).
 pub fn short(v: f64) -> String {
     let plain = v.to_string();
-    if plain.len() <= 12 {
-        plain
+    if plain.len() <= 12 || !v.is_finite() {
+        return plain;
+    }
+    let trim = |s: String| {
+        if s.contains('.') {
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        } else {
+            s
+        }
+    };
+    if (1e-3..1e7).contains(&v.abs()) {
+        let decimals = (6 - v.abs().log10().floor() as i32).max(0) as usize;
+        trim(format!("{v:.decimals$}"))
     } else {
-        format!("{v:e}")
+        let text = format!("{v:.6e}");
+        match text.split_once('e') {
+            Some((mantissa, exp)) => format!("{}e{exp}", trim(mantissa.to_string())),
+            None => text,
+        }
     }
 }
 
@@ -97,5 +113,10 @@ mod tests {
             count("frame_stack", 17, 1, 16).err().as_deref(),
             Some("frame_stack = 17 is outside [1, 16]")
         );
+        assert_eq!(short(99.99999999999991), "100");
+        assert_eq!(short(-399.99999999999966), "-400");
+        assert_eq!(short(1e300), "1e300");
+        assert_eq!(short(0.333333333333333), "0.3333333");
+        assert_eq!(short(1.2345678901234e-9), "1.234568e-9");
     }
 }

@@ -91,6 +91,18 @@ impl fmt::Display for DeviceChoice {
     }
 }
 
+/// Which update path computes the gradient (`agent::dqn::UpdatePath`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum UpdateChoice {
+    /// `direct` where it can run (a plain MLP on the CPU), else `autograd`.
+    Auto,
+    /// libtorch's autograd, for every network and device.
+    Autograd,
+    /// The direct CPU update of a plain MLP (`agent::direct`); refused where it cannot run.
+    Direct,
+}
+
 /// Gradient optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -133,6 +145,8 @@ pub struct DqnKeys {
     pub torch_threads: i32,
     /// `auto` (CUDA when libtorch sees a GPU), `cpu` or `cuda`.
     pub device: DeviceChoice,
+    /// The update path: `auto` (`direct` for a plain MLP on the CPU, else `autograd`), `autograd` or `direct`.
+    pub update: UpdateChoice,
 }
 
 impl Default for DqnKeys {
@@ -153,6 +167,7 @@ impl Default for DqnKeys {
             gradient_steps: 1,
             torch_threads: 1,
             device: DeviceChoice::Auto,
+            update: UpdateChoice::Auto,
         }
     }
 }
@@ -188,7 +203,9 @@ impl DqnKeys {
         )?;
         check::non_negative("max_grad_norm", self.max_grad_norm)?;
         check::count("train_frequency", self.train_frequency, 1, u64::MAX)?;
-        check::count("gradient_steps", self.gradient_steps, 1, u64::MAX)?;
+        // More gradient steps a round than this is hours of updates on a
+        // handful of transitions, not a setting anyone trains with.
+        check::count("gradient_steps", self.gradient_steps, 1, 1000)?;
         if !(1..=256).contains(&self.torch_threads) {
             return Err(format!(
                 "torch_threads = {} is outside [1, 256]",

@@ -48,6 +48,13 @@ impl ExplorationKeys {
     pub fn validate(&self) -> Result<(), String> {
         check::within("start_e", self.start_e, 0.0, 1.0)?;
         check::within("end_e", self.end_e, 0.0, 1.0)?;
+        if self.end_e > self.start_e {
+            return Err(format!(
+                "end_e = {} is above start_e = {}: ε anneals down from start_e to end_e",
+                check::short(self.end_e),
+                check::short(self.start_e)
+            ));
+        }
         check::within_open_low("epsilon_decay", self.epsilon_decay, 0.0, 1.0)?;
         check::within_open_low("exploration_fraction", self.exploration_fraction, 0.0, 1.0)
     }

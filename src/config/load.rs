@@ -84,10 +84,22 @@ fn load_with(
     if let Some(key) = table.keys().find(|k| !known_keys().contains(k)) {
         return Err(ConfigError::new(file, unknown_key(key)));
     }
+    // `--algo rainbow` (or `--set algo=rainbow`) over a file of another algo
+    // (a run's own config.toml, which lists every extension key) turns the
+    // preset on all the same; a key `--set` gives still wins.
+    let file_algo = table
+        .get("algo")
+        .and_then(toml::Value::as_str)
+        .map(str::to_string);
     // The file turns noisy nets on itself: its ε, if it gives one, is meant for them.
     let noisy_file = table.get("noisy").and_then(toml::Value::as_bool) == Some(true)
         || (table.get("algo").and_then(toml::Value::as_str) == Some("rainbow")
             && table.get("noisy").and_then(toml::Value::as_bool) != Some(false));
+    // The keys a user's file gives (a shipped default's are not the user's).
+    let file_keys: Vec<String> = match path {
+        Some(_) => table.keys().cloned().collect(),
+        None => Vec::new(),
+    };
     for item in overrides {
         apply_override(&mut table, item)?;
     }
@@ -105,7 +117,8 @@ fn load_with(
     // Env and algo first: whether the other groups apply depends on them.
     common.validate().map_err(|m| sources.blame_message(m))?;
     if RainbowKeys::applies(&common).is_ok() {
-        fill_extension_defaults(&mut table, &common, overrides, noisy_file);
+        let rainbow_by_override = common.algo == Algo::Rainbow && file_algo.as_deref() != Some("rainbow");
+        fill_extension_defaults(&mut table, &common, overrides, noisy_file, rainbow_by_override);
     }
     let config = Config {
         exploration: sources.take(&mut table, Ok(()))?,
@@ -118,6 +131,11 @@ fn load_with(
         common,
     };
     config.validate().map_err(|m| sources.blame_message(m))?;
+    if inapplicable == Inapplicable::Refuse {
+        refuse_unused(&config, &sources, &file_keys, || {
+            load_with(path, default_text, &[], Inapplicable::Refuse)
+        })?;
+    }
     if inapplicable == Inapplicable::Refuse
         && PixelKeys::applies(&config.common).is_ok()
         && config.dqn.network.is_conv()
@@ -139,9 +157,43 @@ fn load_with(
     Ok(config)
 }
 
+/// A key the run does not use (`noisy_sigma` without noisy nets) is refused
+/// where a user gave it: by `--set`, or in a file that leaves it unused on
+/// its own (`file_alone` loads that file without the overrides). A file's
+/// key that only an override made unused (a DDQN file's `loss` under
+/// `--algo rainbow`) is let through.
+fn refuse_unused(
+    config: &Config,
+    sources: &Sources,
+    file_keys: &[String],
+    file_alone: impl FnOnce() -> Result<Config, ConfigError>,
+) -> Result<(), ConfigError> {
+    let unused = config.unused_keys();
+    let refuse = |key: &str, why: &str| {
+        Err(ConfigError::new(
+            sources.blame(key),
+            format!("{key} {why}; remove it or turn that on"),
+        ))
+    };
+    if let Some((key, why)) = unused.iter().find(|(k, _)| sources.set_of(k).is_some()) {
+        return refuse(key, why);
+    }
+    let Some((key, why)) = unused.iter().find(|(k, _)| file_keys.iter().any(|f| f == k)) else {
+        return Ok(());
+    };
+    let used_in_the_file_alone = !sources.overrides.is_empty()
+        && file_alone().is_ok_and(|alone| alone.unused_keys().iter().all(|(k, _)| k != key));
+    if used_in_the_file_alone {
+        Ok(())
+    } else {
+        refuse(key, why)
+    }
+}
+
 /// The values of the DQN extensions that depend on other keys, put in
 /// `table` where neither the file nor `--set` gave them:
-/// - `algo = "rainbow"`: every component on ([`rainbow::PRESET`]);
+/// - `algo = "rainbow"`: every component on ([`rainbow::PRESET`]), over
+///   the file's own values too when only an override made the run rainbow;
 /// - C51's support: a bound not given comes from the returns the env
 ///   allows at this γ, an agent step summing `action_repeat` env rewards on
 ///   a pixel env unless `clip_rewards` ([`EnvId::return_range`](crate::env::EnvId::return_range));
@@ -153,10 +205,12 @@ fn fill_extension_defaults(
     common: &CommonKeys,
     overrides: &[String],
     noisy_file: bool,
+    rainbow_by_override: bool,
 ) {
     if common.algo == Algo::Rainbow {
         for (key, value) in rainbow::PRESET {
-            if !table.contains_key(*key) {
+            let over_the_file = rainbow_by_override && last_set(overrides, key).is_none();
+            if !table.contains_key(*key) || over_the_file {
                 let parsed = format!("v = {value}").parse::<toml::Table>().ok();
                 if let Some(v) = parsed.and_then(|mut t| t.remove("v")) {
                     table.insert(key.to_string(), v);
@@ -181,12 +235,15 @@ fn fill_extension_defaults(
         1
     };
     if let Some((lo, hi)) = common.env.return_range(common.gamma, repeat) {
+        // Rounded to a millionth: 1/(1 − 0.99) is 99.99999999999991 in f64.
         for (key, bound) in [("v_min", lo), ("v_max", hi)] {
+            let bound = (bound * 1e6).round() / 1e6;
             table.entry(key).or_insert(toml::Value::Float(bound));
         }
     }
     if table.get("noisy").and_then(toml::Value::as_bool) == Some(true) {
         let keys = ["start_e", "end_e"];
+        let noisy_file = noisy_file && !rainbow_by_override;
         let deliberate = keys
             .iter()
             .any(|key| last_set(overrides, key).is_some() || (noisy_file && table.contains_key(*key)));
@@ -287,9 +344,9 @@ pub(super) fn group_keys<G: Serialize>(group: &G) -> toml::Table {
     toml::Table::try_from(group).unwrap_or_default()
 }
 
-/// Every key any group knows, in the order of `config.toml`.
-fn known_keys() -> Vec<String> {
-    let groups = [
+/// Every group's keys with their defaults, in the order of `config.toml`.
+fn all_groups() -> [toml::Table; 8] {
+    [
         group_keys(&CommonKeys::default()),
         group_keys(&ExplorationKeys::default()),
         group_keys(&DqnKeys::default()),
@@ -298,8 +355,20 @@ fn known_keys() -> Vec<String> {
         group_keys(&PixelKeys::default()),
         group_keys(&EvalKeys::default()),
         group_keys(&LogKeys::default()),
-    ];
-    groups.iter().flat_map(|g| g.keys().cloned()).collect()
+    ]
+}
+
+/// Every key any group knows, in the order of `config.toml`.
+fn known_keys() -> Vec<String> {
+    all_groups().iter().flat_map(|g| g.keys().cloned()).collect()
+}
+
+/// `key`'s value in the built-in default config, as TOML writes it.
+fn default_of(key: &str) -> String {
+    all_groups()
+        .iter()
+        .find_map(|g| g.get(key).map(ToString::to_string))
+        .unwrap_or_else(|| "unset".to_string())
 }
 
 fn unknown_key(key: &str) -> String {
@@ -331,6 +400,15 @@ fn apply_override(table: &mut toml::Table, item: &str) -> Result<(), ConfigError
         return Err(ConfigError::new(source_name, unknown_key(key)));
     }
     let value = value.trim();
+    if value.is_empty() {
+        return Err(ConfigError::new(
+            source_name,
+            format!(
+                "{key} has no value; write {key}=VALUE (the built-in default is {})",
+                default_of(key)
+            ),
+        ));
+    }
     if value.contains(['\n', '\r']) {
         return Err(ConfigError::new(
             source_name,
@@ -354,7 +432,9 @@ fn apply_override(table: &mut toml::Table, item: &str) -> Result<(), ConfigError
         None if value.contains(',') => {
             return Err(ConfigError::new(
                 source_name,
-                format!("{key} = {value} is not a TOML value; write a list as [20, 20]"),
+                format!(
+                    "{key} = {value} is not a TOML value; write a list in brackets, each number within 64 bits, as [20, 20]"
+                ),
             ));
         }
         None => toml::Value::String(value.to_string()),

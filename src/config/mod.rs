@@ -30,7 +30,7 @@ mod tabular;
 
 pub use check::short as short_number;
 pub use common::{Algo, CommonKeys};
-pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, WeightInit};
+pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, UpdateChoice, WeightInit};
 pub use eval::EvalKeys;
 pub use exploration::{EpsilonSchedule, ExplorationKeys};
 pub use load::{ConfigError, last_set, load, load_or, load_run};
@@ -141,6 +141,12 @@ impl Config {
         if DqnKeys::applies(common).is_ok() {
             self.dqn.validate(common)?;
             self.rainbow.validate()?;
+            if self.dqn.learning_starts >= common.total_timesteps {
+                return Err(format!(
+                    "learning_starts = {} is not below total_timesteps = {}: the run would end before its first gradient step",
+                    self.dqn.learning_starts, common.total_timesteps
+                ));
+            }
             if self.rainbow.n_step >= self.dqn.buffer_size {
                 return Err(format!(
                     "n_step = {} needs a buffer_size above it (buffer_size = {}): a return sums that many stored steps",
@@ -170,6 +176,28 @@ impl Config {
             }
         }
         Ok(())
+    }
+
+    /// Keys a network learner's run does not use, with what would use them
+    /// (`priority_alpha` without prioritised replay, `loss` under C51):
+    /// refused where a user gave them, left out of the `config.toml` a run writes.
+    pub fn unused_keys(&self) -> Vec<(&'static str, String)> {
+        if DqnKeys::applies(&self.common).is_err() {
+            return Vec::new();
+        }
+        let mut out: Vec<(&'static str, String)> = self
+            .rainbow
+            .unused()
+            .into_iter()
+            .map(|(key, needs)| (key, format!("is used only with {needs}")))
+            .collect();
+        if self.rainbow.distributional {
+            out.push((
+                "loss",
+                "is unused under distributional = true (C51 learns by the cross-entropy to its projected target)".into(),
+            ));
+        }
+        out
     }
 
     /// The table index map for the tabular algorithms: `bins` over
@@ -212,12 +240,17 @@ impl Config {
                 Err(e) => format!("# could not serialise the {title} keys: {e}\n"),
             }
         }
+        let unused: Vec<&str> = self.unused_keys().iter().map(|(k, _)| *k).collect();
+        let used = |mut table: toml::Table| -> toml::Table {
+            table.retain(|k, _| !unused.contains(&k));
+            table
+        };
         let common = &self.common;
         let mut out = group(&CONFIG_TOML_HEADER[2..], common);
         out += &group("exploration", &self.exploration);
         if DqnKeys::applies(common).is_ok() {
-            out += &group("dqn, ddqn and rainbow", &self.dqn);
-            out += &group("dqn extensions (rainbow)", &self.rainbow);
+            out += &group("dqn, ddqn and rainbow", &used(load::group_keys(&self.dqn)));
+            out += &group("dqn extensions (rainbow)", &used(load::group_keys(&self.rainbow)));
         }
         if TabularKeys::applies(common).is_ok() {
             out += &group("qlearning and sarsa", &self.tabular);

@@ -106,6 +106,26 @@ impl RainbowKeys {
         self.replay == ReplayKind::Prioritized
     }
 
+    /// The keys of this group that the run does not use, each with the
+    /// switch it needs.
+    pub fn unused(&self) -> Vec<(&'static str, &'static str)> {
+        let mut out = Vec::new();
+        if !self.prioritized() {
+            for key in ["priority_alpha", "priority_beta", "priority_eps"] {
+                out.push((key, "replay = 'prioritized'"));
+            }
+        }
+        if !self.noisy {
+            out.push(("noisy_sigma", "noisy = true"));
+        }
+        if !self.distributional {
+            for key in ["n_atoms", "v_min", "v_max"] {
+                out.push((key, "distributional = true"));
+            }
+        }
+        out
+    }
+
     /// The names of the extensions that are on, for messages: `dueling, n_step = 3`.
     pub fn describe(&self) -> String {
         let mut on = Vec::new();
@@ -133,9 +153,14 @@ impl RainbowKeys {
         check::above_zero("priority_eps", self.priority_eps)?;
         check::count("n_step", self.n_step as u64, 1, 100)?;
         check::above_zero("noisy_sigma", self.noisy_sigma)?;
+        // σ₀ scales the noise every noisy layer adds to its weights: past
+        // a few hundred the noise, not the weights, is the network.
+        check::within("noisy_sigma", self.noisy_sigma, 0.0, 100.0)?;
         check::count("n_atoms", self.n_atoms as u64, 2, 1001)?;
-        check::finite("v_min", self.v_min)?;
-        check::finite("v_max", self.v_max)?;
+        // The support's atoms and the projected target are f32, and so is
+        // each return: bounds past 1e9 leave no precision between atoms.
+        check::within("v_min", self.v_min, -1e9, 1e9)?;
+        check::within("v_max", self.v_max, -1e9, 1e9)?;
         if self.v_min >= self.v_max {
             return Err(format!(
                 "v_min = {} must be below v_max = {}: they bound C51's support",

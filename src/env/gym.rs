@@ -109,6 +109,7 @@ pub fn probe(id: &str) -> Result<&'static str, String> {
     if spec.n_actions == 0 {
         return Err("its action space has no actions".into());
     }
+
     if !spec.is_image() && (spec.low.len() != spec.obs_len() || spec.high.len() != spec.obs_len()) {
         return Err("its header's bounds do not match its observation shape".into());
     }
@@ -248,6 +249,15 @@ impl Bridge {
             b"TRB1" => {
                 bridge.spec = serde_json::from_slice(&body)
                     .map_err(|e| format!("sent a header that is not the bridge's: {e}"))?;
+                // The shape is the child's claim: bounded before anything is
+                // allocated for it (2^26 values is a 4 096 × 4 096 colour image).
+                let shape = &bridge.spec.obs_shape;
+                let values = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
+                if shape.is_empty() || values.is_none_or(|n| n == 0 || n > 1 << 26) {
+                    return Err(format!(
+                        "sent a header claiming observations of shape {shape:?}; trainer reads 1 to 2^26 values an observation"
+                    ));
+                }
                 Ok(bridge)
             }
             _ => Err(String::from_utf8_lossy(&body).into_owned()),
@@ -287,8 +297,8 @@ impl Bridge {
             match ready {
                 0 => {
                     return Err(format!(
-                        "no reply within {:.0} s (TRAINER_GYM_TIMEOUT); the child seems hung",
-                        self.timeout.as_secs_f64()
+                        "no reply within {} s (TRAINER_GYM_TIMEOUT); the child seems hung",
+                        crate::config::short_number(self.timeout.as_secs_f64())
                     ));
                 }
                 n if n > 0 => return Ok(()),
@@ -684,7 +694,7 @@ out.write(b"TRB1" + struct.pack("<I", len(h)) + h); out.flush()
         let started = std::time::Instant::now();
         env.step(0);
         let message = env.take_error().expect("an error").to_string();
-        assert!(message.contains("no reply within"), "{message}");
+        assert!(message.contains("no reply within 0.5 s"), "{message}");
         assert!(
             started.elapsed() < Duration::from_secs(10),
             "waited {:?}",
@@ -722,6 +732,19 @@ out.write(b"TRB1" + struct.pack("<I", len(h)) + h); out.flush()
             10.0,
         );
         assert_eq!(refused.err().as_deref(), Some("no such env"));
+
+        let huge = fake(
+            &HEADER.replace(
+                r#""obs_shape": [1]"#,
+                r#""obs_shape": [4000000000, 4000000000, 3]"#,
+            ),
+            10.0,
+        );
+        let message = huge.err().unwrap_or_default();
+        assert!(
+            message.contains("claiming observations of shape [4000000000, 4000000000, 3]"),
+            "{message}"
+        );
     }
 
     #[test]

@@ -4,23 +4,11 @@
 //! group folder, `jobs` at a time on threads, and writes the group's report
 //! (`report.rs`: IQM and mean with bootstrap intervals, curves).
 //!
-//! Two ways to train them, both with every seed's own env, replay, ε and
-//! random stream:
-//! - batched (`batched.rs`): fresh MLP runs that stop only at
-//!   `total_timesteps` are split into one chunk per thread; a chunk's seeds
-//!   step in lockstep, their weights in one set of `[K, …]` tensors and
-//!   their actions chosen by one batched greedy call. Each agent's update
-//!   is its own libtorch-free one (`agent::direct`) where that applies, so
-//!   a step is its lone run's bit for bit; else the forward and backward
-//!   passes of all K run as batched products, equal to the lone run's to
-//!   float tolerance. Either way a seed's run equals its lone run's to
-//!   float tolerance, not necessarily bit for bit (a batched greedy call
-//!   can break a near-tie the other way).
-//! - threads: anything else (conv nets, tables, resumes, early stops): each
-//!   seed runs exactly the code a single `trainer train --seed S` runs, so
-//!   its returns are those of the seed alone, bit for bit (tested).
+//! Each seed runs on a thread of its own exactly the code a single
+//! `trainer train --seed S` runs (the same update path, chosen per agent),
+//! so its run folder holds what that seed alone would write: the same
+//! bits on one machine (tested in `tests/group.rs`).
 
-pub mod batched;
 pub mod report;
 pub mod stats;
 
@@ -31,14 +19,12 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
 
-use crate::agent::DqnAgent;
 use crate::config::Config;
 use crate::error::{Error, Result};
 use crate::interrupt;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::run_dir::RunDir;
-use crate::train::{self, DqnRun, RunStatus};
-use batched::BatchedAgents;
+use crate::train::{self, RunStatus};
 use report::{SeedResult, Summary};
 
 /// What `group.json` holds: the seeds and their run folders (relative).
@@ -74,22 +60,13 @@ impl Group {
     /// Creates the group folder (`dir`, or `runs/<env>__<algo>__seeds<first>-<last>__<time>`)
     /// and one run folder per seed, each with its config.
     pub fn create(dir: Option<&Path>, cfg: &Config, seeds: &[u64], force: bool) -> Result<Self> {
-        let secs = SystemTime::now()
-            .duration_since(UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
-        let (first, last) = (
-            seeds.first().copied().unwrap_or(0),
-            seeds.last().copied().unwrap_or(0),
-        );
-        let root = dir.map(Path::to_path_buf).unwrap_or_else(|| {
-            PathBuf::from("runs").join(format!(
-                "{}__{}__seeds{first}-{last}__{secs}",
-                cfg.common.env.file_name(),
-                cfg.common.algo
-            ))
-        });
+        let secs = unix_seconds();
+        let root = dir.map_or_else(|| Self::default_root(cfg, seeds), Path::to_path_buf);
         let held = std::fs::read_dir(&root)
-            .map(|mut d| d.next().is_some())
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .any(|e| e.file_name() != crate::lock::LOCK_FILE)
+            })
             .unwrap_or(false);
         if held && !force {
             return Err(Error::Input(format!(
@@ -98,11 +75,12 @@ impl Group {
             )));
         }
         if held && Self::is_group(&root) {
-            // --force: the earlier group's report and seed folders go.
+            // --force: the earlier group's report and the run files of its
+            // seeds go; a seed's folder goes only when nothing else is left in it.
             let old = Self::open(&root)?;
-            for m in &old.members.seeds {
-                let path = root.join(&m.dir);
-                std::fs::remove_dir_all(&path).map_err(|e| Error::io(&path, e))?;
+            for (_, run) in old.runs() {
+                run.remove_run_files()?;
+                let _ = std::fs::remove_dir(&run.root);
             }
             for name in ["group.json", "summary.json", "summary.md", "curves.png"] {
                 let _ = std::fs::remove_file(root.join(name));
@@ -130,12 +108,53 @@ impl Group {
         Ok(Self { root, members })
     }
 
-    /// An existing group folder.
+    /// `runs/<env>__<algo>__seeds<first>-<last>__<unix time>`.
+    pub fn default_root(cfg: &Config, seeds: &[u64]) -> PathBuf {
+        let (first, last) = (
+            seeds.first().copied().unwrap_or(0),
+            seeds.last().copied().unwrap_or(0),
+        );
+        PathBuf::from("runs").join(format!(
+            "{}__{}__seeds{first}-{last}__{}",
+            cfg.common.env.file_name(),
+            cfg.common.algo,
+            unix_seconds()
+        ))
+    }
+
+    /// An existing group folder. Every member must be a folder directly
+    /// inside it (one plain name, not a link): `group.json` is read back
+    /// from disk, and a path in it never leads outside the group.
     pub fn open(root: &Path) -> Result<Self> {
         let path = Self::members_file(root);
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
         let members: Members = serde_json::from_str(&text)
             .map_err(|e| Error::Input(format!("{}: not a group.json: {e}", path.display())))?;
+        for m in &members.seeds {
+            let mut parts = Path::new(&m.dir).components();
+            let plain = matches!(
+                (parts.next(), parts.next()),
+                (Some(std::path::Component::Normal(_)), None)
+            ) && !m.dir.contains('/');
+            if !plain {
+                return Err(Error::Input(format!(
+                    "{}: seed {}'s folder {:?} is not a plain name inside the group; a member is one folder name, such as cartpole__ddqn__{}__1700000000",
+                    path.display(),
+                    m.seed,
+                    m.dir,
+                    m.seed
+                )));
+            }
+            let member = root.join(&m.dir);
+            if std::fs::symlink_metadata(&member).is_ok_and(|meta| !meta.is_dir()) {
+                return Err(Error::Input(format!(
+                    "{}: seed {}'s folder {} is not a folder (a link or a file); a member is a folder inside the group",
+                    path.display(),
+                    m.seed,
+                    member.display()
+                )));
+            }
+        }
         Ok(Self {
             root: root.to_path_buf(),
             members,
@@ -157,6 +176,12 @@ impl Group {
             })
             .collect()
     }
+}
+
+fn unix_seconds() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
 }
 
 /// `cfg` with `seed`.
@@ -181,38 +206,6 @@ pub struct GroupOutcome {
     pub failed: Vec<(u64, String)>,
 }
 
-/// Why `jobs` cannot train batched (None: they can).
-pub fn not_batchable(jobs: &[Job]) -> Option<&'static str> {
-    let Some(first) = jobs.first().map(|j| &j.cfg) else {
-        return Some("no seed left to train");
-    };
-    let why = if jobs.len() < 2 {
-        "one seed"
-    } else if first.common.algo.is_tabular() {
-        "tables train apart"
-    } else if first.dqn.network.is_conv() {
-        "conv nets train apart"
-    } else if first.rainbow.any() {
-        "the DQN extensions (dueling, prioritized replay, n_step, noisy, distributional) train apart"
-    } else if jobs.iter().any(|j| j.resume) {
-        "resumed runs train apart"
-    } else if first.dqn.device.resolve() != Ok(tch::Device::Cpu) {
-        "the batched path runs on the CPU"
-    } else if first.common.early_stop || first.common.max_episodes > 0 || first.eval.eval_stop_at.is_finite()
-    {
-        "early_stop, max_episodes and eval_stop_at end seeds at different steps"
-    } else {
-        let mut rest: Vec<Config> = jobs.iter().map(|j| j.cfg.clone()).collect();
-        rest.iter_mut().for_each(|c| c.common.seed = 0);
-        if rest.windows(2).any(|w| w[0] != w[1]) {
-            "the seeds' configs differ beyond their seed"
-        } else {
-            return None;
-        }
-    };
-    Some(why)
-}
-
 /// Where each seed is, for the progress line: its status and whether it
 /// is under way.
 type Slots = [Mutex<(RunStatus, bool)>];
@@ -223,18 +216,16 @@ fn set(slot: &Mutex<(RunStatus, bool)>, status: RunStatus, running: bool) {
     }
 }
 
-/// Trains `jobs` on `threads` threads: batched (see [`not_batchable`]) in
-/// `threads` lockstep chunks of seeds, one per thread, or else one seed at
-/// a time per thread. Writes each seed's `eval.json` when it finishes; one
-/// progress line for all of them.
-pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosity) -> GroupOutcome {
+/// Trains `jobs` on `threads` threads, one seed at a time per thread.
+/// Writes each seed's `eval.json` when it finishes; one progress line for
+/// all of them.
+pub fn train_all(jobs: Vec<Job>, threads: usize, verbosity: Verbosity) -> GroupOutcome {
     if jobs.is_empty() {
         return GroupOutcome {
             interrupted: false,
             failed: Vec::new(),
         };
     }
-    let batched = batch && not_batchable(&jobs).is_none();
     let workers = threads.clamp(1, jobs.len().max(1));
     let total: u64 = jobs.iter().map(|j| j.cfg.common.total_timesteps).sum();
     let slots: Vec<Mutex<(RunStatus, bool)>> = jobs.iter().map(|_| Mutex::new(Default::default())).collect();
@@ -244,7 +235,7 @@ pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosi
     let finished = AtomicUsize::new(0);
     let workers_done = AtomicUsize::new(0);
     std::thread::scope(|scope| {
-        for w in 0..workers {
+        for _ in 0..workers {
             let (jobs, slots, failed, interrupted, next, finished) =
                 (&jobs, &slots, &failed, &interrupted, &next, &finished);
             let workers_done = &workers_done;
@@ -252,27 +243,7 @@ pub fn train_all(jobs: Vec<Job>, threads: usize, batch: bool, verbosity: Verbosi
                 // Counted however the worker ends, a panic included, so the
                 // progress loop below always ends.
                 let _done = Done(workers_done);
-                let (stopped, failures) = if batched {
-                    // Chunk w of `workers` nearly equal chunks, in order.
-                    let (from, to) = (w * jobs.len() / workers, (w + 1) * jobs.len() / workers);
-                    let chunk = &jobs[from..to];
-                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                        train_batched(chunk, &slots[from..to])
-                    }))
-                    .unwrap_or_else(|_| {
-                        let panicked = |j: &Job| {
-                            (
-                                j.cfg.common.seed,
-                                "the run panicked (see the line above)".to_string(),
-                            )
-                        };
-                        (false, chunk.iter().map(panicked).collect())
-                    });
-                    finished.fetch_add(to - from, Ordering::SeqCst);
-                    result
-                } else {
-                    train_one_by_one(jobs, slots, next, finished)
-                };
+                let (stopped, failures) = train_one_by_one(jobs, slots, next, finished);
                 if stopped {
                     interrupted.store(true, Ordering::SeqCst);
                 }
@@ -346,98 +317,6 @@ fn train_one_by_one(
             s.1 = false;
         }
         finished.fetch_add(1, Ordering::SeqCst);
-    }
-    (stopped, failed)
-}
-
-/// `jobs` on this thread in lockstep, their networks batched. A seed that
-/// fails stops the others, which save their state (a resume continues
-/// them on threads); the failed one keeps its last finite checkpoint.
-fn train_batched(jobs: &[Job], slots: &Slots) -> (bool, Vec<(u64, String)>) {
-    let mut runs = Vec::new();
-    for job in jobs {
-        match DqnRun::new(&job.cfg, &job.run, Verbosity::Quiet) {
-            Ok(run) => runs.push(run),
-            Err(e) => return (false, vec![(job.cfg.common.seed, e.to_string())]),
-        }
-    }
-    let group = {
-        let mut agents: Vec<&mut DqnAgent> = runs.iter_mut().map(DqnRun::agent_mut).collect();
-        BatchedAgents::adopt(&mut agents)
-    };
-    let (Some(group), Some(first)) = (group, jobs.first()) else {
-        let seed = jobs.first().map_or(0, |j| j.cfg.common.seed);
-        return (false, vec![(seed, "the networks cannot be batched".to_string())]);
-    };
-    let cfg = &first.cfg;
-    let k = runs.len();
-    let mut interrupted = false;
-    let mut stepped = || -> std::result::Result<(), (usize, Error)> {
-        let at = |i: usize| move |e: Error| (i, e);
-        while !runs.iter().all(DqnRun::finished) {
-            if interrupt::requested() {
-                interrupted = true;
-                return Ok(());
-            }
-            let obs: Vec<f32> = runs
-                .iter()
-                .flat_map(|r| r.observation().iter().copied())
-                .collect();
-            let greedy = group.greedy_actions(&obs, k);
-            for (i, (run, &action)) in runs.iter_mut().zip(&greedy).enumerate() {
-                run.act(|_, _| action).map_err(at(i))?;
-            }
-            if runs[0].learning_due() {
-                for _ in 0..cfg.dqn.gradient_steps {
-                    let batches: Vec<_> = runs.iter_mut().map(DqnRun::sample).collect();
-                    let stats = {
-                        let mut agents: Vec<&mut DqnAgent> = runs.iter_mut().map(DqnRun::agent_mut).collect();
-                        group.update(&mut agents, &batches)
-                    };
-                    for (i, run) in runs.iter_mut().enumerate() {
-                        if run.log_due() {
-                            run.record_update(&stats.of(i)).map_err(at(i))?;
-                        }
-                    }
-                    if interrupt::requested() {
-                        break;
-                    }
-                }
-            }
-            if runs[0].sync_due() {
-                group.sync_targets(cfg.dqn.tau);
-            }
-            for (i, run) in runs.iter_mut().enumerate() {
-                run.end_step();
-                run.evaluate_if_due().map_err(at(i))?;
-                run.checkpoint_if_due().map_err(at(i))?;
-                set(&slots[i], run.status(), true);
-            }
-        }
-        Ok(())
-    };
-    let result = stepped();
-    let mut failed = Vec::new();
-    let broken = match result {
-        Ok(()) => None,
-        Err((i, e)) => {
-            failed.push((jobs[i].cfg.common.seed, e.to_string()));
-            Some(i)
-        }
-    };
-    let stop = interrupted || broken.is_some();
-    let mut stopped = interrupted;
-    for (i, (run, job)) in runs.into_iter().zip(jobs).enumerate() {
-        if let Ok(mut s) = slots[i].lock() {
-            s.1 = false;
-        }
-        if Some(i) == broken {
-            continue;
-        }
-        match run.finish(stop).and_then(|outcome| record(job, outcome)) {
-            Ok(interrupted) => stopped |= interrupted,
-            Err(e) => failed.push((job.cfg.common.seed, e.to_string())),
-        }
     }
     (stopped, failed)
 }

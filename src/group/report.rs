@@ -113,14 +113,16 @@ impl Summary {
     pub fn new(cfg: &Config, seeds: Vec<SeedResult>) -> Self {
         let finished: Vec<&SeedResult> = seeds.iter().filter(|s| s.final_greedy.is_some()).collect();
         let greedy: Vec<f64> = finished.iter().filter_map(|s| s.final_greedy).collect();
-        // A seed that never got there counts at the budget it had: a lower bound.
+        // Over the seeds that solved only (their count stands beside): a
+        // seed that never solved has no time to solved, and counting it at
+        // the episodes it ran would make a seed stuck in long episodes fast.
         let episodes: Vec<f64> = finished
             .iter()
-            .map(|s| s.episodes_to_solved.unwrap_or(s.episodes) as f64)
+            .filter_map(|s| s.episodes_to_solved.map(|e| e as f64))
             .collect();
         let steps: Vec<f64> = finished
             .iter()
-            .map(|s| s.steps_to_solved.unwrap_or(s.steps) as f64)
+            .filter_map(|s| s.steps_to_solved.map(|e| e as f64))
             .collect();
         Self {
             env: cfg.common.env.to_string(),
@@ -154,7 +156,10 @@ impl Summary {
         for m in &self.metrics {
             out += &format!("| {} | {} | {} |\n", m.name, interval(&m.iqm), interval(&m.mean));
         }
-        out += "\n(episodes and steps to solved count a seed that never solved at its whole budget: a lower bound)\n\n";
+        out += &format!(
+            "\n(episodes and steps to solved are over the {} seeds that solved only)\n\n",
+            self.solved
+        );
         out +=
             "| seed | final greedy | episodes to solved | steps to solved | run |\n|---|---|---|---|---|\n";
         for s in &self.seeds {
@@ -282,12 +287,15 @@ mod tests {
         assert_eq!(summary.solved, 3);
         let greedy = &summary.metrics[0];
         assert_eq!((greedy.iqm.value, greedy.mean.value), (500.0, 409.0)); // IQM: the middle two, 500 and 500
-        // The unsolved seed counts at its budget: 2 episodes.
-        assert_eq!(summary.metrics[1].mean.value, (100.0 + 120.0 + 2.0 + 80.0) / 4.0);
+        // Over the three seeds that solved only: the unsolved one (2 short
+        // episodes) is not a fast one.
+        assert_eq!(summary.metrics[1].mean.value, (100.0 + 120.0 + 80.0) / 3.0);
+        assert_eq!(summary.metrics[2].mean.value, (9000.0 + 11000.0 + 7000.0) / 3.0);
         let md = summary.markdown();
         assert!(
             md.contains("| final greedy score | 500.0 [")
-                && md.contains("solved (mean of 40 episodes ≥ 200) on 3/4"),
+                && md.contains("solved (mean of 40 episodes ≥ 200) on 3/4")
+                && md.contains("over the 3 seeds that solved only"),
             "{md}"
         );
         let curve = iqm_curve(&summary.seeds);

@@ -112,9 +112,21 @@ impl MetricsCsv {
         })
     }
 
+    /// The text of `path` up to its last whole line: a row a kill cut
+    /// short (no newline after it) is not a row, as the event file's torn
+    /// record is not a record.
+    fn whole_lines(path: &Path) -> Result<String> {
+        let mut text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        if !text.ends_with('\n') {
+            text.truncate(text.rfind('\n').map_or(0, |i| i + 1));
+        }
+        Ok(text)
+    }
+
     /// The first `episodes` rows of `path`; an error when there are fewer.
     pub fn rows(path: &Path, episodes: u64) -> Result<Vec<EpisodeRow>> {
-        let mut reader = csv::Reader::from_path(path).map_err(|e| csv_error(path, e))?;
+        let text = Self::whole_lines(path)?;
+        let mut reader = csv::Reader::from_reader(text.as_bytes());
         let header = reader.headers().map_err(|e| csv_error(path, e))?;
         if header.iter().collect::<Vec<_>>().join(",") != HEADER {
             return Err(Error::Input(format!(
@@ -139,7 +151,8 @@ impl MetricsCsv {
 
     /// Every whole row of `path`.
     pub fn all_rows(path: &Path) -> Result<Vec<EpisodeRow>> {
-        let mut reader = csv::Reader::from_path(path).map_err(|e| csv_error(path, e))?;
+        let text = Self::whole_lines(path)?;
+        let mut reader = csv::Reader::from_reader(text.as_bytes());
         reader
             .deserialize()
             .collect::<std::result::Result<_, _>>()
@@ -234,7 +247,20 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("trainer-csv-cut-{}", std::process::id()));
         std::fs::create_dir_all(&dir).ok();
         let path = dir.join("metrics.csv");
+        // A last row a kill cut short is dropped: the whole ones are read.
         std::fs::write(&path, format!("{HEADER}\n1,10,2,10,0.5,1,0.1\n2,20,x")).ok();
+        assert_eq!(MetricsCsv::returns(&path, 1).ok(), Some(vec![2.0]));
+        assert_eq!(MetricsCsv::all_rows(&path).map(|r| r.len()).ok(), Some(1));
+        let resumed = MetricsCsv::rewrite(&path, 1);
+        assert!(resumed.is_ok());
+        drop(resumed);
+        let kept = std::fs::read_to_string(&path).unwrap_or_default();
+        assert!(
+            kept.starts_with(HEADER) && kept.lines().count() == 2 && !kept.contains("x"),
+            "cut back to the last whole row: {kept}"
+        );
+        // A bad row in the middle is an error that names the file.
+        std::fs::write(&path, format!("{HEADER}\n1,10,2,10,0.5,1,0.1\n2,20,x\n")).ok();
         let err = MetricsCsv::returns(&path, 2)
             .err()
             .map(|e| e.to_string())

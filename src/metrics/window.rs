@@ -16,7 +16,8 @@ impl RollingWindow {
     pub fn new(len: usize) -> Self {
         Self {
             len: len.max(1),
-            values: VecDeque::with_capacity(len.max(1)),
+            // Grown as returns come: a window longer than the run never fills.
+            values: VecDeque::with_capacity(len.clamp(1, 1024)),
         }
     }
 

@@ -3,9 +3,10 @@
 //!
 //! The MLP (plain or dueling) is a list of linear layers with a forward
 //! loop of its own (in place ReLU, and matrix-vector products for the one
-//! observation an acting step sees) whose gradient `agent::backprop`
-//! writes out; conv nets and nets with noisy layers or a C51 head are
-//! `layered::LayeredNet`, trained through autograd. Layer names
+//! observation an acting step sees); a plain MLP on the CPU learns through
+//! the direct update (`agent::direct`), which reads its layers, and every
+//! other net through autograd. Conv nets and nets with noisy layers or a
+//! C51 head are `layered::LayeredNet`. Layer names
 //! (`layer0`, `layer1`, …; `conv0`, …, `fc`, `out`; a dueling net's
 //! streams under `value.` and `advantage.`) are stable so that checkpoints
 //! and the target network line up by name.
@@ -132,8 +133,9 @@ impl Mlp {
 
     /// Q-values of `xs`, `[B, obs_dim]` → `[B, n_actions]` or one observation
     /// `[obs_dim]` → `[n_actions]`; with `keep`, the input of every layer
-    /// is pushed there for the written-out backward pass (the shared layers'
-    /// `h_0 …`, then the value stream's, then the advantage stream's).
+    /// is pushed there (the shared layers' `h_0 …`, then the value
+    /// stream's, then the advantage stream's), for a caller that steps back
+    /// through the layers by hand.
     ///
     /// One observation goes through matrix-vector products: MKL's one-row
     /// matrix product with a transposed weight took about twice as long
@@ -341,7 +343,7 @@ impl QNetwork {
         Ok(Self { vs, body })
     }
 
-    /// The MLP's layers, when this is a plain or dueling MLP (the written-out gradient needs them).
+    /// The MLP's layers, when this is a plain or dueling MLP (the direct update reads them).
     pub fn as_mlp(&self) -> Option<&Mlp> {
         match &self.body {
             Body::Mlp(mlp) => Some(mlp),

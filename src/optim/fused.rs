@@ -41,8 +41,41 @@ impl AdamConstants {
     }
 }
 
+/// The widest vectors the loops may use: what the CPU has, capped by
+/// `TRAINER_SIMD` (`avx2` or `baseline`), which lets a machine with
+/// AVX-512 run the code a narrower one runs (`scripts/test` does).
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Debug)]
+pub enum Width {
+    Baseline,
+    Avx2,
+    Avx512,
+}
+
+/// This process's [`Width`], decided once.
+pub fn width() -> Width {
+    static WIDTH: std::sync::OnceLock<Width> = std::sync::OnceLock::new();
+    *WIDTH.get_or_init(|| {
+        let cap = match std::env::var("TRAINER_SIMD").as_deref() {
+            Ok("baseline") => Width::Baseline,
+            Ok("avx2") => Width::Avx2,
+            _ => Width::Avx512,
+        };
+        #[cfg(target_arch = "x86_64")]
+        let has = if std::is_x86_feature_detected!("avx512f") {
+            Width::Avx512
+        } else if std::is_x86_feature_detected!("avx2") {
+            Width::Avx2
+        } else {
+            Width::Baseline
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let has = Width::Baseline;
+        has.min(cap)
+    })
+}
+
 /// `pub fn name(args) -> ret { body }`, compiled for AVX-512, AVX2 and the
-/// baseline, the widest this CPU runs chosen when called.
+/// baseline, the widest [`width`] allows chosen when called.
 macro_rules! widest_vectors {
     ($(#[$doc:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
         $(#[$doc])*
@@ -55,12 +88,12 @@ macro_rules! widest_vectors {
                 fn avx512($($arg: $ty),*) -> $ret { body($($arg),*) }
                 #[target_feature(enable = "avx2")]
                 fn avx2($($arg: $ty),*) -> $ret { body($($arg),*) }
-                if std::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F (checked on the line above).
+                if width() == Width::Avx512 {
+                    // SAFETY: `width()` reports AVX-512 only where the CPU has AVX-512F.
                     return unsafe { avx512($($arg),*) };
                 }
-                if std::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2 (checked on the line above).
+                if width() >= Width::Avx2 {
+                    // SAFETY: `width()` reports AVX2 or wider only where the CPU has AVX2.
                     return unsafe { avx2($($arg),*) };
                 }
             }

@@ -204,9 +204,9 @@ impl<'a> DqnRun<'a> {
         if self.learning_due() {
             for _ in 0..self.cfg.dqn.gradient_steps {
                 let batch = self.sample();
-                let stats = self.agent.update(&batch);
+                let stats = self.agent.update(&batch)?;
                 if self.cfg.rainbow.prioritized() {
-                    self.buffer.update_priorities(&batch.slots, &stats.errors());
+                    self.buffer.update_priorities(&batch.slots, &stats.errors()?);
                 }
                 self.record_update(&stats)?;
                 if interrupt::requested() {
@@ -365,9 +365,9 @@ impl<'a> DqnRun<'a> {
         Ok(())
     }
 
-    /// The agent, for a group that trains its agents together.
-    pub fn agent_mut(&mut self) -> &mut DqnAgent {
-        &mut self.agent
+    /// The agent's update path, as the run's first line names it.
+    pub fn update_path(&self) -> &str {
+        self.agent.update_path()
     }
 
     /// The observation the next action is taken on.
@@ -382,10 +382,22 @@ impl<'a> DqnRun<'a> {
             Some(step) => format!("{} holds the weights of step {step}", self.run.latest().display()),
             None => "no checkpoint was written".to_string(),
         };
+        let short = crate::config::short_number;
+        let suspects = if self.cfg.rainbow.noisy && self.cfg.rainbow.noisy_sigma > 1.0 {
+            format!(
+                "is noisy_sigma = {} too large (NoisyNet's is 0.5), or learning_rate = {}?",
+                short(self.cfg.rainbow.noisy_sigma),
+                short(self.cfg.common.learning_rate)
+            )
+        } else {
+            format!(
+                "is learning_rate = {} too large?",
+                short(self.cfg.common.learning_rate)
+            )
+        };
         Error::Failed(format!(
-            "training diverged at step {}: {what} (is learning_rate = {} too large?); {kept}",
-            self.counters.global_step,
-            crate::config::short_number(self.cfg.common.learning_rate)
+            "training diverged at step {}: {what} ({suspects}); {kept}",
+            self.counters.global_step
         ))
     }
 
@@ -542,6 +554,7 @@ impl<'a> DqnRun<'a> {
             episode_returns: self.log.returns,
             interrupted,
             last_td_loss: self.last_td_loss,
+            update: Some(self.agent.update_path().to_string()),
         })
     }
 }
@@ -636,7 +649,7 @@ mod tests {
                 "frame_size=36",
                 "frame_width=44",
                 "learning_starts=1000",
-                "total_timesteps=300",
+                "total_timesteps=2000",
                 "tensorboard=false",
                 &format!("augment_shift={shift}"),
             ]

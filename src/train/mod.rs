@@ -63,6 +63,8 @@ pub struct Outcome {
     /// The TD loss at the last `log_frequency` step with a gradient step
     /// (None for tabular runs and runs that never learnt).
     pub last_td_loss: Option<f64>,
+    /// The network learner's update path (`direct`, `autograd (why)`); None for a table.
+    pub update: Option<String>,
 }
 
 impl Outcome {
@@ -74,7 +76,9 @@ impl Outcome {
         } else {
             run.latest()
         };
-        EvalSummary::new(weights, self.eval_seed, self.eval_returns.clone())
+        let mut summary = EvalSummary::new(weights, self.eval_seed, self.eval_returns.clone());
+        summary.update = self.update.clone();
+        summary
     }
 }
 

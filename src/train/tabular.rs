@@ -122,6 +122,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
         episode_returns: log.returns,
         interrupted,
         last_td_loss: None,
+        update: None,
     })
 }
 

@@ -1,0 +1,258 @@
+//! The TD target and the target network's sync, as pure functions: on
+//! tensors (the autograd path) and on plain rows (the direct path).
+//!
+//! ```text
+//! DQN:         y = r + γ^m (1 − terminated) · max_a' Q_target(s', a')
+//! Double DQN:  y = r + γ^m (1 − terminated) · Q_target(s', argmax_a Q_online(s', a))
+//! target sync: θ' ← τ θ + (1 − τ) θ'   (τ = 1 is a hard copy)
+//! ```
+//!
+//! Only `terminated` zeroes the bootstrap: a transition cut by the time
+//! limit still bootstraps from s'. m is 1 but under n-step returns, where
+//! the replay hands each row its own γ^m (`Batch::discounts`).
+
+use tch::Tensor;
+
+use crate::config::Algo;
+
+/// Which net picks the next action a′ of the bootstrap. Matched
+/// exhaustively wherever a target is computed, so a new rule cannot be
+/// forgotten by one update path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    /// The target net both picks and values a′.
+    Dqn,
+    /// The online net picks a′, the target net values it (van Hasselt et al. 2016).
+    Double,
+}
+
+impl Target {
+    /// The rule `algo` trains with (`rainbow` takes Double DQN's).
+    pub fn of(algo: Algo) -> Self {
+        if algo.is_double() {
+            Target::Double
+        } else {
+            Target::Dqn
+        }
+    }
+
+    /// Whether the rule needs Q_online(s′).
+    pub fn needs_online_next(self) -> bool {
+        match self {
+            Target::Dqn => false,
+            Target::Double => true,
+        }
+    }
+}
+
+/// y = r + γ (1 − terminated) · next_value, all shaped `[B]`.
+pub fn bootstrap(rewards: &Tensor, terminated: &Tensor, gamma: f64, next_value: &Tensor) -> Tensor {
+    rewards + (1.0 - terminated) * next_value * gamma
+}
+
+/// The bootstrap's discount per row, (1 − terminated) · γ^m: `[B]`.
+pub fn row_discounts(terminated: &Tensor, discounts: Option<&Tensor>, gamma: f64) -> Tensor {
+    let alive = 1.0 - terminated;
+    match discounts {
+        Some(d) => alive * d,
+        None => alive * gamma,
+    }
+}
+
+/// The value of s′ under `rule`, `[B]`, from Q_target(s′) and (Double DQN) Q_online(s′).
+pub fn next_value(rule: Target, next_q_target: &Tensor, next_q_online: Option<&Tensor>) -> Tensor {
+    match (rule, next_q_online) {
+        (Target::Double, Some(online)) => {
+            let next_action = online.argmax(1, true);
+            next_q_target.gather(1, &next_action, false).squeeze_dim(1)
+        }
+        (Target::Double, None) => panic!("Double DQN's target needs Q_online(s')"),
+        (Target::Dqn, _) => next_q_target.max_dim(1, false).0,
+    }
+}
+
+/// The TD target under `rule` on tensors, `[B]`: y = r + (1 − terminated) γ^m · value(s′).
+pub fn td_target(
+    rule: Target,
+    rewards: &Tensor,
+    terminated: &Tensor,
+    discounts: Option<&Tensor>,
+    gamma: f64,
+    next_q_target: &Tensor,
+    next_q_online: Option<&Tensor>,
+) -> Tensor {
+    let value = next_value(rule, next_q_target, next_q_online);
+    match discounts {
+        None => bootstrap(rewards, terminated, gamma, &value),
+        Some(_) => rewards + row_discounts(terminated, discounts, gamma) * value,
+    }
+}
+
+/// The index of the first largest value (libtorch's `argmax` on ties; a
+/// NaN counts as the largest, as there).
+pub fn first_argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (j, &v) in values.iter().enumerate().skip(1) {
+        let b = values[best];
+        if v > b || (v.is_nan() && !b.is_nan()) {
+            best = j;
+        }
+    }
+    best
+}
+
+/// One row's TD target from its Q_target(s′) and (Double DQN) Q_online(s′)
+/// over the n actions: r + alive · discount · Q_target(s′, a′), with
+/// `discount` γ or the row's γ^m.
+pub fn row_target(
+    rule: Target,
+    reward: f32,
+    alive: f32,
+    discount: f32,
+    next_q_target: &[f32],
+    next_q_online: Option<&[f32]>,
+) -> f32 {
+    let chooser = match (rule, next_q_online) {
+        (Target::Double, Some(online)) => online,
+        (Target::Double, None) => panic!("Double DQN's target needs Q_online(s')"),
+        (Target::Dqn, _) => next_q_target,
+    };
+    reward + alive * discount * next_q_target[first_argmax(chooser)]
+}
+
+/// θ' ← τ θ + (1 − τ) θ' for every (online, target) pair, in place and
+/// without gradients; τ = 1 copies exactly.
+pub fn polyak_update(pairs: &[(Tensor, Tensor)], tau: f64) {
+    tch::no_grad(|| {
+        for (online, target) in pairs {
+            let mut target = target.shallow_clone();
+            if tau >= 1.0 {
+                target.copy_(online);
+            } else {
+                let _ = target.g_mul_scalar_(1.0 - tau).g_add_(&(online * tau));
+            }
+        }
+    });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn t1(v: &[f32]) -> Tensor {
+        Tensor::from_slice(v)
+    }
+    fn t2(v: &[f32], cols: i64) -> Tensor {
+        Tensor::from_slice(v).view([-1, cols])
+    }
+    fn vec(t: &Tensor) -> Vec<f32> {
+        Vec::<f32>::try_from(t).unwrap_or_default()
+    }
+
+    #[test]
+    fn dqn_and_ddqn_targets_differ_where_the_online_net_disagrees() {
+        let (rewards, terminated) = (t1(&[1.0, 1.0]), t1(&[0.0, 0.0]));
+        // Row 0: the online net prefers action 0, the target net values action 1 higher.
+        // Row 1: both prefer action 1.
+        let next_q_target = t2(&[2.0, 5.0, 1.0, 3.0], 2);
+        let next_q_online = t2(&[9.0, 0.0, 0.0, 9.0], 2);
+        let y = |rule, online| {
+            vec(&td_target(
+                rule,
+                &rewards,
+                &terminated,
+                None,
+                0.5,
+                &next_q_target,
+                online,
+            ))
+        };
+        assert_eq!(y(Target::Dqn, None), vec![1.0 + 0.5 * 5.0, 1.0 + 0.5 * 3.0]);
+        assert_eq!(
+            y(Target::Double, Some(&next_q_online)),
+            vec![1.0 + 0.5 * 2.0, 1.0 + 0.5 * 3.0]
+        );
+        // The same rows through the row function.
+        for (rule, want) in [(Target::Dqn, [3.5, 2.5]), (Target::Double, [2.0, 2.5])] {
+            for (i, &w) in want.iter().enumerate() {
+                let target = &vec(&next_q_target.flatten(0, -1))[2 * i..2 * i + 2];
+                let online = &vec(&next_q_online.flatten(0, -1))[2 * i..2 * i + 2];
+                assert_eq!(row_target(rule, 1.0, 1.0, 0.5, target, Some(online)), w);
+            }
+        }
+    }
+
+    #[test]
+    fn terminated_zeroes_the_bootstrap_and_truncated_does_not() {
+        // The buffer stores `terminated` only: a truncated transition arrives as 0.
+        let (rewards, terminated) = (t1(&[1.0, 1.0]), t1(&[1.0, 0.0]));
+        let next_q = t2(&[4.0, 4.0, 4.0, 4.0], 2);
+        for rule in [Target::Dqn, Target::Double] {
+            let y = vec(&td_target(
+                rule,
+                &rewards,
+                &terminated,
+                None,
+                0.9,
+                &next_q,
+                Some(&next_q),
+            ));
+            assert_eq!(y[0], 1.0);
+            assert!((y[1] - (1.0 + 0.9 * 4.0)).abs() < 1e-6);
+            assert_eq!(
+                row_target(rule, 1.0, 0.0, 0.9, &[4.0, 4.0], Some(&[4.0, 4.0])),
+                1.0
+            );
+        }
+    }
+
+    #[test]
+    fn n_step_discounts_take_the_place_of_gamma_row_by_row() {
+        let (rewards, terminated) = (t1(&[1.0, 2.0]), t1(&[0.0, 0.0]));
+        let next_q = t2(&[1.0, 3.0, 2.0, 0.0], 2);
+        let gamma = td_target(Target::Dqn, &rewards, &terminated, None, 0.99, &next_q, None);
+        let same = t1(&[0.99, 0.99]);
+        let with = td_target(
+            Target::Dqn,
+            &rewards,
+            &terminated,
+            Some(&same),
+            0.99,
+            &next_q,
+            None,
+        );
+        assert!(with.allclose(&gamma, 1e-6, 1e-6, false));
+        let cubed = t1(&[0.5, 0.970299]);
+        let y = vec(&td_target(
+            Target::Dqn,
+            &rewards,
+            &terminated,
+            Some(&cubed),
+            0.99,
+            &next_q,
+            None,
+        ));
+        assert!((y[0] - (1.0 + 0.5 * 3.0)).abs() < 1e-6 && (y[1] - (2.0 + 0.970299 * 2.0)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn polyak_moves_a_tau_fraction_and_tau_one_copies() {
+        let online = t1(&[1.0, 2.0]);
+        let target = t1(&[0.0, 0.0]);
+        polyak_update(&[(online.shallow_clone(), target.shallow_clone())], 0.25);
+        assert_eq!(vec(&target), vec![0.25, 0.5]);
+        polyak_update(&[(online.shallow_clone(), target.shallow_clone())], 1.0);
+        assert_eq!(vec(&target), vec![1.0, 2.0]);
+    }
+
+    #[test]
+    fn the_first_largest_value_wins_as_in_libtorch() {
+        assert_eq!(first_argmax(&[1.0, 3.0, 3.0]), 1);
+        assert_eq!(first_argmax(&[2.0]), 0);
+        assert_eq!(first_argmax(&[1.0, f32::NAN, 5.0]), 1);
+        let t = Tensor::from_slice(&[1.0f32, 3.0, 3.0, f32::NAN, 7.0]);
+        assert_eq!(t.narrow(0, 0, 3).argmax(0, false).int64_value(&[]), 1);
+        assert_eq!(t.argmax(0, false).int64_value(&[]), 3);
+        assert_eq!(first_argmax(&vec(&t)), 3);
+    }
+}
