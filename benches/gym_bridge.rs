@@ -9,7 +9,9 @@ use std::process::Command;
 use std::time::Instant;
 
 use trainer::env::gym::{self, GymEnv};
-use trainer::env::{self, Env, EnvId, PixelSettings};
+use trainer::env::{Env, EnvId};
+use trainer::envs;
+use trainer::pixels::PixelSettings;
 
 const STEPS: usize = 50_000;
 const ROUNDS: usize = 5;
@@ -65,7 +67,7 @@ fn main() {
     let direct = python_direct();
     let mut bridged = GymEnv::new(name, 0).expect("bridge");
     let bridge = stepped(&mut bridged);
-    let mut ours = env::make(EnvId::CartPole, 0, PixelSettings::default()).expect("cartpole");
+    let mut ours = envs::make(EnvId::CartPole, 0, PixelSettings::default()).expect("cartpole");
     let native = stepped(ours.as_mut());
     println!("CartPole-v1, {STEPS} random steps, best of {ROUNDS} rounds (µs per step):");
     println!("  Gymnasium in Python, directly      {direct:8.2}");

@@ -14,7 +14,9 @@ use rand::rngs::StdRng;
 use trainer::agent::dqn::DqnAgent;
 use trainer::config;
 use trainer::env;
+use trainer::envs;
 use trainer::model::InitRng;
+use trainer::pixels;
 use trainer::replay::uniform::ReplayBuffer;
 use trainer::replay::{FrameReplay, Sampling, Transition};
 
@@ -77,7 +79,7 @@ fn main() {
     }
     extensions();
     conv_updates();
-    let mut env = env::make(env::EnvId::CartPole, 0, env::PixelSettings::default()).expect("builds");
+    let mut env = envs::make(env::EnvId::CartPole, 0, pixels::PixelSettings::default()).expect("builds");
     env.reset();
     let mut i = 0usize;
     let step_us = median_us(1_000_000, || {
@@ -196,14 +198,15 @@ fn extensions() {
 
 /// Pushes `n` CartPole transitions (env seed `seed`) under alternating actions.
 fn fill(buffer: &mut ReplayBuffer, n: usize, seed: u64) {
-    let mut env = env::make(env::EnvId::CartPole, seed, env::PixelSettings::default()).expect("builds");
+    let mut env = envs::make(env::EnvId::CartPole, seed, pixels::PixelSettings::default()).expect("builds");
     common::play(env.as_mut(), n, |t| buffer.push(t));
 }
 
 /// Pixel updates: a frame replay filled from `cartpole-pixels` under random
 /// actions, then Double DQN updates with each conv net.
 fn conv_updates() {
-    let mut env = env::make(env::EnvId::CartPolePixels, 0, env::PixelSettings::default()).expect("builds");
+    let mut env =
+        envs::make(env::EnvId::CartPolePixels, 0, pixels::PixelSettings::default()).expect("builds");
     let mut replay = FrameReplay::new(2_000, 4, 84 * 84);
     let mut obs = env.reset();
     let mut t = 0usize;

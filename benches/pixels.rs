@@ -2,7 +2,7 @@
 //! comes to what libtorch reaches on its own. `cargo bench --bench pixels`.
 //!
 //! - A `cartpole-pixels` step (4 env steps, one 84 × 84 frame): the frame
-//!   drawn straight at 84 × 84 (what `env::pixels` does) against drawing
+//!   drawn straight at 84 × 84 (what `pixels` does) against drawing
 //!   the 600 × 400 scene and averaging it down (what it did before).
 //! - The Double DQN update on 32 stacked frames, each conv net, one and two
 //!   libtorch threads, as GFLOP/s: an update costs about five forward passes
@@ -20,9 +20,10 @@ use rand::rngs::StdRng;
 use tch::{Kind, Tensor};
 use trainer::agent::dqn::DqnAgent;
 use trainer::config;
-use trainer::env::{self, EnvId, PixelSettings};
+use trainer::env::EnvId;
+use trainer::envs;
 use trainer::model::InitRng;
-use trainer::model::layered::conv_shapes;
+use trainer::pixels::PixelSettings;
 use trainer::render::{self, Canvas};
 use trainer::replay::FrameReplay;
 
@@ -60,7 +61,7 @@ fn big_then_shrunk(state: &[f64], canvas: &mut Canvas, size: usize) -> Vec<u8> {
 
 /// FLOPs of one forward pass of `network` on one stack of `stack` × `size`² frames.
 fn forward_flops(network: config::Network, stack: i64, size: i64, n_actions: i64) -> f64 {
-    let (shapes, fc) = conv_shapes(network);
+    let (shapes, fc) = network.conv_shapes();
     let (mut channels, mut side, mut flops) = (stack, size, 0.0);
     for &(filters, kernel, stride) in shapes {
         side = (side - kernel) / stride + 1;
@@ -76,7 +77,7 @@ fn main() {
     tch::set_num_threads(1);
 
     // 1. The step.
-    let mut pixels = env::make(EnvId::CartPolePixels, 0, PixelSettings::default()).expect("builds");
+    let mut pixels = envs::make(EnvId::CartPolePixels, 0, PixelSettings::default()).expect("builds");
     pixels.reset();
     let mut t = 0usize;
     let step_us = median_us(2000, || {
@@ -85,7 +86,7 @@ fn main() {
             pixels.reset();
         }
     });
-    let mut plain = env::make(EnvId::CartPole, 0, PixelSettings::default()).expect("builds");
+    let mut plain = envs::make(EnvId::CartPole, 0, PixelSettings::default()).expect("builds");
     plain.reset();
     let mut canvas = Canvas::new(600, 400);
     let old_us = median_us(500, || {
@@ -138,7 +139,7 @@ fn main() {
         tch::set_num_threads(1);
 
         // 3. libtorch alone: each conv layer's forward on the same shapes.
-        let (shapes, _) = conv_shapes(network);
+        let (shapes, _) = network.conv_shapes();
         let (mut channels, mut side) = (4i64, 84i64);
         for (i, &(filters, kernel, stride)) in shapes.iter().enumerate() {
             let x = draw(&[32, channels, side, side]);

@@ -4,8 +4,8 @@
 
 use std::time::Instant;
 
-use trainer::agent::tabular::{self, Flow};
 use trainer::config;
+use trainer::train::tabular::{Flow, learn};
 
 fn main() {
     for (label, shaping) in [("unshaped", "none"), ("energy shaping", "energy")] {
@@ -19,7 +19,7 @@ fn main() {
         let mut rates = Vec::new();
         for _ in 0..5 {
             let start = Instant::now();
-            let run = tabular::train(&cfg, &mut |_, _| Ok(Flow::Continue)).expect("runs");
+            let run = learn(&cfg, &mut |_, _| Ok(Flow::Continue)).expect("runs");
             rates.push(run.steps as f64 / start.elapsed().as_secs_f64());
         }
         rates.sort_by(f64::total_cmp);

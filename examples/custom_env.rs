@@ -13,12 +13,14 @@
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use trainer::commands::eval::{Which, load_network, open_run};
+use trainer::checkpoint::load_network;
 use trainer::config;
 use trainer::env::{self, Env, EnvError, Step, TimeLimit};
+use trainer::envs;
 use trainer::metrics::progress::Verbosity;
 use trainer::render::{Canvas, canvas, gif::GifWriter};
 use trainer::run_dir::RunDir;
+use trainer::run_dir::{Which, open_run};
 use trainer::train;
 
 const CELLS: usize = 8;
@@ -138,7 +140,7 @@ fn main() -> anyhow::Result<()> {
     // 4. Evaluate the kept weights ourselves and draw the episodes as a GIF.
     let (cfg, weights) = open_run(&run.root, Which::Best)?;
     let net = load_network(&cfg, &weights)?;
-    let mut corridor = env::make(cfg.common.env, 42, cfg.pixel_settings())?;
+    let mut corridor = envs::make(cfg.common.env, 42, cfg.pixel_settings())?;
     let mut canvas = Canvas::new(10 + 40 * CELLS, 56);
     let colors = [canvas::WHITE, [220, 220, 220], [120, 200, 120], [40, 90, 200]];
     let gif = folder.join("corridor.gif");

@@ -10,8 +10,11 @@ use std::path::Path;
 use tch::Tensor;
 use tch::nn::VarStore;
 
+use crate::config::Config;
+use crate::envs;
 use crate::error::{Error, Result};
 use crate::files;
+use crate::model::{InitRng, QNetwork};
 
 /// Writes `vs` to `path` (a `.safetensors`) atomically.
 pub fn save(vs: &VarStore, path: &Path) -> Result<()> {
@@ -206,6 +209,22 @@ impl Counters {
             wall_seconds: floats[1],
         })
     }
+}
+
+/// Loads a run's weights into a network shaped by its config.
+pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
+    let probe = envs::make(cfg.common.env, 0, cfg.pixel_settings())?;
+    let (obs_dim, n_actions) = (probe.observation_dim(), probe.n_actions());
+    // The weights are overwritten from the file; the draw only shapes them.
+    let net = QNetwork::from_config(cfg, obs_dim, n_actions, tch::Device::Cpu, &mut InitRng::new(0))?;
+    load(&net.vs, path, &crate::model::describe(cfg, obs_dim, n_actions))?;
+    if !net.is_finite() {
+        return Err(Error::Input(format!(
+            "checkpoint {} holds NaN or infinite weights: there is no policy in it to evaluate or export (a run that diverged keeps its last finite checkpoint in latest.safetensors)",
+            path.display()
+        )));
+    }
+    Ok(net)
 }
 
 #[cfg(test)]

@@ -46,6 +46,28 @@ pub fn episode_returns(
     episode_returns_with(env, policy, episodes, max_steps, &mut ignore).unwrap_or_default()
 }
 
+/// Returns of `episodes` greedy episodes of `policy` on a fresh env of
+/// `cfg` seeded `seed + seed_offset` (each evaluation's own start states:
+/// the offsets above), ended by `eval_max_steps` at the latest; Ctrl-C
+/// ends it early with the episodes finished so far.
+pub fn returns_on_fresh_env(
+    cfg: &crate::config::Config,
+    policy: &dyn Fn(&[f32]) -> usize,
+    seed_offset: u64,
+    episodes: usize,
+) -> Result<Vec<f64>> {
+    let seed = cfg.common.seed.wrapping_add(seed_offset);
+    let mut env = crate::envs::make(cfg.common.env, seed, cfg.pixel_settings())?;
+    let mut ignore = |_: Moment| Ok(());
+    episode_returns_with(
+        env.as_mut(),
+        policy,
+        episodes,
+        cfg.eval.eval_max_steps,
+        &mut ignore,
+    )
+}
+
 /// What `eval.json` holds, whoever wrote it (the end of training or `trainer eval`).
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct EvalSummary {

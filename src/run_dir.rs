@@ -12,7 +12,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use crate::config::Config;
+use crate::config::{self, Config};
 use crate::error::{Error, Result};
 
 /// Paths inside one run folder.
@@ -234,6 +234,53 @@ fn is_run_output(name: &str) -> bool {
 /// (`.rewards.tmp.png`).
 fn is_temporary(name: &str) -> bool {
     name.starts_with('.') && name.contains(".tmp")
+}
+
+/// Which weights to evaluate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Which {
+    Best,
+    Latest,
+}
+
+/// A run folder given on the command line, checked: its config and the
+/// path of the chosen weights (which exist).
+pub fn open_run(dir: &Path, which: Which) -> Result<(Config, PathBuf)> {
+    if dir.is_file() {
+        return Err(Error::Input(format!(
+            "--run {} is a file; give the run folder that holds its config.toml",
+            dir.display()
+        )));
+    }
+    if !dir.is_dir() {
+        return Err(Error::Input(format!(
+            "run folder {} does not exist",
+            dir.display()
+        )));
+    }
+    let run = RunDir {
+        root: dir.to_path_buf(),
+    };
+    if !run.config().is_file() {
+        return Err(Error::Input(format!(
+            "{} is not a run folder: it has no config.toml",
+            dir.display()
+        )));
+    }
+    let cfg = config::load_run(&run.config(), &[])?;
+    let weights = match which {
+        Which::Best => run.best(),
+        Which::Latest => run.latest(),
+    };
+    if !weights.is_file() {
+        return Err(Error::Input(format!(
+            "run folder {} has no checkpoint {} (was training stopped before its first checkpoint?)",
+            dir.display(),
+            weights.display()
+        )));
+    }
+    Ok((cfg, weights))
 }
 
 #[cfg(test)]

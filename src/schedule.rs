@@ -1,5 +1,6 @@
-//! Exploration schedules: ε as a pure function of progress, as in CleanRL's
-//! `linear_schedule`, plus the per-episode exponential decay the course uses.
+//! Schedules as pure functions of progress: ε, as in CleanRL's
+//! `linear_schedule`, the per-episode exponential decay the course uses, and
+//! prioritised replay's β.
 
 use crate::config::{Config, EpsilonSchedule};
 
@@ -20,6 +21,15 @@ pub fn linear(start: f64, end: f64, duration: f64, step: u64) -> f64 {
 pub fn exponential(start: f64, end: f64, decay: f64, episodes: u64) -> f64 {
     let exponent = i32::try_from(episodes).unwrap_or(i32::MAX);
     (start * decay.powi(exponent)).max(end)
+}
+
+/// Prioritised replay's importance exponent β at `step`: from
+/// `priority_beta` at the start to 1 at `total_timesteps`, linearly (a run
+/// resumed with a larger budget anneals over the new one, so its β steps
+/// back down at the resume).
+pub fn priority_beta(cfg: &Config, step: u64) -> f64 {
+    let beta0 = cfg.rainbow.priority_beta;
+    linear(beta0, 1.0, cfg.common.total_timesteps as f64, step)
 }
 
 /// ε for the config's schedule at a given global step and episode count.

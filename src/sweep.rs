@@ -15,15 +15,16 @@ use std::time::Instant;
 use plotters::prelude::*;
 use serde::Serialize;
 
-use crate::agent::tabular::{self, Flow};
+use crate::agent::tabular;
 use crate::config::Config;
-use crate::env;
+use crate::envs;
 use crate::error::{Error, Result};
 use crate::greedy::{self, FINAL_EVAL_SEED_OFFSET};
 use crate::metrics::csv as csv_format;
 use crate::metrics::plot;
 use crate::metrics::window::RollingWindow;
 use crate::shaping::Potential;
+use crate::train::tabular::{EpisodeEnd, Flow};
 
 /// Episodes in the rolling mean that must reach the threshold.
 pub const WINDOW: usize = 100;
@@ -157,30 +158,25 @@ fn cell_configs(grid: &Grid) -> Result<Vec<Config>> {
 /// Trains one cell.
 fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
     let started = Instant::now();
-    let threshold = env::make(cfg.common.env, 0, cfg.pixel_settings())?.reward_threshold();
+    let threshold = envs::make(cfg.common.env, 0, cfg.pixel_settings())?.reward_threshold();
     let mut window = RollingWindow::new(WINDOW);
     let mut reached = None;
-    let mut on_episode = |end: &tabular::EpisodeEnd, _: &tabular::QTable| {
+    let mut on_episode = |end: &EpisodeEnd, _: &tabular::QTable| {
         window.push(end.episodic_return);
         if reached.is_none() && window.is_full() && window.mean() >= threshold {
             reached = Some(end.episode);
         }
         Ok(Flow::Continue)
     };
-    let run = tabular::train(cfg, &mut on_episode)?;
+    let run = crate::train::tabular::learn(cfg, &mut on_episode)?;
     let disc = cfg.discretizer().map_err(Error::Input)?;
-    let mut env = env::make(
-        cfg.common.env,
-        cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
-        cfg.pixel_settings(),
-    )?;
-    let greedy = tabular::greedy_returns(
-        &run.table,
-        &disc,
-        env.as_mut(),
+    let table = &run.table;
+    let greedy = greedy::returns_on_fresh_env(
+        cfg,
+        &|obs: &[f32]| table.greedy(disc.index(obs)),
+        FINAL_EVAL_SEED_OFFSET,
         eval_episodes,
-        cfg.eval.eval_max_steps,
-    );
+    )?;
     Ok(Cell {
         bins: cfg.tabular.bins.clone(),
         potential: cfg.common.shaping,

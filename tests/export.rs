@@ -8,9 +8,11 @@ use std::path::Path;
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use trainer::commands::eval::{Which, load_network, open_run};
-use trainer::env::{self, Env};
+use trainer::checkpoint::load_network;
+use trainer::env::Env;
+use trainer::envs;
 use trainer::model::QNetwork;
+use trainer::run_dir::{Which, open_run};
 
 /// 1 000 observations an agent meets: states along random-action episodes,
 /// every other one nudged so that they are not all on-policy.
@@ -67,7 +69,7 @@ fn exported_network_acts_as_trainer(name: &str, env_name: &str, sets: &[&str]) {
 
     let (cfg, weights) = open_run(&run, Which::Best).expect("run folder");
     let net: QNetwork = load_network(&cfg, &weights).expect("weights");
-    let mut env = env::make(cfg.common.env, 3, cfg.pixel_settings()).expect("env");
+    let mut env = envs::make(cfg.common.env, 3, cfg.pixel_settings()).expect("env");
     let obs = observations(env.as_mut(), 1000);
     let dim = obs[0].len();
     let mut raw = Vec::with_capacity(obs.len() * dim * 4);

@@ -11,7 +11,9 @@ use std::process::Output;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use trainer::env::gym::{self, GymEnv};
-use trainer::env::{self, Env, EnvId, PixelSettings};
+use trainer::env::{self, Env, EnvId};
+use trainer::envs;
+use trainer::pixels::PixelSettings;
 
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
@@ -30,7 +32,7 @@ fn same_trajectories(ours: EnvId, gym_id: &str, seeds: std::ops::Range<u64>) -> 
         let first = theirs.reset();
         assert!(env::check(&mut theirs).is_ok());
         let state = theirs.internal_state().expect("classic control has a state");
-        let mut mine = env::make(ours, 0, PixelSettings::default()).expect("ours build");
+        let mut mine = envs::make(ours, 0, PixelSettings::default()).expect("ours build");
         let obs = mine
             .set_state(&state)
             .expect("Gymnasium's start is a valid state");
@@ -76,7 +78,7 @@ fn the_spec_comes_from_gymnasium_and_a_bad_id_is_one_line() {
     assert_eq!(spec.obs_shape, vec![4]);
     assert_eq!(spec.reward_threshold, Some(475.0));
     assert_eq!(spec.max_episode_steps, Some(500));
-    let env = env::make(id, 0, PixelSettings::default()).expect("starts");
+    let env = envs::make(id, 0, PixelSettings::default()).expect("starts");
     assert_eq!(env.max_episode_steps(), Some(500));
 
     let out = common::trainer()
@@ -244,7 +246,7 @@ fn an_atari_game_goes_through_the_pixel_pipeline_and_trains() {
         action_repeat: 1,
         crop: None,
     };
-    let mut pong = env::make(id, 0, settings).expect("starts");
+    let mut pong = envs::make(id, 0, settings).expect("starts");
     assert_eq!(pong.observation_dim(), 4 * 84 * 84);
     let first = pong.reset();
     assert!(env::check(pong.as_mut()).is_ok());

@@ -10,7 +10,7 @@
 //! already loaded `libtorch_cpu.so`, then `dlsym` on that handle), never
 //! process-wide: a process that also loads another BLAS (an ILP64 one, say,
 //! whose `sgemm_` takes 64-bit sizes) cannot hand us that one. libtorch
-//! itself calls this `sgemm_` with 32-bit sizes, which is what [`Sgemm`]
+//! itself calls this `sgemm_` with 32-bit sizes, which is what `Sgemm`
 //! declares; three small products are still checked against libtorch's
 //! (to float tolerance) before the path is trusted. Where there is no such
 //! library or symbol (macOS, whose libtorch is a `.dylib`; an aarch64 or

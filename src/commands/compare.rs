@@ -2,12 +2,25 @@
 //! side, so that "does this change help?" is one command: a table of each
 //! group's IQM and mean (95 % intervals) and seeds solved, and their IQM
 //! learning curves with bands on one plot.
+// The `///` lines of the flags are clap's `--help` text, written for a
+// terminal (`runs/<env>__<algo>`, `NAME[:SCALE]`), so rustdoc's HTML and
+// link checks do not apply to them.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
 use std::path::PathBuf;
 
-use crate::cli::CompareArgs;
 use crate::error::Error;
 use crate::group::{self, Group, report};
+
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// Group folders written by `trainer train --seeds`.
+    #[arg(required = true, value_name = "GROUP")]
+    pub groups: Vec<PathBuf>,
+    /// Where the curves go (default: compare.png in the current folder).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+}
 
 /// `trainer compare`: reads the groups (writing nothing into them), prints
 /// the table and writes the plot.

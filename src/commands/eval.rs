@@ -1,6 +1,10 @@
 //! `trainer eval`: load a run folder's config and weights, play greedy
 //! episodes, report them (stdout, `eval.json`, TensorBoard) and, with
 //! `--gif`, record them as an animated GIF drawn by our rasteriser.
+// The `///` lines of the flags are clap's `--help` text, written for a
+// terminal (`runs/<env>__<algo>`, `NAME[:SCALE]`), so rustdoc's HTML and
+// link checks do not apply to them.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -8,26 +12,65 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use crate::agent::tabular::QTable;
-use crate::checkpoint;
-use crate::cli::EvalArgs;
-use crate::config::{self, Config};
-use crate::env::{self, EnvId};
+use crate::config::Config;
+use crate::env::EnvId;
+use crate::envs;
 use anyhow::Context as _;
 
+use crate::checkpoint::load_network;
 use crate::error::{Error, Result};
 use crate::greedy::{self, EvalSummary, FINAL_EVAL_SEED_OFFSET, Moment};
 use crate::interrupt;
 use crate::metrics::{EventWriter, MetricsCsv};
-use crate::model::{InitRng, QNetwork};
 use crate::render::{self, Canvas, gif::GifWriter};
-use crate::run_dir::RunDir;
+use crate::run_dir::{RunDir, Which, open_run};
 
-/// Which weights to evaluate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Which {
-    Best,
-    Latest,
+#[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
+pub struct EvalArgs {
+    /// Run folder (default: the newest under runs/).
+    #[arg(long, value_name = "DIR")]
+    pub run: Option<PathBuf>,
+    /// Which weights: the best greedy evaluation during training, or the last.
+    #[arg(long, value_enum, default_value = "best")]
+    pub checkpoint: Which,
+    /// Greedy episodes to play.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    pub episodes: u64,
+    /// Step cap per episode.
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_steps: u64,
+    /// Seed of the evaluation episodes (default: the run's final-evaluation seed).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Record the episodes as an animated GIF here (a copy goes into the run folder).
+    #[arg(long, value_name = "FILE")]
+    pub gif: Option<PathBuf>,
+    /// Record only the first N episodes into the GIF.
+    #[arg(long, value_name = "N", requires = "gif", value_parser = clap::value_parser!(u64).range(1..))]
+    pub gif_episodes: Option<u64>,
+    /// Keep every K-th frame in the GIF (each shown K times as long).
+    #[arg(long, value_name = "K", default_value_t = 1, requires = "gif", value_parser = clap::value_parser!(u64).range(1..))]
+    pub gif_every: u64,
+    /// Draw the GIF's scene at this fraction of its full size (0.25 to 1;
+    /// 0.5 halves each side, for a smaller file).
+    #[arg(long, value_name = "S", default_value_t = 1.0, requires = "gif", value_parser = gif_scale)]
+    pub gif_scale: f64,
+    /// The GIF scene's edges: crisp (no anti-aliasing, the scene's own
+    /// colours: a file about a third the size) or smooth (anti-aliased).
+    #[arg(long, value_enum, default_value = "crisp", requires = "gif")]
+    pub gif_edges: Edges,
+    /// Print the report as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A `--gif-scale` value: a number from 0.25 to 1.
+fn gif_scale(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(s) if (0.25..=1.0).contains(&s) => Ok(s),
+        _ => Err("expected a number from 0.25 to 1 (the scene's full size)".to_string()),
+    }
 }
 
 /// How a GIF's scene draws its edges.
@@ -190,22 +233,6 @@ pub fn newest_run(root: &Path) -> Result<PathBuf> {
         })
 }
 
-/// Loads a run's weights into a network shaped by its config.
-pub fn load_network(cfg: &Config, path: &Path) -> Result<QNetwork> {
-    let probe = env::make(cfg.common.env, 0, cfg.pixel_settings())?;
-    let (obs_dim, n_actions) = (probe.observation_dim(), probe.n_actions());
-    // The weights are overwritten from the file; the draw only shapes them.
-    let net = QNetwork::from_config(cfg, obs_dim, n_actions, tch::Device::Cpu, &mut InitRng::new(0))?;
-    checkpoint::load(&net.vs, path, &crate::model::describe(cfg, obs_dim, n_actions))?;
-    if !net.is_finite() {
-        return Err(Error::Input(format!(
-            "checkpoint {} holds NaN or infinite weights: there is no policy in it to evaluate or export (a run that diverged keeps its last finite checkpoint in latest.safetensors)",
-            path.display()
-        )));
-    }
-    Ok(net)
-}
-
 /// A greedy policy: observation in, action out.
 type Policy = Box<dyn Fn(&[f32]) -> usize>;
 
@@ -223,45 +250,6 @@ fn load_policy(cfg: &Config, weights: &Path, n_actions: usize) -> Result<Policy>
     }
 }
 
-/// A run folder given on the command line, checked: its config and the
-/// path of the chosen weights (which exist).
-pub fn open_run(dir: &Path, which: Which) -> Result<(Config, PathBuf)> {
-    if dir.is_file() {
-        return Err(Error::Input(format!(
-            "--run {} is a file; give the run folder that holds its config.toml",
-            dir.display()
-        )));
-    }
-    if !dir.is_dir() {
-        return Err(Error::Input(format!(
-            "run folder {} does not exist",
-            dir.display()
-        )));
-    }
-    let run = RunDir {
-        root: dir.to_path_buf(),
-    };
-    if !run.config().is_file() {
-        return Err(Error::Input(format!(
-            "{} is not a run folder: it has no config.toml",
-            dir.display()
-        )));
-    }
-    let cfg = config::load_run(&run.config(), &[])?;
-    let weights = match which {
-        Which::Best => run.best(),
-        Which::Latest => run.latest(),
-    };
-    if !weights.is_file() {
-        return Err(Error::Input(format!(
-            "run folder {} has no checkpoint {} (was training stopped before its first checkpoint?)",
-            dir.display(),
-            weights.display()
-        )));
-    }
-    Ok((cfg, weights))
-}
-
 /// Runs the evaluation `opts` describes.
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let (cfg, weights) = open_run(&opts.run, opts.checkpoint)?;
@@ -271,7 +259,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let seed = opts
         .seed
         .unwrap_or(cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
-    let mut env = env::make(cfg.common.env, seed, cfg.pixel_settings())?;
+    let mut env = envs::make(cfg.common.env, seed, cfg.pixel_settings())?;
     let policy = load_policy(&cfg, &weights, env.n_actions())?;
 
     let mut recorder = match &opts.gif {
@@ -352,7 +340,7 @@ impl Recorder {
         path: &Path,
         env: EnvId,
         steps_per_frame: usize,
-        pixels: Option<crate::env::PixelSettings>,
+        pixels: Option<crate::pixels::PixelSettings>,
         opts: &EvalOptions,
     ) -> Result<Self> {
         // A pixel env is drawn as the env it wraps, at full size.
@@ -503,7 +491,7 @@ impl AgentView {
     /// The largest whole zoom at which the grid fits the scene's height and
     /// is no wider than the scene's longer side (wide frames would otherwise
     /// make the panel several scenes wide).
-    fn new(p: crate::env::PixelSettings, (width, height): (usize, usize)) -> Self {
+    fn new(p: crate::pixels::PixelSettings, (width, height): (usize, usize)) -> Self {
         let columns = p.frame_stack.min(2);
         let rows = p.frame_stack.div_ceil(columns);
         let fits =

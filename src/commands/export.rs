@@ -6,16 +6,35 @@
 //! its greedy actions are trainer's). A Python module rather than TorchScript:
 //! libtorch can load TorchScript but tch cannot write it, and a readable
 //! module is what a PyTorch user would write by hand.
+// The `///` lines of the flags are clap's `--help` text, written for a
+// terminal (`runs/<env>__<algo>`, `NAME[:SCALE]`), so rustdoc's HTML and
+// link checks do not apply to them.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
 use std::path::{Path, PathBuf};
 
 use serde_json::json;
 
-use crate::cli::ExportArgs;
 use crate::config::Config;
-use crate::env;
+use crate::envs;
 use crate::error::{Error, Result};
-use crate::model::layered::conv_shapes;
+use crate::run_dir::{Which, open_run};
+
+#[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// Run folder.
+    #[arg(long, value_name = "DIR")]
+    pub run: PathBuf,
+    /// Which weights: the best greedy evaluation during training, or the last.
+    #[arg(long, value_enum, default_value = "best")]
+    pub checkpoint: Which,
+    /// What to write.
+    #[arg(long, value_enum, default_value = "torch")]
+    pub format: Format,
+    /// Output folder (default: RUN/export-torch).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
 
 /// The Python side, written next to the weights.
 pub const TRAINER_QNET_PY: &str = include_str!("../model/trainer_qnet.py");
@@ -39,9 +58,9 @@ pub fn run(args: ExportArgs) -> anyhow::Result<u8> {
 }
 
 /// Writes the export folder (default `RUN/export-torch`) and returns it.
-pub fn export(run: &Path, which: super::eval::Which, format: Format, out: Option<&Path>) -> Result<PathBuf> {
+pub fn export(run: &Path, which: Which, format: Format, out: Option<&Path>) -> Result<PathBuf> {
     let Format::Torch = format;
-    let (cfg, weights) = super::eval::open_run(run, which)?;
+    let (cfg, weights) = open_run(run, which)?;
     if cfg.common.algo.is_tabular() {
         return Err(Error::Input(format!(
             "{}: a {} run keeps a table, not a network; export writes networks (dqn, ddqn, rainbow)",
@@ -50,8 +69,8 @@ pub fn export(run: &Path, which: super::eval::Which, format: Format, out: Option
         )));
     }
     // Loading checks that the file is this config's network.
-    super::eval::load_network(&cfg, &weights)?;
-    let n_actions = env::make(cfg.common.env, 0, cfg.pixel_settings())?.n_actions();
+    crate::checkpoint::load_network(&cfg, &weights)?;
+    let n_actions = envs::make(cfg.common.env, 0, cfg.pixel_settings())?.n_actions();
     let out = out.map_or_else(|| run.join("export-torch"), Path::to_path_buf);
     if let Ok(meta) = std::fs::metadata(&out)
         && !meta.is_dir()
@@ -75,7 +94,7 @@ pub fn export(run: &Path, which: super::eval::Which, format: Format, out: Option
 fn architecture(cfg: &Config, n_actions: usize) -> serde_json::Value {
     let r = &cfg.rainbow;
     let input = if cfg.dqn.network.is_conv() {
-        let (shapes, _) = conv_shapes(cfg.dqn.network);
+        let (shapes, _) = cfg.dqn.network.conv_shapes();
         json!({
             "kind": "frames",
             "stack": cfg.pixels.frame_stack,

@@ -1,6 +1,10 @@
 //! `trainer rollout`: step an env from a chosen or seeded start with given or
 //! random actions and print every step as one JSON object. This is how a
 //! person compares our dynamics with Gymnasium's by eye or by script.
+// The `///` lines of the flags are clap's `--help` text, written for a
+// terminal (`runs/<env>__<algo>`, `NAME[:SCALE]`), so rustdoc's HTML and
+// link checks do not apply to them.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
 use std::io::{Read, Write};
 
@@ -8,9 +12,39 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use crate::cli::{Policy, RolloutArgs};
-use crate::env::{self, Env, EnvId, PixelSettings};
+use crate::env::{self, Env, EnvId};
+use crate::envs;
 use crate::error::{Error, Result};
+use crate::pixels::PixelSettings;
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum Policy {
+    /// Uniformly random actions, seeded by --seed.
+    Random,
+}
+
+#[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
+pub struct RolloutArgs {
+    /// Environment (cartpole, mountaincar, acrobot, or Gymnasium's ids).
+    #[arg(long, default_value = "cartpole")]
+    pub env: EnvId,
+    /// Start state instead of a seeded reset, comma-separated (cartpole: x,x_dot,theta,theta_dot; mountaincar: position,velocity; acrobot: theta1,theta2,theta1_dot,theta2_dot).
+    #[arg(long, allow_hyphen_values = true, value_name = "X,X_DOT,...")]
+    pub state: Option<String>,
+    /// File of whitespace-separated action indices, or - for stdin; the rollout stops when they run out.
+    #[arg(long, value_name = "FILE|-")]
+    pub actions: Option<String>,
+    /// Policy for the actions when --actions is not given.
+    #[arg(long, value_enum, default_value = "random")]
+    pub policy: Policy,
+    /// Seed for the reset and the random policy.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Stop after this many steps even if the episode goes on.
+    #[arg(long)]
+    pub max_steps: Option<usize>,
+}
 
 /// One printed line.
 #[derive(Debug, Serialize)]
@@ -41,7 +75,7 @@ pub fn run(args: RolloutArgs) -> anyhow::Result<()> {
         },
         Some(source) => {
             let text = read_source(source)?;
-            let n_actions = env::make(args.env, args.seed, PixelSettings::default())?.n_actions();
+            let n_actions = envs::make(args.env, args.seed, PixelSettings::default())?.n_actions();
             Actions::Scripted(parse_actions(source, &text, n_actions)?)
         }
     };
@@ -106,7 +140,7 @@ pub fn rollout(
     max_steps: Option<usize>,
     out: &mut dyn Write,
 ) -> Result<usize> {
-    let mut env: Box<dyn Env> = env::make(env_id, seed, PixelSettings::default())?;
+    let mut env: Box<dyn Env> = envs::make(env_id, seed, PixelSettings::default())?;
     match state {
         Some(s) => env.set_state(s)?,
         None => env.reset(),

@@ -2,16 +2,57 @@
 //! base config, in parallel, summarised in `sweep.csv`, `sweep.md` and
 //! `heatmap.png` in one folder. The grid, the cells and the summaries are
 //! `crate::sweep`'s; this file runs them and prints the report.
+// The `///` lines of the flags are clap's `--help` text, written for a
+// terminal (`runs/<env>__<algo>`, `NAME[:SCALE]`), so rustdoc's HTML and
+// link checks do not apply to them.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
 use std::path::PathBuf;
 
-use crate::cli::SweepArgs;
 use crate::config;
-use crate::env;
+use crate::envs;
 use crate::error::Error;
 use crate::memory;
 use crate::run_dir::RunDir;
 use crate::sweep;
+
+#[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
+pub struct SweepArgs {
+    /// Base config (default: the built-in configs/mountaincar_qlearning.toml).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override one base config key (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Bin counts per dimension to try, e.g. 10x10,20x20,40x20.
+    #[arg(long, default_value = "20x20")]
+    pub bins: String,
+    /// Shapings to try: NAME[:SCALE],... with NAME none, height, energy or angle.
+    #[arg(long, default_value = "none")]
+    pub shaping: String,
+    /// Seeds: a range 0-9 or a list 0,3,5.
+    #[arg(long, default_value = "0-9")]
+    pub seeds: String,
+    /// Episodes per run (the base config's max_episodes otherwise).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+    /// Greedy evaluation episodes at the end of each run.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
+    pub eval_episodes: u64,
+    /// Runs at a time (default: every core).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub jobs: Option<u64>,
+    /// Output folder (default: runs/sweep__<env>__<algo>__<unix time>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Allow writing into an output folder that already holds files.
+    #[arg(long)]
+    pub force: bool,
+    /// No progress on stderr.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
 
 /// `trainer sweep`: trains every cell of the grid and writes the CSV, the
 /// Markdown table and the heatmap, then prints the table.
@@ -40,7 +81,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     if jobs > sweep::MAX_JOBS {
         return Err(Error::Input(format!("--jobs {jobs}: at most {} runs at once", sweep::MAX_JOBS)).into());
     }
-    let n_actions = env::make(base.common.env, 0, base.pixel_settings())?.n_actions();
+    let n_actions = envs::make(base.common.env, 0, base.pixel_settings())?.n_actions();
     let grid = sweep::Grid {
         bins: sweep::parse_bins(&args.bins)?,
         shapings: sweep::parse_shapings(&args.shaping)?,
@@ -75,7 +116,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     }
     let _lock = crate::lock::FolderLock::acquire(&out)?;
     let dir = RunDir::create(Some(&out), &base, args.force)?;
-    let threshold = env::make(base.common.env, 0, base.pixel_settings())?.reward_threshold();
+    let threshold = envs::make(base.common.env, 0, base.pixel_settings())?.reward_threshold();
     let started = std::time::Instant::now();
     let quiet = args.quiet;
     let report = move |done: usize, total: usize| {

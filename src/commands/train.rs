@@ -1,12 +1,17 @@
 //! `trainer train`: the config from a file (or the shipped one for the env
 //! and learner), flags and `--set` overrides, a run folder, the training run
 //! itself (`train::train`), and the report: `eval.json` and three lines.
+// The `///` lines of the flags are clap's `--help` text, written for a
+// terminal (`runs/<env>__<algo>`, `NAME[:SCALE]`), so rustdoc's HTML and
+// link checks do not apply to them.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use crate::cli::TrainArgs;
 use crate::config::{self, Config};
-use crate::env;
+use crate::config::{Algo, DeviceChoice};
+use crate::env::EnvId;
+use crate::envs;
 use crate::error::{Error, Result};
 use crate::group::{self, Group, Job};
 use crate::memory;
@@ -18,6 +23,54 @@ use crate::lock;
 use crate::metrics::progress::Verbosity;
 use crate::run_dir::RunDir;
 use crate::train;
+
+#[derive(Debug, clap::Args)]
+#[command(allow_negative_numbers = true)]
+pub struct TrainArgs {
+    /// TOML config file (default: the shipped config for --env and --algo, configs/cartpole_ddqn.toml without them).
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Algorithm; overrides the config's `algo`.
+    #[arg(long, value_enum)]
+    pub algo: Option<Algo>,
+    /// Override one config key, e.g. `--set learning_rate=1e-3` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Seed; overrides the config's `seed`.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Train one run per seed (a range like 0-9 or a list like 0,3,5) in a
+    /// group folder, with the group's report (IQM and mean with 95 %
+    /// intervals, curves.png). --run-dir names the group folder.
+    #[arg(long, value_name = "SEEDS", conflicts_with_all = ["seed", "resume"])]
+    pub seeds: Option<String>,
+    /// With --seeds, on threads: runs trained at once (default: the CPU's cores).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1024))]
+    pub jobs: Option<u64>,
+    /// Environment; overrides the config's `env` (cartpole, mountaincar,
+    /// acrobot, or a pixel view: cartpole-pixels, mountaincar-pixels, acrobot-pixels).
+    #[arg(long)]
+    pub env: Option<EnvId>,
+    /// Where the networks train; overrides the config's `device`.
+    #[arg(long, value_enum)]
+    pub device: Option<DeviceChoice>,
+    /// Tabular bins per observation dimension, e.g. 20,20; overrides `bins`.
+    #[arg(long, value_name = "N,N,...")]
+    pub bins: Option<String>,
+    /// Run folder (default: runs/<env>__<algo>__<seed>__<unix time>).
+    #[arg(long, value_name = "DIR", conflicts_with = "resume")]
+    pub run_dir: Option<PathBuf>,
+    /// Continue the interrupted run in DIR with its config.toml (plus any
+    /// --set); a group folder continues every seed that has not finished.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "algo", "seed", "env", "bins"])]
+    pub resume: Option<PathBuf>,
+    /// Replace the run in a run folder that already holds one (its other files are kept).
+    #[arg(long, conflicts_with = "resume")]
+    pub force: bool,
+    /// No progress lines on stderr.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
 
 /// `trainer train`: resolves the config, trains, writes `eval.json` and
 /// prints the report; the exit code is 130 when Ctrl-C stopped the run,
@@ -220,7 +273,7 @@ fn update_note(cfg: &Config) -> Result<String> {
 /// run folder is touched: the device, and whether what the run allocates
 /// fits in the memory free here.
 fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
-    let env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
+    let env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
     let mut needs = if cfg.common.algo.is_tabular() {
         memory::table_needs(&cfg.tabular.bins, env.n_actions(), 1)
     } else {

@@ -48,6 +48,15 @@ impl Network {
         self != Network::Mlp
     }
 
+    /// The conv layers as (filters, kernel, stride), and the width of the
+    /// hidden FC layer that follows them (the 2013 net's for `mlp`, which has none).
+    pub fn conv_shapes(self) -> (&'static [(i64, i64, i64)], i64) {
+        match self {
+            Network::Nature => (&[(32, 8, 4), (64, 4, 2), (64, 3, 1)], 512),
+            Network::Cnn2013 | Network::Mlp => (&[(16, 8, 4), (32, 4, 2)], 256),
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Network::Mlp => "mlp",

@@ -262,7 +262,7 @@ fn external_threshold(table: &toml::Table) -> Option<f64> {
     let id: EnvId = table.get("env")?.as_str()?.parse().ok()?;
     let threshold = match id {
         EnvId::Gym(name) => crate::env::gym::spec(name)?.reward_threshold,
-        EnvId::Custom(_) => crate::env::make(id, 0, Default::default())
+        EnvId::Custom(_) => crate::envs::make(id, 0, Default::default())
             .ok()
             .map(|env| env.reward_threshold()),
         _ => return None,

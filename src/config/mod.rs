@@ -84,7 +84,7 @@ pub(crate) fn conv_sees_whole_frame(
     frame_size: usize,
 ) -> Result<(), String> {
     let covered = |size: usize| {
-        let (shapes, _) = crate::model::layered::conv_shapes(network);
+        let (shapes, _) = network.conv_shapes();
         let mut side = size as i64;
         shapes.iter().all(|&(_, kernel, stride)| {
             let whole = side >= kernel && (side - kernel) % stride == 0;
@@ -203,7 +203,7 @@ impl Config {
     /// The table index map for the tabular algorithms: `bins` over
     /// `intervals` (or the env's default ranges).
     pub fn discretizer(&self) -> Result<Discretizer, String> {
-        let env = crate::env::make(self.common.env, 0, self.pixel_settings()).map_err(|e| e.to_string())?;
+        let env = crate::envs::make(self.common.env, 0, self.pixel_settings()).map_err(|e| e.to_string())?;
         let tabular = &self.tabular;
         let intervals = if tabular.intervals.is_empty() {
             env.observation_bounds()
@@ -227,7 +227,7 @@ impl Config {
     }
 
     /// The pixel wrapper's settings, as the config gives them.
-    pub fn pixel_settings(&self) -> crate::env::PixelSettings {
+    pub fn pixel_settings(&self) -> crate::pixels::PixelSettings {
         self.pixels.settings()
     }
 

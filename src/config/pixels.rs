@@ -6,7 +6,8 @@ use serde::{Deserialize, Serialize};
 use super::check;
 use super::common::CommonKeys;
 use super::dqn::pixel_envs;
-use crate::env::{EnvId, PixelSettings};
+use crate::env::EnvId;
+use crate::pixels::PixelSettings;
 
 /// The keys of the pixel envs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -116,7 +117,7 @@ impl PixelKeys {
         };
         let (w, h) = (scene.width, scene.height);
         match <[usize; 4]>::try_from(self.frame_crop.as_slice()) {
-            Ok(crop) if crate::env::pixels::crop_fits(crop, w, h) => Ok(()),
+            Ok(crop) if crate::pixels::crop_fits(crop, w, h) => Ok(()),
             _ => Err(format!(
                 "{shown}: expected [] (the whole scene) or [x0, y0, x1, y1] with x0 < x1 ≤ {w} and y0 < y1 ≤ {h} ({env}'s scene is {w} × {h}, x right, y down)"
             )),

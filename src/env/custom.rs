@@ -83,13 +83,13 @@ pub(crate) fn make(name: &str, seed: u64) -> Option<Box<dyn Env>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{CartPole, PixelSettings};
+    use crate::env::CartPole;
 
     #[test]
     fn a_registered_name_parses_and_builds_its_env() {
         let id = register("test-cartpole-copy", |seed| Box::new(CartPole::new(seed))).expect("register");
         assert_eq!("test-cartpole-copy".parse::<EnvId>(), Ok(id));
-        let env = crate::env::make(id, 0, PixelSettings::default()).expect("make");
+        let env = crate::env::make_base(id, 0).expect("make");
         assert_eq!(env.observation_dim(), 4);
         assert!(!id.is_pixels());
         assert_eq!(

@@ -298,7 +298,7 @@ impl Bridge {
                 0 => {
                     return Err(format!(
                         "no reply within {} s (TRAINER_GYM_TIMEOUT); the child seems hung",
-                        crate::config::short_number(self.timeout.as_secs_f64())
+                        self.timeout.as_secs_f64()
                     ));
                 }
                 n if n > 0 => return Ok(()),

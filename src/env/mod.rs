@@ -15,7 +15,6 @@ pub mod discretize;
 pub mod gym;
 pub mod id;
 pub mod mountain_car;
-pub mod pixels;
 pub mod time_limit;
 
 pub use acrobot::Acrobot;
@@ -23,7 +22,6 @@ pub use cartpole::CartPole;
 pub use catch::Catch;
 pub use id::{EnvId, UnknownEnv};
 pub use mountain_car::MountainCar;
-pub use pixels::PixelSettings;
 pub use time_limit::TimeLimit;
 
 /// What one call of [`Env::step`] returns.
@@ -73,7 +71,7 @@ pub enum EnvError {
     },
 }
 
-/// A discrete-action environment; [`make`] adds Gymnasium's time limit.
+/// A discrete-action environment; [`make_base`] adds Gymnasium's time limit.
 pub trait Env {
     /// Short name, as given on the command line.
     fn name(&self) -> &'static str;
@@ -116,18 +114,14 @@ pub fn check(env: &mut dyn Env) -> Result<(), EnvError> {
     env.take_error().map_or(Ok(()), Err)
 }
 
-/// Builds env `id` as Gymnasium registers it (with its time limit), its
-/// resets seeded by `seed`; a pixel env draws its state as `pixels` says.
-/// Fails only for a Gymnasium env whose child process cannot start.
-pub fn make(id: EnvId, seed: u64, pixels: PixelSettings) -> Result<Box<dyn Env>, EnvError> {
+/// Builds env `id`'s physics as Gymnasium registers it (with its time
+/// limit), its resets seeded by `seed`: a pixel id's underlying env, a
+/// Gymnasium env as its child process gives it. `crate::envs::make` adds
+/// the pixel view where the id asks for one. Fails only for a Gymnasium env
+/// whose child process cannot start, or a name no one registered.
+pub fn make_base(id: EnvId, seed: u64) -> Result<Box<dyn Env>, EnvError> {
     match id {
-        EnvId::Gym(name) => {
-            let env = Box::new(gym::GymEnv::new(name, seed)?);
-            return Ok(match gym::spec(name).and_then(|s| s.image_dims()) {
-                Some(dims) => Box::new(pixels::PixelEnv::from_images(env, name, dims, pixels)),
-                None => env,
-            });
-        }
+        EnvId::Gym(name) => return Ok(Box::new(gym::GymEnv::new(name, seed)?)),
         EnvId::Custom(name) => {
             return custom::make(name, seed).ok_or_else(|| EnvError::Failed {
                 env: name.to_string(),
@@ -142,12 +136,7 @@ pub fn make(id: EnvId, seed: u64, pixels: PixelSettings) -> Result<Box<dyn Env>,
         EnvId::Catch => (Box::new(Catch::new(seed)), catch::MAX_EPISODE_STEPS),
         _ => (Box::new(CartPole::new(seed)), cartpole::MAX_EPISODE_STEPS),
     };
-    let env = Box::new(TimeLimit::new(env, limit));
-    Ok(if id.is_pixels() {
-        Box::new(pixels::PixelEnv::new(env, id, pixels))
-    } else {
-        env
-    })
+    Ok(Box::new(TimeLimit::new(env, limit)))
 }
 
 /// Checks a user-given state: right length, all finite.
@@ -169,21 +158,4 @@ pub(crate) fn check_state(
         return Err(EnvError::StateNotFinite { env, value });
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn make_builds_every_id_with_its_time_limit() {
-        for id in EnvId::ALL {
-            let env = make(id, 0, PixelSettings::default()).expect("ours always build");
-            assert_eq!(env.name(), id.name());
-            assert!(env.max_episode_steps().is_some(), "{id}");
-        }
-        let pixels = make(EnvId::AcrobotPixels, 0, PixelSettings::default()).expect("builds");
-        assert_eq!(pixels.observation_dim(), 4 * 84 * 84);
-        assert_eq!(pixels.max_episode_steps(), Some(125));
-    }
 }

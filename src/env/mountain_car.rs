@@ -126,8 +126,7 @@ mod tests {
 
     #[test]
     fn reaching_the_flag_terminates_and_the_limit_truncates() {
-        let mut env =
-            crate::env::make(crate::env::EnvId::MountainCar, 0, Default::default()).expect("builds");
+        let mut env = crate::env::make_base(crate::env::EnvId::MountainCar, 0).expect("builds");
         env.set_state(&[0.49, 0.02]).ok();
         assert!(env.step(2).terminated);
         env.reset();

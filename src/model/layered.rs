@@ -157,15 +157,6 @@ pub struct LayeredNet {
     support: Tensor,
 }
 
-/// The conv layers of `network` as (filters, kernel, stride), and the width
-/// of the hidden FC layer that follows them.
-pub fn conv_shapes(network: Network) -> (&'static [(i64, i64, i64)], i64) {
-    match network {
-        Network::Nature => (&[(32, 8, 4), (64, 4, 2), (64, 3, 1)], 512),
-        Network::Cnn2013 | Network::Mlp => (&[(16, 8, 4), (32, 4, 2)], 256),
-    }
-}
-
 /// The conv layers of `network` on `stack` frames of `height` × `width`, drawn from
 /// `rng` (bias first, as libtorch's `nn::conv2d` draws), their flattened
 /// output width and the hidden FC width that follows.
@@ -176,7 +167,7 @@ fn conv_stack(
     (height, width): (i64, i64),
     rng: &mut InitRng,
 ) -> Result<(ConvStack, i64, i64), tch::TchError> {
-    let (shapes, fc) = conv_shapes(network);
+    let (shapes, fc) = network.conv_shapes();
     let (mut channels, mut rows, mut columns) = (stack, height, width);
     let mut layers = Vec::new();
     for (i, &(filters, kernel, stride)) in shapes.iter().enumerate() {

@@ -20,7 +20,7 @@
 //! a 600 × 400 scene): points are scaled on the way in and each pixel takes
 //! the exact area of the shape it covers (the pixel square clipped by the
 //! polygon), which is what averaging a finely drawn big frame over each
-//! small pixel gives (`env::pixels` tests it against that box filter).
+//! small pixel gives (`pixels` tests it against that box filter).
 
 use super::font;
 

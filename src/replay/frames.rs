@@ -47,6 +47,9 @@ pub struct FrameReplay {
     priorities: Option<Priorities>,
     scratch_obs: Vec<u8>,
     scratch_next: Vec<u8>,
+    /// DrQ's random shift of each sampled state: the frames' (width,
+    /// height) and the pad in pixels (`augment::random_shift`); None: off.
+    shift: Option<((usize, usize), usize)>,
 }
 
 impl FrameReplay {
@@ -78,6 +81,7 @@ impl FrameReplay {
             current_episode: None,
             priorities: sampling.priorities(capacity),
             sampling,
+            shift: None,
             scratch_obs: Vec::new(),
             scratch_next: Vec::new(),
         }
@@ -201,6 +205,13 @@ impl FrameReplay {
     /// A minibatch, `obs`/`next_obs` `[B, stack·frame_len]` u8, drawn as
     /// this buffer's sampling says (by priority: importance weights with
     /// exponent `beta`). The buffer must hold a transition.
+    /// With each sampled state (s and s′ apart) shifted by up to `pad`
+    /// pixels at random, DrQ's augmentation; frames are `width × height`.
+    pub fn with_shift(mut self, (width, height): (usize, usize), pad: usize) -> Self {
+        self.shift = (pad > 0).then_some(((width, height), pad));
+        self
+    }
+
     pub fn sample_weighted(&mut self, batch_size: usize, beta: f64, rng: &mut impl Rng) -> Batch {
         let stored = self.written.min(self.capacity as u64);
         let oldest = self.written - stored;
@@ -248,6 +259,11 @@ impl FrameReplay {
             if self.priorities.is_some() {
                 probabilities.push(probability);
                 slots.push(slot);
+            }
+        }
+        if let Some((size, pad)) = self.shift {
+            for states in [&mut obs, &mut next] {
+                super::augment::random_shift(states, size, self.stack, pad, rng);
             }
         }
         let (b, d) = (batch_size as i64, (self.stack * self.frame_len) as i64);

@@ -5,13 +5,13 @@ use std::time::Instant;
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use tch::Tensor;
 
 use super::{Outcome, open_log, status_line, write_plot};
 use crate::agent::DqnAgent;
 use crate::checkpoint::{self, Counters};
 use crate::config::Config;
 use crate::env::{self, Env};
+use crate::envs;
 use crate::error::{Error, Result};
 use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
 use crate::interrupt;
@@ -19,7 +19,7 @@ use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::model::{InitRng, QNetwork};
-use crate::replay::{Batch, FrameReplay, Replay, ReplayBuffer, Sampling, Transition, augment};
+use crate::replay::{Batch, FrameReplay, Replay, ReplayBuffer, Sampling, Transition};
 use crate::run_dir::RunDir;
 use crate::schedule;
 use crate::shaping::{Potential, Shaper};
@@ -83,7 +83,7 @@ impl<'a> DqnRun<'a> {
             .device
             .resolve()
             .map_err(|m| Error::Input(format!("config: {m}")))?;
-        let mut env = env::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
+        let mut env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
         let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
@@ -91,12 +91,13 @@ impl<'a> DqnRun<'a> {
         let sampling = Sampling::from_config(cfg);
         let buffer = if cfg.common.env.is_pixels() {
             let frame = cfg.pixels.frame_size * cfg.pixels.width();
-            Replay::Frames(FrameReplay::with_sampling(
-                cfg.dqn.buffer_size,
-                cfg.pixels.frame_stack,
-                frame,
-                sampling,
-            ))
+            Replay::Frames(
+                FrameReplay::with_sampling(cfg.dqn.buffer_size, cfg.pixels.frame_stack, frame, sampling)
+                    .with_shift(
+                        (cfg.pixels.width(), cfg.pixels.frame_size),
+                        cfg.pixels.augment_shift,
+                    ),
+            )
         } else {
             Replay::Vectors(ReplayBuffer::with_sampling(
                 cfg.dqn.buffer_size,
@@ -123,7 +124,7 @@ impl<'a> DqnRun<'a> {
             let resumed_seed = cfg.common.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
             rng = StdRng::seed_from_u64(resumed_seed);
             agent.reseed_noise(resumed_seed);
-            env = env::make(
+            env = envs::make(
                 cfg.common.env,
                 cfg.common.seed.wrapping_add(counters.global_step),
                 cfg.pixel_settings(),
@@ -165,12 +166,7 @@ impl<'a> DqnRun<'a> {
             last_step: false,
             last_td_loss: None,
             next_log_step: next_multiple(start_step, cfg.log.log_frequency),
-            shaper: Shaper {
-                env: cfg.common.env,
-                potential: cfg.common.shaping,
-                scale: cfg.common.shaping_scale,
-                gamma: cfg.common.gamma,
-            },
+            shaper: Shaper::from_config(cfg),
             saved_at: resume.then_some(start_step),
         })
     }
@@ -291,36 +287,15 @@ impl<'a> DqnRun<'a> {
                 .is_multiple_of(self.cfg.dqn.target_network_frequency)
     }
 
-    /// A minibatch from this run's replay, with this run's generator
-    /// (its states shifted at random where `augment_shift` asks).
+    /// A minibatch from this run's replay, with this run's generator (the
+    /// frame replay shifts its states where `augment_shift` asks).
     pub fn sample(&mut self) -> Batch {
         let beta = self.priority_beta();
-        let mut batch = self.buffer.sample(self.cfg.dqn.batch_size, beta, &mut self.rng);
-        let pad = self.cfg.pixels.augment_shift;
-        if pad > 0 && self.cfg.common.env.is_pixels() {
-            let p = &self.cfg.pixels;
-            let (size, stack) = ((p.width(), p.frame_size), p.frame_stack);
-            for states in [&mut batch.obs, &mut batch.next_obs] {
-                // The frame replay's states: contiguous u8 `[B, stack · height · width]`.
-                let n = states.numel();
-                let mut values = vec![0u8; n];
-                if states.f_copy_data(&mut values, n).is_ok() {
-                    augment::random_shift(&mut values, size, stack, pad, &mut self.rng);
-                    *states = Tensor::from_slice(&values).view(states.size().as_slice());
-                }
-            }
-        }
-        batch
+        self.buffer.sample(self.cfg.dqn.batch_size, beta, &mut self.rng)
     }
 
-    /// Prioritised replay's β now: from `priority_beta` at the start to 1
-    /// at `total_timesteps`, linearly (a run resumed with a larger budget
-    /// anneals over the new one, so its β steps back down at the resume).
     fn priority_beta(&self) -> f64 {
-        let cfg = self.cfg;
-        let done = self.counters.global_step as f64 / cfg.common.total_timesteps as f64;
-        let beta0 = cfg.rainbow.priority_beta;
-        beta0 + (1.0 - beta0) * done.min(1.0)
+        schedule::priority_beta(self.cfg, self.counters.global_step)
     }
 
     /// The step's end: whether it was the last one.
@@ -561,20 +536,7 @@ impl<'a> DqnRun<'a> {
 
 /// Greedy returns of `net` on fresh envs seeded `seed + seed_offset`.
 fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<Vec<f64>> {
-    let mut env = env::make(
-        cfg.common.env,
-        cfg.common.seed.wrapping_add(seed_offset),
-        cfg.pixel_settings(),
-    )?;
-    let policy = |obs: &[f32]| net.greedy_action(obs);
-    let mut ignore = |_: greedy::Moment| Ok(());
-    greedy::episode_returns_with(
-        env.as_mut(),
-        &policy,
-        episodes,
-        cfg.eval.eval_max_steps,
-        &mut ignore,
-    )
+    greedy::returns_on_fresh_env(cfg, &|obs: &[f32]| net.greedy_action(obs), seed_offset, episodes)
 }
 
 /// The first multiple of `every` after `step`.

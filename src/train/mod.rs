@@ -24,7 +24,7 @@
 //! there with an empty replay buffer and a fresh episode.
 
 mod dqn;
-mod tabular;
+pub mod tabular;
 
 pub use dqn::DqnRun;
 

@@ -6,17 +6,23 @@
 
 use std::time::Instant;
 
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
 use super::{Outcome, open_log, status_line, write_plot};
-use crate::agent::tabular::{self, EpisodeEnd, Flow, QTable};
-use crate::config::Config;
-use crate::env;
+use crate::agent::tabular::{self, QTable};
+use crate::config::{Algo, Config};
+use crate::env::Env;
 use crate::env::discretize::Discretizer;
+use crate::envs;
 use crate::error::{Error, Result};
 use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
 use crate::interrupt;
 use crate::metrics::MetricsCsv;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::run_dir::RunDir;
+use crate::schedule;
+use crate::shaping::Shaper;
 
 /// Trains the table `cfg` describes into `run`.
 pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome> {
@@ -88,7 +94,7 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
             },
         )
     };
-    let result = tabular::train(cfg, &mut on_episode)?;
+    let result = learn(cfg, &mut on_episode)?;
     progress.finish();
     result.table.save(&run.latest())?;
     let (kept, evaluated) = match &best {
@@ -134,13 +140,216 @@ fn greedy_returns(
     seed_offset: u64,
     episodes: usize,
 ) -> Result<Vec<f64>> {
-    let seed = cfg.common.seed.wrapping_add(seed_offset);
-    let mut env = env::make(cfg.common.env, seed, cfg.pixel_settings())?;
-    Ok(tabular::greedy_returns(
-        table,
-        disc,
-        env.as_mut(),
+    greedy::returns_on_fresh_env(
+        cfg,
+        &|obs: &[f32]| table.greedy(disc.index(obs)),
+        seed_offset,
         episodes,
-        cfg.eval.eval_max_steps,
-    ))
+    )
+}
+
+/// One finished episode, as the training loop sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct EpisodeEnd {
+    /// 1-based episode number.
+    pub episode: u64,
+    pub step: u64,
+    /// Unshaped return.
+    pub episodic_return: f64,
+    pub length: u64,
+    pub epsilon: f64,
+}
+
+/// What the per-episode callback tells the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    Stop,
+}
+
+/// A finished tabular run.
+pub struct TabularRun {
+    pub table: QTable,
+    pub steps: u64,
+    /// Unshaped episode returns.
+    pub returns: Vec<f64>,
+}
+
+/// Learns a table as `cfg` says (`cfg.common.algo` is Q-learning or SARSA), calling
+/// `on_episode` after every episode; stops at `total_timesteps`,
+/// `max_episodes`, or when `on_episode` says so.
+pub fn learn(
+    cfg: &Config,
+    on_episode: &mut dyn FnMut(&EpisodeEnd, &QTable) -> Result<Flow>,
+) -> Result<TabularRun> {
+    let disc = cfg
+        .discretizer()
+        .map_err(|m| Error::Input(format!("config: {m}")))?;
+    let mut env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
+    let shaper = Shaper::from_config(cfg);
+    let mut rng = StdRng::seed_from_u64(cfg.common.seed);
+    let n_actions = env.n_actions();
+    let mut table = QTable::new(disc.n_states(), n_actions, cfg.tabular.q_init);
+    let (alpha, gamma) = (cfg.common.learning_rate, cfg.common.gamma);
+    let sarsa = cfg.common.algo == Algo::Sarsa;
+    let shaping = shaper.potential != crate::shaping::Potential::None;
+    let max_episodes = if cfg.common.max_episodes == 0 {
+        u64::MAX
+    } else {
+        cfg.common.max_episodes
+    };
+
+    let mut returns = Vec::new();
+    let mut step = 0u64;
+    'episodes: while step < cfg.common.total_timesteps && (returns.len() as u64) < max_episodes {
+        let episodes = returns.len() as u64;
+        // ε-greedy with ε of the step the action is taken at, `taken` + 1
+        // (the linear schedule moves within an episode, as DQN's does).
+        let act = |table: &QTable, s: usize, taken: u64, rng: &mut StdRng| {
+            if rng.random::<f64>() < schedule::epsilon(cfg, taken + 1, episodes) {
+                rng.random_range(0..n_actions)
+            } else {
+                table.greedy(s)
+            }
+        };
+        let mut s = disc.index(&env.reset());
+        // The internal state, which the potential reads (kept only when shaping).
+        let internal = |env: &dyn Env| if shaping { env.state() } else { Vec::new() };
+        let mut obs_state = internal(env.as_ref());
+        let mut a = act(&table, s, step, &mut rng);
+        let (mut total, mut length) = (0.0, 0u64);
+        loop {
+            let result = env.step(a);
+            step += 1;
+            length += 1;
+            total += result.reward;
+            let s2 = disc.index(&result.obs);
+            let next_state = internal(env.as_ref());
+            let reward = result.reward + shaper.bonus(&obs_state, &next_state, result.terminated);
+            // SARSA's target is Q(s′, a′), so it picks a′ before updating;
+            // Q-learning picks its next action after the update, from the
+            // table as it is then (it matters when s′ is in the same bin as s).
+            let sarsa_next = sarsa.then(|| act(&table, s2, step, &mut rng));
+            let bootstrap = tabular::bootstrap(&table, s2, result.terminated, sarsa_next);
+            tabular::td_update(
+                &mut table.values[s * n_actions + a],
+                alpha,
+                reward,
+                gamma,
+                bootstrap,
+            );
+            if result.done() || step >= cfg.common.total_timesteps {
+                break;
+            }
+            a = sarsa_next.unwrap_or_else(|| act(&table, s2, step, &mut rng));
+            (s, obs_state) = (s2, next_state);
+        }
+        // ε of the episode's last action.
+        let epsilon = schedule::epsilon(cfg, step, episodes);
+        returns.push(total);
+        let end = EpisodeEnd {
+            episode: returns.len() as u64,
+            step,
+            episodic_return: total,
+            length,
+            epsilon,
+        };
+        if on_episode(&end, &table)? == Flow::Stop {
+            break 'episodes;
+        }
+    }
+    Ok(TabularRun {
+        table,
+        steps: step,
+        returns,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mountaincar(overrides: &[&str]) -> Config {
+        let mut o = vec![
+            "env=mountaincar",
+            "algo=qlearning",
+            "bins=[20, 20]",
+            "learning_rate=0.1",
+            "gamma=0.99",
+            "total_timesteps=100000000",
+            "epsilon_schedule=linear",
+            "start_e=0.1",
+            "end_e=0.0",
+            "exploration_fraction=0.5",
+        ];
+        o.extend_from_slice(overrides);
+        let o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
+        // Every other key at its default (an empty file).
+        crate::config::load_or(None, "", &o).expect("config")
+    }
+
+    #[test]
+    fn the_same_seed_learns_the_same_table() {
+        let cfg = mountaincar(&["max_episodes=50"]);
+        let mut go = |_: &EpisodeEnd, _: &QTable| Ok(Flow::Continue);
+        let a = learn(&cfg, &mut go).expect("runs");
+        let b = learn(&cfg, &mut go).expect("runs");
+        assert_eq!(a.returns, b.returns);
+        assert_eq!(a.table, b.table);
+        assert_eq!(a.returns.len(), 50);
+    }
+
+    #[test]
+    fn sarsa_and_shaping_run_and_report_unshaped_returns() {
+        let cfg = mountaincar(&[
+            "algo=sarsa",
+            "max_episodes=20",
+            "shaping=energy",
+            "shaping_scale=100",
+        ]);
+        let mut go = |_: &EpisodeEnd, _: &QTable| Ok(Flow::Continue);
+        let run = learn(&cfg, &mut go).expect("runs");
+        // Every reported return is a whole number of −1 steps in [−200, −1].
+        assert!(
+            run.returns
+                .iter()
+                .all(|&r| (-200.0..=-1.0).contains(&r) && r.fract() == 0.0)
+        );
+    }
+
+    #[test]
+    fn q_learning_acts_on_the_row_it_just_updated() {
+        // One bin: every state is the same row. Greedy from a zero table,
+        // each −1 update makes the action just taken the worst, so the
+        // next greedy pick, made after the update, is another action: three
+        // steps try all three. (Picking a′ before the update repeats action 0.)
+        let cfg = mountaincar(&["bins=[1, 1]", "start_e=0", "end_e=0", "total_timesteps=3"]);
+        let mut go = |_: &EpisodeEnd, _: &QTable| Ok(Flow::Continue);
+        let run = learn(&cfg, &mut go).expect("runs");
+        assert!(
+            run.table.values.iter().all(|&q| q < 0.0),
+            "{:?}",
+            run.table.values
+        );
+    }
+
+    #[test]
+    fn the_linear_epsilon_moves_within_an_episode() {
+        // ε from 1 to 0 over 400 steps: MountainCar's first episode (200
+        // steps, never at the flag this early) ends with ε at 0.5, not at
+        // the 1.0 it started with.
+        let cfg = mountaincar(&[
+            "total_timesteps=400",
+            "exploration_fraction=1",
+            "start_e=1",
+            "end_e=0",
+        ]);
+        let mut ends = Vec::new();
+        let mut record = |end: &EpisodeEnd, _: &QTable| {
+            ends.push((end.length, end.epsilon));
+            Ok(Flow::Continue)
+        };
+        learn(&cfg, &mut record).expect("runs");
+        assert_eq!(ends.first().copied(), Some((200, 0.5)), "{ends:?}");
+    }
 }

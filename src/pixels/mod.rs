@@ -21,7 +21,7 @@
 
 use std::collections::VecDeque;
 
-use super::{Env, EnvError, EnvId, Step};
+use crate::env::{Env, EnvError, EnvId, Step};
 use crate::render::{self, Canvas, Scene};
 
 /// How the wrapper turns states into observations.
@@ -477,7 +477,7 @@ mod tests {
                     action_repeat: 1,
                     crop: (crop != whole).then_some(crop),
                 };
-                let mut env = crate::env::make(id, 0, settings).expect("builds");
+                let mut env = crate::envs::make(id, 0, settings).expect("builds");
                 let (mut worst, mut total, mut count) = (0f64, 0f64, 0usize);
                 let mut off = 0usize;
                 for _ in 0..20 {
