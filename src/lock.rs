@@ -3,7 +3,8 @@
 //! `.trainer.lock` (`flock(2)`, exclusive, never waited for) for as long as
 //! it writes there; a second writer is refused in one line that names the
 //! holder's pid. A single run inside a group folder also holds the group's
-//! lock, so `--resume GROUP/seed` cannot run beside `--resume GROUP`.
+//! lock (`group::lock_run_folder`), so `--resume GROUP/seed` cannot run
+//! beside `--resume GROUP`.
 //!
 //! The kernel drops a `flock` when the process holding it ends, however it
 //! ends (SIGKILL included), so a lock file left by a killed process is
@@ -79,23 +80,6 @@ impl FolderLock {
             dir: dir.to_path_buf(),
         })
     }
-}
-
-/// The locks a command writing into the run folder `dir` holds: the
-/// folder's own and, when the folder is a member of a group, the group's.
-#[derive(Debug)]
-pub struct RunLocks {
-    _held: Vec<FolderLock>,
-}
-
-/// Locks the run folder `dir` and the group folder around it, if any.
-pub fn run_folder(dir: &Path) -> Result<RunLocks> {
-    let mut held = Vec::new();
-    if let Some(parent) = dir.parent().filter(|p| crate::group::Group::is_group(p)) {
-        held.push(FolderLock::acquire(parent)?);
-    }
-    held.push(FolderLock::acquire(dir)?);
-    Ok(RunLocks { _held: held })
 }
 
 #[cfg(test)]

@@ -87,16 +87,6 @@ pub struct Shaper {
 }
 
 impl Shaper {
-    /// The shaping `cfg` asks for (`shaping`, `shaping_scale`, its env and γ).
-    pub fn from_config(cfg: &crate::config::Config) -> Self {
-        Self {
-            env: cfg.common.env,
-            potential: cfg.common.shaping,
-            scale: cfg.common.shaping_scale,
-            gamma: cfg.common.gamma,
-        }
-    }
-
     /// F = γ Φ(s') − Φ(s), with Φ(s') = 0 when s' is terminal.
     pub fn bonus(&self, state: &[f64], next_state: &[f64], terminated: bool) -> f64 {
         if self.potential == Potential::None {

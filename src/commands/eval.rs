@@ -160,7 +160,11 @@ pub fn run(args: EvalArgs) -> anyhow::Result<u8> {
     };
     // eval.json and the GIF's copy go into the run folder: one writer at a
     // time. A folder this process may not write is still evaluated.
-    let _lock = match opts.run.is_dir().then(|| crate::lock::run_folder(&opts.run)) {
+    let _lock = match opts
+        .run
+        .is_dir()
+        .then(|| crate::group::lock_run_folder(&opts.run))
+    {
         Some(Ok(lock)) => Some(lock),
         Some(Err(e @ Error::Input(_))) => return Err(e.into()),
         _ => None,

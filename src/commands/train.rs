@@ -115,7 +115,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
             // the run starts again in its folder, from its own config.
             let cfg = load_resumed(&RunDir { root: dir.clone() }.config(), &overrides)?;
             preflight(&cfg, 1)?;
-            let lock = lock::run_folder(dir)?;
+            let lock = crate::group::lock_run_folder(dir)?;
             let run = RunDir::create(Some(dir), &cfg, true)?;
             if !args.quiet {
                 eprintln!(
@@ -130,7 +130,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
             let run = RunDir::open(dir)?;
             let cfg = load_resumed(&run.config(), &overrides)?;
             preflight(&cfg, 1)?;
-            let lock = lock::run_folder(&run.root)?;
+            let lock = crate::group::lock_run_folder(&run.root)?;
             run.write_config(&cfg)?;
             (cfg, run, lock)
         }
@@ -148,7 +148,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
                 ))
                 .into());
             }
-            let lock = lock::run_folder(&root)?;
+            let lock = crate::group::lock_run_folder(&root)?;
             let run = RunDir::create(Some(&root), &cfg, args.force)?;
             (cfg, run, lock)
         }

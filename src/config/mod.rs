@@ -178,6 +178,16 @@ impl Config {
         Ok(())
     }
 
+    /// The reward shaping this run asks for (`shaping`, `shaping_scale`, its env and γ).
+    pub fn shaper(&self) -> crate::shaping::Shaper {
+        crate::shaping::Shaper {
+            env: self.common.env,
+            potential: self.common.shaping,
+            scale: self.common.shaping_scale,
+            gamma: self.common.gamma,
+        }
+    }
+
     /// Keys a network learner's run does not use, with what would use them
     /// (`priority_alpha` without prioritised replay, `loss` under C51):
     /// refused where a user gave them, left out of the `config.toml` a run writes.

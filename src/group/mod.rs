@@ -184,6 +184,23 @@ fn unix_seconds() -> u64 {
         .map_or(0, |d| d.as_secs())
 }
 
+/// The locks a command writing into the run folder `dir` holds: the
+/// folder's own and, when the folder is a member of a group, the group's.
+#[derive(Debug)]
+pub struct RunLocks {
+    _held: Vec<crate::lock::FolderLock>,
+}
+
+/// Locks the run folder `dir` and the group folder around it, if any.
+pub fn lock_run_folder(dir: &Path) -> Result<RunLocks> {
+    let mut held = Vec::new();
+    if let Some(parent) = dir.parent().filter(|p| Group::is_group(p)) {
+        held.push(crate::lock::FolderLock::acquire(parent)?);
+    }
+    held.push(crate::lock::FolderLock::acquire(dir)?);
+    Ok(RunLocks { _held: held })
+}
+
 /// `cfg` with `seed`.
 pub fn with_seed(cfg: &Config, seed: u64) -> Config {
     let mut cfg = cfg.clone();

@@ -166,7 +166,7 @@ impl<'a> DqnRun<'a> {
             last_step: false,
             last_td_loss: None,
             next_log_step: next_multiple(start_step, cfg.log.log_frequency),
-            shaper: Shaper::from_config(cfg),
+            shaper: cfg.shaper(),
             saved_at: resume.then_some(start_step),
         })
     }

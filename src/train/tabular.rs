@@ -22,7 +22,6 @@ use crate::metrics::MetricsCsv;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::run_dir::RunDir;
 use crate::schedule;
-use crate::shaping::Shaper;
 
 /// Trains the table `cfg` describes into `run`.
 pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome> {
@@ -186,7 +185,7 @@ pub fn learn(
         .discretizer()
         .map_err(|m| Error::Input(format!("config: {m}")))?;
     let mut env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
-    let shaper = Shaper::from_config(cfg);
+    let shaper = cfg.shaper();
     let mut rng = StdRng::seed_from_u64(cfg.common.seed);
     let n_actions = env.n_actions();
     let mut table = QTable::new(disc.n_states(), n_actions, cfg.tabular.q_init);
