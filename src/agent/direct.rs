@@ -87,6 +87,73 @@ fn column_sums(m: &[f32], rows: usize, out: &mut [f32]) {
     }
 }
 
+/// The forward pass of `layers` (weight, bias) on `rows` rows of `input`:
+/// each layer's output, ReLU'd but the last, into `outs`.
+fn forward(
+    blas: Blas,
+    layers: &[(&[f32], &[f32])],
+    widths: &[usize],
+    input: &[f32],
+    outs: &mut [Aligned],
+    rows: usize,
+) {
+    let last = layers.len() - 1;
+    for (l, &(w, bias)) in layers.iter().enumerate() {
+        let (below, here) = outs.split_at_mut(l);
+        let x = match below.last() {
+            None => input,
+            Some(h) => h.as_slice(),
+        };
+        let z = &mut here[0].as_mut_slice()[..rows * widths[l + 1]];
+        blas.linear(&x[..rows * widths[l]], w, bias, z, rows);
+        if l < last {
+            relu(z);
+        }
+    }
+}
+
+/// What the online forward pass left for the backward one: its input
+/// (s first) and each layer's output, over `rows` rows of s.
+struct Passes<'a> {
+    x: &'a [f32],
+    outs: &'a [Aligned],
+    rows: usize,
+}
+
+/// Back through the layers from ∂loss/∂Q (in `dz`), each weight and bias
+/// gradient straight into the optimiser's buffer (`grads`); `dz` and `dh`
+/// take turns as ∂loss/∂z of the layer being stepped back through.
+fn backward(
+    blas: Blas,
+    online: &[(&[f32], &[f32])],
+    widths: &[usize],
+    passes: Passes,
+    grads: &mut [(&mut [f32], &mut [f32])],
+    (dz, dh): (&mut Aligned, &mut Aligned),
+) {
+    let b = passes.rows;
+    for l in (0..online.len()).rev() {
+        let (fan_in, fan_out) = (widths[l], widths[l + 1]);
+        let (grad_weight, grad_bias) = &mut grads[l];
+        let h = match l {
+            0 => &passes.x[..b * fan_in],
+            _ => &passes.outs[l - 1].as_slice()[..b * fan_in],
+        };
+        let dz_l = &dz.as_slice()[..b * fan_out];
+        blas.weight_gradient(dz_l, h, grad_weight, b);
+        column_sums(dz_l, b, grad_bias);
+        if l > 0 {
+            let dh_l = &mut dh.as_mut_slice()[..b * fan_in];
+            blas.input_gradient(dz_l, online[l].0, dh_l, b);
+            // h = relu(z) > 0 exactly where z > 0 (threshold_backward).
+            for (g, &v) in dh_l.iter_mut().zip(h) {
+                *g = if v <= 0.0 { 0.0 } else { *g };
+            }
+            std::mem::swap(dz, dh);
+        }
+    }
+}
+
 /// The online and target layers of a plain MLP and the update's buffers.
 pub struct DirectUpdate {
     blas: Blas,
@@ -263,69 +330,47 @@ impl DirectUpdate {
         let x = self.x.as_mut_slice();
         x[..b * obs_dim].copy_from_slice(obs);
         x[b * obs_dim..].copy_from_slice(next_obs);
-        let last = online.len() - 1;
-        let blas = self.blas;
-
-        // The target net on s′.
-        for (l, &(w, bias)) in target.iter().enumerate() {
-            let (below, here) = self.target_out.split_at_mut(l);
-            let input = match below.last() {
-                None => &self.x.as_slice()[b * obs_dim..],
-                Some(h) => h.as_slice(),
-            };
-            let z = here[0].as_mut_slice();
-            blas.linear(input, w, bias, z, b);
-            if l < last {
-                relu(z);
-            }
-        }
+        let (blas, widths) = (self.blas, &self.widths);
+        forward(
+            blas,
+            &target,
+            widths,
+            &self.x.as_slice()[b * obs_dim..],
+            &mut self.target_out,
+            b,
+        );
         // The online net on s and s′ (s alone for DQN).
         let online_rows = match rule {
             Target::Double => 2 * b,
             Target::Dqn => b,
         };
-        for (l, &(w, bias)) in online.iter().enumerate() {
-            let (below, here) = self.online_out.split_at_mut(l);
-            let input = match below.last() {
-                None => self.x.as_slice(),
-                Some(h) => h.as_slice(),
-            };
-            let width = self.widths[l];
-            let z = &mut here[0].as_mut_slice()[..online_rows * self.widths[l + 1]];
-            blas.linear(&input[..online_rows * width], w, bias, z, online_rows);
-            if l < last {
-                relu(z);
-            }
-        }
-
+        forward(
+            blas,
+            &online,
+            widths,
+            self.x.as_slice(),
+            &mut self.online_out,
+            online_rows,
+        );
+        let last = online.len() - 1;
         let q_out = self.online_out[last].as_slice();
         let next_q_online = rule.needs_online_next().then(|| &q_out[b * n..2 * b * n]);
         let y = rows.targets(rule, self.target_out[last].as_slice(), next_q_online, n, gamma);
         let (q, dq) = rows.q_and_gradient(&q_out[..b * n], &y, n, loss);
-
-        // Back through the layers, each weight and bias gradient straight
-        // into the optimiser's buffer.
         self.dz.as_mut_slice()[..b * n].copy_from_slice(&dq);
-        for l in (0..=last).rev() {
-            let (fan_in, fan_out) = (self.widths[l], self.widths[l + 1]);
-            let (grad_weight, grad_bias) = &mut grads[l];
-            let h = match l {
-                0 => &self.x.as_slice()[..b * fan_in],
-                _ => &self.online_out[l - 1].as_slice()[..b * fan_in],
-            };
-            let dz = &self.dz.as_slice()[..b * fan_out];
-            blas.weight_gradient(dz, h, grad_weight, b);
-            column_sums(dz, b, grad_bias);
-            if l > 0 {
-                let dh = &mut self.dh.as_mut_slice()[..b * fan_in];
-                blas.input_gradient(dz, online[l].0, dh, b);
-                // h = relu(z) > 0 exactly where z > 0 (threshold_backward).
-                for (g, &v) in dh.iter_mut().zip(h) {
-                    *g = if v <= 0.0 { 0.0 } else { *g };
-                }
-                std::mem::swap(&mut self.dz, &mut self.dh);
-            }
-        }
+        let passes = Passes {
+            x: self.x.as_slice(),
+            outs: &self.online_out,
+            rows: b,
+        };
+        backward(
+            blas,
+            &online,
+            widths,
+            passes,
+            &mut grads,
+            (&mut self.dz, &mut self.dh),
+        );
         Ok((q, y))
     }
 }

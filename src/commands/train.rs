@@ -76,6 +76,53 @@ pub struct TrainArgs {
 /// prints the report; the exit code is 130 when Ctrl-C stopped the run,
 /// 143 when SIGTERM did.
 pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
+    let overrides = overrides_of(&args)?;
+    if let Some(dir) = args.resume.as_deref().filter(|d| Group::is_group(d)) {
+        return resume_group(dir, &overrides, &args);
+    }
+    if let Some(seeds) = &args.seeds {
+        return train_group(seeds, &overrides, &args);
+    }
+    let Opened {
+        cfg,
+        run,
+        resume,
+        _lock,
+    } = open_run_folder(&args, &overrides)?;
+    interrupt::install();
+    if !args.quiet {
+        eprintln!(
+            "{} {} on {} (seed {}) for up to {} steps in {}{}",
+            if resume { "resuming" } else { "training" },
+            cfg.common.algo,
+            cfg.common.env,
+            cfg.common.seed,
+            cfg.common.total_timesteps,
+            run.root.display(),
+            update_note(&cfg)?
+        );
+    }
+    let outcome = train::train(&cfg, &run, verbosity(&args), resume)?;
+    if outcome.interrupted {
+        eprintln!(
+            "interrupted ({}) at step {} (episode {}); saved {}, {} and {}; continue with: trainer train --resume {}",
+            interrupt::signal_name(),
+            outcome.steps,
+            outcome.episodes,
+            run.latest().display(),
+            run.resume_state().display(),
+            run.rewards_png().display(),
+            run.root.display()
+        );
+        return Ok(interrupt::exit_code());
+    }
+    report(&outcome, &run)?;
+    Ok(0)
+}
+
+/// The flags that stand for config keys as `key=value` overrides, then
+/// `--set`'s in order; flags that do not go together refused.
+fn overrides_of(args: &TrainArgs) -> Result<Vec<String>> {
     let mut overrides = Vec::new();
     if let Some(algo) = args.algo {
         overrides.push(format!("algo={algo}"));
@@ -94,26 +141,32 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     }
     overrides.extend(args.overrides.iter().cloned());
     if let (Some(_), Some(set)) = (&args.seeds, config::last_set(&args.overrides, "seed")) {
-        return Err(Error::Input(format!("--set {set}: the seeds come from --seeds")).into());
+        return Err(Error::Input(format!("--set {set}: the seeds come from --seeds")));
     }
     let group_resume = args.resume.as_deref().is_some_and(Group::is_group);
     if args.jobs.is_some() && args.seeds.is_none() && !group_resume {
-        return Err(
-            Error::Input("--jobs applies to a group of seeds (--seeds, or --resume GROUP)".into()).into(),
-        );
+        return Err(Error::Input(
+            "--jobs applies to a group of seeds (--seeds, or --resume GROUP)".into(),
+        ));
     }
-    if let Some(dir) = args.resume.as_deref().filter(|d| Group::is_group(d)) {
-        return resume_group(dir, &overrides, &args);
-    }
-    if let Some(seeds) = &args.seeds {
-        return train_group(seeds, &overrides, &args);
-    }
-    let mut resume = args.resume.is_some();
-    let (cfg, run, _lock) = match &args.resume {
+    Ok(overrides)
+}
+
+/// A single run's folder, locked, with its config: resumed, started again
+/// (killed before its first checkpoint), or new.
+struct Opened {
+    cfg: Config,
+    run: RunDir,
+    resume: bool,
+    _lock: crate::group::RunLocks,
+}
+
+fn open_run_folder(args: &TrainArgs, overrides: &[String]) -> Result<Opened> {
+    let (cfg, run, resume, lock) = match &args.resume {
         Some(dir) if RunDir::never_saved(dir) => {
             // Killed before its first checkpoint: nothing to continue, so
             // the run starts again in its folder, from its own config.
-            let cfg = load_resumed(&RunDir { root: dir.clone() }.config(), &overrides)?;
+            let cfg = load_resumed(&RunDir { root: dir.clone() }.config(), overrides)?;
             preflight(&cfg, 1)?;
             let lock = crate::group::lock_run_folder(dir)?;
             let run = RunDir::create(Some(dir), &cfg, true)?;
@@ -123,19 +176,18 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
                     dir.display()
                 );
             }
-            resume = false;
-            (cfg, run, lock)
+            (cfg, run, false, lock)
         }
         Some(dir) => {
             let run = RunDir::open(dir)?;
-            let cfg = load_resumed(&run.config(), &overrides)?;
+            let cfg = load_resumed(&run.config(), overrides)?;
             preflight(&cfg, 1)?;
             let lock = crate::group::lock_run_folder(&run.root)?;
             run.write_config(&cfg)?;
-            (cfg, run, lock)
+            (cfg, run, true, lock)
         }
         None => {
-            let cfg = config::load_or(args.config.as_deref(), builtin(&args), &overrides)?;
+            let cfg = config::load_or(args.config.as_deref(), builtin(args), overrides)?;
             preflight(&cfg, 1)?;
             let root = args
                 .run_dir
@@ -145,43 +197,24 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
                 return Err(Error::Input(format!(
                     "run folder {} exists and is not a folder",
                     root.display()
-                ))
-                .into());
+                )));
             }
             let lock = crate::group::lock_run_folder(&root)?;
             let run = RunDir::create(Some(&root), &cfg, args.force)?;
-            (cfg, run, lock)
+            (cfg, run, false, lock)
         }
     };
-    interrupt::install();
-    let verbosity = verbosity(&args);
-    if !args.quiet {
-        eprintln!(
-            "{} {} on {} (seed {}) for up to {} steps in {}{}",
-            if resume { "resuming" } else { "training" },
-            cfg.common.algo,
-            cfg.common.env,
-            cfg.common.seed,
-            cfg.common.total_timesteps,
-            run.root.display(),
-            update_note(&cfg)?
-        );
-    }
-    let outcome = train::train(&cfg, &run, verbosity, resume)?;
-    if outcome.interrupted {
-        eprintln!(
-            "interrupted ({}) at step {} (episode {}); saved {}, {} and {}; continue with: trainer train --resume {}",
-            interrupt::signal_name(),
-            outcome.steps,
-            outcome.episodes,
-            run.latest().display(),
-            run.resume_state().display(),
-            run.rewards_png().display(),
-            run.root.display()
-        );
-        return Ok(interrupt::exit_code());
-    }
-    let summary = outcome.eval_summary(&run);
+    Ok(Opened {
+        cfg,
+        run,
+        resume,
+        _lock: lock,
+    })
+}
+
+/// The three lines of a finished run, then its `eval.json`.
+fn report(outcome: &train::Outcome, run: &RunDir) -> anyhow::Result<()> {
+    let summary = outcome.eval_summary(run);
     let (mean, std) = (summary.mean, summary.std);
     println!(
         "trained {} steps, {} episodes in {:.1} s{}",
@@ -203,7 +236,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     summary
         .write(&run.eval_json())
         .context("trained and evaluated as printed above, but eval.json was not written")?;
-    Ok(0)
+    Ok(())
 }
 
 /// Keys a resumed run keeps from its own config.toml: they shape the
