@@ -71,15 +71,7 @@ fn load_with(
     overrides: &[String],
     inapplicable: Inapplicable,
 ) -> Result<Config, ConfigError> {
-    let file = match path {
-        Some(p) => format!("config {}", p.display()),
-        None => "built-in default config".to_string(),
-    };
-    let text = match path {
-        Some(p) => std::fs::read_to_string(p)
-            .map_err(|e| ConfigError::new(file.clone(), format!("cannot read: {e}")))?,
-        None => default_text.to_string(),
-    };
+    let (file, text) = read_source(path, default_text)?;
     let mut table = parse_table(&file, &text)?;
     if let Some(key) = table.keys().find(|k| !known_keys().contains(k)) {
         return Err(ConfigError::new(file, unknown_key(key)));
@@ -136,25 +128,43 @@ fn load_with(
             load_with(path, default_text, &[], Inapplicable::Refuse)
         })?;
     }
-    if inapplicable == Inapplicable::Refuse
-        && PixelKeys::applies(&config.common).is_ok()
-        && config.dqn.network.is_conv()
-    {
-        let p = &config.pixels;
-        let net = config.dqn.network;
-        let rows = if p.frame_width == 0 {
-            "rows and columns"
-        } else {
-            "rows"
-        };
-        super::conv_sees_whole_frame(net, ("frame_size", rows), p.frame_size)
-            .and_then(|()| match p.frame_width {
-                0 => Ok(()),
-                width => super::conv_sees_whole_frame(net, ("frame_width", "columns"), width),
-            })
-            .map_err(|m| sources.blame_message(m))?;
+    if inapplicable == Inapplicable::Refuse {
+        conv_covers_the_frame(&config).map_err(|m| sources.blame_message(m))?;
     }
     Ok(config)
+}
+
+/// The name a message blames for the file's values, and the file's text
+/// (the built-in `default_text` when there is no `path`).
+fn read_source(path: Option<&Path>, default_text: &str) -> Result<(String, String), ConfigError> {
+    let file = match path {
+        Some(p) => format!("config {}", p.display()),
+        None => "built-in default config".to_string(),
+    };
+    let text = match path {
+        Some(p) => std::fs::read_to_string(p)
+            .map_err(|e| ConfigError::new(file.clone(), format!("cannot read: {e}")))?,
+        None => default_text.to_string(),
+    };
+    Ok((file, text))
+}
+
+/// A conv net on a pixel env must see its frames to the edge, rows and columns.
+fn conv_covers_the_frame(config: &Config) -> Result<(), String> {
+    if PixelKeys::applies(&config.common).is_err() || !config.dqn.network.is_conv() {
+        return Ok(());
+    }
+    let p = &config.pixels;
+    let net = config.dqn.network;
+    let rows = if p.frame_width == 0 {
+        "rows and columns"
+    } else {
+        "rows"
+    };
+    super::conv_sees_whole_frame(net, ("frame_size", rows), p.frame_size).and_then(|()| match p.frame_width {
+        0 => Ok(()),
+        width => super::conv_sees_whole_frame(net, ("frame_width", "columns"), width),
+    })
 }
 
 /// A key the run does not use (`noisy_sigma` without noisy nets) is refused

@@ -88,24 +88,7 @@ impl<'a> DqnRun<'a> {
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
         let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
-        let sampling = Sampling::from_config(cfg);
-        let buffer = if cfg.common.env.is_pixels() {
-            let frame = cfg.pixels.frame_size * cfg.pixels.width();
-            Replay::Frames(
-                FrameReplay::with_sampling(cfg.dqn.buffer_size, cfg.pixels.frame_stack, frame, sampling)
-                    .with_shift(
-                        (cfg.pixels.width(), cfg.pixels.frame_size),
-                        cfg.pixels.augment_shift,
-                    ),
-            )
-        } else {
-            Replay::Vectors(ReplayBuffer::with_sampling(
-                cfg.dqn.buffer_size,
-                obs_dim,
-                sampling,
-            ))
-        };
-
+        let buffer = replay_for(cfg, obs_dim);
         let mut counters = Counters::default();
         let mut returns = Vec::new();
         let mut rng = StdRng::seed_from_u64(cfg.common.seed);
@@ -537,6 +520,26 @@ impl<'a> DqnRun<'a> {
 /// Greedy returns of `net` on fresh envs seeded `seed + seed_offset`.
 fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<Vec<f64>> {
     greedy::returns_on_fresh_env(cfg, &|obs: &[f32]| net.greedy_action(obs), seed_offset, episodes)
+}
+
+/// The replay `cfg` asks for: frames for a pixel env (shifted where
+/// `augment_shift` says), vectors of `obs_dim` otherwise.
+fn replay_for(cfg: &Config, obs_dim: usize) -> Replay {
+    let sampling = Sampling::from_config(cfg);
+    let p = &cfg.pixels;
+    if cfg.common.env.is_pixels() {
+        let frame = p.frame_size * p.width();
+        Replay::Frames(
+            FrameReplay::with_sampling(cfg.dqn.buffer_size, p.frame_stack, frame, sampling)
+                .with_shift((p.width(), p.frame_size), p.augment_shift),
+        )
+    } else {
+        Replay::Vectors(ReplayBuffer::with_sampling(
+            cfg.dqn.buffer_size,
+            obs_dim,
+            sampling,
+        ))
+    }
 }
 
 /// The first multiple of `every` after `step`.
