@@ -276,11 +276,8 @@ fn load_resumed(path: &Path, overrides: &[String]) -> Result<Config> {
             continue;
         };
         let value = value.trim();
-        let given = format!("v = {value}")
-            .parse::<toml::Table>()
-            .ok()
-            .and_then(|mut t| t.remove("v"))
-            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        // As `--set` reads it: a TOML value, else a bare string.
+        let given = config::toml_value(value).unwrap_or_else(|| toml::Value::String(value.to_string()));
         let kept = own.get(*key);
         if kept != Some(&given) {
             let was = kept.map_or_else(|| "unset".to_string(), ToString::to_string);

@@ -220,11 +220,10 @@ fn fill_extension_defaults(
     if common.algo == Algo::Rainbow {
         for (key, value) in rainbow::PRESET {
             let over_the_file = rainbow_by_override && last_set(overrides, key).is_none();
-            if !table.contains_key(*key) || over_the_file {
-                let parsed = format!("v = {value}").parse::<toml::Table>().ok();
-                if let Some(v) = parsed.and_then(|mut t| t.remove("v")) {
-                    table.insert(key.to_string(), v);
-                }
+            if (!table.contains_key(*key) || over_the_file)
+                && let Some(v) = toml_value(value)
+            {
+                table.insert(key.to_string(), v);
             }
         }
     }
@@ -398,6 +397,14 @@ fn parse_table(source_name: &str, text: &str) -> Result<toml::Table, ConfigError
     })
 }
 
+/// `text` read as one TOML value (`0.5`, `true`, `[64, 64]`, `"adam"`), if it is one.
+pub fn toml_value(text: &str) -> Option<toml::Value> {
+    format!("v = {text}")
+        .parse::<toml::Table>()
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+}
+
 /// `key=value`: the value is read as a TOML value (`0.5`, `true`, `[64, 64]`,
 /// `"adam"`), and as a bare string when it is not one (`adam`).
 fn apply_override(table: &mut toml::Table, item: &str) -> Result<(), ConfigError> {
@@ -425,11 +432,7 @@ fn apply_override(table: &mut toml::Table, item: &str) -> Result<(), ConfigError
             format!("the value of {key} spans lines; give one key=value per --set"),
         ));
     }
-    let parsed = format!("v = {value}")
-        .parse::<toml::Table>()
-        .ok()
-        .and_then(|mut t| t.remove("v"));
-    let parsed = match parsed {
+    let parsed = match toml_value(value) {
         Some(v) => v,
         None if value.chars().all(|c| c.is_ascii_digit() || "+-._eE".contains(c)) => {
             return Err(ConfigError::new(

@@ -33,7 +33,7 @@ pub use common::{Algo, CommonKeys};
 pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, UpdateChoice, WeightInit};
 pub use eval::EvalKeys;
 pub use exploration::{EpsilonSchedule, ExplorationKeys};
-pub use load::{ConfigError, last_set, load, load_or, load_run};
+pub use load::{ConfigError, last_set, load, load_or, load_run, toml_value};
 pub use log::LogKeys;
 pub use pixels::PixelKeys;
 pub use rainbow::{RainbowKeys, ReplayKind};
