@@ -216,7 +216,7 @@ fn agrees_with_libtorch(blas: &Blas) -> bool {
         tensor(&w, fan_out, fan_in),
         tensor(&dz, rows, fan_out),
     );
-    let host = |t: Tensor| super::rows::host_f32(&t.contiguous());
+    let host = |t: Tensor| Vec::<f32>::try_from(&t.contiguous().view(-1)).ok();
     let mut z = Aligned::zeros(rows * fan_out);
     blas.linear(&x, &w, &bias, z.as_mut_slice(), rows);
     let mut dw = Aligned::zeros(fan_out * fan_in);
@@ -275,7 +275,7 @@ mod tests {
     use crate::model::InitRng;
 
     fn values(t: &Tensor) -> Vec<f32> {
-        crate::agent::rows::host_f32(&t.contiguous()).expect("CPU f32")
+        Vec::<f32>::try_from(&t.contiguous().view(-1)).expect("CPU f32")
     }
 
     fn aligned(v: &[f32]) -> Aligned {

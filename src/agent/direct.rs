@@ -2,12 +2,14 @@
 //! CPU with no libtorch call between the sampled batch and the optimiser's
 //! step. The forward passes (the target net on s′, the online net on s and,
 //! for Double DQN, s′ in the same product), the per-row target and loss
-//! gradient (`agent::rows`) and the backward pass run on buffers this
-//! struct keeps; the 14 matrix products go to the BLAS libtorch carries
-//! (`agent::blas`); bias copies, ReLU, its mask and the bias gradients'
-//! column sums are loops. At these sizes (16-64-16 on a batch of 64) the
-//! wrapping of libtorch's calls costs more than their arithmetic
-//! (`cargo bench --bench hot_path` measures both paths).
+//! gradient (`Rows`, through the pure functions of `agent::td`) and the
+//! backward pass run on buffers this struct keeps; the 14 matrix products
+//! go to the BLAS libtorch carries (`agent::blas`); bias copies, ReLU, its
+//! mask and the bias gradients' column sums are loops. At these sizes
+//! (16-64-16 on a batch of 64) the wrapping of libtorch's calls costs more
+//! than their arithmetic (`cargo bench --bench hot_path` measures both
+//! paths), and each per-row step is a few hundred flops, less than one
+//! libtorch call.
 //!
 //! The agent picks this path once, when it is built (`agent::dqn::UpdatePath`),
 //! for a plain MLP (no dueling, noisy or C51 head) on the CPU; everything
@@ -20,12 +22,122 @@ use std::ffi::c_int;
 use tch::{Kind, Tensor};
 
 use super::blas::{Aligned, Blas};
-use super::rows::Rows;
-use super::target::Target;
+use super::td::{Target, row_gradient, row_target};
 use crate::config::Loss;
 use crate::error::{Error, Result};
 use crate::model::Mlp;
 use crate::replay::Batch;
+
+/// A batch's per-row values, copied out of its CPU tensors.
+pub struct Rows {
+    actions: Vec<i64>,
+    rewards: Vec<f32>,
+    terminated: Vec<f32>,
+    /// γ^m per row (n-step returns), else `None` (every row γ).
+    discounts: Option<Vec<f32>>,
+    /// Importance weights (prioritised replay), else `None`.
+    weights: Option<Vec<f32>>,
+}
+
+/// The values of a contiguous CPU tensor of `kind`, else `None`.
+fn copied<T: tch::kind::Element + Default + Clone>(t: &Tensor, kind: Kind) -> Option<Vec<T>> {
+    if t.device() != tch::Device::Cpu || t.kind() != kind || !t.is_contiguous() {
+        return None;
+    }
+    let n = t.numel();
+    let mut out = vec![T::default(); n];
+    t.f_copy_data(&mut out, n).ok()?;
+    Some(out)
+}
+
+/// The values of a contiguous CPU f32 tensor (`None` for anything else).
+pub fn host_f32(t: &Tensor) -> Option<Vec<f32>> {
+    copied(t, Kind::Float)
+}
+
+impl Rows {
+    /// The rows of `batch`; `None` unless every per-row tensor is a
+    /// contiguous CPU tensor of the kind the sampler makes.
+    pub fn of(batch: &Batch) -> Option<Self> {
+        let optional = |t: &Option<Tensor>| match t {
+            None => Some(None),
+            Some(t) => host_f32(t).map(Some),
+        };
+        let rows = Self {
+            actions: copied(&batch.actions, Kind::Int64)?,
+            rewards: host_f32(&batch.rewards)?,
+            terminated: host_f32(&batch.terminated)?,
+            discounts: optional(&batch.discounts)?,
+            weights: optional(&batch.weights)?,
+        };
+        let b = rows.rewards.len();
+        let all = [
+            rows.actions.len(),
+            rows.terminated.len(),
+            rows.discounts.as_ref().map_or(b, Vec::len),
+            rows.weights.as_ref().map_or(b, Vec::len),
+        ];
+        all.iter().all(|&n| n == b).then_some(rows)
+    }
+
+    /// How many rows.
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// True for a batch without rows.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// The TD targets y, one per row, under `rule` from Q_target(s′) and,
+    /// for Double DQN, Q_online(s′) (each `[B · n]`, row-major, n actions).
+    pub fn targets(
+        &self,
+        rule: Target,
+        next_q_target: &[f32],
+        next_q_online: Option<&[f32]>,
+        n: usize,
+        gamma: f64,
+    ) -> Vec<f32> {
+        let gamma = gamma as f32;
+        (0..self.len())
+            .map(|i| {
+                let discount = self.discounts.as_ref().map_or(gamma, |d| d[i]);
+                row_target(
+                    rule,
+                    self.rewards[i],
+                    1.0 - self.terminated[i],
+                    discount,
+                    &next_q_target[i * n..(i + 1) * n],
+                    next_q_online.map(|q| &q[i * n..(i + 1) * n]),
+                )
+            })
+            .collect()
+    }
+
+    /// Q(s, a) per row and ∂loss/∂Q `[B · n]` (zero but at the action
+    /// taken) of the batch's mean `loss(Q(s, a), y)`, each row times its
+    /// importance weight where there are weights.
+    pub fn q_and_gradient(&self, q_all: &[f32], y: &[f32], n: usize, loss: Loss) -> (Vec<f32>, Vec<f32>) {
+        let b = self.len();
+        let mut q = Vec::with_capacity(b);
+        let mut dq = vec![0f32; b * n];
+        for i in 0..b {
+            let a = self.actions[i] as usize;
+            let q_sa = q_all[i * n + a];
+            let weight = self.weights.as_ref().map_or(1.0, |w| w[i]);
+            q.push(q_sa);
+            dq[i * n + a] = row_gradient(loss, q_sa - y[i], b, weight);
+        }
+        (q, dq)
+    }
+
+    /// True when every action is below `n` (a batch from this env's replay).
+    pub fn actions_below(&self, n: usize) -> bool {
+        self.actions.iter().all(|&a| a >= 0 && (a as usize) < n)
+    }
+}
 
 /// One linear layer of the online net and where its gradient goes.
 struct Layer {
@@ -154,6 +266,83 @@ fn backward(
     }
 }
 
+/// Why the direct path cannot run on these nets, as the agent reports it.
+fn unfit(why: impl std::fmt::Display) -> Error {
+    Error::Failed(format!("the direct update cannot run: {why}"))
+}
+
+/// The online net's layers with their gradient views in the optimiser's
+/// buffer, and the widths they chain (obs_dim, each hidden, n_actions);
+/// the error says which layer does not fit.
+fn online_layers(
+    online: &Mlp,
+    grad_of: impl Fn(&str) -> Option<Tensor>,
+) -> Result<(Vec<Layer>, Vec<usize>)> {
+    let mut widths = Vec::new();
+    let mut layers = Vec::new();
+    for (i, layer) in online.layers().iter().enumerate() {
+        let name = format!("layer{i}");
+        let bias = layer
+            .bs
+            .as_ref()
+            .ok_or_else(|| unfit(format!("{name} has no bias")))?
+            .shallow_clone();
+        let grads = (
+            grad_of(&format!("{name}.weight")),
+            grad_of(&format!("{name}.bias")),
+        );
+        let (Some(grad_weight), Some(grad_bias)) = grads else {
+            return Err(unfit(format!("the optimiser holds no gradient for {name}")));
+        };
+        let [fan_out, fan_in] = layer.ws.size()[..] else {
+            return Err(unfit(format!("{name}'s weight is not a matrix")));
+        };
+        if widths.is_empty() {
+            widths.push(fan_in as usize);
+        }
+        if widths.last() != Some(&(fan_in as usize)) {
+            return Err(unfit(format!("{name} does not take the layer below's width")));
+        }
+        widths.push(fan_out as usize);
+        let all = [&layer.ws, &bias, &grad_weight, &grad_bias];
+        let shapes_fit = bias.size() == [fan_out]
+            && grad_weight.size() == layer.ws.size()
+            && grad_bias.size() == bias.size();
+        if !all.iter().all(|t| f32s(t).is_some()) || !shapes_fit {
+            return Err(unfit(format!("{name} is not a contiguous f32 CPU tensor")));
+        }
+        layers.push(Layer {
+            weight: layer.ws.shallow_clone(),
+            bias,
+            grad_weight,
+            grad_bias,
+        });
+    }
+    if layers.is_empty() {
+        return Err(unfit("the nets have no layers"));
+    }
+    Ok((layers, widths))
+}
+
+/// The target net's (weight, bias) per layer, each the shape of the
+/// online layer it follows.
+fn target_layers(target: &Mlp, online: &[Layer]) -> Result<Vec<(Tensor, Tensor)>> {
+    let layers: Option<Vec<(Tensor, Tensor)>> = target
+        .layers()
+        .iter()
+        .zip(online)
+        .map(|(t, o)| {
+            let bias = t.bs.as_ref()?;
+            let fits = t.ws.size() == o.weight.size() && bias.size() == o.bias.size();
+            (fits && f32s(&t.ws).is_some() && f32s(bias).is_some())
+                .then(|| (t.ws.shallow_clone(), bias.shallow_clone()))
+        })
+        .collect();
+    layers
+        .filter(|l| l.len() == online.len())
+        .ok_or_else(|| unfit("the target net is not the online net's shape"))
+}
+
 /// The online and target layers of a plain MLP and the update's buffers.
 pub struct DirectUpdate {
     blas: Blas,
@@ -178,77 +367,24 @@ pub struct DirectUpdate {
 impl DirectUpdate {
     /// For `online` (its gradient buffers from `grad_of`) and `target`, on
     /// batches of up to `batch_size` rows; the error says why the path
-    /// cannot run (it names what the caller then tells the user).
+    /// cannot run.
     pub fn new(
         online: &Mlp,
         target: &Mlp,
         batch_size: usize,
         grad_of: impl Fn(&str) -> Option<Tensor>,
-    ) -> std::result::Result<Self, String> {
-        let blas = Blas::find().ok_or("this libtorch exports no LP64 sgemm_ to call")?;
+    ) -> Result<Self> {
+        let blas = Blas::find().ok_or_else(|| unfit("this libtorch exports no LP64 sgemm_ to call"))?;
         if online.streams().is_some() || target.streams().is_some() {
-            return Err("dueling heads".into());
+            return Err(unfit("dueling heads"));
         }
-        let mut widths = Vec::new();
-        let mut layers = Vec::new();
-        for (i, layer) in online.layers().iter().enumerate() {
-            let name = format!("layer{i}");
-            let bias = layer
-                .bs
-                .as_ref()
-                .ok_or(format!("{name} has no bias"))?
-                .shallow_clone();
-            let grads = (
-                grad_of(&format!("{name}.weight")),
-                grad_of(&format!("{name}.bias")),
-            );
-            let (Some(grad_weight), Some(grad_bias)) = grads else {
-                return Err(format!("the optimiser holds no gradient for {name}"));
-            };
-            let [fan_out, fan_in] = layer.ws.size()[..] else {
-                return Err(format!("{name}'s weight is not a matrix"));
-            };
-            if widths.is_empty() {
-                widths.push(fan_in as usize);
-            }
-            if widths.last() != Some(&(fan_in as usize)) {
-                return Err(format!("{name} does not take the layer below's width"));
-            }
-            widths.push(fan_out as usize);
-            let all = [&layer.ws, &bias, &grad_weight, &grad_bias];
-            let shapes_fit = bias.size() == [fan_out]
-                && grad_weight.size() == layer.ws.size()
-                && grad_bias.size() == bias.size();
-            if !all.iter().all(|t| f32s(t).is_some()) || !shapes_fit {
-                return Err("a layer is not a contiguous f32 CPU tensor".into());
-            }
-            layers.push(Layer {
-                weight: layer.ws.shallow_clone(),
-                bias,
-                grad_weight,
-                grad_bias,
-            });
-        }
-        let target: Option<Vec<(Tensor, Tensor)>> = target
-            .layers()
-            .iter()
-            .zip(&layers)
-            .map(|(t, o)| {
-                let bias = t.bs.as_ref()?;
-                let fits = t.ws.size() == o.weight.size() && bias.size() == o.bias.size();
-                (fits && f32s(&t.ws).is_some() && f32s(bias).is_some())
-                    .then(|| (t.ws.shallow_clone(), bias.shallow_clone()))
-            })
-            .collect();
-        let target = target.ok_or("the target net is not the online net's shape")?;
-        if layers.is_empty() || target.len() != layers.len() {
-            return Err("the nets have no layers".into());
-        }
+        let (layers, widths) = online_layers(online, grad_of)?;
+        let target = target_layers(target, &layers)?;
         let widest = widths.iter().copied().max().unwrap_or(0);
         if batch_size.saturating_mul(2 * widest) > c_int::MAX as usize {
-            return Err(format!(
+            return Err(unfit(format!(
                 "batch_size = {batch_size} at width {widest} outgrows BLAS's 32-bit sizes"
-            ));
+            )));
         }
         Ok(Self {
             blas,
@@ -278,6 +414,23 @@ impl DirectUpdate {
         self.rows = rows;
     }
 
+    /// The batch's rows, s and s′, once they are checked to fit the nets.
+    fn checked<'b>(&self, batch: &'b Batch) -> Result<(Rows, &'b [f32], &'b [f32])> {
+        let rows = Rows::of(batch).ok_or_else(|| misfit("a batch that is not contiguous CPU rows"))?;
+        let b = rows.len();
+        let n = self.widths[self.widths.len() - 1];
+        let shape = [b as i64, self.widths[0] as i64];
+        if b == 0 || batch.obs.size() != shape || batch.next_obs.size() != shape || !rows.actions_below(n) {
+            return Err(misfit("a batch of another shape than its nets'"));
+        }
+        if b.saturating_mul(2 * self.widths.iter().copied().max().unwrap_or(0)) > c_int::MAX as usize {
+            return Err(misfit("a batch too large for BLAS's 32-bit sizes"));
+        }
+        let obs = f32s(&batch.obs).ok_or_else(not_f32)?;
+        let next_obs = f32s(&batch.next_obs).ok_or_else(not_f32)?;
+        Ok((rows, obs, next_obs))
+    }
+
     /// Writes ∂loss/∂θ of the batch's TD loss into the online net's
     /// gradient buffers; returns Q(s, a) and the targets y per row. A batch
     /// that does not fit the nets is an error, and nothing is written then
@@ -289,36 +442,12 @@ impl DirectUpdate {
         gamma: f64,
         loss: Loss,
     ) -> Result<(Vec<f32>, Vec<f32>)> {
-        let misfit = |what: &str| Error::Failed(format!("the direct update was handed {what}"));
-        let rows = Rows::of(batch).ok_or_else(|| misfit("a batch that is not contiguous CPU rows"))?;
-        let b = rows.len();
-        let obs_dim = self.widths[0];
+        let (rows, obs, next_obs) = self.checked(batch)?;
+        let (b, obs_dim) = (rows.len(), self.widths[0]);
         let n = self.widths[self.widths.len() - 1];
-        let shape = [b as i64, obs_dim as i64];
-        if b == 0 || batch.obs.size() != shape || batch.next_obs.size() != shape || !rows.actions_below(n) {
-            return Err(misfit("a batch of another shape than its nets'"));
-        }
-        if b.saturating_mul(2 * self.widths.iter().copied().max().unwrap_or(0)) > c_int::MAX as usize {
-            return Err(misfit("a batch too large for BLAS's 32-bit sizes"));
-        }
-        let not_f32 = || misfit("tensors that are not contiguous f32 CPU tensors");
-        let (obs, next_obs) = (
-            f32s(&batch.obs).ok_or_else(not_f32)?,
-            f32s(&batch.next_obs).ok_or_else(not_f32)?,
-        );
         self.size_for(b);
-        let online: Vec<(&[f32], &[f32])> = self
-            .online
-            .iter()
-            .map(|l| Some((f32s(&l.weight)?, f32s(&l.bias)?)))
-            .collect::<Option<_>>()
-            .ok_or_else(not_f32)?;
-        let target: Vec<(&[f32], &[f32])> = self
-            .target
-            .iter()
-            .map(|(w, bias)| Some((f32s(w)?, f32s(bias)?)))
-            .collect::<Option<_>>()
-            .ok_or_else(not_f32)?;
+        let online = views(self.online.iter().map(|l| (&l.weight, &l.bias)))?;
+        let target = views(self.target.iter().map(|(w, bias)| (w, bias)))?;
         // SAFETY: the gradient views are disjoint and nothing else touches
         // them while these slices live (see `f32s_mut`).
         let mut grads: Vec<(&mut [f32], &mut [f32])> = self
@@ -331,27 +460,14 @@ impl DirectUpdate {
         x[..b * obs_dim].copy_from_slice(obs);
         x[b * obs_dim..].copy_from_slice(next_obs);
         let (blas, widths) = (self.blas, &self.widths);
-        forward(
-            blas,
-            &target,
-            widths,
-            &self.x.as_slice()[b * obs_dim..],
-            &mut self.target_out,
-            b,
-        );
+        let next_s = &self.x.as_slice()[b * obs_dim..];
+        forward(blas, &target, widths, next_s, &mut self.target_out, b);
         // The online net on s and s′ (s alone for DQN).
         let online_rows = match rule {
             Target::Double => 2 * b,
             Target::Dqn => b,
         };
-        forward(
-            blas,
-            &online,
-            widths,
-            self.x.as_slice(),
-            &mut self.online_out,
-            online_rows,
-        );
+        forward(blas, &online, widths, self.x.as_slice(), &mut self.online_out, online_rows);
         let last = online.len() - 1;
         let q_out = self.online_out[last].as_slice();
         let next_q_online = rule.needs_online_next().then(|| &q_out[b * n..2 * b * n]);
@@ -363,14 +479,143 @@ impl DirectUpdate {
             outs: &self.online_out,
             rows: b,
         };
-        backward(
-            blas,
-            &online,
-            widths,
-            passes,
-            &mut grads,
-            (&mut self.dz, &mut self.dh),
-        );
+        backward(blas, &online, widths, passes, &mut grads, (&mut self.dz, &mut self.dh));
         Ok((q, y))
+    }
+}
+
+/// A batch the direct update cannot take (the agent built it for its nets,
+/// so this is a bug, not bad input).
+fn misfit(what: &str) -> Error {
+    Error::Failed(format!("the direct update was handed {what}"))
+}
+
+/// Each layer's (weight, bias) values, in place.
+fn views<'t>(layers: impl Iterator<Item = (&'t Tensor, &'t Tensor)>) -> Result<Vec<(&'t [f32], &'t [f32])>> {
+    layers
+        .map(|(w, bias)| Some((f32s(w)?, f32s(bias)?)))
+        .collect::<Option<_>>()
+        .ok_or_else(not_f32)
+}
+
+fn not_f32() -> Error {
+    misfit("tensors that are not contiguous f32 CPU tensors")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::td::{td_target, weighted_td_loss};
+    use crate::model::InitRng;
+
+    fn vec(t: &Tensor) -> Vec<f32> {
+        host_f32(&t.contiguous()).expect("a CPU f32 tensor")
+    }
+
+    fn close(a: &[f32], b: &[f32], what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!(
+                (x - y).abs() <= 1e-5 * (1.0 + y.abs()),
+                "{what} row {i}: {x} against {y}"
+            );
+        }
+    }
+
+    /// Targets, Q(s, a) and ∂loss/∂Q from the loops against the tensor
+    /// target and autograd's gradient of the tensor loss (1e-5 relative),
+    /// for DQN and Double DQN, one-step and n-step rows, both losses,
+    /// with and without importance weights; ties in Q(s′) included.
+    #[test]
+    fn the_loops_agree_with_the_tensor_target_and_autograd() {
+        let mut rng = InitRng::new(11);
+        let (b, n) = (64i64, 3i64);
+        let mut draw =
+            |shape: &[i64], scale: f64| rng.uniform_tensor(shape, scale, tch::Device::Cpu).expect("draw");
+        let next_q_target = draw(&[b, n], 40.0);
+        // Rows 0–7 tie between two actions, so the first argmax matters.
+        let next_q_online = draw(&[b, n], 3.0);
+        next_q_online
+            .narrow(0, 0, 8)
+            .narrow(1, 1, 1)
+            .copy_(&next_q_online.narrow(0, 0, 8).narrow(1, 2, 1));
+        let q_all = draw(&[b, n], 40.0);
+        let rewards = draw(&[b], 2.0);
+        let terminated = draw(&[b], 1.0).ge(0.5).to_kind(Kind::Float);
+        let discounts = draw(&[b], 0.5) + 0.5;
+        let weights = draw(&[b], 0.5) + 0.5;
+        let actions = (draw(&[b, 1], 1.0) + 1.0)
+            .g_mul_scalar(1.499)
+            .to_kind(Kind::Int64);
+        let gamma = 0.99;
+        for rule in [Target::Dqn, Target::Double] {
+            for n_step in [false, true] {
+                let mut batch = Batch::new(
+                    Tensor::zeros([b, 1], (Kind::Float, tch::Device::Cpu)),
+                    actions.shallow_clone(),
+                    rewards.shallow_clone(),
+                    Tensor::zeros([b, 1], (Kind::Float, tch::Device::Cpu)),
+                    terminated.shallow_clone(),
+                );
+                if n_step {
+                    batch.discounts = Some(discounts.shallow_clone());
+                }
+                let want_y = td_target(
+                    rule,
+                    &rewards,
+                    &terminated,
+                    batch.discounts.as_ref(),
+                    gamma,
+                    &next_q_target,
+                    Some(&next_q_online),
+                );
+                let rows = Rows::of(&batch).expect("CPU rows");
+                let online = vec(&next_q_online);
+                let y = rows.targets(
+                    rule,
+                    &vec(&next_q_target),
+                    Some(online.as_slice()),
+                    n as usize,
+                    gamma,
+                );
+                close(&y, &vec(&want_y), &format!("targets: {rule:?}, n-step {n_step}"));
+
+                for (loss, weighted) in [(Loss::Mse, false), (Loss::Huber, false), (Loss::Huber, true)] {
+                    batch.weights = weighted.then(|| weights.shallow_clone());
+                    let rows = Rows::of(&batch).expect("CPU rows");
+                    let leaf = q_all.copy().set_requires_grad(true);
+                    let q = leaf.gather(1, &actions, false).squeeze_dim(1);
+                    weighted_td_loss(loss, &q, &want_y, batch.weights.as_ref()).backward();
+                    let (got_q, got_dq) = rows.q_and_gradient(&vec(&q_all), &y, n as usize, loss);
+                    close(&got_q, &vec(&q.detach()), &format!("{loss:?} Q"));
+                    close(
+                        &got_dq,
+                        &vec(&leaf.grad()),
+                        &format!("{loss:?} weighted {weighted}"),
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn batches_that_are_not_contiguous_cpu_rows_are_refused() {
+        let f = |n: i64| Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
+        let actions = Tensor::zeros([4, 1], (Kind::Int64, tch::Device::Cpu));
+        assert!(Rows::of(&Batch::new(f(4), actions.shallow_clone(), f(4), f(4), f(4))).is_some());
+        assert!(
+            Rows::of(&Batch::new(f(4), actions.shallow_clone(), f(4), f(4), f(3))).is_none(),
+            "mismatched rows"
+        );
+        let float_actions = Tensor::zeros([4, 1], (Kind::Float, tch::Device::Cpu));
+        assert!(
+            Rows::of(&Batch::new(f(4), float_actions, f(4), f(4), f(4))).is_none(),
+            "actions not i64"
+        );
+        let strided = Tensor::zeros([8], (Kind::Float, tch::Device::Cpu)).slice(0, 0, 8, 2);
+        assert!(
+            Rows::of(&Batch::new(f(4), actions, strided, f(4), f(4))).is_none(),
+            "not contiguous"
+        );
     }
 }

@@ -12,7 +12,7 @@
 //! `update = "auto"` (the default) takes direct where it can run; `direct`
 //! is refused in one line where it cannot, `autograd` forces the general
 //! path. The mathematics (targets, losses, Polyak) are the pure functions
-//! of `agent::target` and `agent::loss`, shared by both paths, which agree
+//! of `agent::td`, shared by both paths, which agree
 //! to float tolerance (tests below). A C51 head learns by the
 //! cross-entropy to its projected target (`agent::distributional`). Noisy
 //! layers draw new noise for every update (online and target nets apart)
@@ -26,8 +26,7 @@ use tch::{Kind, Tensor, nn};
 
 use crate::agent::direct::DirectUpdate;
 use crate::agent::distributional;
-use crate::agent::loss::weighted_td_loss;
-use crate::agent::target::{self, Target, polyak_update, row_discounts};
+use crate::agent::td::{self, Target, polyak_update, row_discounts, weighted_td_loss};
 use crate::checkpoint;
 use crate::config::{Config, Loss, UpdateChoice};
 use crate::error::{Error, Result};
@@ -120,7 +119,6 @@ fn build_path(
             };
             DirectUpdate::new(o, t, cfg.dqn.batch_size, |name| optimizer.grad_of(name))
                 .map(|d| UpdatePath::Direct(Box::new(d)))
-                .map_err(|why| Error::Failed(format!("the direct update cannot run: {why}")))
         }
     }
 }
@@ -160,7 +158,7 @@ impl UpdateStats {
     pub fn td_loss(&self) -> f64 {
         match &self.seen {
             Seen::Scalar { target, loss } => {
-                crate::agent::loss::td_loss(*loss, &self.q, target).double_value(&[])
+                td::td_loss(*loss, &self.q, target).double_value(&[])
             }
             Seen::Distributional { cross_entropy } => cross_entropy.mean(Kind::Float).double_value(&[]),
         }
@@ -275,7 +273,7 @@ impl DqnAgent {
                 Target::Double => Some(self.online.forward(&batch.next_obs)),
                 Target::Dqn => None,
             };
-            target::td_target(
+            td::td_target(
                 self.rule,
                 &batch.rewards,
                 &batch.terminated,

@@ -1,18 +1,16 @@
 //! Agents: what learns from transitions. The maths are pure functions:
-//! `target` (the TD target, Polyak), `loss` (the TD loss and its gradient),
+//! `td` (the TD target, the TD loss and its gradient, Polyak),
 //! `distributional` (C51's projection and cross-entropy). `dqn` is the
 //! agent that holds the networks and their optimiser and updates them
 //! through one of two paths, chosen once: autograd, or `direct` (a plain
-//! MLP on the CPU, its per-row steps in `rows` and its products on
-//! libtorch's BLAS through `blas`). `tabular` holds Q-learning and SARSA.
+//! MLP on the CPU, its products on libtorch's BLAS through `blas`).
+//! `tabular` holds Q-learning and SARSA.
 
 pub mod blas;
 pub mod direct;
 pub mod distributional;
 pub mod dqn;
-pub mod loss;
-pub mod rows;
 pub mod tabular;
-pub mod target;
+pub mod td;
 
 pub use dqn::DqnAgent;
