@@ -49,14 +49,13 @@ fn stepped(env: &mut dyn Env) -> f64 {
     let actions: Vec<usize> = (0..STEPS).map(|i| (i * 7919 + i / 3) % 2).collect();
     let mut best = f64::INFINITY;
     for _ in 0..ROUNDS {
-        env.reset();
+        env.reset().expect("reset");
         let start = Instant::now();
         for &a in &actions {
-            if env.step(a).done() {
-                env.reset();
+            if env.step(a).expect("step").done() {
+                env.reset().expect("reset");
             }
         }
-        assert!(env.take_error().is_none());
         best = best.min(start.elapsed().as_secs_f64() * 1e6 / STEPS as f64);
     }
     best

@@ -80,13 +80,13 @@ fn main() {
     extensions();
     conv_updates();
     let mut env = envs::make(env::EnvId::CartPole, 0, pixels::PixelSettings::default()).expect("builds");
-    env.reset();
+    env.reset().expect("reset");
     let mut i = 0usize;
     let step_us = median_us(1_000_000, || {
         i += 1;
-        let step = env.step(i % 2);
+        let step = env.step(i % 2).expect("step");
         if step.terminated || step.truncated {
-            env.reset();
+            env.reset().expect("reset");
         }
     });
     println!(
@@ -208,11 +208,11 @@ fn conv_updates() {
     let mut env =
         envs::make(env::EnvId::CartPolePixels, 0, pixels::PixelSettings::default()).expect("builds");
     let mut replay = FrameReplay::new(2_000, 4, 84 * 84);
-    let mut obs = env.reset();
+    let mut obs = env.reset().expect("reset");
     let mut t = 0usize;
     let step_us = median_us(400, || {
         t += 1;
-        let step = env.step(t % 2);
+        let step = env.step(t % 2).expect("step");
         replay.push(&Transition {
             obs: &obs,
             action: t % 2,
@@ -221,7 +221,7 @@ fn conv_updates() {
             terminated: step.terminated,
             episode_over: step.done(),
         });
-        obs = if step.done() { env.reset() } else { step.obs };
+        obs = if step.done() { env.reset().expect("reset") } else { step.obs };
     });
     println!("cartpole-pixels step (4 env steps, one 84×84 frame drawn): {step_us:.0} µs");
     let mut rng = StdRng::seed_from_u64(1);

@@ -78,21 +78,21 @@ fn main() {
 
     // 1. The step.
     let mut pixels = envs::make(EnvId::CartPolePixels, 0, PixelSettings::default()).expect("builds");
-    pixels.reset();
+    pixels.reset().expect("reset");
     let mut t = 0usize;
     let step_us = median_us(2000, || {
         t += 1;
-        if pixels.step(t % 2).done() {
-            pixels.reset();
+        if pixels.step(t % 2).expect("step").done() {
+            pixels.reset().expect("reset");
         }
     });
     let mut plain = envs::make(EnvId::CartPole, 0, PixelSettings::default()).expect("builds");
-    plain.reset();
+    plain.reset().expect("reset");
     let mut canvas = Canvas::new(600, 400);
     let old_us = median_us(500, || {
         for _ in 0..4 {
-            if plain.step(t % 2).done() {
-                plain.reset();
+            if plain.step(t % 2).expect("step").done() {
+                plain.reset().expect("reset");
             }
         }
         std::hint::black_box(big_then_shrunk(&plain.state(), &mut canvas, 84));

@@ -53,23 +53,23 @@ impl Env for Corridor {
     fn observation_bounds(&self) -> Vec<[f64; 2]> {
         vec![[0.0, 1.0]; CELLS]
     }
-    fn reset(&mut self) -> Vec<f32> {
+    fn reset(&mut self) -> Result<Vec<f32>, EnvError> {
         self.cell = self.rng.random_range(0..CELLS / 2);
-        self.observe()
+        Ok(self.observe())
     }
-    fn step(&mut self, action: usize) -> Step {
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
         self.cell = if action == 1 {
             self.cell + 1
         } else {
             self.cell.saturating_sub(1)
         };
         let terminated = self.cell == CELLS - 1;
-        Step {
+        Ok(Step {
             obs: self.observe(),
             reward: if terminated { 1.0 } else { -0.01 },
             terminated,
             truncated: false,
-        }
+        })
     }
     fn state(&self) -> Vec<f64> {
         vec![self.cell as f64]
@@ -147,11 +147,11 @@ fn main() -> anyhow::Result<()> {
     let mut writer = GifWriter::create(&gif, canvas.width, canvas.height, &colors)?;
     let mut steps_to_goal = Vec::new();
     for _ in 0..5 {
-        let mut obs = corridor.reset();
+        let mut obs = corridor.reset()?;
         for t in 1..=30 {
             draw(corridor.state()[0] as usize, &mut canvas);
             writer.add(&canvas, 20)?;
-            let step = corridor.step(net.greedy_action(&obs));
+            let step = corridor.step(net.greedy_action(&obs))?;
             if step.done() {
                 steps_to_goal.push(t);
                 break;

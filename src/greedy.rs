@@ -135,8 +135,7 @@ pub fn episode_returns_with(
         if interrupt::requested() {
             break;
         }
-        let mut obs = env.reset();
-        crate::env::check(env)?;
+        let mut obs = env.reset()?;
         let mut total = 0.0;
         observe(Moment {
             episode,
@@ -147,8 +146,7 @@ pub fn episode_returns_with(
             done: false,
         })?;
         for t in 1..=max_steps {
-            let step = env.step(policy(&obs));
-            crate::env::check(env)?;
+            let step = env.step(policy(&obs))?;
             total += step.reward;
             observe(Moment {
                 episode,

@@ -19,7 +19,7 @@ use trainer::run_dir::{Which, open_run};
 fn observations(env: &mut dyn Env, n: usize) -> Vec<Vec<f32>> {
     let mut rng = StdRng::seed_from_u64(7);
     let mut out = Vec::with_capacity(n);
-    let mut obs = env.reset();
+    let mut obs = env.reset().expect("reset");
     while out.len() < n {
         let mut seen = obs.clone();
         if out.len() % 2 == 1 {
@@ -28,8 +28,8 @@ fn observations(env: &mut dyn Env, n: usize) -> Vec<Vec<f32>> {
             }
         }
         out.push(seen);
-        let step = env.step(rng.random_range(0..env.n_actions()));
-        obs = if step.done() { env.reset() } else { step.obs };
+        let step = env.step(rng.random_range(0..env.n_actions())).expect("step");
+        obs = if step.done() { env.reset().expect("reset") } else { step.obs };
     }
     out
 }

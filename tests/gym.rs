@@ -11,7 +11,7 @@ use std::process::Output;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use trainer::env::gym::{self, GymEnv};
-use trainer::env::{self, Env, EnvId};
+use trainer::env::{Env, EnvId};
 use trainer::envs;
 use trainer::pixels::PixelSettings;
 
@@ -29,8 +29,7 @@ fn same_trajectories(ours: EnvId, gym_id: &str, seeds: std::ops::Range<u64>) -> 
     let mut steps = 0;
     for seed in seeds {
         let mut theirs = GymEnv::new(name, seed).expect("the bridge starts");
-        let first = theirs.reset();
-        assert!(env::check(&mut theirs).is_ok());
+        let first = theirs.reset().expect("Gymnasium resets");
         let state = theirs.internal_state().expect("classic control has a state");
         let mut mine = envs::make(ours, 0, PixelSettings::default()).expect("ours build");
         let obs = mine
@@ -40,8 +39,8 @@ fn same_trajectories(ours: EnvId, gym_id: &str, seeds: std::ops::Range<u64>) -> 
         let mut rng = StdRng::seed_from_u64(seed);
         loop {
             let action = rng.random_range(0..mine.n_actions());
-            let (a, b) = (mine.step(action), theirs.step(action));
-            assert!(env::check(&mut theirs).is_ok());
+            let a = mine.step(action).expect("ours step");
+            let b = theirs.step(action).expect("Gymnasium steps");
             steps += 1;
             assert_eq!(a, b, "{gym_id} seed {seed}, step {steps}");
             if a.done() {
@@ -248,8 +247,7 @@ fn an_atari_game_goes_through_the_pixel_pipeline_and_trains() {
     };
     let mut pong = envs::make(id, 0, settings).expect("starts");
     assert_eq!(pong.observation_dim(), 4 * 84 * 84);
-    let first = pong.reset();
-    assert!(env::check(pong.as_mut()).is_ok());
+    let first = pong.reset().expect("Pong resets");
     let frame = 84 * 84;
     assert_eq!(
         &first[..frame],
@@ -260,8 +258,7 @@ fn an_atari_game_goes_through_the_pixel_pipeline_and_trains() {
     assert!(levels.len() > 2 && first.iter().all(|&g| (0.0..=255.0).contains(&g)));
     let mut moved = false;
     for _ in 0..60 {
-        let step = pong.step(2);
-        assert!(env::check(pong.as_mut()).is_ok());
+        let step = pong.step(2).expect("Pong steps");
         moved |= step.obs[3 * frame..] != first[3 * frame..];
     }
     assert!(moved, "the newest frame changes as the game runs");

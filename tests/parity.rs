@@ -54,7 +54,7 @@ fn replay(env_name: &str, file: &str, endings: &[&str], state_tolerance: f64) ->
         let mut env: Box<dyn Env> = envs::make(id, 0, pixels::PixelSettings::default()).expect("builds");
         env.set_state(&ep.start_state).expect("start state");
         for (t, want) in ep.steps.iter().enumerate() {
-            let got = env.step(want.action);
+            let got = env.step(want.action).expect("step");
             let at = format!("{file} {} step {}", ep.name, t + 1);
             for (g, w) in got.obs.iter().zip(&want.obs) {
                 let d = (*g as f64 - w).abs();

@@ -27,9 +27,9 @@ pub fn median_us(calls: usize, mut f: impl FnMut()) -> f64 {
 
 /// Steps `env` `n` times under alternating actions, handing each transition to `store`.
 pub fn play(env: &mut dyn Env, n: usize, mut store: impl FnMut(&Transition)) {
-    let mut obs = env.reset();
+    let mut obs = env.reset().expect("reset");
     for i in 0..n {
-        let step = env.step(i % 2);
+        let step = env.step(i % 2).expect("step");
         store(&Transition {
             obs: &obs,
             action: i % 2,
@@ -38,6 +38,6 @@ pub fn play(env: &mut dyn Env, n: usize, mut store: impl FnMut(&Transition)) {
             terminated: step.terminated,
             episode_over: step.done(),
         });
-        obs = if step.done() { env.reset() } else { step.obs };
+        obs = if step.done() { env.reset().expect("reset") } else { step.obs };
     }
 }

@@ -12,7 +12,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use crate::env::{self, Env, EnvId};
+use crate::env::{Env, EnvId};
 use crate::envs;
 use crate::error::{Error, Result};
 use crate::pixels::PixelSettings;
@@ -143,9 +143,8 @@ pub fn rollout(
     let mut env: Box<dyn Env> = envs::make(env_id, seed, PixelSettings::default())?;
     match state {
         Some(s) => env.set_state(s)?,
-        None => env.reset(),
+        None => env.reset()?,
     };
-    env::check(env.as_mut())?;
     let mut rng = StdRng::seed_from_u64(seed);
     let limit = max_steps.unwrap_or(usize::MAX);
     let mut t = 0;
@@ -157,8 +156,7 @@ pub fn rollout(
                 None => break,
             },
         };
-        let step = env.step(action);
-        env::check(env.as_mut())?;
+        let step = env.step(action)?;
         t += 1;
         let record = StepRecord {
             t,

@@ -136,13 +136,13 @@ impl Env for Acrobot {
         b
     }
 
-    fn reset(&mut self) -> Vec<f32> {
+    fn reset(&mut self) -> Result<Vec<f32>, EnvError> {
         // Gymnasium: uniform(-0.1, 0.1, size=4).astype(np.float32).
         self.state = std::array::from_fn(|_| self.rng.random_range(-0.1f64..0.1) as f32 as f64);
-        self.obs()
+        Ok(self.obs())
     }
 
-    fn step(&mut self, action: usize) -> Step {
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
         debug_assert!(action < 3, "Acrobot action {action} is not 0, 1 or 2");
         let [t1, t2, d1, d2] = self.state;
         let ns = rk4(&[t1, t2, d1, d2, TORQUES[action]], DT);
@@ -153,12 +153,12 @@ impl Env for Acrobot {
             ns[3].clamp(-MAX_VEL_2, MAX_VEL_2),
         ];
         let terminated = tip_height(self.state[0], self.state[1]) > 1.0;
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward: if terminated { 0.0 } else { -1.0 },
             terminated,
             truncated: false,
-        }
+        })
     }
 
     fn state(&self) -> Vec<f64> {
@@ -193,7 +193,7 @@ mod tests {
     fn hanging_still_stays_still_and_pays_minus_one() {
         let mut env = Acrobot::new(0);
         env.set_state(&[0.0; 4]).ok();
-        let s = env.step(1);
+        let s = env.step(1).expect("step");
         assert_eq!(s.reward, -1.0);
         assert!(env.state().iter().all(|v| v.abs() < 1e-12));
     }
@@ -209,7 +209,7 @@ mod tests {
         let mut env = Acrobot::new(0);
         for start in [[1e30, 0.0, 0.0, 0.0], [0.0, -1e300, MAX_VEL_1, -MAX_VEL_2]] {
             assert!(env.set_state(&start).is_ok(), "{start:?}");
-            let s = env.step(1);
+            let s = env.step(1).expect("step");
             assert!(s.obs.iter().all(|v| v.is_finite()), "{start:?}: {:?}", s.obs);
         }
         let err = env.set_state(&[0.0, 0.0, 1e8, 0.0]).err().map(|e| e.to_string());
@@ -221,7 +221,7 @@ mod tests {
         let mut env = Acrobot::new(0);
         assert!(env.set_state(&[0.0, 0.0, MAX_VEL_1, -MAX_VEL_2]).is_ok());
         for _ in 0..5 {
-            env.step(0);
+            env.step(0).expect("step");
             assert!(env.state()[2].abs() <= MAX_VEL_1 && env.state()[3].abs() <= MAX_VEL_2);
         }
     }
@@ -229,7 +229,7 @@ mod tests {
     #[test]
     fn reset_is_float32_rounded_and_small() {
         let mut env = Acrobot::new(5);
-        env.reset();
+        env.reset().expect("reset");
         for v in env.state() {
             assert!(v.abs() <= 0.1 && v == v as f32 as f64);
         }
@@ -239,7 +239,7 @@ mod tests {
     fn upright_tip_terminates_with_zero_reward() {
         let mut env = Acrobot::new(0);
         env.set_state(&[PI, 0.0, 0.0, 0.0]).ok();
-        let s = env.step(1);
+        let s = env.step(1).expect("step");
         assert!(s.terminated && s.reward == 0.0);
     }
 }

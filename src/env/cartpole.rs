@@ -90,12 +90,12 @@ impl Env for CartPole {
         ]
     }
 
-    fn reset(&mut self) -> Vec<f32> {
+    fn reset(&mut self) -> Result<Vec<f32>, EnvError> {
         let state = std::array::from_fn(|_| self.rng.random_range(-0.05..0.05));
-        self.start(state)
+        Ok(self.start(state))
     }
 
-    fn step(&mut self, action: usize) -> Step {
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
         debug_assert!(action < 2, "CartPole action {action} is not 0 or 1");
         let [x, x_dot, theta, theta_dot] = self.state;
         let force = if action == 1 { FORCE_MAG } else { -FORCE_MAG };
@@ -122,12 +122,12 @@ impl Env for CartPole {
         // Gymnasium pays +1 on the step that terminates and 0 on any step after.
         let reward = if self.terminated { 0.0 } else { 1.0 };
         self.terminated |= terminated;
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward,
             terminated,
             truncated: false,
-        }
+        })
     }
 
     fn state(&self) -> Vec<f64> {
@@ -148,11 +148,11 @@ mod tests {
     fn reset_is_seeded_and_within_five_hundredths() {
         let (mut a, mut b) = (CartPole::new(7), CartPole::new(7));
         for _ in 0..100 {
-            let obs = a.reset();
-            assert_eq!(obs, b.reset());
+            let obs = a.reset().expect("reset");
+            assert_eq!(obs, b.reset().expect("reset"));
             assert!(obs.iter().all(|v| v.abs() < 0.05));
         }
-        assert_ne!(CartPole::new(8).reset(), CartPole::new(7).reset());
+        assert_ne!(CartPole::new(8).reset().expect("reset"), CartPole::new(7).reset().expect("reset"));
     }
 
     #[test]
@@ -161,7 +161,7 @@ mod tests {
         env.set_state(&[0.0; 4]).ok();
         let mut steps = 0;
         loop {
-            let s = env.step(1);
+            let s = env.step(1).expect("step");
             steps += 1;
             assert_eq!(s.reward, 1.0);
             if s.terminated {
@@ -171,7 +171,7 @@ mod tests {
             assert!(steps < 100, "pole never fell");
         }
         // A step past the end pays nothing, as in Gymnasium.
-        assert_eq!(env.step(1).reward, 0.0);
+        assert_eq!(env.step(1).expect("step").reward, 0.0);
     }
 
     #[test]

@@ -66,13 +66,13 @@ impl Env for Catch {
     fn observation_bounds(&self) -> Vec<[f64; 2]> {
         vec![[0.0, 1.0]; ROWS * COLUMNS]
     }
-    fn reset(&mut self) -> Vec<f32> {
+    fn reset(&mut self) -> Result<Vec<f32>, EnvError> {
         self.ball_column = self.rng.random_range(0..COLUMNS);
         self.ball_row = 0;
         self.paddle_column = COLUMNS / 2;
-        self.obs()
+        Ok(self.obs())
     }
-    fn step(&mut self, action: usize) -> Step {
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
         self.paddle_column = match action {
             0 => self.paddle_column.saturating_sub(1),
             2 => (self.paddle_column + 1).min(COLUMNS - 1),
@@ -85,12 +85,12 @@ impl Env for Catch {
             (true, true) => 1.0,
             (true, false) => -1.0,
         };
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward,
             terminated: landed,
             truncated: false,
-        }
+        })
     }
     fn state(&self) -> Vec<f64> {
         vec![
@@ -130,7 +130,7 @@ mod tests {
     #[test]
     fn the_ball_lands_after_nine_steps_and_pays_for_the_paddle_under_it() {
         let mut env = Catch::new(0);
-        let obs = env.reset();
+        let obs = env.reset().expect("reset");
         assert_eq!(obs.iter().sum::<f32>(), 2.0, "one ball, one paddle");
         assert_eq!(
             obs[(ROWS - 1) * COLUMNS + 2],
@@ -146,13 +146,13 @@ mod tests {
                 std::cmp::Ordering::Greater => 0,
                 std::cmp::Ordering::Equal => 1,
             };
-            let step = env.step(action);
+            let step = env.step(action).expect("step");
             assert_eq!(step.terminated, t == 9, "step {t}");
             assert_eq!(step.reward, if t == 9 { 1.0 } else { 0.0 });
         }
         // Moving away from the ball loses.
         env.set_state(&[0.0, 0.0, 4.0]).expect("state");
-        let rewards: Vec<f64> = (0..9).map(|_| env.step(2).reward).collect();
+        let rewards: Vec<f64> = (0..9).map(|_| env.step(2).expect("step").reward).collect();
         assert_eq!(rewards.iter().sum::<f64>(), -1.0);
         assert_eq!(env.state()[2], 4.0, "clipped at the right wall");
     }
@@ -165,10 +165,10 @@ mod tests {
         let mut total = 0.0;
         let episodes = 20_000;
         for _ in 0..episodes {
-            env.reset();
+            env.reset().expect("reset");
             columns[env.state()[0] as usize] += 1;
             loop {
-                let step = env.step(rng.random_range(0..3));
+                let step = env.step(rng.random_range(0..3)).expect("step");
                 total += step.reward;
                 if step.terminated {
                     break;

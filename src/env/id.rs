@@ -157,7 +157,7 @@ impl FromStr for EnvId {
                 .map(EnvId::Gym)
                 .map_err(|why| UnknownEnv::Gym {
                     name: text.to_string(),
-                    why,
+                    why: why.to_string(),
                 });
         }
         if let Some(name) = super::custom::find(text) {

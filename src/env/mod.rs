@@ -45,7 +45,7 @@ impl Step {
 }
 
 /// Errors an env reports for input a user controls.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, thiserror::Error)]
 pub enum EnvError {
     #[error(transparent)]
     UnknownEnv(#[from] UnknownEnv),
@@ -58,9 +58,12 @@ pub enum EnvError {
     },
     #[error("{env} state value {value} is not a finite number")]
     StateNotFinite { env: &'static str, value: f64 },
-    /// The Gymnasium bridge's child process failed, or cannot do what was asked.
+    /// The Gymnasium bridge cannot do what was asked.
     #[error("env {env}: {why}")]
     Failed { env: String, why: String },
+    /// The Gymnasium bridge's child process failed.
+    #[error("env {env}: {cause}")]
+    Bridge { env: String, cause: gym::BridgeError },
     #[error("{env} state: {name} = {value:e} is outside [{lo:.4}, {hi:.4}]")]
     StateOutOfRange {
         env: &'static str,
@@ -91,27 +94,17 @@ pub trait Env {
     /// Gymnasium's is unbounded).
     fn observation_bounds(&self) -> Vec<[f64; 2]>;
     /// Starts a new episode from the env's seeded random start distribution.
-    fn reset(&mut self) -> Vec<f32>;
+    /// Only an env that runs outside this process can fail (the Gymnasium
+    /// bridge); the error names the env and what happened.
+    fn reset(&mut self) -> Result<Vec<f32>, EnvError>;
     /// Advances one step. `action` must be below `n_actions()`; callers that
-    /// take actions from a user check that first.
-    fn step(&mut self, action: usize) -> Step;
+    /// take actions from a user check that first. Fails as `reset` can.
+    fn step(&mut self, action: usize) -> Result<Step, EnvError>;
     /// The internal (f64) state.
     fn state(&self) -> Vec<f64>;
     /// Starts an episode from a given internal state (as a reset would) and
     /// returns its observation.
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError>;
-    /// Why the last `reset` or `step` failed, once. Only an env that runs
-    /// outside this process can fail (the Gymnasium bridge); it then returns
-    /// a placeholder observation (a truncated step) and says why here. The
-    /// loops that step envs check after every call; wrappers pass it on.
-    fn take_error(&mut self) -> Option<EnvError> {
-        None
-    }
-}
-
-/// Stops with the env's error, if its last call failed.
-pub fn check(env: &mut dyn Env) -> Result<(), EnvError> {
-    env.take_error().map_or(Ok(()), Err)
 }
 
 /// Builds env `id`'s physics as Gymnasium registers it (with its time

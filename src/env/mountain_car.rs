@@ -66,12 +66,12 @@ impl Env for MountainCar {
         vec![[MIN_POSITION, MAX_POSITION], [-MAX_SPEED, MAX_SPEED]]
     }
 
-    fn reset(&mut self) -> Vec<f32> {
+    fn reset(&mut self) -> Result<Vec<f32>, EnvError> {
         self.state = [self.rng.random_range(-0.6..-0.4), 0.0];
-        self.obs()
+        Ok(self.obs())
     }
 
-    fn step(&mut self, action: usize) -> Step {
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
         debug_assert!(action < 3, "MountainCar action {action} is not 0, 1 or 2");
         let [mut position, mut velocity] = self.state;
         // Parenthesised as Gymnasium's `velocity += (action - 1) * force + cos(3 p) * (-gravity)`.
@@ -83,12 +83,12 @@ impl Env for MountainCar {
             velocity = 0.0;
         }
         self.state = [position, velocity];
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward: -1.0,
             terminated: position >= GOAL_POSITION && velocity >= GOAL_VELOCITY,
             truncated: false,
-        }
+        })
     }
 
     fn state(&self) -> Vec<f64> {
@@ -110,7 +110,7 @@ mod tests {
     fn reset_is_seeded_in_range_at_rest() {
         let mut env = MountainCar::new(3);
         for _ in 0..100 {
-            let obs = env.reset();
+            let obs = env.reset().expect("reset");
             assert!((-0.6..-0.4).contains(&obs[0]) && obs[1] == 0.0);
         }
     }
@@ -119,7 +119,7 @@ mod tests {
     fn the_left_wall_stops_the_car() {
         let mut env = MountainCar::new(0);
         env.set_state(&[-1.19, -0.05]).ok();
-        let s = env.step(0);
+        let s = env.step(0).expect("step");
         assert_eq!(env.state(), vec![MIN_POSITION, 0.0]);
         assert!(!s.terminated && s.reward == -1.0);
     }
@@ -128,10 +128,10 @@ mod tests {
     fn reaching_the_flag_terminates_and_the_limit_truncates() {
         let mut env = crate::env::make_base(crate::env::EnvId::MountainCar, 0).expect("builds");
         env.set_state(&[0.49, 0.02]).ok();
-        assert!(env.step(2).terminated);
-        env.reset();
+        assert!(env.step(2).expect("step").terminated);
+        env.reset().expect("reset");
         let last = (0..200)
-            .map(|_| env.step(1))
+            .map(|_| env.step(1).expect("step"))
             .last()
             .map(|s| (s.terminated, s.truncated));
         assert_eq!(last, Some((false, true)));

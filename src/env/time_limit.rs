@@ -41,15 +41,15 @@ impl Env for TimeLimit {
     fn observation_bounds(&self) -> Vec<[f64; 2]> {
         self.inner.observation_bounds()
     }
-    fn reset(&mut self) -> Vec<f32> {
+    fn reset(&mut self) -> Result<Vec<f32>, EnvError> {
         self.elapsed = 0;
         self.inner.reset()
     }
-    fn step(&mut self, action: usize) -> Step {
-        let mut step = self.inner.step(action);
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
+        let mut step = self.inner.step(action)?;
         self.elapsed += 1;
         step.truncated |= self.elapsed >= self.max_episode_steps;
-        step
+        Ok(step)
     }
     fn state(&self) -> Vec<f64> {
         self.inner.state()
@@ -58,9 +58,6 @@ impl Env for TimeLimit {
         let obs = self.inner.set_state(state)?;
         self.elapsed = 0;
         Ok(obs)
-    }
-    fn take_error(&mut self) -> Option<EnvError> {
-        self.inner.take_error()
     }
 }
 
@@ -74,11 +71,11 @@ mod tests {
         let mut env = TimeLimit::new(Box::new(CartPole::new(0)), 3);
         env.set_state(&[0.0; 4]).ok();
         let flags: Vec<_> = (0..3)
-            .map(|i| env.step(i % 2))
+            .map(|i| env.step(i % 2).expect("step"))
             .map(|s| (s.terminated, s.truncated))
             .collect();
         assert_eq!(flags, vec![(false, false), (false, false), (false, true)]);
-        env.reset();
-        assert!(!env.step(0).truncated, "a reset starts the count again");
+        env.reset().expect("reset");
+        assert!(!env.step(0).expect("step").truncated, "a reset starts the count again");
     }
 }

@@ -245,16 +245,16 @@ impl Env for PixelEnv {
         vec![[0.0, 255.0]; self.observation_dim()]
     }
 
-    fn reset(&mut self) -> Vec<f32> {
-        self.last_obs = self.inner.reset();
-        self.restart_stack()
+    fn reset(&mut self) -> Result<Vec<f32>, EnvError> {
+        self.last_obs = self.inner.reset()?;
+        Ok(self.restart_stack())
     }
 
-    fn step(&mut self, action: usize) -> Step {
+    fn step(&mut self, action: usize) -> Result<Step, EnvError> {
         let mut reward = 0.0;
         let (mut terminated, mut truncated) = (false, false);
         for _ in 0..self.settings.action_repeat {
-            let step = self.inner.step(action);
+            let step = self.inner.step(action)?;
             reward += step.reward;
             (terminated, truncated) = (step.terminated, step.truncated);
             self.last_obs = step.obs;
@@ -265,12 +265,12 @@ impl Env for PixelEnv {
         let frame = self.render_frame();
         self.frames.pop_front();
         self.frames.push_back(frame);
-        Step {
+        Ok(Step {
             obs: self.observation(),
             reward,
             terminated,
             truncated,
-        }
+        })
     }
 
     fn state(&self) -> Vec<f64> {
@@ -280,10 +280,6 @@ impl Env for PixelEnv {
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
         self.last_obs = self.inner.set_state(state)?;
         Ok(self.restart_stack())
-    }
-
-    fn take_error(&mut self) -> Option<EnvError> {
-        self.inner.take_error()
     }
 }
 
@@ -317,8 +313,8 @@ mod tests {
         let frame = settings.frame_size * settings.frame_width;
         let mut env = wrapped(3, settings);
         let mut plain = CartPole::new(3);
-        let first = env.reset();
-        plain.reset();
+        let first = env.reset().expect("reset");
+        plain.reset().expect("reset");
         assert_eq!(first.len(), 3 * frame);
         assert_eq!(
             &first[..frame],
@@ -329,10 +325,10 @@ mod tests {
         // Balanced pushes keep the pole up for all six steps.
         let actions = [1, 0, 0, 1, 1, 0];
         for (t, &a) in actions.iter().enumerate() {
-            let step = env.step(a);
+            let step = env.step(a).expect("step");
             let mut inner_reward = 0.0;
             for _ in 0..2 {
-                inner_reward += plain.step(a).reward;
+                inner_reward += plain.step(a).expect("step").reward;
             }
             assert_eq!(
                 env.state(),
@@ -381,11 +377,11 @@ mod tests {
     #[test]
     fn termination_and_truncation_pass_through_and_repeats_stop_at_the_end() {
         let mut env = wrapped(0, small());
-        env.reset();
+        env.reset().expect("reset");
         // Pushing one way knocks the pole over: terminated, never truncated.
         let mut steps = 0;
         let end = loop {
-            let step = env.step(1);
+            let step = env.step(1).expect("step");
             steps += 1;
             if step.done() {
                 break step;
@@ -393,9 +389,9 @@ mod tests {
         };
         assert!(end.terminated && !end.truncated);
         let mut plain = CartPole::new(0);
-        plain.reset();
+        plain.reset().expect("reset");
         let mut inner_steps = 0;
-        while !plain.step(1).done() {
+        while !plain.step(1).expect("step").done() {
             inner_steps += 1;
         }
         assert_eq!(
@@ -481,11 +477,11 @@ mod tests {
                 let (mut worst, mut total, mut count) = (0f64, 0f64, 0usize);
                 let mut off = 0usize;
                 for _ in 0..20 {
-                    env.reset();
+                    env.reset().expect("reset");
                     for _ in 0..rng.random_range(0..30) {
                         let a = rng.random_range(0..env.n_actions());
-                        if env.step(a).done() {
-                            env.reset();
+                        if env.step(a).expect("step").done() {
+                            env.reset().expect("reset");
                         }
                     }
                     let state = env.state();

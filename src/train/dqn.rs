@@ -10,7 +10,7 @@ use super::{Outcome, open_log, status_line, write_plot};
 use crate::agent::DqnAgent;
 use crate::checkpoint::{self, Counters};
 use crate::config::Config;
-use crate::env::{self, Env};
+use crate::env::Env;
 use crate::envs;
 use crate::error::{Error, Result};
 use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
@@ -125,8 +125,7 @@ impl<'a> DqnRun<'a> {
             counters.global_step,
         )?;
         let start_step = counters.global_step;
-        let obs = env.reset();
-        env::check(env.as_mut())?;
+        let obs = env.reset()?;
         Ok(Self {
             cfg,
             run,
@@ -216,8 +215,7 @@ impl<'a> DqnRun<'a> {
 
         let shaping = self.shaper.potential != Potential::None;
         let state = if shaping { self.env.state() } else { Vec::new() };
-        let step = self.env.step(action);
-        env::check(self.env.as_mut())?;
+        let step = self.env.step(action)?;
         let bonus = if shaping {
             self.shaper.bonus(&state, &self.env.state(), step.terminated)
         } else {
@@ -244,8 +242,7 @@ impl<'a> DqnRun<'a> {
                 self.progress.note(&message);
             }
             (self.episode_return, self.episode_length) = (0.0, 0);
-            self.obs = self.env.reset();
-            env::check(self.env.as_mut())?;
+            self.obs = self.env.reset()?;
         } else {
             self.obs = step.obs;
         }

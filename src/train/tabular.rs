@@ -19,116 +19,137 @@ use crate::error::{Error, Result};
 use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
 use crate::interrupt;
 use crate::metrics::MetricsCsv;
+use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::run_dir::RunDir;
 use crate::schedule;
 
 /// Trains the table `cfg` describes into `run`.
 pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome> {
-    let started = Instant::now();
     let disc = cfg
         .discretizer()
         .map_err(|m| Error::Input(format!("config: {m}")))?;
-    let mut log = open_log(
+    let total = match cfg.common.max_episodes {
+        0 => cfg.common.total_timesteps,
+        episodes => episodes,
+    };
+    let mut watch = Watch {
         cfg,
         run,
-        MetricsCsv::create(&run.metrics_csv())?,
-        Vec::new(),
-        None,
-        0,
-    )?;
-    let by_episodes = cfg.common.max_episodes > 0;
-    let total = if by_episodes {
-        cfg.common.max_episodes
-    } else {
-        cfg.common.total_timesteps
+        disc: &disc,
+        log: open_log(cfg, run, MetricsCsv::create(&run.metrics_csv())?, Vec::new(), None, 0)?,
+        progress: Progress::new(verbosity, total, 0),
+        started: Instant::now(),
+        best: None,
+        interrupted: false,
     };
-    let mut progress = Progress::new(verbosity, total, 0);
-    let mut interrupted = false;
-    let mut best: Option<(f64, QTable)> = None;
-    let mut on_episode = |end: &EpisodeEnd, table: &QTable| -> Result<Flow> {
-        let wall = started.elapsed().as_secs_f64();
-        if let Some(message) = log.record(end.step, end.episodic_return, end.length, end.epsilon, wall)? {
-            progress.note(&message);
+    let result = learn(cfg, &mut |end, table| watch.episode_ended(end, table))?;
+    watch.finish(result)
+}
+
+/// What the run does at each episode's end and after the last: the log,
+/// the progress line, the evaluations and the best table so far.
+struct Watch<'a> {
+    cfg: &'a Config,
+    run: &'a RunDir,
+    disc: &'a Discretizer,
+    log: EpisodeLog,
+    progress: Progress,
+    started: Instant,
+    best: Option<(f64, QTable)>,
+    interrupted: bool,
+}
+
+impl Watch<'_> {
+    fn episode_ended(&mut self, end: &EpisodeEnd, table: &QTable) -> Result<Flow> {
+        let (cfg, run) = (self.cfg, self.run);
+        let wall = self.started.elapsed().as_secs_f64();
+        if let Some(message) = self.log.record(end.step, end.episodic_return, end.length, end.epsilon, wall)? {
+            self.progress.note(&message);
         }
         // Episodes end between steps: a cadence of n steps is due at the
         // end of the episode that crossed a multiple of n.
         let due = |every: u64| every > 0 && end.step / every != (end.step - end.length) / every;
         if due(cfg.log.log_frequency) {
-            log.scalar("charts/SPS", end.step as f64 / wall.max(1e-9), end.step)?;
+            self.log.scalar("charts/SPS", end.step as f64 / wall.max(1e-9), end.step)?;
         }
         if due(cfg.log.checkpoint_frequency) {
             table.save(&run.latest())?;
-            write_plot(cfg, run, &log.returns)?;
+            write_plot(cfg, run, &self.log.returns)?;
         }
-        let mut reached_stop = false;
-        if due(cfg.eval.eval_frequency) {
-            let returns = greedy_returns(cfg, table, &disc, EVAL_SEED_OFFSET, cfg.eval.eval_during_episodes)?;
-            if !interrupt::requested() {
-                let score = greedy::mean_std(&returns).0;
-                log.scalar("eval/episodic_return", score, end.step)?;
-                if best.as_ref().is_none_or(|(b, _)| score > *b) {
-                    progress.note(&format!(
-                        "eval at step {}: greedy mean {score:.1} (new best, kept)",
-                        end.step
-                    ));
-                    table.save(&run.best())?;
-                    best = Some((score, table.clone()));
-                }
-                reached_stop = score >= cfg.eval.eval_stop_at;
-            }
-        }
-        progress.update(if by_episodes { end.episode } else { end.step }, || {
-            status_line(&log, end.epsilon, end.step as f64 / wall.max(1e-9), "")
-        });
+        let reached_stop = due(cfg.eval.eval_frequency) && self.evaluate(end.step, table)?;
+        let done = if cfg.common.max_episodes > 0 { end.episode } else { end.step };
+        let (log, epsilon) = (&self.log, end.epsilon);
+        self.progress
+            .update(done, || status_line(log, epsilon, end.step as f64 / wall.max(1e-9), ""));
         if interrupt::requested() {
-            interrupted = true;
+            self.interrupted = true;
             return Ok(Flow::Stop);
         }
-        Ok(
-            if reached_stop || (cfg.common.early_stop && log.solved_at.is_some()) {
-                Flow::Stop
-            } else {
-                Flow::Continue
-            },
-        )
-    };
-    let result = learn(cfg, &mut on_episode)?;
-    progress.finish();
-    result.table.save(&run.latest())?;
-    let (kept, evaluated) = match &best {
-        Some((_, table)) => (table, "best"),
-        None => {
-            result.table.save(&run.best())?;
-            (&result.table, "latest")
-        }
-    };
-    write_plot(cfg, run, &log.returns)?;
-    let mut eval_returns = Vec::new();
-    if !interrupted {
-        let returns = greedy_returns(cfg, kept, &disc, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes)?;
-        // A signal during the evaluation cuts it short: no score, an interrupted run.
-        interrupted = interrupt::requested();
-        if !interrupted {
-            log.scalar("eval/episodic_return", greedy::mean_std(&returns).0, result.steps)?;
-            eval_returns = returns;
-        }
+        let solved = cfg.common.early_stop && self.log.solved_at.is_some();
+        Ok(if reached_stop || solved { Flow::Stop } else { Flow::Continue })
     }
-    log.flush()?;
-    Ok(Outcome {
-        steps: result.steps,
-        episodes: log.episodes(),
-        wall_seconds: started.elapsed().as_secs_f64(),
-        solved_at_episode: log.solved_at,
-        eval_returns,
-        eval_seed: cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
-        evaluated,
-        kept: "table",
-        episode_returns: log.returns,
-        interrupted,
-        last_td_loss: None,
-        update: None,
-    })
+
+    /// A greedy evaluation during training: logged, the table kept as
+    /// `best` when it beats every earlier one; true when it reached `eval_stop_at`.
+    fn evaluate(&mut self, step: u64, table: &QTable) -> Result<bool> {
+        let cfg = self.cfg;
+        let returns = greedy_returns(cfg, table, self.disc, EVAL_SEED_OFFSET, cfg.eval.eval_during_episodes)?;
+        if interrupt::requested() {
+            return Ok(false);
+        }
+        let score = greedy::mean_std(&returns).0;
+        self.log.scalar("eval/episodic_return", score, step)?;
+        if self.best.as_ref().is_none_or(|(b, _)| score > *b) {
+            self.progress
+                .note(&format!("eval at step {step}: greedy mean {score:.1} (new best, kept)"));
+            table.save(&self.run.best())?;
+            self.best = Some((score, table.clone()));
+        }
+        Ok(score >= cfg.eval.eval_stop_at)
+    }
+
+    /// Saves the final table (and the best, if no evaluation kept one),
+    /// scores the kept table on fresh episodes, and says what the run did.
+    fn finish(mut self, result: TabularRun) -> Result<Outcome> {
+        let (cfg, run) = (self.cfg, self.run);
+        self.progress.finish();
+        result.table.save(&run.latest())?;
+        let (kept, evaluated) = match &self.best {
+            Some((_, table)) => (table, "best"),
+            None => {
+                result.table.save(&run.best())?;
+                (&result.table, "latest")
+            }
+        };
+        write_plot(cfg, run, &self.log.returns)?;
+        let mut eval_returns = Vec::new();
+        if !self.interrupted {
+            let returns = greedy_returns(cfg, kept, self.disc, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes)?;
+            // A signal during the evaluation cuts it short: no score, an interrupted run.
+            self.interrupted = interrupt::requested();
+            if !self.interrupted {
+                self.log
+                    .scalar("eval/episodic_return", greedy::mean_std(&returns).0, result.steps)?;
+                eval_returns = returns;
+            }
+        }
+        self.log.flush()?;
+        Ok(Outcome {
+            steps: result.steps,
+            episodes: self.log.episodes(),
+            wall_seconds: self.started.elapsed().as_secs_f64(),
+            solved_at_episode: self.log.solved_at,
+            eval_returns,
+            eval_seed: cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
+            evaluated,
+            kept: "table",
+            episode_returns: self.log.returns,
+            interrupted: self.interrupted,
+            last_td_loss: None,
+            update: None,
+        })
+    }
 }
 
 /// Greedy returns of `table` on a fresh env seeded `seed + seed_offset`.
@@ -181,87 +202,116 @@ pub fn learn(
     cfg: &Config,
     on_episode: &mut dyn FnMut(&EpisodeEnd, &QTable) -> Result<Flow>,
 ) -> Result<TabularRun> {
-    let disc = cfg
-        .discretizer()
-        .map_err(|m| Error::Input(format!("config: {m}")))?;
-    let mut env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
-    let shaper = cfg.shaper();
-    let mut rng = StdRng::seed_from_u64(cfg.common.seed);
-    let n_actions = env.n_actions();
-    let mut table = QTable::new(disc.n_states(), n_actions, cfg.tabular.q_init);
-    let (alpha, gamma) = (cfg.common.learning_rate, cfg.common.gamma);
-    let sarsa = cfg.common.algo == Algo::Sarsa;
-    let shaping = shaper.potential != crate::shaping::Potential::None;
-    let max_episodes = if cfg.common.max_episodes == 0 {
-        u64::MAX
-    } else {
-        cfg.common.max_episodes
+    let mut learner = Learner::new(cfg)?;
+    let max_episodes = match cfg.common.max_episodes {
+        0 => u64::MAX,
+        n => n,
     };
-
     let mut returns = Vec::new();
-    let mut step = 0u64;
-    'episodes: while step < cfg.common.total_timesteps && (returns.len() as u64) < max_episodes {
+    while learner.step < cfg.common.total_timesteps && (returns.len() as u64) < max_episodes {
         let episodes = returns.len() as u64;
-        // ε-greedy with ε of the step the action is taken at, `taken` + 1
-        // (the linear schedule moves within an episode, as DQN's does).
-        let act = |table: &QTable, s: usize, taken: u64, rng: &mut StdRng| {
-            if rng.random::<f64>() < schedule::epsilon(cfg, taken + 1, episodes) {
-                rng.random_range(0..n_actions)
-            } else {
-                table.greedy(s)
-            }
-        };
-        let mut s = disc.index(&env.reset());
-        // The internal state, which the potential reads (kept only when shaping).
-        let internal = |env: &dyn Env| if shaping { env.state() } else { Vec::new() };
-        let mut obs_state = internal(env.as_ref());
-        let mut a = act(&table, s, step, &mut rng);
-        let (mut total, mut length) = (0.0, 0u64);
-        loop {
-            let result = env.step(a);
-            step += 1;
-            length += 1;
-            total += result.reward;
-            let s2 = disc.index(&result.obs);
-            let next_state = internal(env.as_ref());
-            let reward = result.reward + shaper.bonus(&obs_state, &next_state, result.terminated);
-            // SARSA's target is Q(s′, a′), so it picks a′ before updating;
-            // Q-learning picks its next action after the update, from the
-            // table as it is then (it matters when s′ is in the same bin as s).
-            let sarsa_next = sarsa.then(|| act(&table, s2, step, &mut rng));
-            let bootstrap = tabular::bootstrap(&table, s2, result.terminated, sarsa_next);
-            tabular::td_update(
-                &mut table.values[s * n_actions + a],
-                alpha,
-                reward,
-                gamma,
-                bootstrap,
-            );
-            if result.done() || step >= cfg.common.total_timesteps {
-                break;
-            }
-            a = sarsa_next.unwrap_or_else(|| act(&table, s2, step, &mut rng));
-            (s, obs_state) = (s2, next_state);
-        }
-        // ε of the episode's last action.
-        let epsilon = schedule::epsilon(cfg, step, episodes);
+        let (total, length) = learner.episode(episodes)?;
         returns.push(total);
         let end = EpisodeEnd {
             episode: returns.len() as u64,
-            step,
+            step: learner.step,
             episodic_return: total,
             length,
-            epsilon,
+            // ε of the episode's last action.
+            epsilon: schedule::epsilon(cfg, learner.step, episodes),
         };
-        if on_episode(&end, &table)? == Flow::Stop {
-            break 'episodes;
+        if on_episode(&end, &learner.table)? == Flow::Stop {
+            break;
         }
     }
     Ok(TabularRun {
-        table,
-        steps: step,
+        table: learner.table,
+        steps: learner.step,
         returns,
     })
+}
+
+/// The table, the env and the exploration stream of one tabular run.
+struct Learner<'a> {
+    cfg: &'a Config,
+    disc: Discretizer,
+    env: Box<dyn Env>,
+    shaper: crate::shaping::Shaper,
+    rng: StdRng,
+    table: QTable,
+    /// Env steps taken so far.
+    step: u64,
+}
+
+impl<'a> Learner<'a> {
+    fn new(cfg: &'a Config) -> Result<Self> {
+        let disc = cfg
+            .discretizer()
+            .map_err(|m| Error::Input(format!("config: {m}")))?;
+        let env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
+        let table = QTable::new(disc.n_states(), env.n_actions(), cfg.tabular.q_init);
+        Ok(Self {
+            cfg,
+            disc,
+            env,
+            shaper: cfg.shaper(),
+            rng: StdRng::seed_from_u64(cfg.common.seed),
+            table,
+            step: 0,
+        })
+    }
+
+    /// ε-greedy in state `s` with ε of the step the action is taken at,
+    /// `taken` + 1 (the linear schedule moves within an episode, as DQN's does).
+    fn act(&mut self, s: usize, taken: u64, episodes: u64) -> usize {
+        if self.rng.random::<f64>() < schedule::epsilon(self.cfg, taken + 1, episodes) {
+            self.rng.random_range(0..self.table.n_actions)
+        } else {
+            self.table.greedy(s)
+        }
+    }
+
+    /// The internal state, which the potential reads (kept only when shaping).
+    fn internal(&self) -> Vec<f64> {
+        match self.shaper.potential {
+            crate::shaping::Potential::None => Vec::new(),
+            _ => self.env.state(),
+        }
+    }
+
+    /// One episode, learning from each step; its unshaped return and length.
+    fn episode(&mut self, episodes: u64) -> Result<(f64, u64)> {
+        let (alpha, gamma) = (self.cfg.common.learning_rate, self.cfg.common.gamma);
+        let sarsa = self.cfg.common.algo == Algo::Sarsa;
+        let n_actions = self.table.n_actions;
+        let mut s = self.disc.index(&self.env.reset()?);
+        let mut obs_state = self.internal();
+        let mut a = self.act(s, self.step, episodes);
+        let (mut total, mut length) = (0.0, 0u64);
+        loop {
+            let result = self.env.step(a)?;
+            self.step += 1;
+            length += 1;
+            total += result.reward;
+            let s2 = self.disc.index(&result.obs);
+            let next_state = self.internal();
+            let reward = result.reward + self.shaper.bonus(&obs_state, &next_state, result.terminated);
+            // SARSA's target is Q(s′, a′), so it picks a′ before updating;
+            // Q-learning picks its next action after the update, from the
+            // table as it is then (it matters when s′ is in the same bin as s).
+            let sarsa_next = sarsa.then(|| self.act(s2, self.step, episodes));
+            let bootstrap = tabular::bootstrap(&self.table, s2, result.terminated, sarsa_next);
+            tabular::td_update(&mut self.table.values[s * n_actions + a], alpha, reward, gamma, bootstrap);
+            if result.done() || self.step >= self.cfg.common.total_timesteps {
+                return Ok((total, length));
+            }
+            a = match sarsa_next {
+                Some(next) => next,
+                None => self.act(s2, self.step, episodes),
+            };
+            (s, obs_state) = (s2, next_state);
+        }
+    }
 }
 
 #[cfg(test)]
