@@ -168,7 +168,9 @@ impl Counters {
         ]
     }
 
-    /// Reads what [`Counters::to_named`] wrote; names the first missing or malformed entry.
+    /// Reads what [`Counters::to_named`] wrote; names the first missing or
+    /// malformed entry. The error is that entry's message alone (`String`):
+    /// the one caller knows the checkpoint file and names it.
     pub fn from_named(named: &HashMap<String, Tensor>) -> std::result::Result<Self, String> {
         let get = |k: &str, kind: tch::Kind| match named.get(k) {
             None => Err(format!("missing '{k}'")),

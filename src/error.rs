@@ -13,6 +13,10 @@ pub enum Error {
     Config(#[from] ConfigError),
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// A config value no run can take, found after loading (a device
+    /// libtorch does not have, say).
+    #[error(transparent)]
+    Invalid(#[from] crate::config::Invalid),
     /// Bad input that is not a config or env value: a flag, a file's contents, a run folder.
     #[error("{0}")]
     Input(String),
@@ -47,7 +51,7 @@ impl Error {
     /// 2 for bad usage or input, 1 for a failure while running.
     pub fn exit_code(&self) -> u8 {
         match self {
-            Error::Config(_) | Error::Env(_) | Error::Input(_) => 2,
+            Error::Config(_) | Error::Env(_) | Error::Invalid(_) | Error::Input(_) => 2,
             Error::Io { .. } | Error::Torch(_) | Error::Failed(_) => 1,
         }
     }

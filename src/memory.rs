@@ -8,6 +8,7 @@
 //! byte; they only have to tell "fits" from "cannot possibly fit".
 
 use crate::config::{Config, Network};
+use crate::error::{Error, Result};
 
 /// One thing a run allocates, and the key that sizes it.
 #[derive(Debug, Clone, PartialEq)]
@@ -30,26 +31,26 @@ pub fn available_bytes() -> Option<f64> {
 
 /// Refuses the first need (or all of them together) that is larger than
 /// `available`, in one line.
-pub fn check(needs: &[Need], available: Option<f64>) -> Result<(), String> {
+pub fn check(needs: &[Need], available: Option<f64>) -> Result<()> {
     let Some(free) = available else { return Ok(()) };
     if let Some(n) = needs.iter().find(|n| n.bytes > free) {
-        return Err(format!(
+        return Err(Error::Input(format!(
             "{} needs about {} for {}, more than the {} of memory free here",
             n.setting,
             human(n.bytes),
             n.what,
             human(free)
-        ));
+        )));
     }
     let total: f64 = needs.iter().map(|n| n.bytes).sum();
     if total > free {
         let settings: Vec<&str> = needs.iter().map(|n| n.setting.as_str()).collect();
-        return Err(format!(
+        return Err(Error::Input(format!(
             "{} together need about {}, more than the {} of memory free here",
             settings.join(", "),
             human(total),
             human(free)
-        ));
+        )));
     }
     Ok(())
 }
@@ -223,7 +224,7 @@ mod tests {
     #[test]
     fn the_default_run_fits_and_absurd_sizes_name_their_key() {
         let free = Some(8e9);
-        assert_eq!(check(&dqn_needs(&cfg(&[]), 4, 2), free), Ok(()));
+        assert!(check(&dqn_needs(&cfg(&[]), 4, 2), free).is_ok());
         let cases = [
             (
                 vec!["buffer_size=100000000000000"],
@@ -245,12 +246,14 @@ mod tests {
         for (set, want) in cases {
             let err = check(&dqn_needs(&cfg(&set), 4, 2), free)
                 .err()
+                .map(|e| e.to_string())
                 .unwrap_or_default();
             assert!(err.starts_with(want), "{set:?}: got '{err}', want '{want}'");
         }
         let err = check(&table_needs(&[1000, 1000, 1000], 3, 1), free).err();
         assert!(
-            err.unwrap_or_default()
+            err.map(|e| e.to_string())
+                .unwrap_or_default()
                 .starts_with("bins = [1000, 1000, 1000] needs about 120.0 GB for the Q-tables")
         );
         assert!(check(&table_needs(&[100, 100, 100], 3, 1), free).is_ok());
@@ -258,10 +261,7 @@ mod tests {
             check(&table_needs(&[100, 100, 100], 3, 1000), free).is_err(),
             "a thousand at once do not fit"
         );
-        assert_eq!(
-            check(&dqn_needs(&cfg(&["buffer_size=100000000000000"]), 4, 2), None),
-            Ok(())
-        );
+        assert!(check(&dqn_needs(&cfg(&["buffer_size=100000000000000"]), 4, 2), None).is_ok());
     }
 
     #[test]

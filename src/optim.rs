@@ -256,7 +256,8 @@ impl Optimizer {
     }
 
     /// Restores a state written by [`Optimizer::state`]; names the first
-    /// missing or mis-shaped entry.
+    /// missing or mis-shaped entry. The error is that entry's message alone
+    /// (`String`): the one caller knows the checkpoint file and names it.
     pub fn load_state(&mut self, named: &HashMap<String, Tensor>) -> Result<(), String> {
         let get = |key: &str| named.get(key).ok_or_else(|| format!("missing '{key}'"));
         let (m, v) = (get("optim.m")?, get("optim.v")?);

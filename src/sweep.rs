@@ -169,7 +169,7 @@ fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
         Ok(Flow::Continue)
     };
     let run = crate::train::tabular::learn(cfg, &mut on_episode)?;
-    let disc = cfg.discretizer().map_err(Error::Input)?;
+    let disc = cfg.discretizer()?;
     let table = &run.table;
     let greedy = greedy::returns_on_fresh_env(
         cfg,

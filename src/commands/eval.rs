@@ -65,7 +65,8 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
-/// A `--gif-scale` value: a number from 0.25 to 1.
+/// A `--gif-scale` value: a number from 0.25 to 1. A clap value parser,
+/// whose error clap prints after the flag's name (hence `String`).
 fn gif_scale(text: &str) -> Result<f64, String> {
     match text.trim().parse::<f64>() {
         Ok(s) if (0.25..=1.0).contains(&s) => Ok(s),
@@ -243,9 +244,7 @@ type Policy = Box<dyn Fn(&[f32]) -> usize>;
 /// The greedy policy of a saved network or table.
 fn load_policy(cfg: &Config, weights: &Path, n_actions: usize) -> Result<Policy> {
     if cfg.common.algo.is_tabular() {
-        let disc = cfg
-            .discretizer()
-            .map_err(|m| Error::Input(format!("config: {m}")))?;
+        let disc = cfg.discretizer()?;
         let table = QTable::load(weights, disc.n_states(), n_actions)?;
         Ok(Box::new(move |obs: &[f32]| table.greedy(disc.index(obs))))
     } else {

@@ -92,7 +92,7 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     };
     for bins in &grid.bins {
         let needs = memory::table_needs(bins, n_actions, jobs);
-        memory::check(&needs, memory::available_bytes()).map_err(Error::Input)?;
+        memory::check(&needs, memory::available_bytes())?;
     }
     let out = match &args.out {
         Some(dir) => dir.clone(),

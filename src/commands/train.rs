@@ -295,7 +295,7 @@ fn update_note(cfg: &Config) -> Result<String> {
     if cfg.common.algo.is_tabular() {
         return Ok(String::new());
     }
-    let device = cfg.dqn.device.resolve().map_err(Error::Input)?;
+    let device = cfg.dqn.device.resolve()?;
     Ok(format!("; update: {}", crate::agent::dqn::plan(cfg, device)?))
 }
 
@@ -307,7 +307,7 @@ fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
     let mut needs = if cfg.common.algo.is_tabular() {
         memory::table_needs(&cfg.tabular.bins, env.n_actions(), 1)
     } else {
-        let device = cfg.dqn.device.resolve().map_err(Error::Input)?;
+        let device = cfg.dqn.device.resolve()?;
         crate::agent::dqn::plan(cfg, device)?;
         memory::dqn_needs(cfg, env.observation_dim(), env.n_actions())
     };
@@ -317,7 +317,7 @@ fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
             need.setting = format!("{} in {at_once} runs at once (--jobs)", need.setting);
         }
     }
-    memory::check(&needs, memory::available_bytes()).map_err(Error::Input)
+    memory::check(&needs, memory::available_bytes())
 }
 
 /// `--seeds`: one run per seed in a new group folder, then the report.

@@ -6,7 +6,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use super::check;
+use super::check::{self, Invalid};
 use crate::env::EnvId;
 use crate::shaping::Potential;
 
@@ -110,7 +110,7 @@ impl Default for CommonKeys {
 
 impl CommonKeys {
     /// The checks these keys need, given each other.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         check::count("total_timesteps", self.total_timesteps, 1, u64::MAX)?;
         check::above_zero("learning_rate", self.learning_rate)?;
         check::within("gamma", self.gamma, 0.0, 1.0)?;
@@ -119,30 +119,30 @@ impl CommonKeys {
         check::finite("solved_threshold", self.solved_threshold)?;
         if !Potential::allowed(self.env).contains(&self.shaping) {
             let allowed: Vec<&str> = Potential::allowed(self.env).iter().map(|p| p.name()).collect();
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "shaping = '{}' is not defined for {}; allowed: {}",
                 self.shaping.name(),
                 self.env,
                 allowed.join(", ")
-            ));
+            )));
         }
         if self.env.base() == EnvId::Catch && self.algo.is_tabular() {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "algo = '{}' keeps a table over binned values; catch observes a 50-cell board, use dqn, ddqn or rainbow",
                 self.algo
-            ));
+            )));
         }
         if self.env.is_external() && self.algo.is_tabular() {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "algo = '{}' trains on trainer's own envs; {} takes dqn, ddqn or rainbow",
                 self.algo, self.env
-            ));
+            )));
         }
         if self.env.is_pixels() && self.algo.is_tabular() {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "algo = '{}' keeps a table over a few binned values; {} observes pixels, use dqn, ddqn or rainbow",
                 self.algo, self.env
-            ));
+            )));
         }
         Ok(())
     }

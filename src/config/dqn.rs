@@ -5,7 +5,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use super::check;
+use super::check::{self, Invalid};
 use super::common::CommonKeys;
 use crate::env::EnvId;
 
@@ -78,13 +78,13 @@ pub enum DeviceChoice {
 
 impl DeviceChoice {
     /// The libtorch device; `cuda` without a GPU is an error naming what libtorch sees.
-    pub fn resolve(self) -> Result<tch::Device, String> {
+    pub fn resolve(self) -> Result<tch::Device, Invalid> {
         match self {
             DeviceChoice::Cpu => Ok(tch::Device::Cpu),
             DeviceChoice::Auto => Ok(tch::Device::cuda_if_available()),
             DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
             DeviceChoice::Cuda => {
-                Err("device = 'cuda' but libtorch sees no CUDA device; allowed here: cpu, auto".to_string())
+                Err(Invalid::Rule("device = 'cuda' but libtorch sees no CUDA device; allowed here: cpu, auto".to_string()))
             }
         }
     }
@@ -183,25 +183,25 @@ impl Default for DqnKeys {
 
 impl DqnKeys {
     /// These keys mean something only to the network learners.
-    pub fn applies(common: &CommonKeys) -> Result<(), String> {
+    pub fn applies(common: &CommonKeys) -> Result<(), Invalid> {
         if common.algo.is_tabular() {
-            Err(format!(
+            Err(Invalid::Inapplicable(format!(
                 "applies to dqn, ddqn and rainbow, not algo = '{}'",
                 common.algo
-            ))
+            )))
         } else {
             Ok(())
         }
     }
 
-    pub fn validate(&self, common: &CommonKeys) -> Result<(), String> {
+    pub fn validate(&self, common: &CommonKeys) -> Result<(), Invalid> {
         check::count("buffer_size", self.buffer_size as u64, 1, u64::MAX)?;
         check::count("batch_size", self.batch_size as u64, 1, u64::MAX)?;
         if self.buffer_size < self.batch_size {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "buffer_size = {} is smaller than batch_size = {}",
                 self.buffer_size, self.batch_size
-            ));
+            )));
         }
         check::within_open_low("tau", self.tau, 0.0, 1.0)?;
         check::count(
@@ -216,30 +216,30 @@ impl DqnKeys {
         // handful of transitions, not a setting anyone trains with.
         check::count("gradient_steps", self.gradient_steps, 1, 1000)?;
         if !(1..=256).contains(&self.torch_threads) {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "torch_threads = {} is outside [1, 256]",
                 self.torch_threads
-            ));
+            )));
         }
         if let Some(w) = self.hidden.iter().find(|&&w| w <= 0) {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "hidden = {:?} has width {w}; every width must be at least 1",
                 self.hidden
-            ));
+            )));
         }
         let pixels = common.env.is_pixels();
         if self.network.is_conv() && !pixels {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "network = '{}' reads stacked frames; use it with a pixel env ({}) or set network = 'mlp'",
                 self.network.name(),
                 pixel_envs()
-            ));
+            )));
         }
         if !self.network.is_conv() && pixels {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "network = 'mlp' reads an observation vector, but {} observes frames; allowed there: cnn2013, nature",
                 common.env
-            ));
+            )));
         }
         // `device = "cuda"` without a GPU is refused when a run starts
         // (`trainer train` resolves the device), not when a config is read:

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check;
+use super::check::{self, Invalid};
 
 /// The keys of greedy evaluation, for every algo.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -36,15 +36,15 @@ impl Default for EvalKeys {
 }
 
 impl EvalKeys {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         if self.eval_stop_at.is_nan() {
-            return Err("eval_stop_at = nan must be a number or inf".to_string());
+            return Err(Invalid::Rule("eval_stop_at = nan must be a number or inf".to_string()));
         }
         if self.eval_stop_at.is_finite() && self.eval_frequency == 0 {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "eval_stop_at = {} needs evaluations during training; set eval_frequency to at least 1",
                 check::short(self.eval_stop_at)
-            ));
+            )));
         }
         check::count(
             "eval_during_episodes",

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check;
+use super::check::{self, Invalid};
 
 /// How ε moves from `start_e` to `end_e`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -45,15 +45,15 @@ impl Default for ExplorationKeys {
 }
 
 impl ExplorationKeys {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         check::within("start_e", self.start_e, 0.0, 1.0)?;
         check::within("end_e", self.end_e, 0.0, 1.0)?;
         if self.end_e > self.start_e {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "end_e = {} is above start_e = {}: ε anneals down from start_e to end_e",
                 check::short(self.end_e),
                 check::short(self.start_e)
-            ));
+            )));
         }
         check::within_open_low("epsilon_decay", self.epsilon_decay, 0.0, 1.0)?;
         check::within_open_low("exploration_fraction", self.exploration_fraction, 0.0, 1.0)

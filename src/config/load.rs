@@ -150,7 +150,7 @@ fn read_source(path: Option<&Path>, default_text: &str) -> Result<(String, Strin
 }
 
 /// A conv net on a pixel env must see its frames to the edge, rows and columns.
-fn conv_covers_the_frame(config: &Config) -> Result<(), String> {
+fn conv_covers_the_frame(config: &Config) -> Result<(), super::Invalid> {
     if PixelKeys::applies(&config.common).is_err() || !config.dqn.network.is_conv() {
         return Ok(());
     }
@@ -301,7 +301,8 @@ impl Sources<'_> {
     }
 
     /// A validation message (which starts with its key), blamed.
-    fn blame_message(&self, message: String) -> ConfigError {
+    fn blame_message(&self, invalid: super::Invalid) -> ConfigError {
+        let message = invalid.to_string();
         let key = message.split([' ', '[']).next().unwrap_or_default();
         ConfigError::new(self.blame(key), message)
     }
@@ -311,7 +312,7 @@ impl Sources<'_> {
     fn take<G: Serialize + DeserializeOwned + Default>(
         &self,
         table: &mut toml::Table,
-        applies: Result<(), String>,
+        applies: Result<(), super::Invalid>,
     ) -> Result<G, ConfigError> {
         let defaults = group_keys(&G::default());
         let mut mine = toml::Table::new();

@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check;
+use super::check::{self, Invalid};
 
 /// The keys of logging and checkpointing, for every algo.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -28,7 +28,7 @@ impl Default for LogKeys {
 }
 
 impl LogKeys {
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         check::count("log_frequency", self.log_frequency, 1, u64::MAX)?;
         check::count("checkpoint_frequency", self.checkpoint_frequency, 1, u64::MAX)
     }

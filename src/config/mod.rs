@@ -28,7 +28,7 @@ mod pixels;
 mod rainbow;
 mod tabular;
 
-pub use check::short as short_number;
+pub use check::{Invalid, short as short_number};
 pub use common::{Algo, CommonKeys};
 pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, UpdateChoice, WeightInit};
 pub use eval::EvalKeys;
@@ -82,7 +82,7 @@ pub(crate) fn conv_sees_whole_frame(
     network: Network,
     (key, unseen): (&str, &str),
     frame_size: usize,
-) -> Result<(), String> {
+) -> Result<(), Invalid> {
     let covered = |size: usize| {
         let (shapes, _) = network.conv_shapes();
         let mut side = size as i64;
@@ -100,12 +100,12 @@ pub(crate) fn conv_sees_whole_frame(
         .filter(|&s| s.abs_diff(frame_size) <= 16)
         .map(|s| s.to_string())
         .collect();
-    Err(format!(
+    Err(Invalid::Rule(format!(
         "{key} = {frame_size}: the {} layers' strides leave its last {unseen} unseen; \
          sizes they cover to the edge near it: {}",
         network.name(),
         near.join(", ")
-    ))
+    )))
 }
 
 /// The first line of every `config.toml` this version writes.
@@ -132,7 +132,7 @@ pub struct Config {
 impl Config {
     /// Every group's checks, then those across groups. Returns the one-line
     /// reason, starting with the key it is about.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         let common = &self.common;
         common.validate()?;
         self.exploration.validate()?;
@@ -142,25 +142,25 @@ impl Config {
             self.dqn.validate(common)?;
             self.rainbow.validate()?;
             if self.dqn.learning_starts >= common.total_timesteps {
-                return Err(format!(
+                return Err(Invalid::Rule(format!(
                     "learning_starts = {} is not below total_timesteps = {}: the run would end before its first gradient step",
                     self.dqn.learning_starts, common.total_timesteps
-                ));
+                )));
             }
             if self.rainbow.n_step >= self.dqn.buffer_size {
-                return Err(format!(
+                return Err(Invalid::Rule(format!(
                     "n_step = {} needs a buffer_size above it (buffer_size = {}): a return sums that many stored steps",
                     self.rainbow.n_step, self.dqn.buffer_size
-                ));
+                )));
             }
         }
         if TabularKeys::applies(common).is_ok() {
             if common.learning_rate > 1.0 {
-                return Err(format!(
+                return Err(Invalid::Rule(format!(
                     "learning_rate = {} is the step size α of {}; it must be in (0, 1]",
                     check::short(common.learning_rate),
                     common.algo
-                ));
+                )));
             }
             self.tabular.validate()?;
             self.discretizer()?;
@@ -169,10 +169,10 @@ impl Config {
             self.pixels.validate()?;
             self.pixels.validate_crop(common.env)?;
             if self.dqn.buffer_size <= self.pixels.frame_stack {
-                return Err(format!(
+                return Err(Invalid::Rule(format!(
                     "buffer_size = {} must exceed frame_stack = {}: a pixel transition needs its stack of frames in the buffer",
                     self.dqn.buffer_size, self.pixels.frame_stack
-                ));
+                )));
             }
         }
         Ok(())
@@ -212,8 +212,9 @@ impl Config {
 
     /// The table index map for the tabular algorithms: `bins` over
     /// `intervals` (or the env's default ranges).
-    pub fn discretizer(&self) -> Result<Discretizer, String> {
-        let env = crate::envs::make(self.common.env, 0, self.pixel_settings()).map_err(|e| e.to_string())?;
+    pub fn discretizer(&self) -> Result<Discretizer, Invalid> {
+        let env = crate::envs::make(self.common.env, 0, self.pixel_settings())
+            .map_err(|e| Invalid::Rule(e.to_string()))?;
         let tabular = &self.tabular;
         let intervals = if tabular.intervals.is_empty() {
             env.observation_bounds()
@@ -221,11 +222,11 @@ impl Config {
             tabular.intervals.clone()
         };
         if tabular.bins.is_empty() {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "bins is empty; {} needs one bin count per observation dimension ({} of them)",
                 self.common.algo,
                 env.observation_dim()
-            ));
+            )));
         }
         Discretizer::new(
             self.common.env.name(),
@@ -233,7 +234,7 @@ impl Config {
             &tabular.bins,
             &intervals,
         )
-        .map_err(|e| e.to_string())
+        .map_err(Invalid::Bins)
     }
 
     /// The pixel wrapper's settings, as the config gives them.

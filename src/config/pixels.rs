@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check;
+use super::check::{self, Invalid};
 use super::common::CommonKeys;
 use super::dqn::pixel_envs;
 use crate::env::EnvId;
@@ -52,15 +52,15 @@ impl Default for PixelKeys {
 
 impl PixelKeys {
     /// These keys mean something only where the observation is frames.
-    pub fn applies(common: &CommonKeys) -> Result<(), String> {
+    pub fn applies(common: &CommonKeys) -> Result<(), Invalid> {
         if common.env.is_pixels() {
             Ok(())
         } else {
-            Err(format!(
+            Err(Invalid::Inapplicable(format!(
                 "applies to the pixel envs ({}), not env = '{}'",
                 pixel_envs(),
                 common.env
-            ))
+            )))
         }
     }
 
@@ -73,18 +73,18 @@ impl PixelKeys {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         if !(36..=512).contains(&self.frame_size) {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "frame_size = {} is outside [36, 512] (the conv nets need at least 36 pixels)",
                 self.frame_size
-            ));
+            )));
         }
         if self.frame_width != 0 && !(36..=512).contains(&self.frame_width) {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "frame_width = {} is outside [36, 512] (the conv nets need at least 36 pixels; 0: frame_size)",
                 self.frame_width
-            ));
+            )));
         }
         check::count("frame_stack", self.frame_stack as u64, 1, 16)?;
         check::count("action_repeat", self.action_repeat as u64, 1, 100)?;
@@ -94,33 +94,33 @@ impl PixelKeys {
             (self.frame_size, "frame_size")
         };
         if self.augment_shift > side / 4 {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "augment_shift = {} is outside [0, {}] (a quarter of {name} = {side})",
                 self.augment_shift,
                 side / 4,
-            ));
+            )));
         }
         Ok(())
     }
 
     /// `frame_crop` against the scene of `env`: `[]`, or four values
     /// inside it that enclose some of it.
-    pub fn validate_crop(&self, env: EnvId) -> Result<(), String> {
+    pub fn validate_crop(&self, env: EnvId) -> Result<(), Invalid> {
         if self.frame_crop.is_empty() {
             return Ok(());
         }
         let shown = format!("frame_crop = {:?}", self.frame_crop);
         let Some(scene) = crate::render::scene(env) else {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "{shown}: crops trainer's own scenes only; env = '{env}' brings its own images"
-            ));
+            )));
         };
         let (w, h) = (scene.width, scene.height);
         match <[usize; 4]>::try_from(self.frame_crop.as_slice()) {
             Ok(crop) if crate::pixels::crop_fits(crop, w, h) => Ok(()),
-            _ => Err(format!(
+            _ => Err(Invalid::Rule(format!(
                 "{shown}: expected [] (the whole scene) or [x0, y0, x1, y1] with x0 < x1 ≤ {w} and y0 < y1 ≤ {h} ({env}'s scene is {w} × {h}, x right, y down)"
-            )),
+            ))),
         }
     }
 

@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check;
+use super::check::{self, Invalid};
 use super::common::CommonKeys;
 use super::dqn::DqnKeys;
 
@@ -93,7 +93,7 @@ pub const PRESET: &[(&str, &str)] = &[
 
 impl RainbowKeys {
     /// These keys mean something only to the network learners.
-    pub fn applies(common: &CommonKeys) -> Result<(), String> {
+    pub fn applies(common: &CommonKeys) -> Result<(), Invalid> {
         DqnKeys::applies(common)
     }
 
@@ -147,7 +147,7 @@ impl RainbowKeys {
         on.join(", ")
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         check::within("priority_alpha", self.priority_alpha, 0.0, 1.0)?;
         check::within("priority_beta", self.priority_beta, 0.0, 1.0)?;
         check::above_zero("priority_eps", self.priority_eps)?;
@@ -162,11 +162,11 @@ impl RainbowKeys {
         check::within("v_min", self.v_min, -1e9, 1e9)?;
         check::within("v_max", self.v_max, -1e9, 1e9)?;
         if self.v_min >= self.v_max {
-            return Err(format!(
+            return Err(Invalid::Rule(format!(
                 "v_min = {} must be below v_max = {}: they bound C51's support",
                 check::short(self.v_min),
                 check::short(self.v_max)
-            ));
+            )));
         }
         Ok(())
     }

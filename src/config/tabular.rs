@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::check;
+use super::check::{self, Invalid};
 use super::common::CommonKeys;
 
 /// The keys of `qlearning` and `sarsa`.
@@ -20,20 +20,20 @@ pub struct TabularKeys {
 
 impl TabularKeys {
     /// These keys mean something only to the table learners.
-    pub fn applies(common: &CommonKeys) -> Result<(), String> {
+    pub fn applies(common: &CommonKeys) -> Result<(), Invalid> {
         if common.algo.is_tabular() {
             Ok(())
         } else {
-            Err(format!(
+            Err(Invalid::Inapplicable(format!(
                 "applies to qlearning and sarsa, not algo = '{}'",
                 common.algo
-            ))
+            )))
         }
     }
 
     /// The bins themselves are checked against the env's observation by
     /// `Config::discretizer`.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), Invalid> {
         check::finite("q_init", self.q_init)
     }
 }

@@ -10,7 +10,7 @@
 
 use std::sync::{Arc, Mutex, OnceLock};
 
-use super::{Env, EnvId};
+use super::{Env, EnvError, EnvId};
 
 /// Builds an env from a seed; called once per training run and per evaluation.
 pub type Constructor = Arc<dyn Fn(u64) -> Box<dyn Env> + Send + Sync>;
@@ -26,25 +26,30 @@ fn registry() -> &'static Mutex<Vec<(&'static str, Constructor)>> {
 pub fn register(
     name: &str,
     make: impl Fn(u64) -> Box<dyn Env> + Send + Sync + 'static,
-) -> Result<EnvId, String> {
+) -> Result<EnvId, EnvError> {
     let well_formed = !name.is_empty()
         && name
             .chars()
             .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-' || c == '_');
     if !well_formed {
-        return Err(format!(
-            "env name '{name}' must be lower-case letters, digits, '-' and '_'"
-        ));
+        return Err(EnvError::BadName {
+            name: name.to_string(),
+            why: "must be lower-case letters, digits, '-' and '_'",
+        });
     }
     if EnvId::ALL
         .iter()
         .any(|id| id.name() == name || id.gymnasium_id() == Some(name))
     {
-        return Err(format!("env name '{name}' is one of trainer's own envs"));
+        return Err(EnvError::BadName {
+            name: name.to_string(),
+            why: "is one of trainer's own envs",
+        });
     }
-    let mut envs = registry()
-        .lock()
-        .map_err(|_| "the env registry was poisoned".to_string())?;
+    let mut envs = registry().lock().map_err(|_| EnvError::BadName {
+        name: name.to_string(),
+        why: "cannot be registered: the env registry was poisoned",
+    })?;
     let make: Constructor = Arc::new(make);
     if let Some(entry) = envs.iter_mut().find(|(n, _)| *n == name) {
         entry.1 = make;
@@ -95,6 +100,7 @@ mod tests {
         assert_eq!(
             register("cartpole", |seed| Box::new(CartPole::new(seed)))
                 .err()
+                .map(|e| e.to_string())
                 .as_deref(),
             Some("env name 'cartpole' is one of trainer's own envs")
         );

@@ -7,7 +7,7 @@
 //! fastest.
 
 /// Why a discretisation cannot be built; each names the offending part.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, Clone, thiserror::Error, PartialEq)]
 pub enum DiscretizeError {
     #[error("bins has {got} entries but the {env} observation has {expected} dimensions")]
     BinsLength {

@@ -61,6 +61,9 @@ pub enum EnvError {
     /// The Gymnasium bridge cannot do what was asked.
     #[error("env {env}: {why}")]
     Failed { env: String, why: String },
+    /// A name a library user asked to register.
+    #[error("env name '{name}' {why}")]
+    BadName { name: String, why: &'static str },
     /// The Gymnasium bridge's child process failed.
     #[error("env {env}: {cause}")]
     Bridge { env: String, cause: gym::BridgeError },

@@ -15,7 +15,7 @@ use crate::config::{Algo, Config};
 use crate::env::Env;
 use crate::env::discretize::Discretizer;
 use crate::envs;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
 use crate::interrupt;
 use crate::metrics::MetricsCsv;
@@ -26,9 +26,7 @@ use crate::schedule;
 
 /// Trains the table `cfg` describes into `run`.
 pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome> {
-    let disc = cfg
-        .discretizer()
-        .map_err(|m| Error::Input(format!("config: {m}")))?;
+    let disc = cfg.discretizer()?;
     let total = match cfg.common.max_episodes {
         0 => cfg.common.total_timesteps,
         episodes => episodes,
@@ -245,9 +243,7 @@ struct Learner<'a> {
 
 impl<'a> Learner<'a> {
     fn new(cfg: &'a Config) -> Result<Self> {
-        let disc = cfg
-            .discretizer()
-            .map_err(|m| Error::Input(format!("config: {m}")))?;
+        let disc = cfg.discretizer()?;
         let env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
         let table = QTable::new(disc.n_states(), env.n_actions(), cfg.tabular.q_init);
         Ok(Self {
