@@ -8,9 +8,10 @@
 use std::process::Command;
 use std::time::Instant;
 
+use trainer::env::Env;
 use trainer::env::gym::{self, GymEnv};
-use trainer::env::{Env, EnvId};
 use trainer::envs;
+use trainer::envs::EnvId;
 use trainer::pixels::PixelSettings;
 
 const STEPS: usize = 50_000;
@@ -62,7 +63,10 @@ fn stepped(env: &mut dyn Env) -> f64 {
 }
 
 fn main() {
-    let name = gym::probe("CartPole-v1").expect("gymnasium installed (scripts/gym-packages)");
+    let Ok(EnvId::Gym(name)) = "gym:CartPole-v1".parse::<EnvId>() else {
+        panic!("a Gymnasium id");
+    };
+    gym::spec(name).expect("gymnasium installed (scripts/gym-packages)");
     let direct = python_direct();
     let mut bridged = GymEnv::new(name, 0).expect("bridge");
     let bridge = stepped(&mut bridged);

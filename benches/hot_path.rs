@@ -13,7 +13,6 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use trainer::agent::dqn::DqnAgent;
 use trainer::config;
-use trainer::env;
 use trainer::envs;
 use trainer::model::InitRng;
 use trainer::pixels;
@@ -79,7 +78,7 @@ fn main() {
     }
     extensions();
     conv_updates();
-    let mut env = envs::make(env::EnvId::CartPole, 0, pixels::PixelSettings::default()).expect("builds");
+    let mut env = envs::make(envs::EnvId::CartPole, 0, pixels::PixelSettings::default()).expect("builds");
     env.reset().expect("reset");
     let mut i = 0usize;
     let step_us = median_us(1_000_000, || {
@@ -198,7 +197,7 @@ fn extensions() {
 
 /// Pushes `n` CartPole transitions (env seed `seed`) under alternating actions.
 fn fill(buffer: &mut ReplayBuffer, n: usize, seed: u64) {
-    let mut env = envs::make(env::EnvId::CartPole, seed, pixels::PixelSettings::default()).expect("builds");
+    let mut env = envs::make(envs::EnvId::CartPole, seed, pixels::PixelSettings::default()).expect("builds");
     common::play(env.as_mut(), n, |t| buffer.push(t));
 }
 
@@ -206,7 +205,7 @@ fn fill(buffer: &mut ReplayBuffer, n: usize, seed: u64) {
 /// actions, then Double DQN updates with each conv net.
 fn conv_updates() {
     let mut env =
-        envs::make(env::EnvId::CartPolePixels, 0, pixels::PixelSettings::default()).expect("builds");
+        envs::make(envs::EnvId::CartPolePixels, 0, pixels::PixelSettings::default()).expect("builds");
     let mut replay = FrameReplay::new(2_000, 4, 84 * 84);
     let mut obs = env.reset().expect("reset");
     let mut t = 0usize;
@@ -221,7 +220,11 @@ fn conv_updates() {
             terminated: step.terminated,
             episode_over: step.done(),
         });
-        obs = if step.done() { env.reset().expect("reset") } else { step.obs };
+        obs = if step.done() {
+            env.reset().expect("reset")
+        } else {
+            step.obs
+        };
     });
     println!("cartpole-pixels step (4 env steps, one 84×84 frame drawn): {step_us:.0} µs");
     let mut rng = StdRng::seed_from_u64(1);

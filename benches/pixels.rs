@@ -20,11 +20,11 @@ use rand::rngs::StdRng;
 use tch::{Kind, Tensor};
 use trainer::agent::dqn::DqnAgent;
 use trainer::config;
-use trainer::env::EnvId;
 use trainer::envs;
+use trainer::envs::EnvId;
 use trainer::model::InitRng;
 use trainer::pixels::PixelSettings;
-use trainer::render::{self, Canvas};
+use trainer::render::Canvas;
 use trainer::replay::FrameReplay;
 
 mod common;
@@ -33,7 +33,7 @@ use common::median_us;
 /// The frame as it was made before: the full scene, then each output pixel
 /// the mean of the source pixels it covers (luma).
 fn big_then_shrunk(state: &[f64], canvas: &mut Canvas, size: usize) -> Vec<u8> {
-    let scene = render::scene(EnvId::CartPole).expect("scene");
+    let scene = EnvId::CartPole.scene().expect("scene");
     (scene.draw)(state, canvas);
     let spans = |from: usize| -> Vec<(usize, usize)> {
         (0..size)

@@ -5,12 +5,14 @@
 use std::time::Instant;
 
 use trainer::render::{
-    self, Canvas,
+    Canvas,
     gif::{self, GifWriter},
 };
 
 fn main() {
-    let scene = render::scene(trainer::env::EnvId::CartPole).expect("cartpole has a scene");
+    let scene = trainer::envs::EnvId::CartPole
+        .scene()
+        .expect("cartpole has a scene");
     let mut canvas = Canvas::new(scene.width, scene.height);
     let states: Vec<[f64; 4]> = (0..2000)
         .map(|i| {

@@ -15,7 +15,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use trainer::checkpoint::load_network;
 use trainer::config;
-use trainer::env::{self, Env, EnvError, Step, TimeLimit};
+use trainer::env::{Env, EnvError, Step, TimeLimit};
 use trainer::envs;
 use trainer::metrics::progress::Verbosity;
 use trainer::render::{Canvas, canvas, gif::GifWriter};
@@ -99,7 +99,7 @@ fn draw(cell: usize, canvas: &mut Canvas) {
 fn main() -> anyhow::Result<()> {
     // 1. Register the env: the constructor gets the run's seed; the time limit
     //    is a wrapper, as Gymnasium registers it with an id.
-    env::custom::register("corridor", |seed| {
+    envs::custom::register("corridor", |seed| {
         let corridor = Corridor {
             cell: 0,
             rng: StdRng::seed_from_u64(seed),

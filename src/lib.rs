@@ -4,11 +4,12 @@
 //! replay buffer (`replay`), the algorithm's update (`agent`) and the loop
 //! that ties them together (`train`), each a small module that reads top to
 //! bottom. Environments (`env`) follow Gymnasium 1.x step for step and keep
-//! `terminated` and `truncated` apart.
+//! `terminated` and `truncated` apart; `envs` holds one row of facts per
+//! env and the factory; `eval` scores saved policies.
 //!
 //! # Your own environment
 //!
-//! Implement [`env::Env`], register it with [`env::custom::register`], and
+//! Implement [`env::Env`], register it with [`envs::custom::register`], and
 //! train it through [`config::load`] and [`train::train`]; the run folder,
 //! evaluation and checkpoints work as for the shipped envs. Any Gymnasium
 //! env also runs as `gym:<id>` through a Python child process ([`env::gym`]).
@@ -24,9 +25,9 @@ pub mod config;
 pub mod env;
 pub mod envs;
 pub mod error;
+pub mod eval;
 pub mod files;
 pub mod float_mode;
-pub mod greedy;
 pub mod group;
 pub mod interrupt;
 pub mod lock;

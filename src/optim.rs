@@ -301,7 +301,6 @@ fn clip_scale(norm: f64, max_grad_norm: f64) -> Option<f64> {
     (max_grad_norm > 0.0 && scale < 1.0).then_some(scale)
 }
 
-/// The element loops of `apply_fused`, one version per vector width.
 pub mod fused {
     //! The optimisers' element loops over flat f32 buffers, built for the
     //! widest vectors this CPU has.
@@ -473,7 +472,8 @@ pub mod fused {
             // PyTorch's two-division form in f64 against ours in f32.
             let (lr, t, m, v, g) = (1e-3f64, 7, 0.2f64, 0.03f64, -0.4f64);
             let (m1, v1) = (0.9 * m + 0.1 * g, 0.999 * v + 0.001 * g * g);
-            let want = -(lr / (1.0 - 0.9f64.powi(t))) * m1 / (v1.sqrt() / (1.0 - 0.999f64.powi(t)).sqrt() + 1e-8);
+            let want =
+                -(lr / (1.0 - 0.9f64.powi(t))) * m1 / (v1.sqrt() / (1.0 - 0.999f64.powi(t)).sqrt() + 1e-8);
             let c = AdamConstants::at_step(t, lr, 0.9, 0.999, 1e-8);
             let (mut theta, mut mm, mut vv) = ([0f32], [m as f32], [v as f32]);
             adam(&mut theta, &mut mm, &mut vv, &[g as f32], c);

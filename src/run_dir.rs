@@ -283,6 +283,30 @@ pub fn open_run(dir: &Path, which: Which) -> Result<(Config, PathBuf)> {
     Ok((cfg, weights))
 }
 
+/// The newest run folder (by its config.toml's modification time) under `root`.
+pub fn newest_run(root: &Path) -> Result<PathBuf> {
+    let entries = std::fs::read_dir(root).map_err(|_| {
+        Error::Input(format!(
+            "no --run given and no run folders under {}/",
+            root.display()
+        ))
+    })?;
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            let modified = e.path().join("config.toml").metadata().ok()?.modified().ok()?;
+            Some((modified, e.path()))
+        })
+        .max()
+        .map(|(_, p)| p)
+        .ok_or_else(|| {
+            Error::Input(format!(
+                "no --run given and no run folders under {}/",
+                root.display()
+            ))
+        })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -15,8 +15,6 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::{EnvId, acrobot, cartpole, mountain_car};
-
 /// A named potential function.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -35,15 +33,6 @@ pub enum Potential {
 impl Potential {
     pub const NAMES: &'static str = "none, height, energy, angle";
 
-    /// The potentials defined for `env`.
-    pub fn allowed(env: EnvId) -> &'static [Potential] {
-        match env {
-            EnvId::MountainCar => &[Potential::None, Potential::Height, Potential::Energy],
-            EnvId::CartPole | EnvId::Acrobot => &[Potential::None, Potential::Angle],
-            _ => &[Potential::None],
-        }
-    }
-
     pub fn name(self) -> &'static str {
         match self {
             Potential::None => "none",
@@ -52,38 +41,22 @@ impl Potential {
             Potential::Angle => "angle",
         }
     }
-
-    /// Φ of a non-terminal internal state of `env`, before scaling.
-    pub fn value(self, env: EnvId, state: &[f64]) -> f64 {
-        match (self, env) {
-            (Potential::None, _) => 0.0,
-            (Potential::Height, EnvId::MountainCar) => {
-                ((3.0 * state[0]).sin() - (3.0 * mountain_car::GOAL_POSITION).sin()) / 2.0
-            }
-            (Potential::Energy, EnvId::MountainCar) => {
-                let energy = |x: f64, v: f64| 0.5 * v * v + mountain_car::GRAVITY * (3.0 * x).sin() / 3.0;
-                let goal = energy(mountain_car::GOAL_POSITION, 0.0);
-                let bottom = energy(-std::f64::consts::PI / 6.0, 0.0);
-                ((energy(state[0], state[1]) - goal) / (goal - bottom)).min(0.0)
-            }
-            (Potential::Angle, EnvId::CartPole) => {
-                1.0 - (state[2].abs() / cartpole::THETA_THRESHOLD).min(1.0)
-            }
-            (Potential::Angle, EnvId::Acrobot) => {
-                ((acrobot::tip_height(state[0], state[1]) - 1.0) / 3.0).min(0.0)
-            }
-            _ => 0.0,
-        }
-    }
 }
 
 /// The shaping term for one env, potential, scale and discount.
 #[derive(Debug, Clone)]
 pub struct Shaper {
-    pub env: EnvId,
     pub potential: Potential,
+    /// Φ of a non-terminal internal state, before scaling: the env's own
+    /// function for `potential` (its row in `envs::table` names it).
+    pub phi: fn(&[f64]) -> f64,
     pub scale: f64,
     pub gamma: f64,
+}
+
+/// Φ = 0 everywhere: no shaping.
+pub fn no_potential(_: &[f64]) -> f64 {
+    0.0
 }
 
 impl Shaper {
@@ -92,7 +65,7 @@ impl Shaper {
         if self.potential == Potential::None {
             return 0.0;
         }
-        let phi = |s: &[f64]| self.scale * self.potential.value(self.env, s);
+        let phi = |s: &[f64]| self.scale * (self.phi)(s);
         let next = if terminated { 0.0 } else { phi(next_state) };
         self.gamma * next - phi(state)
     }
@@ -180,15 +153,17 @@ mod tests {
 
     #[test]
     fn potentials_are_zero_at_the_terminal_boundary() {
-        let mc = |p: Potential, x, v| p.value(EnvId::MountainCar, &[x, v]);
-        assert!(mc(Potential::Height, mountain_car::GOAL_POSITION, 0.0).abs() < 1e-12);
-        assert!(mc(Potential::Energy, mountain_car::GOAL_POSITION, 0.0).abs() < 1e-12);
-        assert!((mc(Potential::Energy, -std::f64::consts::PI / 6.0, 0.0) + 1.0).abs() < 1e-12);
-        assert!(mc(Potential::Height, -0.5, 0.0) < 0.0 && mc(Potential::Energy, -0.5, 0.03) <= 0.0);
-        let cp = |theta| Potential::Angle.value(EnvId::CartPole, &[0.0, 0.0, theta, 0.0]);
+        use crate::env::{acrobot, cartpole, mountain_car};
+        let (height, energy) = (mountain_car::height_potential, mountain_car::energy_potential);
+        let goal = [mountain_car::GOAL_POSITION, 0.0];
+        assert!(height(&goal).abs() < 1e-12);
+        assert!(energy(&goal).abs() < 1e-12);
+        assert!((energy(&[-std::f64::consts::PI / 6.0, 0.0]) + 1.0).abs() < 1e-12);
+        assert!(height(&[-0.5, 0.0]) < 0.0 && energy(&[-0.5, 0.03]) <= 0.0);
+        let cp = |theta| cartpole::angle_potential(&[0.0, 0.0, theta, 0.0]);
         assert_eq!(cp(0.0), 1.0);
         assert!(cp(cartpole::THETA_THRESHOLD).abs() < 1e-12);
-        let ac = |t1, t2| Potential::Angle.value(EnvId::Acrobot, &[t1, t2, 0.0, 0.0]);
+        let ac = |t1, t2| acrobot::angle_potential(&[t1, t2, 0.0, 0.0]);
         assert!((ac(0.0, 0.0) + 1.0).abs() < 1e-12, "hanging down");
         assert!(
             ac(std::f64::consts::PI, 0.0).abs() < 1e-12,
@@ -199,13 +174,13 @@ mod tests {
     #[test]
     fn the_terminal_step_uses_phi_zero_and_truncation_keeps_phi() {
         let s = Shaper {
-            env: EnvId::MountainCar,
             potential: Potential::Height,
+            phi: crate::env::mountain_car::height_potential,
             scale: 10.0,
             gamma: 0.99,
         };
         let (a, b) = ([-0.5, 0.0], [0.45, 0.01]);
-        let phi = |x: &[f64]| 10.0 * Potential::Height.value(EnvId::MountainCar, x);
+        let phi = |x: &[f64]| 10.0 * crate::env::mountain_car::height_potential(x);
         assert!((s.bonus(&a, &b, false) - (0.99 * phi(&b) - phi(&a))).abs() < 1e-12);
         assert!((s.bonus(&b, &[0.5, 0.01], true) - (-phi(&b))).abs() < 1e-12);
         // Entering the goal from just below it is (almost) free, not a penalty.

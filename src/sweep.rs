@@ -19,7 +19,7 @@ use crate::agent::tabular;
 use crate::config::Config;
 use crate::envs;
 use crate::error::{Error, Result};
-use crate::greedy::{self, FINAL_EVAL_SEED_OFFSET};
+use crate::eval::greedy::{self, FINAL_EVAL_SEED_OFFSET};
 use crate::metrics::csv as csv_format;
 use crate::metrics::plot;
 use crate::metrics::window::RollingWindow;

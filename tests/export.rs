@@ -29,7 +29,11 @@ fn observations(env: &mut dyn Env, n: usize) -> Vec<Vec<f32>> {
         }
         out.push(seen);
         let step = env.step(rng.random_range(0..env.n_actions())).expect("step");
-        obs = if step.done() { env.reset().expect("reset") } else { step.obs };
+        obs = if step.done() {
+            env.reset().expect("reset")
+        } else {
+            step.obs
+        };
     }
     out
 }

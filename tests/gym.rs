@@ -10,9 +10,10 @@ use std::process::Output;
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use trainer::env::Env;
 use trainer::env::gym::{self, GymEnv};
-use trainer::env::{Env, EnvId};
 use trainer::envs;
+use trainer::envs::EnvId;
 use trainer::pixels::PixelSettings;
 
 fn stderr(out: &Output) -> String {
@@ -23,7 +24,10 @@ fn stderr(out: &Output) -> String {
 /// stepped with the same actions until the episode ends: every observation,
 /// reward and flag equal.
 fn same_trajectories(ours: EnvId, gym_id: &str, seeds: std::ops::Range<u64>) -> usize {
-    let name = gym::probe(gym_id).unwrap_or_else(|why| {
+    let Ok(EnvId::Gym(name)) = format!("gym:{gym_id}").parse::<EnvId>() else {
+        panic!("gym:{gym_id} is a Gymnasium id");
+    };
+    gym::spec(name).unwrap_or_else(|why| {
         panic!("gym:{gym_id} cannot run ({why}); scripts/test (or scripts/gym-packages) installs gymnasium")
     });
     let mut steps = 0;
@@ -72,7 +76,8 @@ fn the_spec_comes_from_gymnasium_and_a_bad_id_is_one_line() {
     assert_eq!(id.name(), "gym:CartPole-v1");
     assert_eq!(id.file_name(), "gym-CartPole-v1");
     assert!(!id.is_pixels() && id.is_external());
-    let spec = gym::spec(id.name()).expect("spec kept");
+    let EnvId::Gym(name) = id else { panic!("a gym id") };
+    let spec = gym::spec(name).expect("spec kept");
     assert_eq!(spec.n_actions, 2);
     assert_eq!(spec.obs_shape, vec![4]);
     assert_eq!(spec.reward_threshold, Some(475.0));
@@ -87,7 +92,7 @@ fn the_spec_comes_from_gymnasium_and_a_bad_id_is_one_line() {
     assert_eq!(out.status.code(), Some(2));
     let err = stderr(&out);
     assert!(
-        err.contains("env 'gym:NoSuchEnv-v0' cannot run: gymnasium.make failed"),
+        err.contains("env gym:NoSuchEnv-v0: gymnasium.make failed") && err.trim().lines().count() == 1,
         "{err}"
     );
     assert!(!err.contains("panicked"), "{err}");
@@ -235,7 +240,8 @@ fn an_atari_game_goes_through_the_pixel_pipeline_and_trains() {
         .parse()
         .unwrap_or_else(|e| panic!("{e}; scripts/test installs ale-py"));
     assert!(id.is_pixels(), "uint8 images take the pixel pipeline");
-    let spec = gym::spec(id.name()).expect("spec");
+    let EnvId::Gym(name) = id else { panic!("a gym id") };
+    let spec = gym::spec(name).expect("spec");
     assert_eq!(spec.obs_shape, vec![210, 160, 3]);
     assert_eq!(spec.n_actions, 6);
     let settings = PixelSettings {

@@ -4,7 +4,7 @@
 //! and the f64 internal state to rounding.
 
 use serde::Deserialize;
-use trainer::env::{self, Env};
+use trainer::env::Env;
 use trainer::envs;
 use trainer::pixels;
 
@@ -50,7 +50,7 @@ fn replay(env_name: &str, file: &str, endings: &[&str], state_tolerance: f64) ->
     }
     let (mut worst_obs, mut worst_state): (f64, f64) = (0.0, 0.0);
     for ep in &fx.episodes {
-        let id: env::EnvId = env_name.parse().expect("env id");
+        let id: envs::EnvId = env_name.parse().expect("env id");
         let mut env: Box<dyn Env> = envs::make(id, 0, pixels::PixelSettings::default()).expect("builds");
         env.set_state(&ep.start_state).expect("start state");
         for (t, want) in ep.steps.iter().enumerate() {

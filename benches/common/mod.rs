@@ -38,6 +38,10 @@ pub fn play(env: &mut dyn Env, n: usize, mut store: impl FnMut(&Transition)) {
             terminated: step.terminated,
             episode_over: step.done(),
         });
-        obs = if step.done() { env.reset().expect("reset") } else { step.obs };
+        obs = if step.done() {
+            env.reset().expect("reset")
+        } else {
+            step.obs
+        };
     }
 }

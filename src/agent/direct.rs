@@ -274,10 +274,7 @@ fn unfit(why: impl std::fmt::Display) -> Error {
 /// The online net's layers with their gradient views in the optimiser's
 /// buffer, and the widths they chain (obs_dim, each hidden, n_actions);
 /// the error says which layer does not fit.
-fn online_layers(
-    online: &Mlp,
-    grad_of: impl Fn(&str) -> Option<Tensor>,
-) -> Result<(Vec<Layer>, Vec<usize>)> {
+fn online_layers(online: &Mlp, grad_of: impl Fn(&str) -> Option<Tensor>) -> Result<(Vec<Layer>, Vec<usize>)> {
     let mut widths = Vec::new();
     let mut layers = Vec::new();
     for (i, layer) in online.layers().iter().enumerate() {
@@ -467,7 +464,14 @@ impl DirectUpdate {
             Target::Double => 2 * b,
             Target::Dqn => b,
         };
-        forward(blas, &online, widths, self.x.as_slice(), &mut self.online_out, online_rows);
+        forward(
+            blas,
+            &online,
+            widths,
+            self.x.as_slice(),
+            &mut self.online_out,
+            online_rows,
+        );
         let last = online.len() - 1;
         let q_out = self.online_out[last].as_slice();
         let next_q_online = rule.needs_online_next().then(|| &q_out[b * n..2 * b * n]);
@@ -479,7 +483,14 @@ impl DirectUpdate {
             outs: &self.online_out,
             rows: b,
         };
-        backward(blas, &online, widths, passes, &mut grads, (&mut self.dz, &mut self.dh));
+        backward(
+            blas,
+            &online,
+            widths,
+            passes,
+            &mut grads,
+            (&mut self.dz, &mut self.dh),
+        );
         Ok((q, y))
     }
 }

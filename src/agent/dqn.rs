@@ -157,9 +157,7 @@ impl UpdateStats {
     /// The batch's mean TD loss (C51: the mean cross-entropy), unweighted.
     pub fn td_loss(&self) -> f64 {
         match &self.seen {
-            Seen::Scalar { target, loss } => {
-                td::td_loss(*loss, &self.q, target).double_value(&[])
-            }
+            Seen::Scalar { target, loss } => td::td_loss(*loss, &self.q, target).double_value(&[]),
             Seen::Distributional { cross_entropy } => cross_entropy.mean(Kind::Float).double_value(&[]),
         }
     }

@@ -12,8 +12,9 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use crate::env::{Env, EnvId};
+use crate::env::Env;
 use crate::envs;
+use crate::envs::EnvId;
 use crate::error::{Error, Result};
 use crate::pixels::PixelSettings;
 

@@ -9,9 +9,9 @@
 
 use std::path::PathBuf;
 
-use crate::config;
+use crate::config::{self, Config};
 use crate::envs;
-use crate::error::Error;
+use crate::error::{Error, Result};
 use crate::memory;
 use crate::run_dir::RunDir;
 use crate::sweep;
@@ -57,31 +57,11 @@ pub struct SweepArgs {
 /// `trainer sweep`: trains every cell of the grid and writes the CSV, the
 /// Markdown table and the heatmap, then prints the table.
 pub fn run(args: SweepArgs) -> anyhow::Result<()> {
-    let mut overrides = args.overrides.clone();
-    if let Some(n) = args.episodes {
-        if n == 0 {
-            return Err(
-                Error::Input("--episodes 0: a sweep run needs at least 1 episode".to_string()).into(),
-            );
-        }
-        overrides.push(format!("max_episodes={n}"));
-    }
-    let base = config::load_or(args.config.as_deref(), config::SWEEP_DEFAULT_TOML, &overrides)?;
-    if !base.common.algo.is_tabular() {
-        return Err(Error::Input(format!(
-            "sweep trains tabular learners; the config's algo = '{}' (allowed: qlearning, sarsa)",
-            base.common.algo
-        ))
-        .into());
-    }
-    let jobs = args
-        .jobs
-        .map(|j| j as usize)
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    if jobs > sweep::MAX_JOBS {
-        return Err(Error::Input(format!("--jobs {jobs}: at most {} runs at once", sweep::MAX_JOBS)).into());
-    }
-    let n_actions = envs::make(base.common.env, 0, base.pixel_settings())?.n_actions();
+    let base = base_config(&args)?;
+    let jobs = jobs_of(&args)?;
+    let env = envs::make(base.common.env, 0, base.pixel_settings())?;
+    let (n_actions, threshold) = (env.n_actions(), env.reward_threshold());
+    drop(env);
     let grid = sweep::Grid {
         bins: sweep::parse_bins(&args.bins)?,
         shapings: sweep::parse_shapings(&args.shaping)?,
@@ -94,6 +74,70 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
         let needs = memory::table_needs(bins, n_actions, jobs);
         memory::check(&needs, memory::available_bytes())?;
     }
+    let out = out_folder(&args, &base)?;
+    let _lock = crate::lock::FolderLock::acquire(&out)?;
+    let dir = RunDir::create(Some(&out), &base, args.force)?;
+    let started = std::time::Instant::now();
+    let quiet = args.quiet;
+    let report = move |done: usize, total: usize| {
+        if !quiet && (done == total || done.is_multiple_of(10)) {
+            eprintln!(
+                "sweep: {done}/{total} runs ({:.1} s)",
+                started.elapsed().as_secs_f64()
+            );
+        }
+    };
+    let cells = sweep::run(&grid, &report)?;
+    let wall = started.elapsed().as_secs_f64();
+    let written = write_outputs(&dir, &base, &grid, &cells, threshold)?;
+    let steps: u64 = cells.iter().map(|c| c.steps).sum();
+    println!(
+        "{} runs, {steps} steps in {wall:.1} s on {jobs} threads; wrote {written}",
+        cells.len(),
+    );
+    Ok(())
+}
+
+/// The sweep's base config: `--config` (else MountainCar's Q-learning) with
+/// `--episodes` and `--set`; a network learner is refused.
+fn base_config(args: &SweepArgs) -> Result<Config> {
+    let mut overrides = args.overrides.clone();
+    if let Some(n) = args.episodes {
+        if n == 0 {
+            return Err(Error::Input(
+                "--episodes 0: a sweep run needs at least 1 episode".to_string(),
+            ));
+        }
+        overrides.push(format!("max_episodes={n}"));
+    }
+    let base = config::load_or(args.config.as_deref(), config::SWEEP_DEFAULT_TOML, &overrides)?;
+    if !base.common.algo.is_tabular() {
+        return Err(Error::Input(format!(
+            "sweep trains tabular learners; the config's algo = '{}' (allowed: qlearning, sarsa)",
+            base.common.algo
+        )));
+    }
+    Ok(base)
+}
+
+/// `--jobs`, else one run a core, at most `sweep::MAX_JOBS`.
+fn jobs_of(args: &SweepArgs) -> Result<usize> {
+    let jobs = args
+        .jobs
+        .map(|j| j as usize)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if jobs > sweep::MAX_JOBS {
+        return Err(Error::Input(format!(
+            "--jobs {jobs}: at most {} runs at once",
+            sweep::MAX_JOBS
+        )));
+    }
+    Ok(jobs)
+}
+
+/// `--out`, else `runs/sweep__<env>__<algo>__<unix time>`; refused when it
+/// exists and is not a folder.
+fn out_folder(args: &SweepArgs, base: &Config) -> Result<PathBuf> {
     let out = match &args.out {
         Some(dir) => dir.clone(),
         None => {
@@ -108,28 +152,24 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
         }
     };
     if out.exists() && !out.is_dir() {
-        return Err(crate::error::Error::Input(format!(
+        return Err(Error::Input(format!(
             "sweep folder {} exists and is not a folder",
             out.display()
-        ))
-        .into());
+        )));
     }
-    let _lock = crate::lock::FolderLock::acquire(&out)?;
-    let dir = RunDir::create(Some(&out), &base, args.force)?;
-    let threshold = envs::make(base.common.env, 0, base.pixel_settings())?.reward_threshold();
-    let started = std::time::Instant::now();
-    let quiet = args.quiet;
-    let report = move |done: usize, total: usize| {
-        if !quiet && (done == total || done.is_multiple_of(10)) {
-            eprintln!(
-                "sweep: {done}/{total} runs ({:.1} s)",
-                started.elapsed().as_secs_f64()
-            );
-        }
-    };
-    let cells = sweep::run(&grid, &report)?;
-    let wall = started.elapsed().as_secs_f64();
-    let summaries = sweep::summarise(&cells);
+    Ok(out)
+}
+
+/// sweep.csv, sweep.md (printed too) and heatmap.png in the sweep folder;
+/// says what it wrote.
+fn write_outputs(
+    dir: &RunDir,
+    base: &Config,
+    grid: &sweep::Grid,
+    cells: &[sweep::Cell],
+    threshold: f64,
+) -> Result<String> {
+    let summaries = sweep::summarise(cells);
     let labels = sweep::TableLabels {
         threshold,
         max_episodes: base.common.max_episodes,
@@ -139,21 +179,18 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
     let csv = dir.root.join("sweep.csv");
     let md = dir.root.join("sweep.md");
     let png = dir.root.join("heatmap.png");
-    sweep::write_csv(&csv, &cells)?;
-    std::fs::write(&md, &table).map_err(|e| Error::io(&md, e))?;
+    sweep::write_csv(&csv, cells)?;
+    crate::files::write_whole(&md, table.as_bytes())?;
     let title = format!(
         "{} {}: median episodes to {threshold} (seeds reaching)",
         base.common.env, base.common.algo
     );
     sweep::write_heatmap(&png, &title, &summaries, base.common.max_episodes)?;
-    let steps: u64 = cells.iter().map(|c| c.steps).sum();
     print!("{table}");
-    println!(
-        "{} runs, {steps} steps in {wall:.1} s on {jobs} threads; wrote {}, {} and {}",
-        cells.len(),
+    Ok(format!(
+        "{}, {} and {}",
         csv.display(),
         md.display(),
         png.display()
-    );
-    Ok(())
+    ))
 }

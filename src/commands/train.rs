@@ -10,8 +10,8 @@ use std::path::{Path, PathBuf};
 
 use crate::config::{self, Config};
 use crate::config::{Algo, DeviceChoice};
-use crate::env::EnvId;
 use crate::envs;
+use crate::envs::EnvId;
 use crate::error::{Error, Result};
 use crate::group::{self, Group, Job};
 use crate::memory;

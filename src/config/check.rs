@@ -34,9 +34,19 @@ pub fn short(v: f64) -> String {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Invalid {
     #[error("{key} = {} is outside [{lo}, {hi}]", short(*value))]
-    Outside { key: String, value: f64, lo: f64, hi: f64 },
+    Outside {
+        key: String,
+        value: f64,
+        lo: f64,
+        hi: f64,
+    },
     #[error("{key} = {} is outside ({lo}, {hi}]", short(*value))]
-    OutsideOpenLow { key: String, value: f64, lo: f64, hi: f64 },
+    OutsideOpenLow {
+        key: String,
+        value: f64,
+        lo: f64,
+        hi: f64,
+    },
     #[error("{key} = {} must be a finite number > 0", short(*value))]
     NotAboveZero { key: String, value: f64 },
     #[error("{key} = {} must be a finite number ≥ 0", short(*value))]
@@ -46,7 +56,12 @@ pub enum Invalid {
     #[error("{key} = {value} must be at least {lo}")]
     TooFew { key: String, value: u64, lo: u64 },
     #[error("{key} = {value} is outside [{lo}, {hi}]")]
-    CountOutside { key: String, value: u64, lo: u64, hi: u64 },
+    CountOutside {
+        key: String,
+        value: u64,
+        lo: u64,
+        hi: u64,
+    },
     /// Keys of a group that mean nothing to this run (`applies`).
     #[error("{0}")]
     Inapplicable(String),
@@ -63,7 +78,12 @@ pub fn within(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), Invalid> {
     if v.is_finite() && lo <= v && v <= hi {
         return Ok(());
     }
-    Err(Invalid::Outside { key: key.into(), value: v, lo, hi })
+    Err(Invalid::Outside {
+        key: key.into(),
+        value: v,
+        lo,
+        hi,
+    })
 }
 
 /// `key` must lie in (lo, hi].
@@ -71,7 +91,12 @@ pub fn within_open_low(key: &str, v: f64, lo: f64, hi: f64) -> Result<(), Invali
     if v.is_finite() && lo < v && v <= hi {
         return Ok(());
     }
-    Err(Invalid::OutsideOpenLow { key: key.into(), value: v, lo, hi })
+    Err(Invalid::OutsideOpenLow {
+        key: key.into(),
+        value: v,
+        lo,
+        hi,
+    })
 }
 
 /// `key` must be a finite number above 0.
@@ -79,7 +104,10 @@ pub fn above_zero(key: &str, v: f64) -> Result<(), Invalid> {
     if v.is_finite() && v > 0.0 {
         return Ok(());
     }
-    Err(Invalid::NotAboveZero { key: key.into(), value: v })
+    Err(Invalid::NotAboveZero {
+        key: key.into(),
+        value: v,
+    })
 }
 
 /// `key` must be a finite number, 0 or more.
@@ -87,7 +115,10 @@ pub fn non_negative(key: &str, v: f64) -> Result<(), Invalid> {
     if v.is_finite() && v >= 0.0 {
         return Ok(());
     }
-    Err(Invalid::Negative { key: key.into(), value: v })
+    Err(Invalid::Negative {
+        key: key.into(),
+        value: v,
+    })
 }
 
 /// `key` must be a finite number.
@@ -95,7 +126,10 @@ pub fn finite(key: &str, v: f64) -> Result<(), Invalid> {
     if v.is_finite() {
         return Ok(());
     }
-    Err(Invalid::NotFinite { key: key.into(), value: v })
+    Err(Invalid::NotFinite {
+        key: key.into(),
+        value: v,
+    })
 }
 
 /// `key` must be a whole number in [lo, hi].
@@ -115,26 +149,41 @@ mod tests {
     #[test]
     fn messages_name_the_key_and_the_allowed_range_in_short_numbers() {
         assert_eq!(
-            within("gamma", 1.5, 0.0, 1.0).err().map(|e| e.to_string()).as_deref(),
+            within("gamma", 1.5, 0.0, 1.0)
+                .err()
+                .map(|e| e.to_string())
+                .as_deref(),
             Some("gamma = 1.5 is outside [0, 1]")
         );
         assert_eq!(
-            within_open_low("tau", 0.0, 0.0, 1.0).err().map(|e| e.to_string()).as_deref(),
+            within_open_low("tau", 0.0, 0.0, 1.0)
+                .err()
+                .map(|e| e.to_string())
+                .as_deref(),
             Some("tau = 0 is outside (0, 1]")
         );
         assert_eq!(
-            above_zero("learning_rate", 0.0).err().map(|e| e.to_string()).as_deref(),
+            above_zero("learning_rate", 0.0)
+                .err()
+                .map(|e| e.to_string())
+                .as_deref(),
             Some("learning_rate = 0 must be a finite number > 0")
         );
         assert!(above_zero("learning_rate", f64::INFINITY).is_err());
         assert!(non_negative("max_grad_norm", -1.0).is_err() && non_negative("max_grad_norm", 0.0).is_ok());
         assert!(finite("q_init", f64::NAN).is_err());
         assert_eq!(
-            count("batch_size", 0, 1, u64::MAX).err().map(|e| e.to_string()).as_deref(),
+            count("batch_size", 0, 1, u64::MAX)
+                .err()
+                .map(|e| e.to_string())
+                .as_deref(),
             Some("batch_size = 0 must be at least 1")
         );
         assert_eq!(
-            count("frame_stack", 17, 1, 16).err().map(|e| e.to_string()).as_deref(),
+            count("frame_stack", 17, 1, 16)
+                .err()
+                .map(|e| e.to_string())
+                .as_deref(),
             Some("frame_stack = 17 is outside [1, 16]")
         );
         assert_eq!(short(99.99999999999991), "100");

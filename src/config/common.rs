@@ -7,7 +7,8 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 
 use super::check::{self, Invalid};
-use crate::env::EnvId;
+use crate::envs::EnvId;
+use crate::envs::table::Table;
 use crate::shaping::Potential;
 
 /// Which value-based algorithm computes the TD target.
@@ -61,7 +62,7 @@ pub struct CommonKeys {
     /// Gymnasium's ids `CartPole-v1`, `MountainCar-v0`, `Acrobot-v1`), a pixel
     /// view `cartpole-pixels`, `mountaincar-pixels`, `acrobot-pixels`,
     /// `catch-pixels`, any Gymnasium env as `gym:<id>` (`gym:LunarLander-v3`),
-    /// or a name a program registered (`env::custom::register`).
+    /// or a name a program registered (`envs::custom::register`).
     pub env: EnvId,
     /// `dqn`, `ddqn`, `rainbow` (networks) or `qlearning`, `sarsa` (a table over `bins`).
     pub algo: Algo,
@@ -117,8 +118,12 @@ impl CommonKeys {
         check::finite("shaping_scale", self.shaping_scale)?;
         check::count("solved_window", self.solved_window as u64, 1, u64::MAX)?;
         check::finite("solved_threshold", self.solved_threshold)?;
-        if !Potential::allowed(self.env).contains(&self.shaping) {
-            let allowed: Vec<&str> = Potential::allowed(self.env).iter().map(|p| p.name()).collect();
+        let potentials = match self.env.base().row() {
+            Some(row) if self.env == self.env.base() => row.allowed_potentials(),
+            _ => vec![Potential::None],
+        };
+        if !potentials.contains(&self.shaping) {
+            let allowed: Vec<&str> = potentials.iter().map(|p| p.name()).collect();
             return Err(Invalid::Rule(format!(
                 "shaping = '{}' is not defined for {}; allowed: {}",
                 self.shaping.name(),
@@ -126,9 +131,11 @@ impl CommonKeys {
                 allowed.join(", ")
             )));
         }
-        if self.env.base() == EnvId::Catch && self.algo.is_tabular() {
+        if let Some(Table::Refused(why)) = self.env.row().map(|r| r.table)
+            && self.algo.is_tabular()
+        {
             return Err(Invalid::Rule(format!(
-                "algo = '{}' keeps a table over binned values; catch observes a 50-cell board, use dqn, ddqn or rainbow",
+                "algo = '{}' {why}, use dqn, ddqn or rainbow",
                 self.algo
             )));
         }

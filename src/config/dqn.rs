@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::check::{self, Invalid};
 use super::common::CommonKeys;
-use crate::env::EnvId;
+use crate::envs::EnvId;
 
 /// TD loss.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -83,9 +83,9 @@ impl DeviceChoice {
             DeviceChoice::Cpu => Ok(tch::Device::Cpu),
             DeviceChoice::Auto => Ok(tch::Device::cuda_if_available()),
             DeviceChoice::Cuda if tch::Cuda::is_available() => Ok(tch::Device::Cuda(0)),
-            DeviceChoice::Cuda => {
-                Err(Invalid::Rule("device = 'cuda' but libtorch sees no CUDA device; allowed here: cpu, auto".to_string()))
-            }
+            DeviceChoice::Cuda => Err(Invalid::Rule(
+                "device = 'cuda' but libtorch sees no CUDA device; allowed here: cpu, auto".to_string(),
+            )),
         }
     }
 }
@@ -250,7 +250,7 @@ impl DqnKeys {
 
 /// The pixel envs' names, for messages.
 pub(super) fn pixel_envs() -> String {
-    EnvId::ALL
+    EnvId::all()
         .iter()
         .filter(|id| id.is_pixels())
         .map(|id| id.name())

@@ -38,7 +38,9 @@ impl Default for EvalKeys {
 impl EvalKeys {
     pub fn validate(&self) -> Result<(), Invalid> {
         if self.eval_stop_at.is_nan() {
-            return Err(Invalid::Rule("eval_stop_at = nan must be a number or inf".to_string()));
+            return Err(Invalid::Rule(
+                "eval_stop_at = nan must be a number or inf".to_string(),
+            ));
         }
         if self.eval_stop_at.is_finite() && self.eval_frequency == 0 {
             return Err(Invalid::Rule(format!(

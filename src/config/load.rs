@@ -8,7 +8,7 @@ use std::path::Path;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::env::EnvId;
+use crate::envs::EnvId;
 
 use super::{
     Algo, CommonKeys, Config, DqnKeys, EvalKeys, ExplorationKeys, LogKeys, PixelKeys, RainbowKeys,
@@ -206,7 +206,7 @@ fn refuse_unused(
 ///   the file's own values too when only an override made the run rainbow;
 /// - C51's support: a bound not given comes from the returns the env
 ///   allows at this γ, an agent step summing `action_repeat` env rewards on
-///   a pixel env unless `clip_rewards` ([`EnvId::return_range`](crate::env::EnvId::return_range));
+///   a pixel env unless `clip_rewards` ([`EnvId::return_range`](crate::envs::EnvId::return_range));
 /// - noisy nets on: ε 0 (`start_e` and `end_e`), unless `--set` gives either,
 ///   or the file is one that turns noisy nets on (`noisy = true` or
 ///   `algo = "rainbow"`) and sets either (a run folder's `config.toml`).
@@ -270,7 +270,7 @@ fn fill_extension_defaults(
 fn external_threshold(table: &toml::Table) -> Option<f64> {
     let id: EnvId = table.get("env")?.as_str()?.parse().ok()?;
     let threshold = match id {
-        EnvId::Gym(name) => crate::env::gym::spec(name)?.reward_threshold,
+        EnvId::Gym(name) => crate::env::gym::spec(name).ok()?.reward_threshold,
         EnvId::Custom(_) => crate::envs::make(id, 0, Default::default())
             .ok()
             .map(|env| env.reward_threshold()),

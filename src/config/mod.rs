@@ -39,8 +39,9 @@ pub use pixels::PixelKeys;
 pub use rainbow::{RainbowKeys, ReplayKind};
 pub use tabular::TabularKeys;
 
-use crate::env::EnvId;
 use crate::env::discretize::Discretizer;
+use crate::envs::EnvId;
+use crate::envs::table::Table;
 
 /// The text of `configs/cartpole_ddqn.toml`, the default configuration.
 pub const DEFAULT_TOML: &str = include_str!("../../configs/cartpole_ddqn.toml");
@@ -53,20 +54,17 @@ pub const SWEEP_DEFAULT_TOML: &str = include_str!("../../configs/mountaincar_qle
 /// rather than CartPole's DDQN settings. `--algo` then picks within the kind.
 pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
     let tabular = algo.is_some_and(Algo::is_tabular);
-    match (env.unwrap_or(EnvId::CartPole), tabular) {
-        (id, false) if id.is_external() && id.is_pixels() => include_str!("../../configs/atari_dqn.toml"),
-        (id, false) if id.is_external() => include_str!("../../configs/lunarlander_dqn.toml"),
-        (EnvId::MountainCar, true) => SWEEP_DEFAULT_TOML,
-        (EnvId::MountainCar, false) => include_str!("../../configs/mountaincar_dqn.toml"),
-        (EnvId::Acrobot, true) => include_str!("../../configs/acrobot_qlearning.toml"),
-        (EnvId::Acrobot, false) => include_str!("../../configs/acrobot_ddqn.toml"),
-        (EnvId::CartPole, true) => include_str!("../../configs/cartpole_qlearning.toml"),
-        (EnvId::CartPolePixels, false) => include_str!("../../configs/cartpole_pixels_ddqn.toml"),
-        (EnvId::MountainCarPixels, false) => include_str!("../../configs/mountaincar_pixels_ddqn.toml"),
-        (EnvId::AcrobotPixels, false) => include_str!("../../configs/acrobot_pixels_ddqn.toml"),
-        (EnvId::Catch, false) => include_str!("../../configs/catch_ddqn.toml"),
-        (EnvId::CatchPixels, false) => include_str!("../../configs/catch_pixels_ddqn.toml"),
-        // CartPole with a network (a table on pixels is refused by `validate`).
+    let id = env.unwrap_or(EnvId::CartPole);
+    match (id, id.row()) {
+        (EnvId::Ours { pixels: true, .. }, Some(row)) if !tabular => row.pixels_config,
+        (EnvId::Ours { pixels: false, .. }, Some(row)) => match (tabular, row.table) {
+            (false, _) => row.network_config,
+            (true, Table::Config(text)) => text,
+            (true, Table::Refused(_)) => DEFAULT_TOML,
+        },
+        _ if id.is_external() && !tabular && id.is_pixels() => include_str!("../../configs/atari_dqn.toml"),
+        _ if id.is_external() && !tabular => include_str!("../../configs/lunarlander_dqn.toml"),
+        // A table on pixels, on Catch or on an external env: `validate` refuses it.
         _ => DEFAULT_TOML,
     }
 }
@@ -178,10 +176,17 @@ impl Config {
         Ok(())
     }
 
-    /// The reward shaping this run asks for (`shaping`, `shaping_scale`, its env and γ).
+    /// The reward shaping this run asks for (`shaping`, `shaping_scale`, its
+    /// env's Φ for it and γ). `validate` refuses a potential the env does
+    /// not define; none is Φ = 0.
     pub fn shaper(&self) -> crate::shaping::Shaper {
+        let phi = self
+            .common
+            .env
+            .row()
+            .and_then(|row| row.potential(self.common.shaping));
         crate::shaping::Shaper {
-            env: self.common.env,
+            phi: phi.unwrap_or(crate::shaping::no_potential),
             potential: self.common.shaping,
             scale: self.common.shaping_scale,
             gamma: self.common.gamma,

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use super::check::{self, Invalid};
 use super::common::CommonKeys;
 use super::dqn::pixel_envs;
-use crate::env::EnvId;
+use crate::envs::EnvId;
 use crate::pixels::PixelSettings;
 
 /// The keys of the pixel envs.
@@ -110,7 +110,7 @@ impl PixelKeys {
             return Ok(());
         }
         let shown = format!("frame_crop = {:?}", self.frame_crop);
-        let Some(scene) = crate::render::scene(env) else {
+        let Some(scene) = env.scene() else {
             return Err(Invalid::Rule(format!(
                 "{shown}: crops trainer's own scenes only; env = '{env}' brings its own images"
             )));

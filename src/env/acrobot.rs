@@ -185,6 +185,12 @@ impl Env for Acrobot {
     }
 }
 
+/// Shaping potential `angle`: (tip height − 1)/3, in [−1, 0], 0 at the
+/// target height.
+pub fn angle_potential(state: &[f64]) -> f64 {
+    ((tip_height(state[0], state[1]) - 1.0) / 3.0).min(0.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

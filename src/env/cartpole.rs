@@ -140,6 +140,11 @@ impl Env for CartPole {
     }
 }
 
+/// Shaping potential `angle`: 1 − |θ|/12°, in [0, 1], 0 at the failure angle.
+pub fn angle_potential(state: &[f64]) -> f64 {
+    1.0 - (state[2].abs() / THETA_THRESHOLD).min(1.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,7 +157,10 @@ mod tests {
             assert_eq!(obs, b.reset().expect("reset"));
             assert!(obs.iter().all(|v| v.abs() < 0.05));
         }
-        assert_ne!(CartPole::new(8).reset().expect("reset"), CartPole::new(7).reset().expect("reset"));
+        assert_ne!(
+            CartPole::new(8).reset().expect("reset"),
+            CartPole::new(7).reset().expect("reset")
+        );
     }
 
     #[test]

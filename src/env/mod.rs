@@ -1,5 +1,5 @@
-//! The environment contract every env in this crate follows, and the lookup
-//! from a name (`cartpole`) to an env.
+//! The environment contract every env in this crate follows, and the
+//! physics of ours (the facts about each, and the factory, are `envs`).
 //!
 //! It mirrors Gymnasium's `step` API with one deliberate strictness: `step`
 //! never resets. The training loop sees the true final observation, stores it,
@@ -10,17 +10,14 @@
 pub mod acrobot;
 pub mod cartpole;
 pub mod catch;
-pub mod custom;
 pub mod discretize;
 pub mod gym;
-pub mod id;
 pub mod mountain_car;
 pub mod time_limit;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
 pub use catch::Catch;
-pub use id::{EnvId, UnknownEnv};
 pub use mountain_car::MountainCar;
 pub use time_limit::TimeLimit;
 
@@ -47,8 +44,6 @@ impl Step {
 /// Errors an env reports for input a user controls.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error(transparent)]
-    UnknownEnv(#[from] UnknownEnv),
     #[error("{env} state needs {expected} values ({names}), got {got}")]
     StateLength {
         env: &'static str,
@@ -77,7 +72,7 @@ pub enum EnvError {
     },
 }
 
-/// A discrete-action environment; [`make_base`] adds Gymnasium's time limit.
+/// A discrete-action environment; `envs::make` adds Gymnasium's time limit.
 pub trait Env {
     /// Short name, as given on the command line.
     fn name(&self) -> &'static str;
@@ -108,31 +103,6 @@ pub trait Env {
     /// Starts an episode from a given internal state (as a reset would) and
     /// returns its observation.
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError>;
-}
-
-/// Builds env `id`'s physics as Gymnasium registers it (with its time
-/// limit), its resets seeded by `seed`: a pixel id's underlying env, a
-/// Gymnasium env as its child process gives it. `crate::envs::make` adds
-/// the pixel view where the id asks for one. Fails only for a Gymnasium env
-/// whose child process cannot start, or a name no one registered.
-pub fn make_base(id: EnvId, seed: u64) -> Result<Box<dyn Env>, EnvError> {
-    match id {
-        EnvId::Gym(name) => return Ok(Box::new(gym::GymEnv::new(name, seed)?)),
-        EnvId::Custom(name) => {
-            return custom::make(name, seed).ok_or_else(|| EnvError::Failed {
-                env: name.to_string(),
-                why: "no such env is registered in this program".into(),
-            });
-        }
-        _ => {}
-    }
-    let (env, limit): (Box<dyn Env>, usize) = match id.base() {
-        EnvId::MountainCar => (Box::new(MountainCar::new(seed)), mountain_car::MAX_EPISODE_STEPS),
-        EnvId::Acrobot => (Box::new(Acrobot::new(seed)), acrobot::MAX_EPISODE_STEPS),
-        EnvId::Catch => (Box::new(Catch::new(seed)), catch::MAX_EPISODE_STEPS),
-        _ => (Box::new(CartPole::new(seed)), cartpole::MAX_EPISODE_STEPS),
-    };
-    Ok(Box::new(TimeLimit::new(env, limit)))
 }
 
 /// Checks a user-given state: right length, all finite.

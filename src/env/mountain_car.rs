@@ -102,6 +102,21 @@ impl Env for MountainCar {
     }
 }
 
+/// Shaping potential `height`: the hill's height, (sin 3x − sin 1.5) / 2,
+/// in [−1, 0] below the flag and 0 at it.
+pub fn height_potential(state: &[f64]) -> f64 {
+    ((3.0 * state[0]).sin() - (3.0 * GOAL_POSITION).sin()) / 2.0
+}
+
+/// Shaping potential `energy`: mechanical energy ½v² + g sin(3x)/3 against
+/// the energy of standing at the flag, capped at 0, scaled to [−1, 0].
+pub fn energy_potential(state: &[f64]) -> f64 {
+    let energy = |x: f64, v: f64| 0.5 * v * v + GRAVITY * (3.0 * x).sin() / 3.0;
+    let goal = energy(GOAL_POSITION, 0.0);
+    let bottom = energy(-std::f64::consts::PI / 6.0, 0.0);
+    ((energy(state[0], state[1]) - goal) / (goal - bottom)).min(0.0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -126,7 +141,8 @@ mod tests {
 
     #[test]
     fn reaching_the_flag_terminates_and_the_limit_truncates() {
-        let mut env = crate::env::make_base(crate::env::EnvId::MountainCar, 0).expect("builds");
+        let mut env =
+            crate::envs::make(crate::envs::EnvId::MountainCar, 0, Default::default()).expect("builds");
         env.set_state(&[0.49, 0.02]).ok();
         assert!(env.step(2).expect("step").terminated);
         env.reset().expect("reset");

@@ -76,6 +76,9 @@ mod tests {
             .collect();
         assert_eq!(flags, vec![(false, false), (false, false), (false, true)]);
         env.reset().expect("reset");
-        assert!(!env.step(0).expect("step").truncated, "a reset starts the count again");
+        assert!(
+            !env.step(0).expect("step").truncated,
+            "a reset starts the count again"
+        );
     }
 }

@@ -13,7 +13,7 @@ use serde::Serialize;
 use super::stats::{self, Estimate};
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::greedy::EvalSummary;
+use crate::eval::greedy::EvalSummary;
 use crate::metrics::window::RollingWindow;
 use crate::metrics::{MetricsCsv, plot};
 use crate::run_dir::RunDir;

@@ -21,8 +21,8 @@
 
 use std::collections::VecDeque;
 
-use crate::env::{Env, EnvError, EnvId, Step};
-use crate::render::{self, Canvas, Scene};
+use crate::env::{Env, EnvError, Step};
+use crate::render::{Canvas, Scene};
 
 /// How the wrapper turns states into observations.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,13 +92,10 @@ pub struct PixelEnv {
 }
 
 impl PixelEnv {
-    /// `inner`, the env that `id` views, seen through its scene.
-    /// # Panics
-    /// When `id` has no scene (only trainer's own pixel ids have one).
-    pub fn new(inner: Box<dyn Env>, id: EnvId, settings: PixelSettings) -> Self {
-        let scene = render::scene(id).expect("a pixel id of ours has a scene");
+    /// `inner`, seen through `scene` (which draws its state), named `name`.
+    pub fn new(inner: Box<dyn Env>, name: &'static str, scene: Scene, settings: PixelSettings) -> Self {
         let (width, height) = (scene.width, scene.height);
-        let mut env = Self::with_source(inner, id.name(), Source::Scene(scene), width, height, settings);
+        let mut env = Self::with_source(inner, name, Source::Scene(scene), width, height, settings);
         let [x0, y0, x1, y1] = crop_within(settings.crop, width, height).map(|v| v as f64);
         env.canvas = Canvas::window(settings.frame_width, settings.frame_size, [x0, y0, x1, y1]);
         env
@@ -288,6 +285,7 @@ mod tests {
     use super::*;
     use crate::env::CartPole;
     use crate::env::TimeLimit;
+    use crate::envs::EnvId;
 
     fn small() -> PixelSettings {
         PixelSettings {
@@ -304,7 +302,12 @@ mod tests {
             Box::new(CartPole::new(seed)),
             crate::env::cartpole::MAX_EPISODE_STEPS,
         );
-        PixelEnv::new(Box::new(inner), EnvId::CartPolePixels, settings)
+        PixelEnv::new(
+            Box::new(inner),
+            "cartpole-pixels",
+            crate::render::cartpole::SCENE,
+            settings,
+        )
     }
 
     #[test]
@@ -446,7 +449,7 @@ mod tests {
             EnvId::AcrobotPixels,
             EnvId::CatchPixels,
         ] {
-            let scene = render::scene(id).expect("scene");
+            let scene = id.scene().expect("scene");
             let whole = [0, 0, scene.width, scene.height];
             // A crop: CartPole's band from the pole's highest tip to below the
             // cart, squeezed unevenly into the square or kept nearer its shape

@@ -2,6 +2,7 @@
 //! 500, two cyan links 0.2 wide hanging from the centre, yellow joints, and
 //! the black target line one link length above the pivot; y points up.
 
+use super::Scene;
 use super::canvas::{BLACK, Canvas, Rgb, WHITE};
 
 pub const SIZE: usize = 500;
@@ -51,6 +52,16 @@ pub fn draw(state: &[f64], canvas: &mut Canvas) {
         canvas.fill_circle(joint, (0.1 * SCALE).floor(), JOINT_RGB);
     }
 }
+
+/// How this env is drawn.
+pub const SCENE: Scene = Scene {
+    width: SIZE,
+    height: SIZE,
+    fps: FPS,
+    colors: COLORS,
+    draw,
+    ink: super::canvas::BLACK,
+};
 
 #[cfg(test)]
 mod tests {

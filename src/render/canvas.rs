@@ -349,7 +349,7 @@ mod tests {
         assert_eq!(c.pixel(6, 3), BLACK, "half covered");
         assert_eq!(c.pixel(6, 8), WHITE, "0.4 covered");
         // A whole scene, at full size and scaled down, keeps to the scene's colours.
-        let scene = crate::render::scene(crate::env::EnvId::CartPole).expect("scene");
+        let scene = crate::envs::EnvId::CartPole.scene().expect("scene");
         for mut canvas in [
             Canvas::new(scene.width, scene.height).crisp(true),
             Canvas::scaled(240, 160, scene.width, scene.height).crisp(true),

@@ -4,6 +4,7 @@
 //! of the cart's height above its centre, the axle as a (129, 132, 203)
 //! circle of radius 5, and a black track line; y points up, as there.
 
+use super::Scene;
 use super::canvas::{BLACK, Canvas, Rgb, WHITE};
 use crate::env::cartpole::X_THRESHOLD;
 
@@ -75,6 +76,16 @@ pub fn draw(state: &[f64], canvas: &mut Canvas) {
     let track = HEIGHT as f64 - CART_Y - 0.5;
     canvas.line((0.0, track), (WIDTH as f64, track), 1.0, BLACK);
 }
+
+/// How this env is drawn.
+pub const SCENE: Scene = Scene {
+    width: WIDTH,
+    height: HEIGHT,
+    fps: FPS,
+    colors: COLORS,
+    draw,
+    ink: super::canvas::BLACK,
+};
 
 #[cfg(test)]
 mod tests {

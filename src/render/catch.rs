@@ -2,6 +2,7 @@
 //! (100 × 200), the ball and the paddle white on black, as the observation
 //! vector holds them.
 
+use super::Scene;
 use super::canvas::{BLACK, Canvas, Rgb, WHITE};
 use crate::env::catch::{COLUMNS, ROWS};
 
@@ -35,6 +36,16 @@ pub fn draw(state: &[f64], canvas: &mut Canvas) {
         canvas.fill_rect(x0, y0, x1, y1, WHITE);
     }
 }
+
+/// How this env is drawn.
+pub const SCENE: Scene = Scene {
+    width: WIDTH,
+    height: HEIGHT,
+    fps: FPS,
+    colors: COLORS,
+    draw,
+    ink: super::canvas::WHITE,
+};
 
 #[cfg(test)]
 mod tests {

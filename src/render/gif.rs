@@ -326,7 +326,7 @@ mod tests {
     fn cartpole_frames_decode_pixel_for_pixel_to_the_full_frames_they_encode() {
         let dir = std::env::temp_dir().join(format!("trainer-gif-cp-{}", std::process::id()));
         std::fs::create_dir_all(&dir).ok();
-        let scene = crate::render::scene(crate::env::EnvId::CartPole).expect("scene");
+        let scene = crate::envs::EnvId::CartPole.scene().expect("scene");
         let mut bytes = Vec::new();
         for crisp in [false, true] {
             let path = dir.join(format!("cp-{crisp}.gif"));

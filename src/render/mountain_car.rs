@@ -3,6 +3,7 @@
 //! 40 × 20 car tilted with the slope and lifted 10 px, two grey wheels, and
 //! the flag at x = 0.5 (a 50 px pole with a yellow pennant); y points up.
 
+use super::Scene;
 use super::canvas::{BLACK, Canvas, Rgb, WHITE};
 use crate::env::mountain_car::{GOAL_POSITION, MAX_POSITION, MIN_POSITION, height};
 
@@ -59,6 +60,16 @@ pub fn draw(state: &[f64], canvas: &mut Canvas) {
         FLAG_RGB,
     );
 }
+
+/// How this env is drawn.
+pub const SCENE: Scene = Scene {
+    width: WIDTH,
+    height: HEIGHT,
+    fps: FPS,
+    colors: COLORS,
+    draw,
+    ink: super::canvas::BLACK,
+};
 
 #[cfg(test)]
 mod tests {

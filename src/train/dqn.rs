@@ -13,7 +13,7 @@ use crate::config::Config;
 use crate::env::Env;
 use crate::envs;
 use crate::error::{Error, Result};
-use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
+use crate::eval::greedy::{self, EvalEnv, FINAL_EVAL_SEED_OFFSET};
 use crate::interrupt;
 use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
@@ -59,6 +59,23 @@ pub struct DqnRun<'a> {
     shaper: Shaper,
     /// The step of the last checkpoint written, if any.
     saved_at: Option<u64>,
+    /// The env the evaluations during training step, built at the first.
+    eval_env: Option<EvalEnv>,
+}
+
+/// A run folder's resume state: its path, its tensors and the loop's counters.
+fn saved_state(
+    run: &RunDir,
+) -> Result<(
+    std::path::PathBuf,
+    std::collections::HashMap<String, tch::Tensor>,
+    Counters,
+)> {
+    let path = run.resume_state();
+    let state = checkpoint::load_named(&path)?;
+    let counters = Counters::from_named(&state)
+        .map_err(|m| Error::Input(format!("checkpoint {}: {m}", path.display())))?;
+    Ok((path, state, counters))
 }
 
 impl<'a> DqnRun<'a> {
@@ -78,27 +95,27 @@ impl<'a> DqnRun<'a> {
         let started = Instant::now();
         crate::float_mode::flush_denormals();
         tch::set_num_threads(cfg.dqn.torch_threads);
-        let device = cfg
-            .dqn
-            .device
-            .resolve()
-            .map_err(|m| Error::Input(format!("config: {m}")))?;
-        let mut env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
+        let device = cfg.dqn.device.resolve()?;
+        // A resumed run's counters first: its env continues from its step's seed.
+        let saved = match resume {
+            true => Some(saved_state(run)?),
+            false => None,
+        };
+        let counters = saved
+            .as_ref()
+            .map_or_else(Counters::default, |(_, _, c)| c.clone());
+        let env_seed = cfg.common.seed.wrapping_add(counters.global_step);
+        let mut env = envs::make(cfg.common.env, env_seed, cfg.pixel_settings())?;
         let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
         let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
         let buffer = replay_for(cfg, obs_dim);
-        let mut counters = Counters::default();
         let mut returns = Vec::new();
         let mut rng = StdRng::seed_from_u64(cfg.common.seed);
-        let metrics = if resume {
-            let path = run.resume_state();
-            let state = checkpoint::load_named(&path)?;
+        let metrics = if let Some((path, state, _)) = &saved {
             let network = crate::model::describe(cfg, obs_dim, n_actions);
-            agent.load_training_state(&state, &path, &network)?;
-            counters = Counters::from_named(&state)
-                .map_err(|m| Error::Input(format!("checkpoint {}: {m}", path.display())))?;
+            agent.load_training_state(state, path, &network)?;
             if counters.best_score.is_some() {
                 checkpoint::load(&best.vs, &run.best(), &network)?;
             }
@@ -107,11 +124,6 @@ impl<'a> DqnRun<'a> {
             let resumed_seed = cfg.common.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
             rng = StdRng::seed_from_u64(resumed_seed);
             agent.reseed_noise(resumed_seed);
-            env = envs::make(
-                cfg.common.env,
-                cfg.common.seed.wrapping_add(counters.global_step),
-                cfg.pixel_settings(),
-            )?;
             MetricsCsv::rewrite(&run.metrics_csv(), counters.episodes)?
         } else {
             MetricsCsv::create(&run.metrics_csv())?
@@ -150,6 +162,7 @@ impl<'a> DqnRun<'a> {
             next_log_step: next_multiple(start_step, cfg.log.log_frequency),
             shaper: cfg.shaper(),
             saved_at: resume.then_some(start_step),
+            eval_env: None,
         })
     }
 
@@ -366,10 +379,15 @@ impl<'a> DqnRun<'a> {
         if !self.agent.online.is_finite() {
             return Err(self.diverged("the weights hold NaN or infinite values"));
         }
-        let returns = greedy_returns(
-            cfg,
-            &self.agent.online,
-            EVAL_SEED_OFFSET,
+        if self.eval_env.is_none() {
+            self.eval_env = Some(EvalEnv::new(cfg, self.start_step)?);
+        }
+        let Some(eval_env) = self.eval_env.as_mut() else {
+            return Ok(());
+        };
+        let net = &self.agent.online;
+        let returns = eval_env.returns(
+            &|obs: &[f32]| net.greedy_action(obs),
             cfg.eval.eval_during_episodes,
         )?;
         if interrupt::requested() {

@@ -30,7 +30,7 @@ pub use dqn::DqnRun;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::greedy::EvalSummary;
+use crate::eval::greedy::EvalSummary;
 use crate::interrupt;
 use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::plot;

@@ -16,7 +16,7 @@ use crate::env::Env;
 use crate::env::discretize::Discretizer;
 use crate::envs;
 use crate::error::Result;
-use crate::greedy::{self, EVAL_SEED_OFFSET, FINAL_EVAL_SEED_OFFSET};
+use crate::eval::greedy::{self, EvalEnv, FINAL_EVAL_SEED_OFFSET};
 use crate::interrupt;
 use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
@@ -35,11 +35,19 @@ pub fn train(cfg: &Config, run: &RunDir, verbosity: Verbosity) -> Result<Outcome
         cfg,
         run,
         disc: &disc,
-        log: open_log(cfg, run, MetricsCsv::create(&run.metrics_csv())?, Vec::new(), None, 0)?,
+        log: open_log(
+            cfg,
+            run,
+            MetricsCsv::create(&run.metrics_csv())?,
+            Vec::new(),
+            None,
+            0,
+        )?,
         progress: Progress::new(verbosity, total, 0),
         started: Instant::now(),
         best: None,
         interrupted: false,
+        eval_env: None,
     };
     let result = learn(cfg, &mut |end, table| watch.episode_ended(end, table))?;
     watch.finish(result)
@@ -56,51 +64,77 @@ struct Watch<'a> {
     started: Instant,
     best: Option<(f64, QTable)>,
     interrupted: bool,
+    /// The env the evaluations during training step, built at the first.
+    eval_env: Option<EvalEnv>,
 }
 
 impl Watch<'_> {
     fn episode_ended(&mut self, end: &EpisodeEnd, table: &QTable) -> Result<Flow> {
         let (cfg, run) = (self.cfg, self.run);
         let wall = self.started.elapsed().as_secs_f64();
-        if let Some(message) = self.log.record(end.step, end.episodic_return, end.length, end.epsilon, wall)? {
+        if let Some(message) =
+            self.log
+                .record(end.step, end.episodic_return, end.length, end.epsilon, wall)?
+        {
             self.progress.note(&message);
         }
         // Episodes end between steps: a cadence of n steps is due at the
         // end of the episode that crossed a multiple of n.
         let due = |every: u64| every > 0 && end.step / every != (end.step - end.length) / every;
         if due(cfg.log.log_frequency) {
-            self.log.scalar("charts/SPS", end.step as f64 / wall.max(1e-9), end.step)?;
+            self.log
+                .scalar("charts/SPS", end.step as f64 / wall.max(1e-9), end.step)?;
         }
         if due(cfg.log.checkpoint_frequency) {
             table.save(&run.latest())?;
             write_plot(cfg, run, &self.log.returns)?;
         }
         let reached_stop = due(cfg.eval.eval_frequency) && self.evaluate(end.step, table)?;
-        let done = if cfg.common.max_episodes > 0 { end.episode } else { end.step };
+        let done = if cfg.common.max_episodes > 0 {
+            end.episode
+        } else {
+            end.step
+        };
         let (log, epsilon) = (&self.log, end.epsilon);
-        self.progress
-            .update(done, || status_line(log, epsilon, end.step as f64 / wall.max(1e-9), ""));
+        self.progress.update(done, || {
+            status_line(log, epsilon, end.step as f64 / wall.max(1e-9), "")
+        });
         if interrupt::requested() {
             self.interrupted = true;
             return Ok(Flow::Stop);
         }
         let solved = cfg.common.early_stop && self.log.solved_at.is_some();
-        Ok(if reached_stop || solved { Flow::Stop } else { Flow::Continue })
+        Ok(if reached_stop || solved {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
     }
 
     /// A greedy evaluation during training: logged, the table kept as
     /// `best` when it beats every earlier one; true when it reached `eval_stop_at`.
     fn evaluate(&mut self, step: u64, table: &QTable) -> Result<bool> {
         let cfg = self.cfg;
-        let returns = greedy_returns(cfg, table, self.disc, EVAL_SEED_OFFSET, cfg.eval.eval_during_episodes)?;
+        if self.eval_env.is_none() {
+            self.eval_env = Some(EvalEnv::new(cfg, 0)?);
+        }
+        let Some(eval_env) = self.eval_env.as_mut() else {
+            return Ok(false);
+        };
+        let disc = self.disc;
+        let returns = eval_env.returns(
+            &|obs: &[f32]| table.greedy(disc.index(obs)),
+            cfg.eval.eval_during_episodes,
+        )?;
         if interrupt::requested() {
             return Ok(false);
         }
         let score = greedy::mean_std(&returns).0;
         self.log.scalar("eval/episodic_return", score, step)?;
         if self.best.as_ref().is_none_or(|(b, _)| score > *b) {
-            self.progress
-                .note(&format!("eval at step {step}: greedy mean {score:.1} (new best, kept)"));
+            self.progress.note(&format!(
+                "eval at step {step}: greedy mean {score:.1} (new best, kept)"
+            ));
             table.save(&self.run.best())?;
             self.best = Some((score, table.clone()));
         }
@@ -123,7 +157,13 @@ impl Watch<'_> {
         write_plot(cfg, run, &self.log.returns)?;
         let mut eval_returns = Vec::new();
         if !self.interrupted {
-            let returns = greedy_returns(cfg, kept, self.disc, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes)?;
+            let returns = greedy_returns(
+                cfg,
+                kept,
+                self.disc,
+                FINAL_EVAL_SEED_OFFSET,
+                cfg.eval.eval_episodes,
+            )?;
             // A signal during the evaluation cuts it short: no score, an interrupted run.
             self.interrupted = interrupt::requested();
             if !self.interrupted {
@@ -297,7 +337,13 @@ impl<'a> Learner<'a> {
             // table as it is then (it matters when s′ is in the same bin as s).
             let sarsa_next = sarsa.then(|| self.act(s2, self.step, episodes));
             let bootstrap = tabular::bootstrap(&self.table, s2, result.terminated, sarsa_next);
-            tabular::td_update(&mut self.table.values[s * n_actions + a], alpha, reward, gamma, bootstrap);
+            tabular::td_update(
+                &mut self.table.values[s * n_actions + a],
+                alpha,
+                reward,
+                gamma,
+                bootstrap,
+            );
             if result.done() || self.step >= self.cfg.common.total_timesteps {
                 return Ok((total, length));
             }

@@ -35,7 +35,10 @@ pub enum BridgeError {
     #[error("cannot read from the child: {0}")]
     Read(std::io::Error),
     #[error("the Python child process {}{}", died(status), last_line(said))]
-    Died { status: Option<ExitStatus>, said: Option<String> },
+    Died {
+        status: Option<ExitStatus>,
+        said: Option<String>,
+    },
     /// What the child sent is not a reply of the protocol.
     #[error("{0}; not the bridge's protocol")]
     Protocol(String),
@@ -156,8 +159,9 @@ impl Bridge {
         bridge.read_exact(&mut body)?;
         match &head[..4] {
             b"TRB1" => {
-                bridge.spec = serde_json::from_slice(&body)
-                    .map_err(|e| BridgeError::Protocol(format!("sent a header that is not the bridge's: {e}")))?;
+                bridge.spec = serde_json::from_slice(&body).map_err(|e| {
+                    BridgeError::Protocol(format!("sent a header that is not the bridge's: {e}"))
+                })?;
                 // The shape is the child's claim: bounded before anything is
                 // allocated for it (2^26 values is a 4 096 × 4 096 colour image).
                 let shape = &bridge.spec.obs_shape;
@@ -322,4 +326,3 @@ impl Drop for Bridge {
         let _ = self.child.wait();
     }
 }
-

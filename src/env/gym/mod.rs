@@ -28,8 +28,8 @@ use std::time::Duration;
 
 use serde::Deserialize;
 
-pub use self::bridge::BridgeError;
 use self::bridge::Bridge;
+pub use self::bridge::BridgeError;
 use super::{Env, EnvError, Step};
 /// How long a reply may take by default, in seconds.
 const DEFAULT_TIMEOUT_S: f64 = 60.0;
@@ -82,29 +82,56 @@ pub fn name_of(id: &str) -> String {
     format!("gym:{id}")
 }
 
-/// Specs seen in this process, by Gymnasium id, so that a name read many
-/// times (config file, `--set`, a run folder) starts one probe.
-fn specs() -> &'static Mutex<HashMap<String, (&'static str, &'static GymSpec)>> {
-    static SPECS: OnceLock<Mutex<HashMap<String, (&'static str, &'static GymSpec)>>> = OnceLock::new();
-    SPECS.get_or_init(Default::default)
+/// What this process knows of one Gymnasium env: its spec, read once, and
+/// a child that has started but not been reset, kept for the next env
+/// built of that name (so learning an env's spaces costs no extra process).
+struct Known {
+    spec: Result<&'static GymSpec, String>,
+    idle: Option<Bridge>,
 }
 
-/// Starts the env once to learn its spaces (or why it cannot run) and
-/// returns trainer's name for it, kept for the rest of the process.
-pub fn probe(id: &str) -> Result<&'static str, BridgeError> {
-    let mut known = specs().lock().map_err(|_| BridgeError::Poisoned)?;
-    if let Some((name, _)) = known.get(id) {
-        return Ok(name);
+fn registry() -> &'static Mutex<HashMap<&'static str, Known>> {
+    static KNOWN: OnceLock<Mutex<HashMap<&'static str, Known>>> = OnceLock::new();
+    KNOWN.get_or_init(Default::default)
+}
+
+/// The spaces of `name` (`gym:<id>`). The first call starts the env's
+/// child to read them; the child is kept for the first env built of that
+/// name. A name that cannot run says why, each time (one try a process).
+pub fn spec(name: &'static str) -> Result<&'static GymSpec, BridgeError> {
+    let mut known = registry().lock().map_err(|_| BridgeError::Poisoned)?;
+    if let Some(k) = known.get(name) {
+        return k.spec.clone().map_err(BridgeError::Refused);
     }
-    if id.is_empty() || id.chars().any(|c| c.is_whitespace() || c.is_control()) {
-        return Err(BridgeError::NotAnId);
-    }
-    let bridge = Bridge::spawn(&python(), id, timeout()?)?;
-    let spec = bridge.spec.clone();
+    let id = name.strip_prefix("gym:").unwrap_or(name);
+    let started = timeout()
+        .and_then(|t| Bridge::spawn(&python(), id, t))
+        .and_then(|bridge| {
+            readable(&bridge.spec)?;
+            Ok(bridge)
+        });
+    let (spec, idle) = match started {
+        Ok(bridge) => {
+            let spec: &'static GymSpec = Box::leak(Box::new(bridge.spec.clone()));
+            (Ok(spec), Some(bridge))
+        }
+        Err(e) => (Err(e.to_string()), None),
+    };
+    known.insert(
+        name,
+        Known {
+            spec: spec.clone(),
+            idle,
+        },
+    );
+    spec.map_err(BridgeError::Refused)
+}
+
+/// Refuses spaces trainer cannot learn on.
+fn readable(spec: &GymSpec) -> Result<(), BridgeError> {
     if spec.n_actions == 0 {
         return Err(BridgeError::Spaces("its action space has no actions".into()));
     }
-
     if !spec.is_image() && (spec.low.len() != spec.obs_len() || spec.high.len() != spec.obs_len()) {
         return Err(BridgeError::Spaces(
             "its header's bounds do not match its observation shape".into(),
@@ -116,17 +143,12 @@ pub fn probe(id: &str) -> Result<&'static str, BridgeError> {
             spec.obs_shape
         )));
     }
-    drop(bridge);
-    let name: &'static str = Box::leak(name_of(id).into_boxed_str());
-    let spec: &'static GymSpec = Box::leak(Box::new(spec));
-    known.insert(id.to_string(), (name, spec));
-    Ok(name)
+    Ok(())
 }
 
-/// The spec of a name [`probe`] returned.
-pub fn spec(name: &str) -> Option<&'static GymSpec> {
-    let id = name.strip_prefix("gym:")?;
-    specs().lock().ok()?.get(id).map(|(_, spec)| *spec)
+/// The child `spec` kept for `name`, if it has not been taken.
+fn take_idle(name: &str) -> Option<Bridge> {
+    registry().lock().ok()?.get_mut(name)?.idle.take()
 }
 
 /// The interpreter the child runs on.
@@ -176,16 +198,27 @@ pub struct GymEnv {
 }
 
 impl GymEnv {
-    /// Starts the child for `name` (as [`probe`] returned it), its first
-    /// reset seeded with `seed`.
+    /// The env `name` (`gym:<id>`), its first reset seeded with `seed`: the
+    /// child [`spec`] started if it is still idle, else a new one.
     pub fn new(name: &'static str, seed: u64) -> Result<Self, EnvError> {
-        let id = name.strip_prefix("gym:").unwrap_or(name);
         let failed = |cause| EnvError::Bridge {
             env: name.to_string(),
             cause,
         };
-        let bridge = Bridge::spawn(&python(), id, timeout().map_err(failed)?).map_err(failed)?;
+        spec(name).map_err(failed)?;
+        let bridge = match take_idle(name) {
+            Some(bridge) => bridge,
+            None => {
+                let id = name.strip_prefix("gym:").unwrap_or(name);
+                Bridge::spawn(&python(), id, timeout().map_err(failed)?).map_err(failed)?
+            }
+        };
         Ok(Self::with_bridge(name, bridge, seed))
+    }
+
+    /// What the child said about its env.
+    pub fn spec(&self) -> &GymSpec {
+        &self.spec
     }
 
     fn with_bridge(name: &'static str, bridge: Bridge, seed: u64) -> Self {
@@ -273,6 +306,21 @@ impl GymEnv {
     }
 }
 
+/// A child that was never reset goes back to the registry for the next env
+/// of its name (an env built only to read its facts costs no process).
+impl Drop for GymEnv {
+    fn drop(&mut self) {
+        if self.seeded {
+            return;
+        }
+        if let (Some(bridge), Ok(mut known)) = (self.bridge.take(), registry().lock())
+            && let Some(k) = known.get_mut(self.name)
+        {
+            k.idle.get_or_insert(bridge);
+        }
+    }
+}
+
 impl Env for GymEnv {
     fn name(&self) -> &'static str {
         self.name
@@ -351,7 +399,8 @@ mod tests {
         for bad in ["abc", "", "0", "-1", "1e7", "NaN", "inf"] {
             let why = parse_timeout(bad).expect_err(bad);
             assert!(
-                why.to_string().starts_with(&format!("TRAINER_GYM_TIMEOUT={bad:?}"))
+                why.to_string()
+                    .starts_with(&format!("TRAINER_GYM_TIMEOUT={bad:?}"))
                     && why.to_string().contains("0.001 to 1000000"),
                 "{why}"
             );
@@ -436,7 +485,10 @@ out.write(b"TRB1" + struct.pack("<I", len(h)) + h); out.flush()
             "import struct, sys; m = b'no such env'; sys.stdout.buffer.write(b'TRBE' + struct.pack('<I', len(m)) + m)",
             10.0,
         );
-        assert_eq!(refused.err().map(|e| e.to_string()).as_deref(), Some("no such env"));
+        assert_eq!(
+            refused.err().map(|e| e.to_string()).as_deref(),
+            Some("no such env")
+        );
 
         let huge = fake(
             &HEADER.replace(

@@ -6,11 +6,12 @@
 //!
 //! The constructor gets the run's seed and returns the env as it should be
 //! trained, with its time limit if it has one (wrap it in
-//! [`TimeLimit`](super::TimeLimit) as Gymnasium registers a limit with an id).
+//! [`TimeLimit`](crate::env::TimeLimit) as Gymnasium registers a limit with an id).
 
 use std::sync::{Arc, Mutex, OnceLock};
 
-use super::{Env, EnvError, EnvId};
+use super::EnvId;
+use crate::env::{Env, EnvError};
 
 /// Builds an env from a seed; called once per training run and per evaluation.
 pub type Constructor = Arc<dyn Fn(u64) -> Box<dyn Env> + Send + Sync>;
@@ -37,7 +38,7 @@ pub fn register(
             why: "must be lower-case letters, digits, '-' and '_'",
         });
     }
-    if EnvId::ALL
+    if EnvId::all()
         .iter()
         .any(|id| id.name() == name || id.gymnasium_id() == Some(name))
     {
@@ -94,7 +95,7 @@ mod tests {
     fn a_registered_name_parses_and_builds_its_env() {
         let id = register("test-cartpole-copy", |seed| Box::new(CartPole::new(seed))).expect("register");
         assert_eq!("test-cartpole-copy".parse::<EnvId>(), Ok(id));
-        let env = crate::env::make_base(id, 0).expect("make");
+        let env = crate::envs::make(id, 0, Default::default()).expect("make");
         assert_eq!(env.observation_dim(), 4);
         assert!(!id.is_pixels());
         assert_eq!(

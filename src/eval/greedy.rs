@@ -41,9 +41,41 @@ pub fn episode_returns(
     policy: &dyn Fn(&[f32]) -> usize,
     episodes: usize,
     max_steps: usize,
-) -> Vec<f64> {
+) -> Result<Vec<f64>> {
     let mut ignore = |_: Moment| Ok(());
-    episode_returns_with(env, policy, episodes, max_steps, &mut ignore).unwrap_or_default()
+    episode_returns_with(env, policy, episodes, max_steps, &mut ignore)
+}
+
+/// The env a run's evaluations during training step: built once (for a
+/// Gymnasium env, one child process), seeded `seed + EVAL_SEED_OFFSET`,
+/// so each evaluation continues its stream of start states and no two
+/// evaluations see the same ones (a best checkpoint is not picked on the
+/// states it is scored on).
+pub struct EvalEnv {
+    env: Box<dyn Env>,
+    max_steps: usize,
+}
+
+impl EvalEnv {
+    /// The evaluation env of the run `cfg` describes, its resets seeded
+    /// `seed + EVAL_SEED_OFFSET + from_step` (a resumed run's from its step).
+    pub fn new(cfg: &crate::config::Config, from_step: u64) -> Result<Self> {
+        let seed = cfg
+            .common
+            .seed
+            .wrapping_add(EVAL_SEED_OFFSET)
+            .wrapping_add(from_step);
+        Ok(Self {
+            env: crate::envs::make(cfg.common.env, seed, cfg.pixel_settings())?,
+            max_steps: cfg.eval.eval_max_steps,
+        })
+    }
+
+    /// Returns of `episodes` greedy episodes of `policy`, from the next
+    /// start states of the stream; Ctrl-C ends it early.
+    pub fn returns(&mut self, policy: &dyn Fn(&[f32]) -> usize, episodes: usize) -> Result<Vec<f64>> {
+        episode_returns(self.env.as_mut(), policy, episodes, self.max_steps)
+    }
 }
 
 /// Returns of `episodes` greedy episodes of `policy` on a fresh env of
@@ -185,10 +217,13 @@ mod tests {
     #[test]
     fn returns_are_capped_by_max_steps_and_seeded() {
         let push_right = |_: &[f32]| 1;
-        let short = episode_returns(&mut CartPole::new(0), &push_right, 3, 5);
+        let short = episode_returns(&mut CartPole::new(0), &push_right, 3, 5).expect("runs");
         assert_eq!(short, vec![5.0; 3]);
-        let a = episode_returns(&mut CartPole::new(4), &push_right, 4, 500);
-        assert_eq!(a, episode_returns(&mut CartPole::new(4), &push_right, 4, 500));
+        let a = episode_returns(&mut CartPole::new(4), &push_right, 4, 500).expect("runs");
+        assert_eq!(
+            a,
+            episode_returns(&mut CartPole::new(4), &push_right, 4, 500).expect("runs")
+        );
         assert!(a.iter().all(|&r| (5.0..30.0).contains(&r)), "{a:?}");
     }
 
