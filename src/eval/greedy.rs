@@ -74,7 +74,17 @@ impl EvalEnv {
     /// Returns of `episodes` greedy episodes of `policy`, from the next
     /// start states of the stream; Ctrl-C ends it early.
     pub fn returns(&mut self, policy: &dyn Fn(&[f32]) -> usize, episodes: usize) -> Result<Vec<f64>> {
-        episode_returns(self.env.as_mut(), policy, episodes, self.max_steps)
+        self.returns_with(policy, episodes, &mut |_: Moment| Ok(()))
+    }
+
+    /// As [`EvalEnv::returns`], calling `observe` at every moment.
+    pub fn returns_with(
+        &mut self,
+        policy: &dyn Fn(&[f32]) -> usize,
+        episodes: usize,
+        observe: &mut dyn FnMut(Moment) -> Result<()>,
+    ) -> Result<Vec<f64>> {
+        episode_returns_with(self.env.as_mut(), policy, episodes, self.max_steps, observe)
     }
 }
 
@@ -230,5 +240,33 @@ mod tests {
     #[test]
     fn mean_std_of_known_values() {
         assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
+    }
+
+    /// The evaluations during training step one env, so each starts its
+    /// episodes from states no earlier evaluation saw.
+    #[test]
+    fn each_evaluation_during_training_starts_from_new_states() {
+        let cfg = crate::config::load(None, &[]).expect("the default config");
+        let mut eval = EvalEnv::new(&cfg, 0).expect("builds");
+        let starts_of = |eval: &mut EvalEnv| {
+            let mut starts = Vec::new();
+            let mut observe = |m: Moment| {
+                if m.t == 0 {
+                    starts.push(m.obs.to_vec());
+                }
+                Ok(())
+            };
+            eval.returns_with(&|_: &[f32]| 0, 10, &mut observe).expect("runs");
+            starts
+        };
+        let (first, second) = (starts_of(&mut eval), starts_of(&mut eval));
+        assert_eq!((first.len(), second.len()), (10, 10));
+        assert!(
+            first.iter().all(|s| !second.contains(s)),
+            "no start state seen twice"
+        );
+        // A fresh evaluation env of the same run replays the first evaluation's.
+        let mut again = EvalEnv::new(&cfg, 0).expect("builds");
+        assert_eq!(starts_of(&mut again), first);
     }
 }
