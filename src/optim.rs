@@ -31,6 +31,8 @@ const RMS_EPS: f64 = 1e-8;
 pub struct Optimizer {
     kind: OptimizerKind,
     lr: f64,
+    /// Adam's ε.
+    adam_eps: f64,
     /// (name, parameter) in a fixed order; each a view into `flat`.
     params: Vec<(String, Tensor)>,
     /// Every parameter, end to end.
@@ -68,6 +70,7 @@ impl Optimizer {
         Self {
             kind,
             lr,
+            adam_eps: ADAM_EPS,
             m: flat.zeros_like(),
             v: flat.zeros_like(),
             grad: flat.zeros_like(),
@@ -75,6 +78,12 @@ impl Optimizer {
             flat,
             count: 0,
         }
+    }
+
+    /// With Adam's ε at `eps` (PyTorch's default is 1e-8).
+    pub fn with_adam_eps(mut self, eps: f64) -> Self {
+        self.adam_eps = eps;
+        self
     }
 
     /// The number of values this optimiser's parameters hold.
@@ -184,7 +193,7 @@ impl Optimizer {
                     .addcmul_(&g, &g.g_mul_scalar(1.0 - BETA2));
                 let bias1 = 1.0 - BETA1.powi(t);
                 let bias2 = 1.0 - BETA2.powi(t);
-                let denom = (self.v.sqrt() / bias2.sqrt()) + ADAM_EPS;
+                let denom = (self.v.sqrt() / bias2.sqrt()) + self.adam_eps;
                 let _ = self.flat.addcdiv_(&self.m.g_mul_scalar(-self.lr / bias1), &denom);
             }
             OptimizerKind::Rmsprop => {
@@ -236,7 +245,7 @@ impl Optimizer {
         match self.kind {
             OptimizerKind::Adam => {
                 let constants =
-                    fused::AdamConstants::at_step(self.count as i32, self.lr, BETA1, BETA2, ADAM_EPS);
+                    fused::AdamConstants::at_step(self.count as i32, self.lr, BETA1, BETA2, self.adam_eps);
                 fused::adam(theta, m, v, g, constants);
             }
             OptimizerKind::Rmsprop => {
@@ -648,6 +657,21 @@ mod tests {
         opt.backward_step(&loss, 1.0);
         let want = Tensor::from_slice(&[0.36f32, 0.64]) * (1.0 - RMS_ALPHA);
         assert!(opt.v.allclose(&want, 1e-4, 1e-7, false), "{:?}", opt.v);
+    }
+
+    /// Adam's first step moves a weight by lr · g / (|g| + ε): about lr for
+    /// PyTorch's ε, half of it where ε equals |g|.
+    #[test]
+    fn adam_eps_is_the_floor_of_the_steps_denominator() {
+        for (eps, want) in [(1e-8, 0.1f32), (1e-3, 0.05)] {
+            let p = Tensor::from_slice(&[0.0f32]).set_requires_grad(true);
+            let mut opt = Optimizer::new(OptimizerKind::Adam, 0.1, vec![("p".into(), p.shallow_clone())])
+                .with_adam_eps(eps);
+            let loss = (&p * 1e-3).sum(Kind::Float); // grad = 1e-3
+            opt.backward_step(&loss, 0.0);
+            let moved = -p.double_value(&[0]) as f32;
+            assert!((moved - want).abs() < 1e-4, "ε {eps}: moved {moved}, want {want}");
+        }
     }
 
     #[test]

@@ -142,6 +142,8 @@ pub struct DqnKeys {
     pub loss: Loss,
     /// `adam` or `rmsprop`.
     pub optimizer: OptimizerKind,
+    /// Adam's ε, the floor of its step's denominator: PyTorch's 1e-8 (Rainbow's Atari runs used 1.5e-4).
+    pub adam_eps: f64,
     /// Clip the gradient's global norm to this; 0 turns clipping off.
     pub max_grad_norm: f64,
     /// Environment steps of pure collection before the first gradient step.
@@ -170,6 +172,7 @@ impl Default for DqnKeys {
             weight_init: WeightInit::Pytorch,
             loss: Loss::Mse,
             optimizer: OptimizerKind::Adam,
+            adam_eps: 1e-8,
             max_grad_norm: 0.0,
             learning_starts: 1_000,
             train_frequency: 1,
@@ -204,6 +207,7 @@ impl DqnKeys {
             )));
         }
         check::within_open_low("tau", self.tau, 0.0, 1.0)?;
+        check::within_open_low("adam_eps", self.adam_eps, 0.0, 1.0)?;
         check::count(
             "target_network_frequency",
             self.target_network_frequency,

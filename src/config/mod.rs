@@ -384,6 +384,7 @@ mod tests {
                 "shaping = 'height' is not defined for cartpole; allowed: none, angle",
             ),
             ("gamma", "--set gamma: expected key=value"),
+            ("adam_eps=0", "--set adam_eps=0: adam_eps = 0 is outside (0, 1]"),
         ];
         for (set, want) in cases {
             let err = with(&[set]).err().unwrap_or_default();

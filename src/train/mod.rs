@@ -168,7 +168,7 @@ fn open_log(
         None
     };
     if let Some(tb) = events.as_mut() {
-        tb.text("hyperparameters", &hyperparameter_table(cfg), step)?;
+        tb.text("hyperparameters", &hyperparameter_table(cfg)?, step)?;
         tb.flush()?;
     }
     Ok(EpisodeLog::new(
@@ -205,12 +205,14 @@ fn write_plot(cfg: &Config, run: &RunDir, returns: &[f64]) -> Result<()> {
 
 /// The resolved config as a Markdown table, for TensorBoard's Text tab
 /// (CleanRL logs its hyperparameters the same way).
-fn hyperparameter_table(cfg: &Config) -> String {
+fn hyperparameter_table(cfg: &Config) -> Result<String> {
+    let table = cfg
+        .to_toml()
+        .parse::<toml::Table>()
+        .map_err(|e| Error::Failed(format!("the resolved config does not read back as TOML: {e}")))?;
     let mut out = String::from("|param|value|\n|-|-|\n");
-    if let Ok(table) = cfg.to_toml().parse::<toml::Table>() {
-        for (key, value) in table {
-            out.push_str(&format!("|{key}|{value}|\n"));
-        }
+    for (key, value) in table {
+        out.push_str(&format!("|{key}|{value}|\n"));
     }
-    out
+    Ok(out)
 }
