@@ -86,6 +86,8 @@ pub fn name_of(id: &str) -> String {
 /// a child that has started but not been reset, kept for the next env
 /// built of that name (so learning an env's spaces costs no extra process).
 struct Known {
+    /// The spec, or the first failure's message (`String`: a `BridgeError`
+    /// holds an `io::Error`, which cannot be cloned to be said again).
     spec: Result<&'static GymSpec, String>,
     idle: Option<Bridge>,
 }
