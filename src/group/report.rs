@@ -102,8 +102,14 @@ pub struct Summary {
     pub algo: String,
     pub solved_threshold: f64,
     pub solved_window: usize,
-    /// Seeds whose rolling mean reached the threshold.
+    /// Seeds that finished and whose rolling mean reached the threshold.
     pub solved: usize,
+    /// 95 % Wilson interval of `solved` over all the group's seeds (a seed
+    /// that failed, diverged or was interrupted counts as not solved);
+    /// `None` below `MIN_SEEDS_FOR_AN_INTERVAL` seeds.
+    pub solved_interval: Option<(f64, f64)>,
+    /// Seeds with no final evaluation (failed, diverged or interrupted).
+    pub not_finished: Vec<u64>,
     pub metrics: Vec<Metric>,
     pub seeds: Vec<SeedResult>,
 }
@@ -130,6 +136,15 @@ impl Summary {
             solved_threshold: cfg.common.solved_threshold,
             solved_window: cfg.common.solved_window,
             solved: finished.iter().filter(|s| s.episodes_to_solved.is_some()).count(),
+            solved_interval: (seeds.len() >= stats::MIN_SEEDS_FOR_AN_INTERVAL).then(|| {
+                let solved = finished.iter().filter(|s| s.episodes_to_solved.is_some()).count();
+                stats::wilson(solved, seeds.len())
+            }),
+            not_finished: seeds
+                .iter()
+                .filter(|s| s.final_greedy.is_none())
+                .map(|s| s.seed)
+                .collect(),
             metrics: vec![
                 Metric::of("final greedy score", &greedy),
                 Metric::of("episodes to solved", &episodes),
@@ -142,19 +157,38 @@ impl Summary {
     /// The Markdown table: one row per metric, then the seeds.
     pub fn markdown(&self) -> String {
         let finished = self.seeds.iter().filter(|s| s.final_greedy.is_some()).count();
+        let solved_interval = match self.solved_interval {
+            Some((lo, hi)) => format!(" (95 % interval of the fraction [{lo:.2}, {hi:.2}])"),
+            None => format!(
+                " (fewer than {} seeds: no interval)",
+                stats::MIN_SEEDS_FOR_AN_INTERVAL
+            ),
+        };
         let mut out = format!(
-            "{} {}, {} seeds ({} finished), solved (mean of {} episodes ≥ {}) on {}/{finished}\n\n",
+            "{} {}, {} seeds ({} finished), solved (mean of {} episodes ≥ {}) on {}/{}{solved_interval}\n\n",
             self.env,
             self.algo,
             self.seeds.len(),
             finished,
             self.solved_window,
             self.solved_threshold,
-            self.solved
+            self.solved,
+            self.seeds.len()
         );
+        if !self.not_finished.is_empty() {
+            let names: Vec<String> = self.not_finished.iter().map(u64::to_string).collect();
+            out += &format!(
+                "Not finished (failed, diverged or interrupted; counted as not solved): seed {}\n\n",
+                names.join(", ")
+            );
+        }
         out += "| metric | IQM [95 % CI] | mean [95 % CI] |\n|---|---|---|\n";
         for m in &self.metrics {
-            out += &format!("| {} | {} | {} |\n", m.name, interval(&m.iqm), interval(&m.mean));
+            let shown = |e: &Estimate| match m.seeds >= stats::MIN_SEEDS_FOR_AN_INTERVAL {
+                true => interval(e),
+                false => format!("{:.1} (no interval: {} seeds)", e.value, m.seeds),
+            };
+            out += &format!("| {} | {} | {} |\n", m.name, shown(&m.iqm), shown(&m.mean));
         }
         out += &format!(
             "\n(episodes and steps to solved are over the {} seeds that solved only)\n\n",
@@ -293,8 +327,8 @@ mod tests {
         assert_eq!(summary.metrics[2].mean.value, (9000.0 + 11000.0 + 7000.0) / 3.0);
         let md = summary.markdown();
         assert!(
-            md.contains("| final greedy score | 500.0 [")
-                && md.contains("solved (mean of 40 episodes ≥ 200) on 3/4")
+            md.contains("| final greedy score | 500.0 (no interval: 4 seeds) |")
+                && md.contains("solved (mean of 40 episodes ≥ 200) on 3/4 (fewer than 5 seeds: no interval)")
                 && md.contains("over the 3 seeds that solved only"),
             "{md}"
         );
@@ -308,6 +342,42 @@ mod tests {
         assert_eq!(
             curve[CURVE_POINTS - 1].1.value,
             stats::iqm(&[400.0, 300.0, 100.0, 450.0])
+        );
+    }
+
+    /// Six seeds: three solve, two do not, one diverged (no final
+    /// evaluation). The diverged one counts as not solved, by name.
+    #[test]
+    fn seeds_that_did_not_solve_or_finish_count_against_the_solved_fraction() {
+        let cfg = crate::config::load(None, &[]).expect("config");
+        let mut diverged = seed(5, 0.0, Some((90, 8000)), vec![(100, 50.0)]);
+        diverged.final_greedy = None;
+        let seeds = vec![
+            seed(0, 500.0, Some((100, 9000)), vec![(100, 10.0)]),
+            seed(1, 500.0, Some((120, 11000)), vec![(100, 20.0)]),
+            seed(2, 136.0, None, vec![(100, 5.0)]),
+            seed(3, 500.0, Some((80, 7000)), vec![(100, 30.0)]),
+            seed(4, 95.0, None, vec![(100, 7.0)]),
+            diverged,
+        ];
+        let summary = Summary::new(&cfg, seeds);
+        assert_eq!(summary.solved, 3);
+        assert_eq!(summary.not_finished, vec![5]);
+        assert_eq!(summary.solved_interval, Some(stats::wilson(3, 6)));
+        let md = summary.markdown();
+        assert!(md.contains("6 seeds (5 finished)"), "{md}");
+        assert!(
+            md.contains("on 3/6 (95 % interval of the fraction [0.19, 0.81])"),
+            "{md}"
+        );
+        assert!(
+            md.contains("Not finished (failed, diverged or interrupted; counted as not solved): seed 5"),
+            "{md}"
+        );
+        // Five finished seeds: intervals are printed.
+        assert!(
+            md.contains("| final greedy score | ") && md.contains(" ["),
+            "{md}"
         );
     }
 }

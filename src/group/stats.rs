@@ -69,6 +69,25 @@ pub fn bootstrap(values: &[f64], statistic: fn(&[f64]) -> f64) -> Estimate {
     }
 }
 
+/// Fewer seeds than this give no interval: a bootstrap over 3 or 4 values
+/// has a handful of distinct resamples, and the IQM of fewer than 4 is the mean.
+pub const MIN_SEEDS_FOR_AN_INTERVAL: usize = 5;
+
+/// The 95 % Wilson score interval of a fraction `k` of `n` (Wilson 1927):
+/// unlike the normal approximation it stays inside [0, 1] and is not
+/// empty at 0 of n or n of n.
+pub fn wilson(k: usize, n: usize) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let (z, n_f) = (1.959_963_984_540_054_f64, n as f64);
+    let p = k as f64 / n_f;
+    let denom = 1.0 + z * z / n_f;
+    let center = (p + z * z / (2.0 * n_f)) / denom;
+    let half = z * (p * (1.0 - p) / n_f + z * z / (4.0 * n_f * n_f)).sqrt() / denom;
+    ((center - half).max(0.0), (center + half).min(1.0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -102,5 +121,13 @@ mod tests {
             iq.value > e.value,
             "the IQM discounts the broken seeds: {iq:?} vs {e:?}"
         );
+    }
+
+    #[test]
+    fn the_wilson_interval_matches_known_values() {
+        let close = |(a, b): (f64, f64), (x, y): (f64, f64)| (a - x).abs() < 5e-4 && (b - y).abs() < 5e-4;
+        assert!(close(wilson(3, 10), (0.1078, 0.6032)), "{:?}", wilson(3, 10));
+        assert!(close(wilson(5, 5), (0.5655, 1.0)), "{:?}", wilson(5, 5));
+        assert!(close(wilson(0, 10), (0.0, 0.2775)), "{:?}", wilson(0, 10));
     }
 }
