@@ -71,6 +71,20 @@ impl EvalEnv {
         })
     }
 
+    /// The evaluation env kept in `slot`, built there at the first call
+    /// (a run that never evaluates builds none).
+    pub fn in_slot<'s>(
+        slot: &'s mut Option<EvalEnv>,
+        cfg: &crate::config::Config,
+        from_step: u64,
+    ) -> Result<&'s mut EvalEnv> {
+        let env = match slot.take() {
+            Some(env) => env,
+            None => EvalEnv::new(cfg, from_step)?,
+        };
+        Ok(slot.insert(env))
+    }
+
     /// Returns of `episodes` greedy episodes of `policy`, from the next
     /// start states of the stream; Ctrl-C ends it early.
     pub fn returns(&mut self, policy: &dyn Fn(&[f32]) -> usize, episodes: usize) -> Result<Vec<f64>> {

@@ -379,12 +379,7 @@ impl<'a> DqnRun<'a> {
         if !self.agent.online.is_finite() {
             return Err(self.diverged("the weights hold NaN or infinite values"));
         }
-        if self.eval_env.is_none() {
-            self.eval_env = Some(EvalEnv::new(cfg, self.start_step)?);
-        }
-        let Some(eval_env) = self.eval_env.as_mut() else {
-            return Ok(());
-        };
+        let eval_env = EvalEnv::in_slot(&mut self.eval_env, cfg, self.start_step)?;
         let net = &self.agent.online;
         let returns = eval_env.returns(
             &|obs: &[f32]| net.greedy_action(obs),

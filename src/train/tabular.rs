@@ -115,12 +115,7 @@ impl Watch<'_> {
     /// `best` when it beats every earlier one; true when it reached `eval_stop_at`.
     fn evaluate(&mut self, step: u64, table: &QTable) -> Result<bool> {
         let cfg = self.cfg;
-        if self.eval_env.is_none() {
-            self.eval_env = Some(EvalEnv::new(cfg, 0)?);
-        }
-        let Some(eval_env) = self.eval_env.as_mut() else {
-            return Ok(false);
-        };
+        let eval_env = EvalEnv::in_slot(&mut self.eval_env, cfg, 0)?;
         let disc = self.disc;
         let returns = eval_env.returns(
             &|obs: &[f32]| table.greedy(disc.index(obs)),
