@@ -7,7 +7,8 @@ trainer binary takes it as --config; the SB3 side maps its keys onto
 (Double DQN, MSE loss, per-episode ε decay). Runs alternate A B A B per seed
 on one libtorch/torch thread each, and the table reports, per side and seed:
 training wall seconds, environment steps/s, gradient updates/s, the greedy
-mean over 10 episodes of the final weights, and the ratio SB3 / trainer;
+mean over `eval_episodes` (100) fresh episodes of the final weights, each side
+on start states of its own, and the ratio SB3 / trainer;
 then, per side, the greedy scores' IQM and mean over the seeds with 95 %
 bootstrap intervals (as `trainer train --seeds` reports them).
 
@@ -120,7 +121,7 @@ def run_trainer(binary, config_path, seed):
 
 
 def iqm(values):
-    """The interquartile mean, as scipy.stats.trim_mean(x, 0.25) (and src/group/stats.rs)."""
+    """The interquartile mean, as scipy.stats.trim_mean(x, 0.25) (and src/stats.rs)."""
     v = sorted(values)
     cut = len(v) // 4
     v = v[cut:len(v) - cut]

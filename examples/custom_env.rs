@@ -133,12 +133,12 @@ fn main() -> anyhow::Result<()> {
     let outcome = train::train(&cfg, &run, Verbosity::Quiet, false)?;
     let summary = outcome.eval_summary(&run);
     println!(
-        "trained {} steps, {} episodes; greedy mean return {:.2} over {} episodes",
-        outcome.steps, outcome.episodes, summary.mean, summary.episodes
+        "trained {} steps, {} episodes; the final weights' greedy mean return {:.2} over {} fresh episodes",
+        outcome.steps, outcome.episodes, summary.scores.mean, summary.scores.episodes
     );
 
-    // 4. Evaluate the kept weights ourselves and draw the episodes as a GIF.
-    let (cfg, weights) = open_run(&run.root, Which::Best)?;
+    // 4. Evaluate the final weights ourselves and draw the episodes as a GIF.
+    let (cfg, weights) = open_run(&run.root, Which::Latest)?;
     let net = load_network(&cfg, &weights)?;
     let mut corridor = envs::make(cfg.common.env, 42, cfg.pixel_settings())?;
     let mut canvas = Canvas::new(10 + 40 * CELLS, 56);

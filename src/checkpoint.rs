@@ -151,6 +151,8 @@ pub struct Counters {
     pub episodes: u64,
     pub solved_at_episode: Option<u64>,
     pub best_score: Option<f64>,
+    /// The step of the evaluation that scored `best_score`.
+    pub best_step: Option<u64>,
     pub wall_seconds: f64,
 }
 
@@ -160,6 +162,7 @@ impl Counters {
             self.global_step as i64,
             self.episodes as i64,
             self.solved_at_episode.map_or(-1, |e| e as i64),
+            self.best_step.map_or(-1, |s| s as i64),
         ];
         let floats = [self.best_score.unwrap_or(f64::NAN), self.wall_seconds];
         vec![
@@ -185,7 +188,8 @@ impl Counters {
             Vec::<i64>::try_from(get("loop.counters", tch::Kind::Int64)?).map_err(|e| e.to_string())?;
         let floats =
             Vec::<f64>::try_from(get("loop.floats", tch::Kind::Double)?).map_err(|e| e.to_string())?;
-        if ints.len() != 3 || floats.len() != 2 || ints.iter().take(2).any(|&v| v < 0) {
+        // A resume file from before the best evaluation's step was kept has 3 counters.
+        if !(3..=4).contains(&ints.len()) || floats.len() != 2 || ints.iter().take(2).any(|&v| v < 0) {
             return Err("'loop.counters' or 'loop.floats' has the wrong length or a negative count".into());
         }
         // What a run can have done: at most one episode a step, a solved
@@ -208,6 +212,9 @@ impl Counters {
             episodes: ints[1] as u64,
             solved_at_episode: (ints[2] >= 0).then_some(ints[2] as u64),
             best_score: (!floats[0].is_nan()).then_some(floats[0]),
+            best_step: ints
+                .get(3)
+                .and_then(|&s| (0..=step).contains(&s).then_some(s as u64)),
             wall_seconds: floats[1],
         })
     }
@@ -294,6 +301,7 @@ mod tests {
             episodes: 56,
             solved_at_episode: Some(40),
             best_score: Some(321.5),
+            best_step: Some(900),
             wall_seconds: 9.25,
         };
         let named = c.to_named().into_iter().collect();
@@ -311,6 +319,7 @@ mod tests {
                 episodes,
                 solved_at_episode: None,
                 best_score: None,
+                best_step: None,
                 wall_seconds: wall,
             };
             Counters::from_named(&c.to_named().into_iter().collect())

@@ -41,6 +41,7 @@ pub mod replay;
 pub mod run_dir;
 pub mod schedule;
 pub mod shaping;
+pub mod stats;
 pub mod sweep;
 pub mod train;
 

@@ -240,7 +240,10 @@ fn is_temporary(name: &str) -> bool {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Which {
+    /// The best greedy evaluation during training.
     Best,
+    /// The weights at the end of training (`final` names it too).
+    #[value(alias = "final")]
     Latest,
 }
 

@@ -183,7 +183,7 @@ fn run_cell(cfg: &Config, eval_episodes: usize) -> Result<Cell> {
         scale: cfg.common.shaping_scale,
         seed: cfg.common.seed,
         episodes_to_threshold: reached,
-        greedy_mean: greedy::mean_std(&greedy).0,
+        greedy_mean: crate::eval::summary::mean_std(&greedy).0,
         wall_seconds: started.elapsed().as_secs_f64(),
         steps: run.steps,
         episodes: run.returns.len() as u64,

@@ -115,22 +115,32 @@ fn a_group_trains_every_seed_as_alone_and_reports_over_them() {
         assert_eq!(returns(&run), returns(&seed_dir(&group, seed)), "seed {seed}");
     }
 
-    // Two groups side by side.
+    // Two groups side by side: a group against itself is no improvement
+    // (ties count half), whatever the resample.
     let plot = dir.join("compare.png");
+    let profile = dir.join("profile.png");
     let out = common::trainer()
         .arg("compare")
         .args([&group, &group])
         .arg("--out")
         .arg(&plot)
+        .arg("--profile")
+        .arg(&profile)
         .output()
         .expect("compare runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(
-        table.starts_with("| | g | g |") && table.contains("| final greedy score, IQM |"),
+        table.starts_with("| | g | g |")
+            && table.contains("| final greedy score, IQM |")
+            && table.contains("| P(run beats a run of g) [95 % CI] | - | 0.50 ["),
         "{table}"
     );
     assert!(image::open(&plot).is_ok());
+    assert!(
+        image::open(&profile).is_ok_and(|i| i.width() == 960),
+        "profile.png decodes"
+    );
     let out = common::trainer()
         .args(["compare"])
         .arg(&alone)

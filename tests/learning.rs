@@ -31,7 +31,11 @@ fn ddqn_on_cartpole_beats_what_a_random_policy_can_reach() {
     // A random policy averages about 22 on CartPole-v1; 150 is out of its reach.
     let (_, outcome) = train_with(&["algo=ddqn", "seed=0", "total_timesteps=30000"], "ddqn");
     let mean = outcome.eval_returns.iter().sum::<f64>() / outcome.eval_returns.len() as f64;
-    assert_eq!(outcome.eval_returns.len(), 10);
+    assert_eq!(
+        outcome.eval_returns.len(),
+        100,
+        "the final weights on 100 fresh episodes"
+    );
     assert!(mean >= 150.0, "greedy mean {mean} after {} steps", outcome.steps);
 }
 

@@ -38,11 +38,13 @@ fn qlearning_on_mountaincar_reaches_the_flag_and_evaluates() {
         .expect("trainer runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert_eq!(common::metrics_rows(&run).len(), 2000);
-    // The shipped config evaluates during training: the kept table is the
-    // best evaluated one, saved apart from the final table, and so labelled.
+    // The shipped config evaluates during training: the best evaluated
+    // table is kept apart from the final one, and both are scored on the
+    // same 100 fresh episodes, the final one first (the headline).
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
-        stdout.contains("greedy evaluation (best table, 100 episodes)"),
+        stdout.contains("greedy evaluation (final table, 100 fresh episodes)")
+            && stdout.contains("greedy evaluation (best table, kept at step"),
         "{stdout}"
     );
     let (best, latest) = (
@@ -53,11 +55,18 @@ fn qlearning_on_mountaincar_reaches_the_flag_and_evaluates() {
     let eval_json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap_or_default())
             .expect("eval.json");
+    let ends = |v: &serde_json::Value, name: &str| v.as_str().is_some_and(|c| c.ends_with(name));
     assert!(
-        eval_json["checkpoint"]
-            .as_str()
-            .is_some_and(|c| c.ends_with("best.safetensors"))
+        ends(&eval_json["checkpoint"], "latest.safetensors"),
+        "{eval_json}"
     );
+    assert_eq!(eval_json["scored"], "final");
+    assert!(
+        ends(&eval_json["best"]["checkpoint"], "best.safetensors"),
+        "{eval_json}"
+    );
+    assert_eq!(eval_json["best"]["returns"].as_array().map(Vec::len), Some(100));
+    assert_eq!(eval_json["training"]["episodes"], 2000);
 
     let gif = dir.join("mc.gif");
     let out = common::trainer()

@@ -1,7 +1,11 @@
 //! `trainer compare GROUP_A GROUP_B ...`: several groups of seeds side by
-//! side, so that "does this change help?" is one command: a table of each
-//! group's IQM and mean (95 % intervals) and seeds solved, and their IQM
-//! learning curves with bands on one plot.
+//! side, so that "does this change help?" is one command, with the
+//! statistics of rliable (Agarwal et al. 2021): a table of each group's
+//! seeds solved, IQM and mean of the final greedy scores (95 % stratified
+//! bootstrap intervals) and the probability that a run of each group beats
+//! a run of the first (with its interval); the IQM learning curves with
+//! bands on one plot, and the performance profiles (the fraction of runs
+//! scoring above each score) on another.
 // The `///` lines of the flags are clap's `--help` text, written for a
 // terminal (`runs/<env>__<algo>`, `NAME[:SCALE]`), so rustdoc's HTML and
 // link checks do not apply to them.
@@ -11,6 +15,7 @@ use std::path::PathBuf;
 
 use crate::error::Error;
 use crate::group::{self, Group, report};
+use crate::stats::{self, Estimate};
 
 #[derive(Debug, clap::Args)]
 pub struct CompareArgs {
@@ -20,6 +25,10 @@ pub struct CompareArgs {
     /// Where the curves go (default: compare.png in the current folder).
     #[arg(long, value_name = "FILE")]
     pub out: Option<PathBuf>,
+    /// Where the performance profiles go (default: profile.png in the
+    /// current folder).
+    #[arg(long, value_name = "FILE")]
+    pub profile: Option<PathBuf>,
 }
 
 /// `trainer compare`: reads the groups (writing nothing into them), prints
@@ -56,10 +65,36 @@ pub fn run(args: CompareArgs) -> anyhow::Result<()> {
         threshold,
     )?;
     println!("curves: {}", out.display());
+    let profile = args.profile.unwrap_or_else(|| PathBuf::from("profile.png"));
+    report::write_profiles(&profile, &profiles(&columns), threshold)?;
+    println!("performance profiles: {}", profile.display());
     Ok(())
 }
 
-/// One column per group: seeds solved, then each metric's IQM and mean.
+/// Points on the score axis of the performance profiles.
+const PROFILE_POINTS: usize = 101;
+
+/// Each group's performance profile over the final greedy scores, at
+/// `PROFILE_POINTS` thresholds from the lowest score to the highest.
+fn profiles(columns: &[(String, report::Summary)]) -> Vec<(String, Vec<(f64, Estimate)>)> {
+    let all: Vec<f64> = columns.iter().flat_map(|(_, s)| s.final_scores()).collect();
+    let lo = all.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
+    let thresholds: Vec<f64> = (0..PROFILE_POINTS)
+        .map(|i| lo + (hi - lo) * i as f64 / (PROFILE_POINTS - 1) as f64)
+        .collect();
+    columns
+        .iter()
+        .map(|(label, s)| {
+            let bands = stats::profile_with_bands(&s.final_scores(), &thresholds);
+            (label.clone(), thresholds.iter().copied().zip(bands).collect())
+        })
+        .collect()
+}
+
+/// One column per group: seeds solved, the probability of improvement
+/// over the first group, then each metric's IQM and mean.
 fn table(columns: &[(String, report::Summary)]) -> String {
     let mut out = String::from("| |");
     for (label, _) in columns {
@@ -69,8 +104,21 @@ fn table(columns: &[(String, report::Summary)]) -> String {
     out += &"---|".repeat(columns.len());
     out += "\n| seeds solved |";
     for (_, s) in columns {
-        let finished = s.seeds.iter().filter(|r| r.final_greedy.is_some()).count();
-        out += &format!(" {}/{finished} |", s.solved);
+        out += &format!(" {}/{} |", s.solved, s.seeds.len());
+    }
+    if let Some((first, base)) = columns.first() {
+        out += &format!("\n| P(run beats a run of {first}) [95 % CI] |");
+        let base = base.final_scores();
+        for (i, (_, s)) in columns.iter().enumerate() {
+            out += &match i {
+                0 => " - |".to_string(),
+                _ => {
+                    let p =
+                        stats::bootstrap_pair(&s.final_scores(), &base, stats::probability_of_improvement);
+                    format!(" {:.2} [{:.2}, {:.2}] |", p.value, p.low, p.high)
+                }
+            };
+        }
     }
     out += "\n";
     let names: Vec<String> = columns

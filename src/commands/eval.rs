@@ -12,7 +12,7 @@ use anyhow::Context as _;
 use crate::error::{Error, Result};
 use crate::eval::{Edges, EvalOptions, EvalReport, evaluate, record};
 use crate::interrupt;
-use crate::run_dir::{Which, newest_run};
+use crate::run_dir::{RunDir, Which, newest_run};
 
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]
@@ -20,9 +20,11 @@ pub struct EvalArgs {
     /// Run folder (default: the newest under runs/).
     #[arg(long, value_name = "DIR")]
     pub run: Option<PathBuf>,
-    /// Which weights: the best greedy evaluation during training, or the last.
-    #[arg(long, value_enum, default_value = "best")]
-    pub checkpoint: Which,
+    /// Which weights: the last (`latest`, also `final`: the headline
+    /// training reports), or the best greedy evaluation during training
+    /// (default: latest, or best in a folder that holds only that).
+    #[arg(long, value_enum)]
+    pub checkpoint: Option<Which>,
     /// Greedy episodes to play.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub episodes: u64,
@@ -81,9 +83,17 @@ pub fn run(args: EvalArgs) -> anyhow::Result<u8> {
             newest
         }
     };
+    // The report's first line names the weights scored.
+    let checkpoint = args.checkpoint.unwrap_or_else(|| {
+        let dir = RunDir { root: run.clone() };
+        match !dir.latest().is_file() && dir.best().is_file() {
+            true => Which::Best,
+            false => Which::Latest,
+        }
+    });
     let opts = EvalOptions {
         run,
-        checkpoint: args.checkpoint,
+        checkpoint,
         episodes: args.episodes as usize,
         max_steps: args.max_steps as usize,
         seed: args.seed,
@@ -123,15 +133,16 @@ fn print_report(report: &EvalReport, json: bool) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{} ({} episodes, seed {})",
-        report.summary.checkpoint.display(),
-        report.summary.episodes,
-        report.summary.seed
+        "{}: the {} ({} episodes, seed {})",
+        report.scores.checkpoint.display(),
+        report.scored.label(),
+        report.scores.episodes,
+        report.scores.seed
     );
-    for (i, r) in report.summary.returns.iter().enumerate() {
+    for (i, r) in report.scores.returns.iter().enumerate() {
         println!("episode {:>3}: return {r}", i + 1);
     }
-    println!("mean {:.1} ± {:.1}", report.summary.mean, report.summary.std);
+    println!("{}", report.scores.line());
     if let Some(gif) = &report.gif {
         println!(
             "gif: {} ({} frames, {}×{}, {:.1} MB; {:.0} µs to draw and {:.0} µs to encode a frame); copy in {}",

@@ -101,16 +101,21 @@ pub fn run(args: SweepArgs) -> anyhow::Result<()> {
 /// The sweep's base config: `--config` (else MountainCar's Q-learning) with
 /// `--episodes` and `--set`; a network learner is refused.
 fn base_config(args: &SweepArgs) -> Result<Config> {
-    let mut overrides = args.overrides.clone();
+    let mut overrides = config::sets(&args.overrides);
     if let Some(n) = args.episodes {
-        if n == 0 {
-            return Err(Error::Input(
-                "--episodes 0: a sweep run needs at least 1 episode".to_string(),
-            ));
-        }
-        overrides.push(format!("max_episodes={n}"));
+        let Ok(n @ 1..) = i64::try_from(n) else {
+            return Err(Error::Input(format!(
+                "--episodes {n}: a sweep run needs at least 1 episode, and at most {}",
+                i64::MAX
+            )));
+        };
+        overrides.push(config::Override::Flag {
+            flag: "--episodes",
+            key: "max_episodes",
+            value: toml::Value::Integer(n),
+        });
     }
-    let base = config::load_or(args.config.as_deref(), config::SWEEP_DEFAULT_TOML, &overrides)?;
+    let base = config::resolve(args.config.as_deref(), config::SWEEP_DEFAULT_TOML, &overrides)?;
     if !base.common.algo.is_tabular() {
         return Err(Error::Input(format!(
             "sweep trains tabular learners; the config's algo = '{}' (allowed: qlearning, sarsa)",

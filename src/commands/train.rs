@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::config::{self, Config};
+use crate::config::{self, Config, Override};
 use crate::config::{Algo, DeviceChoice};
 use crate::envs;
 use crate::envs::EnvId;
@@ -37,7 +37,7 @@ pub struct TrainArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
     /// Seed; overrides the config's `seed`.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
     pub seed: Option<u64>,
     /// Train one run per seed (a range like 0-9 or a list like 0,3,5) in a
     /// group folder, with the group's report (IQM and mean with 95 %
@@ -55,8 +55,8 @@ pub struct TrainArgs {
     #[arg(long, value_enum)]
     pub device: Option<DeviceChoice>,
     /// Tabular bins per observation dimension, e.g. 20,20; overrides `bins`.
-    #[arg(long, value_name = "N,N,...")]
-    pub bins: Option<String>,
+    #[arg(long, value_name = "N,N,...", value_delimiter = ',', num_args = 1)]
+    pub bins: Option<Vec<u32>>,
     /// Run folder (default: runs/<env>__<algo>__<seed>__<unix time>).
     #[arg(long, value_name = "DIR", conflicts_with = "resume")]
     pub run_dir: Option<PathBuf>,
@@ -120,28 +120,35 @@ pub fn run(args: TrainArgs) -> anyhow::Result<u8> {
     Ok(0)
 }
 
-/// The flags that stand for config keys as `key=value` overrides, then
-/// `--set`'s in order; flags that do not go together refused.
-fn overrides_of(args: &TrainArgs) -> Result<Vec<String>> {
+/// The flags that stand for config keys, their values as clap typed them,
+/// then `--set`'s in order; flags that do not go together refused.
+fn overrides_of(args: &TrainArgs) -> Result<Vec<Override>> {
+    let text = |s: String| toml::Value::String(s);
+    let flag = |flag, key, value| Override::Flag { flag, key, value };
     let mut overrides = Vec::new();
     if let Some(algo) = args.algo {
-        overrides.push(format!("algo={algo}"));
+        overrides.push(flag("--algo", "algo", text(algo.to_string())));
     }
     if let Some(seed) = args.seed {
-        overrides.push(format!("seed={seed}"));
+        // clap holds a seed to i64's range, TOML's integers.
+        overrides.push(flag("--seed", "seed", toml::Value::Integer(seed as i64)));
     }
     if let Some(env) = &args.env {
-        overrides.push(format!("env={env}"));
+        overrides.push(flag("--env", "env", text(env.to_string())));
     }
     if let Some(bins) = &args.bins {
-        overrides.push(format!("bins=[{bins}]"));
+        let bins = bins.iter().map(|&b| toml::Value::Integer(i64::from(b))).collect();
+        overrides.push(flag("--bins", "bins", toml::Value::Array(bins)));
     }
     if let Some(device) = args.device {
-        overrides.push(format!("device={device}"));
+        overrides.push(flag("--device", "device", text(device.to_string())));
     }
-    overrides.extend(args.overrides.iter().cloned());
-    if let (Some(_), Some(set)) = (&args.seeds, config::last_set(&args.overrides, "seed")) {
-        return Err(Error::Input(format!("--set {set}: the seeds come from --seeds")));
+    overrides.extend(config::sets(&args.overrides));
+    if let (Some(_), Some(set)) = (&args.seeds, config::last_set(&overrides, "seed")) {
+        return Err(Error::Input(format!(
+            "{}: the seeds come from --seeds",
+            set.source_name()
+        )));
     }
     let group_resume = args.resume.as_deref().is_some_and(Group::is_group);
     if args.jobs.is_some() && args.seeds.is_none() && !group_resume {
@@ -161,7 +168,7 @@ struct Opened {
     _lock: crate::group::RunLocks,
 }
 
-fn open_run_folder(args: &TrainArgs, overrides: &[String]) -> Result<Opened> {
+fn open_run_folder(args: &TrainArgs, overrides: &[Override]) -> Result<Opened> {
     let (cfg, run, resume, lock) = match &args.resume {
         Some(dir) if RunDir::never_saved(dir) => {
             // Killed before its first checkpoint: nothing to continue, so
@@ -187,7 +194,7 @@ fn open_run_folder(args: &TrainArgs, overrides: &[String]) -> Result<Opened> {
             (cfg, run, true, lock)
         }
         None => {
-            let cfg = config::load_or(args.config.as_deref(), builtin(args), overrides)?;
+            let cfg = config::resolve(args.config.as_deref(), builtin(overrides), overrides)?;
             preflight(&cfg, 1)?;
             let root = args
                 .run_dir
@@ -212,26 +219,42 @@ fn open_run_folder(args: &TrainArgs, overrides: &[String]) -> Result<Opened> {
     })
 }
 
-/// The three lines of a finished run, then its `eval.json`.
+/// The lines of a finished run (training, the final weights' score: the
+/// headline, the best checkpoint's beside it), then its `eval.json`.
 fn report(outcome: &train::Outcome, run: &RunDir) -> anyhow::Result<()> {
     let summary = outcome.eval_summary(run);
-    let (mean, std) = (summary.mean, summary.std);
+    let last = summary.training.as_ref().and_then(|t| {
+        t.last_episodes_mean
+            .map(|m| format!("; mean of the last {} training episodes {m:.1}", t.last_episodes))
+    });
     println!(
-        "trained {} steps, {} episodes in {:.1} s{}",
+        "trained {} steps, {} episodes in {:.1} s{}{}",
         outcome.steps,
         outcome.episodes,
         outcome.wall_seconds,
         match outcome.solved_at_episode {
             Some(ep) => format!("; solved at episode {ep}"),
             None => String::new(),
-        }
+        },
+        last.unwrap_or_default()
     );
     println!(
-        "greedy evaluation ({} {}, {} episodes): mean {mean:.1} ± {std:.1}",
-        outcome.evaluated,
+        "greedy evaluation (final {}, {} fresh episodes): {}",
         outcome.kept,
-        outcome.eval_returns.len()
+        summary.scores.episodes,
+        summary.scores.line()
     );
+    // A best checkpoint no evaluation selected is the final weights again.
+    if let Some((best, s)) = summary.best.as_ref().and_then(|b| Some((b, b.selected_by?))) {
+        let at = s.step.map_or(String::new(), |step| format!(" at step {step}"));
+        let selected = format!(", kept{at} for its {:.1} on {} episodes", s.mean, s.episodes);
+        println!(
+            "greedy evaluation (best {}{selected}; the same {} episodes): {}",
+            outcome.kept,
+            best.scores.episodes,
+            best.scores.line()
+        );
+    }
     println!("run folder: {}", run.root.display());
     summary
         .write(&run.eval_json())
@@ -266,18 +289,15 @@ const KEPT_ON_RESUME: &[&str] = &[
 
 /// A run folder's config.toml with `overrides`, refusing one that changes
 /// what the run is ([`KEPT_ON_RESUME`]) in one line that names the key.
-fn load_resumed(path: &Path, overrides: &[String]) -> Result<Config> {
+fn load_resumed(path: &Path, overrides: &[Override]) -> Result<Config> {
     let own: toml::Table = config::load_run(path, &[])?
         .to_toml()
         .parse()
         .map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
     for key in KEPT_ON_RESUME {
-        let Some((_, value)) = config::last_set(overrides, key).and_then(|o| o.split_once('=')) else {
+        let Some(given) = config::last_set(overrides, key).and_then(Override::value) else {
             continue;
         };
-        let value = value.trim();
-        // As `--set` reads it: a TOML value, else a bare string.
-        let given = config::toml_value(value).unwrap_or_else(|| toml::Value::String(value.to_string()));
         let kept = own.get(*key);
         if kept != Some(&given) {
             let was = kept.map_or_else(|| "unset".to_string(), ToString::to_string);
@@ -287,7 +307,7 @@ fn load_resumed(path: &Path, overrides: &[String]) -> Result<Config> {
             )));
         }
     }
-    Ok(config::load_run(path, overrides)?)
+    Ok(config::resolve_run(path, overrides)?)
 }
 
 /// `; update: direct` (the update path a network learner takes), or nothing for a table.
@@ -321,9 +341,9 @@ fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
 }
 
 /// `--seeds`: one run per seed in a new group folder, then the report.
-fn train_group(spec: &str, overrides: &[String], args: &TrainArgs) -> anyhow::Result<u8> {
+fn train_group(spec: &str, overrides: &[Override], args: &TrainArgs) -> anyhow::Result<u8> {
     let seeds = sweep::parse_seeds(spec)?;
-    let cfg = config::load_or(args.config.as_deref(), builtin(args), overrides)?;
+    let cfg = config::resolve(args.config.as_deref(), builtin(overrides), overrides)?;
     let threads = threads(args.jobs, seeds.len());
     preflight(&cfg, threads)?;
     let root = args
@@ -353,7 +373,7 @@ fn train_group(spec: &str, overrides: &[String], args: &TrainArgs) -> anyhow::Re
 
 /// `--resume GROUP`: every seed that has not finished continues (from its
 /// resume state, or from the start when it never saved one).
-fn resume_group(dir: &Path, overrides: &[String], args: &TrainArgs) -> anyhow::Result<u8> {
+fn resume_group(dir: &Path, overrides: &[Override], args: &TrainArgs) -> anyhow::Result<u8> {
     let group = Group::open(dir)?;
     let _lock = lock::FolderLock::acquire(dir)?;
     let mut configs = Vec::new();
@@ -388,17 +408,15 @@ fn resume_group(dir: &Path, overrides: &[String], args: &TrainArgs) -> anyhow::R
 }
 
 /// The shipped config for the env and algo asked for, by flag or by
-/// `--set env=` / `--set algo=` (the last one of each counts).
-fn builtin(args: &TrainArgs) -> &'static str {
+/// `--set env=` / `--set algo=` (the last override of each counts).
+fn builtin(overrides: &[Override]) -> &'static str {
     let set = |key: &str| {
-        config::last_set(&args.overrides, key)
-            .and_then(|o| o.split_once('='))
-            .map(|(_, v)| v.trim().trim_matches('"').to_string())
+        config::last_set(overrides, key)
+            .and_then(Override::value)
+            .and_then(|v| v.as_str().map(str::to_string))
     };
-    let env = args.env.or_else(|| set("env").and_then(|v| v.parse().ok()));
-    let algo = args
-        .algo
-        .or_else(|| set("algo").and_then(|v| <config::Algo as clap::ValueEnum>::from_str(&v, true).ok()));
+    let env = set("env").and_then(|v| v.parse().ok());
+    let algo = set("algo").and_then(|v| <config::Algo as clap::ValueEnum>::from_str(&v, true).ok());
     config::builtin(env, algo)
 }
 

@@ -10,14 +10,18 @@ use super::check::{self, Invalid};
 #[serde(deny_unknown_fields, default)]
 pub struct EvalKeys {
     /// Environment steps between greedy evaluations during training (0: none).
-    /// The weights (or table) with the best greedy mean are kept as the result.
+    /// The weights (or table) with the best greedy mean are kept beside the
+    /// final ones and scored with them at the end; the final ones are the
+    /// headline.
     pub eval_frequency: u64,
     /// Greedy episodes per evaluation during training.
     pub eval_during_episodes: usize,
     /// Stop training once an evaluation during training scores at least
-    /// this (`inf`: never).
+    /// this (`inf`: never): a stopping rule; the score reported is the
+    /// final evaluation's.
     pub eval_stop_at: f64,
-    /// Greedy episodes in the final evaluation.
+    /// Greedy episodes, on fresh start states, on which the final weights
+    /// and the best checkpoint are each scored at the end.
     pub eval_episodes: usize,
     /// Step cap per evaluation episode.
     pub eval_max_steps: usize,
@@ -29,7 +33,7 @@ impl Default for EvalKeys {
             eval_frequency: 0,
             eval_during_episodes: 5,
             eval_stop_at: f64::INFINITY,
-            eval_episodes: 10,
+            eval_episodes: 100,
             eval_max_steps: 500,
         }
     }

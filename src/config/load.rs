@@ -42,6 +42,62 @@ enum Inapplicable {
     DropDefaults,
 }
 
+/// One change to a config after its file, applied in order: a flag that
+/// stands for a key, its value typed by clap (`--seed 3` is `seed = 3`), or
+/// a `--set key=value` item as the user wrote it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Override {
+    Flag {
+        /// The flag as the user reads it: `--seed`.
+        flag: &'static str,
+        key: &'static str,
+        value: toml::Value,
+    },
+    Set(String),
+}
+
+impl Override {
+    /// The key it sets (none for a `--set` item without `=`).
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            Override::Flag { key, .. } => Some(key),
+            Override::Set(item) => item.split_once('=').map(|(k, _)| k.trim()),
+        }
+    }
+
+    /// The value it sets, as the loader reads it: a `--set` value is a TOML
+    /// value, else a bare string.
+    pub fn value(&self) -> Option<toml::Value> {
+        match self {
+            Override::Flag { value, .. } => Some(value.clone()),
+            Override::Set(item) => item.split_once('=').map(|(_, v)| {
+                let v = v.trim();
+                toml_value(v).unwrap_or_else(|| toml::Value::String(v.to_string()))
+            }),
+        }
+    }
+
+    /// Where a message about its value points: `--seed 3`, `--set k=v`.
+    pub fn source_name(&self) -> String {
+        match self {
+            Override::Flag { flag, value, .. } => match value {
+                toml::Value::String(s) => format!("{flag} {s}"),
+                toml::Value::Array(items) => {
+                    let items: Vec<String> = items.iter().map(ToString::to_string).collect();
+                    format!("{flag} {}", items.join(","))
+                }
+                v => format!("{flag} {v}"),
+            },
+            Override::Set(item) => format!("--set {}", item.escape_debug()),
+        }
+    }
+}
+
+/// `--set` items as overrides.
+pub fn sets(items: &[String]) -> Vec<Override> {
+    items.iter().cloned().map(Override::Set).collect()
+}
+
 /// Reads `path` (or the built-in default), applies `overrides` (`key=value`)
 /// in order, and validates the result.
 pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config, ConfigError> {
@@ -50,6 +106,15 @@ pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Config, ConfigE
 
 /// As [`load`], with `default_text` standing in when there is no `path`.
 pub fn load_or(path: Option<&Path>, default_text: &str, overrides: &[String]) -> Result<Config, ConfigError> {
+    resolve(path, default_text, &sets(overrides))
+}
+
+/// As [`load_or`], with typed overrides (a command's flags and `--set`s).
+pub fn resolve(
+    path: Option<&Path>,
+    default_text: &str,
+    overrides: &[Override],
+) -> Result<Config, ConfigError> {
     load_with(path, default_text, overrides, Inapplicable::Refuse)
 }
 
@@ -57,6 +122,11 @@ pub fn load_or(path: Option<&Path>, default_text: &str, overrides: &[String]) ->
 /// that keys the run does not use are let through when they hold their
 /// default value (older versions wrote every key).
 pub fn load_run(path: &Path, overrides: &[String]) -> Result<Config, ConfigError> {
+    resolve_run(path, &sets(overrides))
+}
+
+/// As [`load_run`], with typed overrides.
+pub fn resolve_run(path: &Path, overrides: &[Override]) -> Result<Config, ConfigError> {
     load_with(
         Some(path),
         super::DEFAULT_TOML,
@@ -68,7 +138,7 @@ pub fn load_run(path: &Path, overrides: &[String]) -> Result<Config, ConfigError
 fn load_with(
     path: Option<&Path>,
     default_text: &str,
-    overrides: &[String],
+    overrides: &[Override],
     inapplicable: Inapplicable,
 ) -> Result<Config, ConfigError> {
     let (file, text) = read_source(path, default_text)?;
@@ -213,7 +283,7 @@ fn refuse_unused(
 fn fill_extension_defaults(
     table: &mut toml::Table,
     common: &CommonKeys,
-    overrides: &[String],
+    overrides: &[Override],
     noisy_file: bool,
     rainbow_by_override: bool,
 ) {
@@ -282,13 +352,13 @@ fn external_threshold(table: &toml::Table) -> Option<f64> {
 /// Where each key's value came from.
 struct Sources<'a> {
     file: String,
-    overrides: &'a [String],
+    overrides: &'a [Override],
     inapplicable: Inapplicable,
 }
 
 impl Sources<'_> {
-    /// The last `--set` of `key`, else the file.
-    fn set_of(&self, key: &str) -> Option<&String> {
+    /// The last override of `key` (none: the file's value).
+    fn set_of(&self, key: &str) -> Option<&Override> {
         last_set(self.overrides, key)
     }
 
@@ -296,7 +366,7 @@ impl Sources<'_> {
     fn blame(&self, key: &str) -> String {
         let key = key.split(['[', '.']).next().unwrap_or(key);
         self.set_of(key)
-            .map(|o| format!("--set {o}"))
+            .map(Override::source_name)
             .unwrap_or_else(|| self.file.clone())
     }
 
@@ -341,12 +411,9 @@ impl Sources<'_> {
     }
 }
 
-/// The last `key=value` item of `overrides` that sets `key`.
-pub fn last_set<'a>(overrides: &'a [String], key: &str) -> Option<&'a String> {
-    overrides
-        .iter()
-        .rev()
-        .find(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == key))
+/// The last of `overrides` that sets `key`.
+pub fn last_set<'a>(overrides: &'a [Override], key: &str) -> Option<&'a Override> {
+    overrides.iter().rev().find(|o| o.key() == Some(key))
 }
 
 /// A group's keys with their default values.
@@ -406,10 +473,18 @@ pub fn toml_value(text: &str) -> Option<toml::Value> {
         .and_then(|mut t| t.remove("v"))
 }
 
-/// `key=value`: the value is read as a TOML value (`0.5`, `true`, `[64, 64]`,
-/// `"adam"`), and as a bare string when it is not one (`adam`).
-fn apply_override(table: &mut toml::Table, item: &str) -> Result<(), ConfigError> {
-    let source_name = format!("--set {}", item.escape_debug());
+/// A flag's typed value, or `key=value`: the value is read as a TOML value
+/// (`0.5`, `true`, `[64, 64]`, `"adam"`), and as a bare string when it is
+/// not one (`adam`).
+fn apply_override(table: &mut toml::Table, item: &Override) -> Result<(), ConfigError> {
+    let source_name = item.source_name();
+    let item = match item {
+        Override::Flag { key, value, .. } => {
+            table.insert(key.to_string(), value.clone());
+            return Ok(());
+        }
+        Override::Set(item) => item,
+    };
     let Some((key, value)) = item.split_once('=') else {
         return Err(ConfigError::new(source_name, "expected key=value"));
     };

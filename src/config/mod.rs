@@ -33,7 +33,9 @@ pub use common::{Algo, CommonKeys};
 pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, UpdateChoice, WeightInit};
 pub use eval::EvalKeys;
 pub use exploration::{EpsilonSchedule, ExplorationKeys};
-pub use load::{ConfigError, last_set, load, load_or, load_run, toml_value};
+pub use load::{
+    ConfigError, Override, last_set, load, load_or, load_run, resolve, resolve_run, sets, toml_value,
+};
 pub use log::LogKeys;
 pub use pixels::PixelKeys;
 pub use rainbow::{RainbowKeys, ReplayKind};
@@ -356,6 +358,33 @@ mod tests {
         assert_eq!(cfg.common.gamma, 0.25);
         assert_eq!(cfg.dqn.optimizer, OptimizerKind::Rmsprop);
         assert_eq!(cfg.dqn.hidden, vec![8, 8]);
+    }
+
+    /// A flag's typed value applies in its place among the `--set`s, and a
+    /// bad one is blamed on the flag as the user typed it.
+    #[test]
+    fn typed_flags_apply_in_order_and_are_blamed_by_name() {
+        let flag = |flag, key, value| Override::Flag { flag, key, value };
+        let seed = flag("--seed", "seed", toml::Value::Integer(7));
+        let mut overrides = vec![seed, Override::Set("seed=9".into())];
+        let cfg = resolve(None, DEFAULT_TOML, &overrides).expect("valid");
+        assert_eq!(cfg.common.seed, 9, "the later override wins");
+        overrides.push(flag(
+            "--bins",
+            "bins",
+            toml::Value::Array(vec![toml::Value::Integer(3)]),
+        ));
+        let err = resolve(None, DEFAULT_TOML, &overrides)
+            .expect_err("bins on ddqn")
+            .to_string();
+        assert!(
+            err.starts_with("--bins 3: bins applies to qlearning and sarsa"),
+            "{err}"
+        );
+        assert_eq!(
+            last_set(&overrides, "seed").and_then(Override::value),
+            Some(toml::Value::Integer(9))
+        );
     }
 
     #[test]

@@ -105,6 +105,18 @@ impl EnvId {
         })
     }
 
+    /// The lowest undiscounted return an episode can have: 0 for +1 a
+    /// step, minus the time limit for −1 a step, −1 for one reward at the
+    /// end. None for envs trainer does not know.
+    pub fn worst_return(self) -> Option<f64> {
+        let row = self.row()?;
+        Some(match row.returns {
+            Returns::PlusOneAStep => 0.0,
+            Returns::MinusOneAStep => -(row.max_episode_steps as f64),
+            Returns::OneAtTheEnd => -1.0,
+        })
+    }
+
     /// How the env is drawn (a pixel view as the env it observes); None
     /// for envs trainer does not draw (Gymnasium's, a user's).
     pub fn scene(self) -> Option<Scene> {

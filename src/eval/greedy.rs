@@ -1,14 +1,10 @@
 //! Greedy episodes: run a fixed policy (no exploration) for whole episodes,
-//! report the undiscounted returns, and write them to `eval.json`. Training
+//! report the undiscounted returns (`summary` writes them to `eval.json`). Training
 //! (during and after) and `trainer eval` all evaluate through here, each on
 //! start states of its own (the seed offsets below).
 
-use std::path::{Path, PathBuf};
-
-use serde::Serialize;
-
 use crate::env::Env;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::interrupt;
 
 /// Added to the run's seed for the evaluations during training, so they
@@ -124,58 +120,6 @@ pub fn returns_on_fresh_env(
     )
 }
 
-/// What `eval.json` holds, whoever wrote it (the end of training or `trainer eval`).
-#[derive(Debug, Clone, Serialize, serde::Deserialize)]
-pub struct EvalSummary {
-    /// The weights evaluated.
-    pub checkpoint: PathBuf,
-    /// Seed of the evaluation episodes' resets.
-    pub seed: u64,
-    pub episodes: usize,
-    pub returns: Vec<f64>,
-    pub mean: f64,
-    pub std: f64,
-    /// The update path that trained the weights (`direct`, `autograd (why)`),
-    /// written at the end of training; absent for tables and older runs.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub update: Option<String>,
-}
-
-impl EvalSummary {
-    pub fn new(checkpoint: PathBuf, seed: u64, returns: Vec<f64>) -> Self {
-        let (mean, std) = mean_std(&returns);
-        Self {
-            checkpoint,
-            seed,
-            episodes: returns.len(),
-            returns,
-            mean,
-            std,
-            update: None,
-        }
-    }
-
-    /// Reads a run folder's `eval.json`.
-    pub fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        serde_json::from_str(&text)
-            .map_err(|e| Error::Input(format!("{}: not an eval.json: {e}", path.display())))
-    }
-
-    /// Writes the summary as pretty JSON to `path` (a run folder's `eval.json`);
-    /// a summary of no episodes (an evaluation cut short) is refused.
-    pub fn write(&self, path: &Path) -> Result<()> {
-        if self.returns.is_empty() {
-            return Err(Error::Input(format!(
-                "{}: no finished evaluation episode to record",
-                path.display()
-            )));
-        }
-        let json = serde_json::to_string_pretty(self).map_err(|e| Error::Input(e.to_string()))?;
-        crate::files::write_whole(path, (json + "\n").as_bytes())
-    }
-}
-
 /// As [`episode_returns`], calling `observe` at every moment (to render it).
 /// Ctrl-C (`interrupt::requested`) ends it early, with the returns of the
 /// episodes finished so far.
@@ -222,17 +166,6 @@ pub fn episode_returns_with(
     Ok(returns)
 }
 
-/// Mean and (population) standard deviation.
-pub fn mean_std(values: &[f64]) -> (f64, f64) {
-    if values.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
-    (mean, var.sqrt())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -249,11 +182,6 @@ mod tests {
             episode_returns(&mut CartPole::new(4), &push_right, 4, 500).expect("runs")
         );
         assert!(a.iter().all(|&r| (5.0..30.0).contains(&r)), "{a:?}");
-    }
-
-    #[test]
-    fn mean_std_of_known_values() {
-        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
     }
 
     /// The evaluations during training step one env, so each starts its

@@ -4,12 +4,14 @@
 
 pub mod gif;
 pub mod greedy;
+pub mod summary;
 
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-pub use greedy::{EvalSummary, FINAL_EVAL_SEED_OFFSET, Moment};
+pub use greedy::{FINAL_EVAL_SEED_OFFSET, Moment};
+pub use summary::{EvalSummary, Scored, Scores};
 
 use crate::agent::tabular::QTable;
 use crate::checkpoint::load_network;
@@ -66,12 +68,14 @@ pub struct GifReport {
     pub encode_us_per_frame: f64,
 }
 
-/// What an evaluation found: `eval.json`'s fields, the run and the GIF.
+/// What an evaluation found: which weights, their scores, the run and the GIF.
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
     pub run: PathBuf,
+    /// `final` (the weights at the end of training) or `best`.
+    pub scored: Scored,
     #[serde(flatten)]
-    pub summary: EvalSummary,
+    pub scores: Scores,
     pub gif: Option<GifReport>,
 }
 
@@ -130,20 +134,25 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     };
     Ok(EvalReport {
         run: opts.run.clone(),
-        summary: EvalSummary::new(weights, seed, returns),
+        scored: match opts.checkpoint {
+            Which::Latest => Scored::Final,
+            Which::Best => Scored::Best,
+        },
+        scores: Scores::new(weights, seed, returns),
         gif,
     })
 }
 
-/// Writes the report's `eval.json` into its run folder, and its mean as an
+/// Records the report in its run folder's `eval.json` (replacing the
+/// scores of the weights it scored, keeping the rest), and its mean as an
 /// `eval/episodic_return` point at the run's last step.
 pub fn record(report: &EvalReport) -> Result<()> {
     let run = RunDir {
         root: report.run.clone(),
     };
-    report.summary.write(&run.eval_json())?;
+    EvalSummary::updated(&run.eval_json(), report.scored, report.scores.clone()).write(&run.eval_json())?;
     let step = MetricsCsv::last_step(&run.metrics_csv()).unwrap_or(0);
     let mut events = EventWriter::create(&run.root)?;
-    events.scalar("eval/episodic_return", report.summary.mean, step)?;
+    events.scalar("eval/episodic_return", report.scores.mean, step)?;
     events.flush()
 }

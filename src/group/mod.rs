@@ -10,7 +10,6 @@
 //! bits on one machine (tested in `tests/group.rs`).
 
 pub mod report;
-pub mod stats;
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;

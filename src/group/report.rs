@@ -10,21 +10,26 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use serde::Serialize;
 
-use super::stats::{self, Estimate};
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::eval::greedy::EvalSummary;
+use crate::eval::summary::{EvalSummary, LAST_EPISODES, Scored};
 use crate::metrics::window::RollingWindow;
 use crate::metrics::{MetricsCsv, plot};
 use crate::run_dir::RunDir;
+use crate::stats::{self, Estimate};
 
 /// One seed's run, as its folder tells it.
 #[derive(Debug, Clone, Serialize)]
 pub struct SeedResult {
     pub seed: u64,
     pub run: PathBuf,
-    /// The final greedy evaluation's mean (None: the run did not finish).
+    /// The final weights' greedy mean on fresh start states (None: the run
+    /// did not finish).
     pub final_greedy: Option<f64>,
+    /// The best checkpoint's greedy mean on the same start states.
+    pub best_greedy: Option<f64>,
+    /// Mean return of the last 100 training episodes (fewer if it ran fewer).
+    pub last_episodes_mean: Option<f64>,
     /// The first episode (and its last step) at which the full window's
     /// mean reached the threshold.
     pub episodes_to_solved: Option<u64>,
@@ -56,15 +61,30 @@ impl SeedResult {
                 solved = Some((row.episode, row.step));
             }
         }
-        let final_greedy = if run.eval_json().is_file() {
-            Some(EvalSummary::read(&run.eval_json())?.mean)
-        } else {
-            None
+        let eval = match run.eval_json().is_file() {
+            true => Some(EvalSummary::read(&run.eval_json())?),
+            false => None,
         };
+        let last: Vec<f64> = rows[rows.len().saturating_sub(LAST_EPISODES)..]
+            .iter()
+            .map(|r| r.episodic_return)
+            .collect();
         Ok(Self {
             seed,
             run: run.root.clone(),
-            final_greedy,
+            final_greedy: eval
+                .as_ref()
+                .map(|e| match e.scored {
+                    Scored::Final => e.scores.mean,
+                    // Only the best checkpoint was ever scored: no final score.
+                    Scored::Best => f64::NAN,
+                })
+                .filter(|m| !m.is_nan()),
+            best_greedy: eval.as_ref().and_then(|e| match e.scored {
+                Scored::Final => e.best.as_ref().map(|b| b.scores.mean),
+                Scored::Best => Some(e.scores.mean),
+            }),
+            last_episodes_mean: (!last.is_empty()).then(|| stats::mean(&last)),
             episodes_to_solved: solved.map(|s| s.0),
             steps_to_solved: solved.map(|s| s.1),
             steps: rows.last().map_or(0, |r| r.step),
@@ -110,15 +130,30 @@ pub struct Summary {
     pub solved_interval: Option<(f64, f64)>,
     /// Seeds with no final evaluation (failed, diverged or interrupted).
     pub not_finished: Vec<u64>,
+    /// The final score those seeds count at: the env's lowest return, or
+    /// (an env trainer does not know) the lowest finished seed's score.
+    pub not_finished_score: Option<f64>,
     pub metrics: Vec<Metric>,
     pub seeds: Vec<SeedResult>,
 }
 
 impl Summary {
-    /// Aggregates `seeds` (runs that did not finish count only in their curves).
+    /// Aggregates `seeds`. A seed that did not finish counts as not solved
+    /// and enters the final score at `not_finished_score`, so a group cannot
+    /// look better by losing its broken seeds.
     pub fn new(cfg: &Config, seeds: Vec<SeedResult>) -> Self {
         let finished: Vec<&SeedResult> = seeds.iter().filter(|s| s.final_greedy.is_some()).collect();
-        let greedy: Vec<f64> = finished.iter().filter_map(|s| s.final_greedy).collect();
+        let lowest_finished = finished
+            .iter()
+            .filter_map(|s| s.final_greedy)
+            .min_by(f64::total_cmp);
+        let not_finished_score = cfg.common.env.worst_return().or(lowest_finished);
+        let greedy: Vec<f64> = seeds
+            .iter()
+            .filter_map(|s| s.final_greedy.or(not_finished_score))
+            .collect();
+        let best: Vec<f64> = seeds.iter().filter_map(|s| s.best_greedy).collect();
+        let last: Vec<f64> = seeds.iter().filter_map(|s| s.last_episodes_mean).collect();
         // Over the seeds that solved only (their count stands beside): a
         // seed that never solved has no time to solved, and counting it at
         // the episodes it ran would make a seed stuck in long episodes fast.
@@ -130,28 +165,39 @@ impl Summary {
             .iter()
             .filter_map(|s| s.steps_to_solved.map(|e| e as f64))
             .collect();
+        let solved = finished.iter().filter(|s| s.episodes_to_solved.is_some()).count();
         Self {
             env: cfg.common.env.to_string(),
             algo: cfg.common.algo.to_string(),
             solved_threshold: cfg.common.solved_threshold,
             solved_window: cfg.common.solved_window,
-            solved: finished.iter().filter(|s| s.episodes_to_solved.is_some()).count(),
-            solved_interval: (seeds.len() >= stats::MIN_SEEDS_FOR_AN_INTERVAL).then(|| {
-                let solved = finished.iter().filter(|s| s.episodes_to_solved.is_some()).count();
-                stats::wilson(solved, seeds.len())
-            }),
+            solved,
+            solved_interval: (seeds.len() >= stats::MIN_SEEDS_FOR_AN_INTERVAL)
+                .then(|| stats::wilson(solved, seeds.len())),
             not_finished: seeds
                 .iter()
                 .filter(|s| s.final_greedy.is_none())
                 .map(|s| s.seed)
                 .collect(),
+            not_finished_score,
             metrics: vec![
                 Metric::of("final greedy score", &greedy),
+                Metric::of("best checkpoint, same episodes", &best),
+                Metric::of(&format!("last {LAST_EPISODES} training episodes"), &last),
                 Metric::of("episodes to solved", &episodes),
                 Metric::of("steps to solved", &steps),
             ],
             seeds,
         }
+    }
+
+    /// The final greedy scores the aggregate is over, one a seed (a seed
+    /// that did not finish at `not_finished_score`), for `trainer compare`.
+    pub fn final_scores(&self) -> Vec<f64> {
+        self.seeds
+            .iter()
+            .filter_map(|s| s.final_greedy.or(self.not_finished_score))
+            .collect()
     }
 
     /// The Markdown table: one row per metric, then the seeds.
@@ -177,8 +223,11 @@ impl Summary {
         );
         if !self.not_finished.is_empty() {
             let names: Vec<String> = self.not_finished.iter().map(u64::to_string).collect();
+            let at = self.not_finished_score.map_or(String::new(), |v| {
+                format!(" and at a final score of {v:.1}, the lowest an episode can get")
+            });
             out += &format!(
-                "Not finished (failed, diverged or interrupted; counted as not solved): seed {}\n\n",
+                "Not finished (failed, diverged or interrupted; counted as not solved{at}): seed {}\n\n",
                 names.join(", ")
             );
         }
@@ -186,6 +235,7 @@ impl Summary {
         for m in &self.metrics {
             let shown = |e: &Estimate| match m.seeds >= stats::MIN_SEEDS_FOR_AN_INTERVAL {
                 true => interval(e),
+                false if m.seeds == 0 => "- (no seed)".to_string(),
                 false => format!("{:.1} (no interval: {} seeds)", e.value, m.seeds),
             };
             out += &format!("| {} | {} | {} |\n", m.name, shown(&m.iqm), shown(&m.mean));
@@ -194,14 +244,17 @@ impl Summary {
             "\n(episodes and steps to solved are over the {} seeds that solved only)\n\n",
             self.solved
         );
-        out +=
-            "| seed | final greedy | episodes to solved | steps to solved | run |\n|---|---|---|---|---|\n";
+        out += "The final greedy score is the weights at the end of training on fresh start states (the headline); the best checkpoint, picked by the evaluations during training, is scored on the same start states.\n\n";
+        out += "| seed | final greedy | best checkpoint | last training episodes | episodes to solved | steps to solved | run |\n|---|---|---|---|---|---|---|\n";
         for s in &self.seeds {
             let or_dash = |v: Option<u64>| v.map_or("-".to_string(), |v| v.to_string());
+            let score = |v: Option<f64>| v.map_or("-".to_string(), |g| format!("{g:.1}"));
             out += &format!(
-                "| {} | {} | {} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {} | {} |\n",
                 s.seed,
-                s.final_greedy.map_or("-".to_string(), |g| format!("{g:.1}")),
+                score(s.final_greedy),
+                score(s.best_greedy),
+                score(s.last_episodes_mean),
                 or_dash(s.episodes_to_solved),
                 or_dash(s.steps_to_solved),
                 s.run
@@ -221,8 +274,11 @@ impl Summary {
     }
 }
 
-/// `500.0 [480.2, 500.0]`.
+/// `500.0 [480.2, 500.0]` (`-` for a metric over no seed).
 pub fn interval(e: &Estimate) -> String {
+    if e.value.is_nan() {
+        return "-".to_string();
+    }
     let digits = if e.value.abs() >= 1000.0 { 0 } else { 1 };
     format!("{:.digits$} [{:.digits$}, {:.digits$}]", e.value, e.low, e.high)
 }
@@ -256,6 +312,54 @@ pub fn write_curves(
     groups: &[(String, Vec<(f64, Estimate)>)],
     threshold: f64,
 ) -> Result<()> {
+    let labels = plot::Labels {
+        title,
+        x: "environment steps",
+        y: "rolling mean return (IQM over seeds)",
+    };
+    let values: Vec<f64> = groups
+        .iter()
+        .flat_map(|g| g.1.iter())
+        .flat_map(|p| [p.1.low, p.1.high])
+        .collect();
+    write_bands(
+        path,
+        &labels,
+        groups,
+        plot::y_range(&values, threshold),
+        threshold,
+    )
+}
+
+/// Draws each group's performance profile with its band into `path`: the
+/// fraction of its runs whose final greedy score is above each score
+/// (rliable's run-score distribution). `solved_threshold` is the score a
+/// run has to reach, marked by the profiles' title.
+pub fn write_profiles(
+    path: &Path,
+    groups: &[(String, Vec<(f64, Estimate)>)],
+    solved_threshold: f64,
+) -> Result<()> {
+    let title = match plot::drawn_threshold(solved_threshold) {
+        Some(t) => format!("Performance profiles, 95 % bands (solved at {t})"),
+        None => "Performance profiles, 95 % bands".to_string(),
+    };
+    let labels = plot::Labels {
+        title: &title,
+        x: "final greedy score τ",
+        y: "fraction of runs with score > τ",
+    };
+    write_bands(path, &labels, groups, (-0.02, 1.02), f64::NAN)
+}
+
+/// Lines with 95 % bands, one colour a group, into `path`.
+fn write_bands(
+    path: &Path,
+    labels: &plot::Labels,
+    groups: &[(String, Vec<(f64, Estimate)>)],
+    (y0, y1): (f64, f64),
+    threshold: f64,
+) -> Result<()> {
     // Eight colours apart from each other and from the threshold's red,
     // so that a comparison of up to eight groups names each line once.
     let palette = [
@@ -268,17 +372,11 @@ pub fn write_curves(
         RGBColor(130, 80, 20),
         RGBColor(230, 0, 140),
     ];
-    let all = groups.iter().flat_map(|g| g.1.iter());
-    let x1 = all.clone().map(|p| p.0).fold(1.0, f64::max);
-    let values: Vec<f64> = all.flat_map(|p| [p.1.low, p.1.high]).collect();
-    let (y0, y1) = plot::y_range(&values, threshold);
+    let xs = || groups.iter().flat_map(|g| g.1.iter()).map(|p| p.0);
+    let x0 = xs().fold(0.0, f64::min);
+    let x1 = xs().fold(x0 + 1.0, f64::max);
     plot::write_png(path, (plot::WIDTH, plot::HEIGHT), "the curves", |root| {
-        let labels = plot::Labels {
-            title,
-            x: "environment steps",
-            y: "rolling mean return (IQM over seeds)",
-        };
-        let mut chart = plot::line_chart(root, &labels, 0.0..x1, y0..y1)?;
+        let mut chart = plot::line_chart(root, labels, x0..x1, y0..y1)?;
         for (i, (label, curve)) in groups.iter().enumerate() {
             let color = palette[i % palette.len()];
             let mut band: Vec<(f64, f64)> = curve.iter().map(|p| (p.0, p.1.high)).collect();
@@ -287,7 +385,7 @@ pub fn write_curves(
             let line = curve.iter().map(|p| (p.0, p.1.value));
             plot::labelled_line(&mut chart, line, color.stroke_width(2), label)?;
         }
-        plot::finish_chart(&mut chart, 0.0..x1, threshold)
+        plot::finish_chart(&mut chart, x0..x1, threshold)
     })
 }
 
@@ -300,6 +398,8 @@ mod tests {
             seed,
             run: PathBuf::from(format!("runs/x__{seed}")),
             final_greedy: Some(greedy),
+            best_greedy: Some(greedy),
+            last_episodes_mean: curve.last().map(|p| p.1),
             episodes_to_solved: solved.map(|s| s.0),
             steps_to_solved: solved.map(|s| s.1),
             steps: curve.last().map_or(0, |p| p.0),
@@ -323,8 +423,19 @@ mod tests {
         assert_eq!((greedy.iqm.value, greedy.mean.value), (500.0, 409.0)); // IQM: the middle two, 500 and 500
         // Over the three seeds that solved only: the unsolved one (2 short
         // episodes) is not a fast one.
-        assert_eq!(summary.metrics[1].mean.value, (100.0 + 120.0 + 80.0) / 3.0);
-        assert_eq!(summary.metrics[2].mean.value, (9000.0 + 11000.0 + 7000.0) / 3.0);
+        let metric = |name: &str| summary.metrics.iter().find(|m| m.name == name).expect(name);
+        assert_eq!(
+            metric("episodes to solved").mean.value,
+            (100.0 + 120.0 + 80.0) / 3.0
+        );
+        assert_eq!(
+            metric("steps to solved").mean.value,
+            (9000.0 + 11000.0 + 7000.0) / 3.0
+        );
+        assert_eq!(
+            metric("last 100 training episodes").mean.value,
+            (400.0 + 300.0 + 100.0 + 450.0) / 4.0
+        );
         let md = summary.markdown();
         assert!(
             md.contains("| final greedy score | 500.0 (no interval: 4 seeds) |")
@@ -364,6 +475,17 @@ mod tests {
         assert_eq!(summary.solved, 3);
         assert_eq!(summary.not_finished, vec![5]);
         assert_eq!(summary.solved_interval, Some(stats::wilson(3, 6)));
+        // The diverged seed's final score is CartPole's lowest return, 0.
+        assert_eq!(summary.not_finished_score, Some(0.0));
+        assert_eq!(
+            summary.final_scores(),
+            vec![500.0, 500.0, 136.0, 500.0, 95.0, 0.0]
+        );
+        assert_eq!(
+            summary.metrics[0].seeds, 6,
+            "every seed counts in the final score"
+        );
+        assert_eq!(summary.metrics[0].mean.value, 1731.0 / 6.0);
         let md = summary.markdown();
         assert!(md.contains("6 seeds (5 finished)"), "{md}");
         assert!(
@@ -371,10 +493,10 @@ mod tests {
             "{md}"
         );
         assert!(
-            md.contains("Not finished (failed, diverged or interrupted; counted as not solved): seed 5"),
+            md.contains("Not finished (failed, diverged or interrupted; counted as not solved and at a final score of 0.0, the lowest an episode can get): seed 5"),
             "{md}"
         );
-        // Five finished seeds: intervals are printed.
+        // Six seeds: intervals are printed.
         assert!(
             md.contains("| final greedy score | ") && md.contains(" ["),
             "{md}"

@@ -116,14 +116,17 @@ pub fn line_chart<'a, 'b>(
     }
     let mut chart = builder.build_cartesian_2d(x.clone(), y.clone())?;
     if text {
+        // Whole numbers, unless the axis spans a few units (a fraction).
+        let digits = |r: &std::ops::Range<f64>| if r.end - r.start < 5.0 { 1 } else { 0 };
+        let (dx, dy) = (digits(&x), digits(&y));
         chart
             .configure_mesh()
             .disable_mesh()
             .x_desc(labels.x)
             .y_desc(labels.y)
             .label_style(("sans-serif", 14))
-            .x_label_formatter(&|x| format!("{x:.0}"))
-            .y_label_formatter(&|y| format!("{y:.0}"))
+            .x_label_formatter(&|x| format!("{x:.dx$}"))
+            .y_label_formatter(&|y| format!("{y:.dy$}"))
             .draw()?;
     }
     chart.draw_series(std::iter::once(Rectangle::new(
@@ -149,26 +152,28 @@ pub fn labelled_line(
     Ok(())
 }
 
-/// The red dashed line at `threshold` across `x`, then the legend box.
+/// The red dashed line at `threshold` across `x` (none for a threshold
+/// not worth drawing), then the legend box.
 pub fn finish_chart<'a, 'b: 'a>(
     chart: &mut Chart<'a, 'b>,
     x: std::ops::Range<f64>,
     threshold: f64,
 ) -> DrawResult {
     let red = RGBColor(THRESHOLD_RGB.0, THRESHOLD_RGB.1, THRESHOLD_RGB.2);
-    let Some(threshold) = drawn_threshold(threshold) else {
-        return Ok(());
-    };
-    let series = chart.draw_series(DashedLineSeries::new(
-        [(x.start, threshold), (x.end, threshold)],
-        12,
-        8,
-        red.stroke_width(2),
-    ))?;
+    if let Some(threshold) = drawn_threshold(threshold) {
+        let series = chart.draw_series(DashedLineSeries::new(
+            [(x.start, threshold), (x.end, threshold)],
+            12,
+            8,
+            red.stroke_width(2),
+        ))?;
+        if register_font() {
+            series
+                .label(format!("solved at {threshold}"))
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], red.stroke_width(2)));
+        }
+    }
     if register_font() {
-        series
-            .label(format!("solved at {threshold}"))
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], red.stroke_width(2)));
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::LowerRight)

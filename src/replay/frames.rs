@@ -45,6 +45,8 @@ pub struct FrameReplay {
     sampling: Sampling,
     /// Prioritised replay's tree over the slots, when drawing by priority.
     priorities: Option<Priorities>,
+    /// Transitions whose n-step windows are not whole yet: not drawn.
+    pending: n_step::Pending,
     scratch_obs: Vec<u8>,
     scratch_next: Vec<u8>,
     /// DrQ's random shift of each sampled state: the frames' (width,
@@ -80,6 +82,7 @@ impl FrameReplay {
             transitions: 0,
             current_episode: None,
             priorities: sampling.priorities(capacity),
+            pending: n_step::Pending::new(sampling.n_step),
             sampling,
             shift: None,
             scratch_obs: Vec::new(),
@@ -116,11 +119,9 @@ impl FrameReplay {
             self.terminated[slot] = if terminated { 1.0 } else { 0.0 };
             self.transitions += 1;
         }
+        // A transition's priority waits for its window (`push`).
         if let Some(p) = &mut self.priorities {
-            match transition {
-                Some(_) => p.add(slot),
-                None => p.clear(slot),
-            }
+            p.clear(slot);
         }
         self.written += 1;
     }
@@ -138,8 +139,14 @@ impl FrameReplay {
                 start
             }
         };
+        let slot = (self.written % self.capacity as u64) as usize;
         self.write_frame(t.next_obs, start, Some((t.action, t.reward, t.terminated)));
         self.current_episode = (!t.episode_over).then_some(start);
+        for whole in self.pending.push(slot, t.episode_over) {
+            if let Some(p) = &mut self.priorities {
+                p.add(whole);
+            }
+        }
     }
 
     /// Appends the `stack` frames that end at frame number `end` to `out`,
@@ -153,10 +160,13 @@ impl FrameReplay {
     }
 
     /// Whether the transition ending at frame number `n` can be sampled:
-    /// it has one, and every frame its state needs is still in the ring.
+    /// it has one, its n-step window is whole (or no transition's is yet),
+    /// and every frame its state needs is still in the ring.
     fn sampleable(&self, n: u64) -> bool {
         let slot = (n % self.capacity as u64) as usize;
-        if !self.has_transition[slot] {
+        if !self.has_transition[slot]
+            || (self.pending.contains(slot) && self.pending.len() < self.transitions)
+        {
             return false;
         }
         let oldest_kept = self.written.saturating_sub(self.capacity as u64);
@@ -222,8 +232,15 @@ impl FrameReplay {
         let (mut actions, mut rewards, mut terminated) = (Vec::new(), Vec::new(), Vec::new());
         let (mut discounts, mut probabilities, mut slots) = (Vec::new(), Vec::new(), Vec::new());
         let mut retry = false;
+        // Until one window is whole, the pending transitions are drawn
+        // uniformly (their priorities wait for their windows).
+        let by_priority = self.pending.len() < self.transitions;
         while actions.len() < batch_size {
             let (n, probability) = match &self.priorities {
+                Some(_) if !by_priority => (
+                    oldest + rng.random_range(0..stored),
+                    1.0 / self.transitions as f64,
+                ),
                 None => (oldest + rng.random_range(0..stored), 0.0),
                 Some(p) => {
                     // One draw per stratum; after a stale slot (its stack

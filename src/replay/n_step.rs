@@ -8,9 +8,14 @@
 //! with m ≤ n: a termination inside the window stops the sum with no
 //! bootstrap; a truncation (the episode ends without terminating) stops it
 //! and bootstraps from the truncated state; no window runs into the next
-//! episode. A window that reaches the newest step stored while its episode
-//! goes on stops there too, bootstrapping from the newest state (a shorter
-//! but still valid return, rather than leaving the newest steps out).
+//! episode. A transition whose window would reach past the newest step
+//! stored while its episode goes on is not drawn until that window is whole
+//! ([`Pending`], as Dopamine and Kaixhin's Rainbow leave the newest steps
+//! out), so no return is cut short by where the buffer happens to end and,
+//! under prioritised replay, a transition's first priority is earned on a
+//! whole window.
+
+use std::collections::VecDeque;
 
 /// One stored step, as the window reads it.
 #[derive(Debug, Clone, Copy)]
@@ -53,6 +58,54 @@ pub fn window(n: usize, gamma: f64, step: impl Fn(usize) -> Step) -> Window {
             };
         }
         k += 1;
+    }
+}
+
+/// The newest transitions of the episode under way whose n-step windows
+/// are not whole yet: fewer than n − 1 steps of their episode follow them.
+/// At most n − 1 slots; none for one-step returns.
+#[derive(Debug, Clone, Default)]
+pub struct Pending {
+    n: usize,
+    slots: VecDeque<usize>,
+}
+
+impl Pending {
+    pub fn new(n: usize) -> Self {
+        Self {
+            n: n.max(1),
+            slots: VecDeque::with_capacity(n),
+        }
+    }
+
+    /// A transition was written to `slot` (`episode_over`: its episode ends
+    /// there). Returns the slots whose windows became whole, oldest first:
+    /// all pending ones at an episode's end, else the one with n − 1 steps
+    /// after it now.
+    pub fn push(&mut self, slot: usize, episode_over: bool) -> Vec<usize> {
+        self.slots.retain(|&s| s != slot); // a slot the ring overwrote
+        self.slots.push_back(slot);
+        match episode_over {
+            true => self.slots.drain(..).collect(),
+            false => {
+                let whole = self.slots.len().saturating_sub(self.n - 1);
+                self.slots.drain(..whole).collect()
+            }
+        }
+    }
+
+    /// `slot`'s window is not whole: it must not be drawn.
+    pub fn contains(&self, slot: usize) -> bool {
+        self.slots.contains(&slot)
+    }
+
+    /// Slots left out of sampling.
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
     }
 }
 
@@ -122,5 +175,26 @@ mod tests {
         assert_eq!((w.reward, w.steps, w.last), (-1.0, 1, 0));
         // One step: the reward unchanged, whatever comes after.
         assert_eq!(window(1, 0.99, steps(5, true)).reward, 1.0);
+    }
+
+    #[test]
+    fn windows_become_drawable_once_whole_or_at_the_episode_end() {
+        let mut p = Pending::new(3);
+        assert_eq!(p.push(0, false), Vec::<usize>::new());
+        assert_eq!(p.push(1, false), Vec::<usize>::new());
+        assert!(p.contains(0) && p.contains(1));
+        assert_eq!(
+            p.push(2, false),
+            vec![0],
+            "0 has two steps after it: a whole 3-step window"
+        );
+        assert_eq!(
+            p.push(3, true),
+            vec![1, 2, 3],
+            "the episode ended: every window is whole"
+        );
+        assert!(p.is_empty());
+        let mut one = Pending::new(1);
+        assert_eq!(one.push(7, false), vec![7], "one-step returns wait for nothing");
     }
 }

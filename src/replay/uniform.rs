@@ -84,6 +84,8 @@ pub struct ReplayBuffer {
     sampling: Sampling,
     /// Prioritised replay's tree, when drawing by priority.
     priorities: Option<Priorities>,
+    /// Transitions whose n-step windows are not whole yet: not drawn.
+    pending: n_step::Pending,
     /// Scratch space for one batch, reused between samples.
     scratch: Scratch,
 }
@@ -121,6 +123,7 @@ impl ReplayBuffer {
             pos: 0,
             len: 0,
             priorities: sampling.priorities(capacity),
+            pending: n_step::Pending::new(sampling.n_step),
             sampling,
             scratch: Scratch::default(),
         }
@@ -146,8 +149,15 @@ impl ReplayBuffer {
         self.rewards[self.pos] = t.reward as f32;
         self.terminated[self.pos] = if t.terminated { 1.0 } else { 0.0 };
         self.episode_over[self.pos] = t.episode_over;
+        // Drawable, and under prioritised replay at the largest priority so
+        // far, once its n-step window is whole.
         if let Some(p) = &mut self.priorities {
-            p.add(self.pos);
+            p.clear(self.pos);
+        }
+        for whole in self.pending.push(self.pos, t.episode_over) {
+            if let Some(p) = &mut self.priorities {
+                p.add(whole);
+            }
         }
         self.pos = (self.pos + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
@@ -178,13 +188,29 @@ impl ReplayBuffer {
         s.probabilities.clear();
         s.slots.clear();
         let newest = (self.pos + self.capacity - 1) % self.capacity;
+        // Until one window is whole (the first steps of the first episode),
+        // the pending ones are drawn uniformly, their windows cut at the
+        // newest step.
+        let wait = self.pending.len() < self.len;
         for j in 0..batch_size {
-            let i = match &self.priorities {
-                None => rng.random_range(0..self.len),
-                Some(p) => {
+            let i = match (&self.priorities, wait) {
+                (Some(p), true) => {
                     let (i, probability) = p.draw(j, batch_size, rng);
                     s.probabilities.push(probability);
                     s.slots.push(i);
+                    i
+                }
+                (priorities, _) => {
+                    let i = loop {
+                        let i = rng.random_range(0..self.len);
+                        if !(wait && self.pending.contains(i)) {
+                            break i;
+                        }
+                    };
+                    if priorities.is_some() {
+                        s.probabilities.push(1.0 / self.len as f64);
+                        s.slots.push(i);
+                    }
                     i
                 }
             };
@@ -351,8 +377,8 @@ mod tests {
             (5, 27.5, false, 8.0, 3), // 10 + 0.5·20 + 0.25·30, truncated at its last step
             (6, 35.0, false, 8.0, 2), // a truncation inside the window: bootstrap from it
             (7, 30.0, false, 8.0, 1), // never into the next episode
-            (8, 200.0, false, 10.0, 2), // up to the newest step stored
-            (9, 200.0, false, 10.0, 1),
+                                      // 8 and 9 start the episode under way: their windows would be cut
+                                      // at the newest step, so they wait (never drawn here).
         ];
         // 10 slots, and 6 (the ring wrapped: t = 4..=9 remain, windows cross its end).
         for capacity in [10, 6] {
@@ -366,6 +392,7 @@ mod tests {
             let mut seen = std::collections::HashSet::new();
             for row in 0..400 {
                 let t = obs[row] as usize;
+                assert!(t < 8, "capacity {capacity}: start {t}'s window is not whole yet");
                 let (_, g, terminated, bootstrap, m) = want[t];
                 assert_eq!(
                     (rewards[row], term[row] == 1.0, next[row]),
@@ -377,10 +404,26 @@ mod tests {
             }
             assert_eq!(
                 seen.len(),
-                capacity,
-                "capacity {capacity}: every stored start drawn"
+                capacity - 2,
+                "capacity {capacity}: every stored start with a whole window drawn"
             );
         }
+        // One more step of the episode under way makes 8's window whole.
+        let mut buf = episodes(10, sampling);
+        buf.push(&Transition {
+            obs: &[10.0],
+            action: 0,
+            reward: 400.0,
+            next_obs: &[11.0],
+            terminated: false,
+            episode_over: false,
+        });
+        let batch = buf.sample(400, &mut StdRng::seed_from_u64(4));
+        let obs = Vec::<f32>::try_from(&batch.obs.reshape([-1])).expect("f32");
+        let rewards = Vec::<f32>::try_from(&batch.rewards).expect("f32");
+        let eight: Vec<f32> = (0..400).filter(|&r| obs[r] == 8.0).map(|r| rewards[r]).collect();
+        assert!(!eight.is_empty() && eight.iter().all(|&g| g == 100.0 + 0.5 * 200.0 + 0.25 * 400.0));
+        assert!(obs.iter().all(|&t| t != 9.0 && t != 10.0), "9 and 10 still wait");
     }
 
     #[test]

@@ -13,7 +13,8 @@ use crate::config::Config;
 use crate::env::Env;
 use crate::envs;
 use crate::error::{Error, Result};
-use crate::eval::greedy::{self, EvalEnv, FINAL_EVAL_SEED_OFFSET};
+use crate::eval::greedy::{EvalEnv, FINAL_EVAL_SEED_OFFSET};
+use crate::eval::summary::{Selection, mean_std};
 use crate::interrupt;
 use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
@@ -388,13 +389,14 @@ impl<'a> DqnRun<'a> {
         if interrupt::requested() {
             return Ok(()); // cut short: not a score to keep weights by
         }
-        let score = greedy::mean_std(&returns).0;
+        let score = mean_std(&returns).0;
         self.log.scalar("eval/episodic_return", score, step)?;
         if self.counters.best_score.is_none_or(|b| score > b) {
             self.progress.note(&format!(
                 "eval at step {step}: greedy mean {score:.1} (new best, kept)"
             ));
             self.counters.best_score = Some(score);
+            self.counters.best_step = Some(step);
             self.best.vs.copy(&self.agent.online.vs)?;
             checkpoint::save(&self.best.vs, &self.run.best())?;
         }
@@ -476,60 +478,68 @@ impl<'a> DqnRun<'a> {
         write_plot(self.cfg, self.run, &self.log.returns)
     }
 
-    /// Saves the state, evaluates the kept weights (the best, or the latest
-    /// when none was evaluated) unless `interrupted`, and reports.
+    /// Saves the state, scores the final weights and the best checkpoint
+    /// on fresh start states unless `interrupted`, and reports.
     pub fn finish(mut self, interrupted: bool) -> Result<Outcome> {
         self.progress.finish();
         self.save_state()?;
         let cfg = self.cfg;
-        let (kept, evaluated) = if self.counters.best_score.is_some() {
-            (&self.best, "best")
-        } else {
-            checkpoint::save(&self.agent.online.vs, &self.run.best())?;
-            (&self.agent.online, "latest")
-        };
-        let mut interrupted = interrupted;
-        let eval_returns = if interrupted {
-            Vec::new()
-        } else {
-            let returns = greedy_returns(cfg, kept, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes).map_err(|e| {
+        let final_net = &self.agent.online;
+        let best_net = &self.best;
+        let best_policy = |obs: &[f32]| best_net.greedy_action(obs);
+        let best = self.counters.best_score.map(|mean| {
+            let selection = Selection {
+                step: self.counters.best_step,
+                mean,
+                episodes: cfg.eval.eval_during_episodes,
+            };
+            (&best_policy as &dyn Fn(&[f32]) -> usize, selection)
+        });
+        if best.is_none() {
+            // No evaluation during training kept one: the best are the final weights.
+            checkpoint::save(&final_net.vs, &self.run.best())?;
+        }
+        let scores = match interrupted {
+            true => None,
+            false => super::final_evaluation(
+                cfg,
+                &|obs: &[f32]| final_net.greedy_action(obs),
+                best,
+                self.counters.global_step,
+            )
+            .map_err(|e| {
                 Error::Failed(format!(
                     "{e}; the final evaluation failed after training, whose state is saved in {} (trainer eval --run evaluates it)",
                     self.run.root.display()
                 ))
-            })?;
-            // A signal during the evaluation cuts it short: no score, an interrupted run.
-            interrupted = interrupt::requested();
-            if interrupted {
-                Vec::new()
-            } else {
-                let mean = greedy::mean_std(&returns).0;
-                self.log
-                    .scalar("eval/episodic_return", mean, self.counters.global_step)?;
-                returns
-            }
+            })?,
         };
+        if let Some((returns, _)) = &scores {
+            self.log.scalar(
+                "eval/episodic_return",
+                mean_std(returns).0,
+                self.counters.global_step,
+            )?;
+        }
         self.log.flush()?;
+        let interrupted = scores.is_none();
+        let (eval_returns, best) = scores.unwrap_or_default();
         Ok(Outcome {
             steps: self.counters.global_step,
             episodes: self.log.episodes(),
             wall_seconds: self.counters.wall_seconds,
             solved_at_episode: self.log.solved_at,
             eval_returns,
+            best,
             eval_seed: cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
-            evaluated,
             kept: "weights",
+            frames: super::frames(cfg, self.counters.global_step),
             episode_returns: self.log.returns,
             interrupted,
             last_td_loss: self.last_td_loss,
             update: Some(self.agent.update_path().to_string()),
         })
     }
-}
-
-/// Greedy returns of `net` on fresh envs seeded `seed + seed_offset`.
-fn greedy_returns(cfg: &Config, net: &QNetwork, seed_offset: u64, episodes: usize) -> Result<Vec<f64>> {
-    greedy::returns_on_fresh_env(cfg, &|obs: &[f32]| net.greedy_action(obs), seed_offset, episodes)
 }
 
 /// The replay `cfg` asks for: frames for a pixel env (shifted where

@@ -30,7 +30,8 @@ pub use dqn::DqnRun;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
-use crate::eval::greedy::EvalSummary;
+use crate::eval::greedy::{self, FINAL_EVAL_SEED_OFFSET};
+use crate::eval::summary::{BestScores, EvalSummary, Scores, Selection, Training};
 use crate::interrupt;
 use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::plot;
@@ -48,14 +49,18 @@ pub struct Outcome {
     pub wall_seconds: f64,
     /// The episode at which the rolling mean first reached the threshold.
     pub solved_at_episode: Option<u64>,
-    /// Returns of the final greedy evaluation of the kept weights (empty when interrupted).
+    /// Returns of the final weights (or table) on `eval_episodes` fresh
+    /// start states: the headline (empty when interrupted).
     pub eval_returns: Vec<f64>,
+    /// The best checkpoint's returns on the same start states, with the
+    /// evaluation during training that selected it (None when none kept one).
+    pub best: Option<(Vec<f64>, Selection)>,
     /// Seed of the final evaluation's resets.
     pub eval_seed: u64,
-    /// Which weights were evaluated: `best` or `latest`.
-    pub evaluated: &'static str,
     /// What was kept and evaluated: `weights` (a network) or `table`.
     pub kept: &'static str,
+    /// Env frames, for a pixel view (steps times its action repeat).
+    pub frames: Option<u64>,
     /// Training episode returns, in order, across resumes.
     pub episode_returns: Vec<f64>,
     /// Ctrl-C stopped the run before `total_timesteps`.
@@ -68,17 +73,75 @@ pub struct Outcome {
 }
 
 impl Outcome {
-    /// The final evaluation as `eval.json` holds it: the kept weights' path,
-    /// the seed of the resets and the returns.
+    /// The final evaluation as `eval.json` holds it: the final weights on
+    /// top (the headline), the best checkpoint beside them, and training's
+    /// steps, frames and last episodes.
     pub fn eval_summary(&self, run: &RunDir) -> EvalSummary {
-        let weights = if self.evaluated == "best" {
-            run.best()
-        } else {
-            run.latest()
+        let mut summary = EvalSummary::of_final(Scores::new(
+            run.latest(),
+            self.eval_seed,
+            self.eval_returns.clone(),
+        ));
+        // No evaluation during training kept one: the best checkpoint is a
+        // copy of the final weights, and scores as they do.
+        let (returns, selected_by) = match &self.best {
+            Some((returns, selection)) => (returns, Some(*selection)),
+            None => (&self.eval_returns, None),
         };
-        let mut summary = EvalSummary::new(weights, self.eval_seed, self.eval_returns.clone());
+        summary.best = Some(BestScores {
+            scores: Scores::new(run.best(), self.eval_seed, returns.clone()),
+            selected_by,
+        });
+        summary.training = Some(Training::new(
+            self.steps,
+            self.frames,
+            &self.episode_returns,
+            self.solved_at_episode,
+        ));
         summary.update = self.update.clone();
         summary
+    }
+}
+
+/// The scores of the final evaluation: the final policy's returns, and the
+/// best checkpoint's with what selected it.
+pub type FinalScores = (Vec<f64>, Option<(Vec<f64>, Selection)>);
+
+/// A greedy policy: observation in, action out.
+type GreedyPolicy<'p> = &'p dyn Fn(&[f32]) -> usize;
+
+/// The final evaluation: `final_policy`, then the best checkpoint (when an
+/// evaluation during training kept one), each on the same `eval_episodes`
+/// fresh start states (seed + `FINAL_EVAL_SEED_OFFSET`), so the two are
+/// compared on equal terms. A best that is the final weights (selected at
+/// the last step) is not played twice. None when a signal cut it short.
+fn final_evaluation(
+    cfg: &Config,
+    final_policy: GreedyPolicy,
+    best: Option<(GreedyPolicy, Selection)>,
+    last_step: u64,
+) -> Result<Option<FinalScores>> {
+    let play = |policy: &dyn Fn(&[f32]) -> usize| {
+        greedy::returns_on_fresh_env(cfg, policy, FINAL_EVAL_SEED_OFFSET, cfg.eval.eval_episodes)
+    };
+    let final_returns = play(final_policy)?;
+    if interrupt::requested() {
+        return Ok(None);
+    }
+    let best = match best {
+        Some((_, selection)) if selection.step == Some(last_step) => Some((final_returns.clone(), selection)),
+        Some((policy, selection)) => Some((play(policy)?, selection)),
+        None => None,
+    };
+    Ok((!interrupt::requested()).then_some((final_returns, best)))
+}
+
+/// Env frames of `steps` agent steps: a pixel view repeats each action
+/// `action_repeat` times; None for envs observed as vectors.
+fn frames(cfg: &Config, steps: u64) -> Option<u64> {
+    match cfg.common.env {
+        crate::envs::EnvId::Ours { pixels: true, .. } => Some(steps * cfg.pixels.action_repeat as u64),
+        _ => None,
     }
 }
 

@@ -16,7 +16,8 @@ use crate::env::Env;
 use crate::env::discretize::Discretizer;
 use crate::envs;
 use crate::error::Result;
-use crate::eval::greedy::{self, EvalEnv, FINAL_EVAL_SEED_OFFSET};
+use crate::eval::greedy::{EvalEnv, FINAL_EVAL_SEED_OFFSET};
+use crate::eval::summary::{Selection, mean_std};
 use crate::interrupt;
 use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
@@ -62,7 +63,8 @@ struct Watch<'a> {
     log: EpisodeLog,
     progress: Progress,
     started: Instant,
-    best: Option<(f64, QTable)>,
+    /// The best table of the evaluations during training, with what selected it.
+    best: Option<(Selection, QTable)>,
     interrupted: bool,
     /// The env the evaluations during training step, built at the first.
     eval_env: Option<EvalEnv>,
@@ -124,81 +126,77 @@ impl Watch<'_> {
         if interrupt::requested() {
             return Ok(false);
         }
-        let score = greedy::mean_std(&returns).0;
+        let score = mean_std(&returns).0;
         self.log.scalar("eval/episodic_return", score, step)?;
-        if self.best.as_ref().is_none_or(|(b, _)| score > *b) {
+        if self.best.as_ref().is_none_or(|(b, _)| score > b.mean) {
             self.progress.note(&format!(
                 "eval at step {step}: greedy mean {score:.1} (new best, kept)"
             ));
             table.save(&self.run.best())?;
-            self.best = Some((score, table.clone()));
+            let selection = Selection {
+                step: Some(step),
+                mean: score,
+                episodes: cfg.eval.eval_during_episodes,
+            };
+            self.best = Some((selection, table.clone()));
         }
         Ok(score >= cfg.eval.eval_stop_at)
     }
 
     /// Saves the final table (and the best, if no evaluation kept one),
-    /// scores the kept table on fresh episodes, and says what the run did.
+    /// scores the final and the best table on fresh episodes, and says
+    /// what the run did.
     fn finish(mut self, result: TabularRun) -> Result<Outcome> {
-        let (cfg, run) = (self.cfg, self.run);
+        let (cfg, run, disc) = (self.cfg, self.run, self.disc);
         self.progress.finish();
         result.table.save(&run.latest())?;
-        let (kept, evaluated) = match &self.best {
-            Some((_, table)) => (table, "best"),
-            None => {
-                result.table.save(&run.best())?;
-                (&result.table, "latest")
+        if self.best.is_none() {
+            result.table.save(&run.best())?;
+        }
+        write_plot(cfg, run, &self.log.returns)?;
+        let scores = match self.interrupted {
+            true => None,
+            false => {
+                let final_table = &result.table;
+                let best_policy = |obs: &[f32]| match &self.best {
+                    Some((_, table)) => table.greedy(disc.index(obs)),
+                    None => final_table.greedy(disc.index(obs)),
+                };
+                let best = self
+                    .best
+                    .as_ref()
+                    .map(|(selection, _)| (&best_policy as &dyn Fn(&[f32]) -> usize, *selection));
+                super::final_evaluation(
+                    cfg,
+                    &|obs: &[f32]| final_table.greedy(disc.index(obs)),
+                    best,
+                    result.steps,
+                )?
             }
         };
-        write_plot(cfg, run, &self.log.returns)?;
-        let mut eval_returns = Vec::new();
-        if !self.interrupted {
-            let returns = greedy_returns(
-                cfg,
-                kept,
-                self.disc,
-                FINAL_EVAL_SEED_OFFSET,
-                cfg.eval.eval_episodes,
-            )?;
-            // A signal during the evaluation cuts it short: no score, an interrupted run.
-            self.interrupted = interrupt::requested();
-            if !self.interrupted {
-                self.log
-                    .scalar("eval/episodic_return", greedy::mean_std(&returns).0, result.steps)?;
-                eval_returns = returns;
-            }
+        if let Some((returns, _)) = &scores {
+            self.log
+                .scalar("eval/episodic_return", mean_std(returns).0, result.steps)?;
         }
         self.log.flush()?;
+        let interrupted = scores.is_none();
+        let (eval_returns, best) = scores.unwrap_or_default();
         Ok(Outcome {
             steps: result.steps,
             episodes: self.log.episodes(),
             wall_seconds: self.started.elapsed().as_secs_f64(),
             solved_at_episode: self.log.solved_at,
             eval_returns,
+            best,
             eval_seed: cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
-            evaluated,
             kept: "table",
+            frames: None,
             episode_returns: self.log.returns,
-            interrupted: self.interrupted,
+            interrupted,
             last_td_loss: None,
             update: None,
         })
     }
-}
-
-/// Greedy returns of `table` on a fresh env seeded `seed + seed_offset`.
-fn greedy_returns(
-    cfg: &Config,
-    table: &QTable,
-    disc: &Discretizer,
-    seed_offset: u64,
-    episodes: usize,
-) -> Result<Vec<f64>> {
-    greedy::returns_on_fresh_env(
-        cfg,
-        &|obs: &[f32]| table.greedy(disc.index(obs)),
-        seed_offset,
-        episodes,
-    )
 }
 
 /// One finished episode, as the training loop sees it.
