@@ -322,13 +322,8 @@ pub fn write_curves(
         .flat_map(|g| g.1.iter())
         .flat_map(|p| [p.1.low, p.1.high])
         .collect();
-    write_bands(
-        path,
-        &labels,
-        groups,
-        plot::y_range(&values, threshold),
-        threshold,
-    )
+    let y = plot::y_range(&values, threshold);
+    write_bands(path, &labels, groups, (Some(0.0), y), threshold)
 }
 
 /// Draws each group's performance profile with its band into `path`: the
@@ -349,15 +344,17 @@ pub fn write_profiles(
         x: "final greedy score τ",
         y: "fraction of runs with score > τ",
     };
-    write_bands(path, &labels, groups, (-0.02, 1.02), f64::NAN)
+    write_bands(path, &labels, groups, (None, (-0.02, 1.02)), f64::NAN)
 }
 
-/// Lines with 95 % bands, one colour a group, into `path`.
+/// Lines with 95 % bands, one colour a group, into `path`: the x axis
+/// from `x_from` (None: the lowest point) to the highest point, the y axis
+/// over `(y0, y1)`.
 fn write_bands(
     path: &Path,
     labels: &plot::Labels,
     groups: &[(String, Vec<(f64, Estimate)>)],
-    (y0, y1): (f64, f64),
+    (x_from, (y0, y1)): (Option<f64>, (f64, f64)),
     threshold: f64,
 ) -> Result<()> {
     // Eight colours apart from each other and from the threshold's red,
@@ -373,7 +370,8 @@ fn write_bands(
         RGBColor(230, 0, 140),
     ];
     let xs = || groups.iter().flat_map(|g| g.1.iter()).map(|p| p.0);
-    let x0 = xs().fold(0.0, f64::min);
+    let x0 = x_from.unwrap_or_else(|| xs().fold(f64::INFINITY, f64::min));
+    let x0 = if x0.is_finite() { x0 } else { 0.0 };
     let x1 = xs().fold(x0 + 1.0, f64::max);
     plot::write_png(path, (plot::WIDTH, plot::HEIGHT), "the curves", |root| {
         let mut chart = plot::line_chart(root, labels, x0..x1, y0..y1)?;
