@@ -105,7 +105,7 @@ impl Outcome {
 
 /// The scores of the final evaluation: the final policy's returns, and the
 /// best checkpoint's with what selected it.
-pub type FinalScores = (Vec<f64>, Option<(Vec<f64>, Selection)>);
+type FinalScores = (Vec<f64>, Option<(Vec<f64>, Selection)>);
 
 /// A greedy policy: observation in, action out.
 type GreedyPolicy<'p> = &'p dyn Fn(&[f32]) -> usize;
