@@ -1,7 +1,7 @@
 """The table bench/extensions prints for one env: per variant the median
 and range over the seeds of the steps until the greedy mean first reached
 475 (cartpole, read from each seed's eval/episodic_return in TensorBoard)
-or of the final greedy mean of the kept weights (the other envs, from the
+or of the final weights' greedy mean on fresh episodes (the other envs, from the
 group's summary.json), with the group's wall time.
 
     python bench/extensions_table.py ENV GROUP_DIR...
