@@ -72,14 +72,10 @@ impl SeedResult {
         Ok(Self {
             seed,
             run: run.root.clone(),
+            // Only the best checkpoint ever scored: no final score.
             final_greedy: eval
                 .as_ref()
-                .map(|e| match e.scored {
-                    Scored::Final => e.scores.mean,
-                    // Only the best checkpoint was ever scored: no final score.
-                    Scored::Best => f64::NAN,
-                })
-                .filter(|m| !m.is_nan()),
+                .and_then(|e| (e.scored == Scored::Final).then_some(e.scores.mean)),
             best_greedy: eval.as_ref().and_then(|e| match e.scored {
                 Scored::Final => e.best.as_ref().map(|b| b.scores.mean),
                 Scored::Best => Some(e.scores.mean),

@@ -79,19 +79,17 @@ impl Pending {
     }
 
     /// A transition was written to `slot` (`episode_over`: its episode ends
-    /// there). Returns the slots whose windows became whole, oldest first:
+    /// there). Yields the slots whose windows became whole, oldest first:
     /// all pending ones at an episode's end, else the one with n − 1 steps
-    /// after it now.
-    pub fn push(&mut self, slot: usize, episode_over: bool) -> Vec<usize> {
+    /// after it now (no allocation: this runs every env step).
+    pub fn push(&mut self, slot: usize, episode_over: bool) -> std::collections::vec_deque::Drain<'_, usize> {
         self.slots.retain(|&s| s != slot); // a slot the ring overwrote
         self.slots.push_back(slot);
-        match episode_over {
-            true => self.slots.drain(..).collect(),
-            false => {
-                let whole = self.slots.len().saturating_sub(self.n - 1);
-                self.slots.drain(..whole).collect()
-            }
-        }
+        let whole = match episode_over {
+            true => self.slots.len(),
+            false => self.slots.len().saturating_sub(self.n - 1),
+        };
+        self.slots.drain(..whole)
     }
 
     /// `slot`'s window is not whole: it must not be drawn.
@@ -177,24 +175,33 @@ mod tests {
         assert_eq!(window(1, 0.99, steps(5, true)).reward, 1.0);
     }
 
+    /// The slots `push` says became whole.
+    fn whole(p: &mut Pending, slot: usize, over: bool) -> Vec<usize> {
+        p.push(slot, over).collect()
+    }
+
     #[test]
     fn windows_become_drawable_once_whole_or_at_the_episode_end() {
         let mut p = Pending::new(3);
-        assert_eq!(p.push(0, false), Vec::<usize>::new());
-        assert_eq!(p.push(1, false), Vec::<usize>::new());
+        assert_eq!(whole(&mut p, 0, false), Vec::<usize>::new());
+        assert_eq!(whole(&mut p, 1, false), Vec::<usize>::new());
         assert!(p.contains(0) && p.contains(1));
         assert_eq!(
-            p.push(2, false),
+            whole(&mut p, 2, false),
             vec![0],
             "0 has two steps after it: a whole 3-step window"
         );
         assert_eq!(
-            p.push(3, true),
+            whole(&mut p, 3, true),
             vec![1, 2, 3],
             "the episode ended: every window is whole"
         );
         assert!(p.is_empty());
         let mut one = Pending::new(1);
-        assert_eq!(one.push(7, false), vec![7], "one-step returns wait for nothing");
+        assert_eq!(
+            whole(&mut one, 7, false),
+            vec![7],
+            "one-step returns wait for nothing"
+        );
     }
 }
