@@ -1,7 +1,7 @@
 //! The DQN hot path, piece by piece, on one libtorch thread: microseconds
 //! per Double DQN update (target, loss, gradient, Adam on a batch of 64)
 //! and per sampled batch for the 16-64-16 and 256-256 networks, on each
-//! of the two update paths (direct and autograd), per greedy action, and CartPole environment steps per second; for pixels, milliseconds per
+//! of the two update paths (direct and autograd), per greedy action (on the direct path and through libtorch), and CartPole environment steps per second; for pixels, milliseconds per
 //! update of each conv net on a batch of 32 stacked frames and per
 //! `cartpole-pixels` step (draw, grey, shrink, stack); and what each DQN
 //! extension costs per update (sampling, update, priority update) against
@@ -65,16 +65,23 @@ fn main() {
             100.0 * floor / us,
             100.0 * floor / on_libtorch
         );
-        let agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
+        let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
         let sample_us = median_us(2000, || {
             let _ = buffer.sample(64, &mut rng);
         });
         println!("  sampling a batch of 64 (besides): {sample_us:.1} µs");
+        // Acting as `trainer train` does (the direct path's one-row forward
+        // on its own buffers), and through the network's libtorch forward.
         let obs = [0.01f32, -0.02, 0.03, 0.04];
         let act_us = median_us(20_000, || {
+            std::hint::black_box(agent.greedy_action(&obs).expect("act"));
+        });
+        let libtorch_act_us = median_us(20_000, || {
             std::hint::black_box(agent.online.greedy_action(&obs));
         });
-        println!("greedy action, net {hidden}: {act_us:.2} µs");
+        println!(
+            "greedy action, net {hidden}: {act_us:.2} µs on the direct path (through libtorch: {libtorch_act_us:.2} µs)"
+        );
     }
     extensions();
     conv_updates();

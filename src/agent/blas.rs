@@ -2,16 +2,18 @@
 //! `sgemm_` inside libtorch (Intel MKL in PyTorch's x86 wheels), with the
 //! arguments libtorch's own `addmm`/`mm` pick for row-major operands
 //! (`aten/src/ATen/native/LinearAlgebra.cpp`, `addmm_impl_cpu_`, and
-//! `cpublas::gemm`). libtorch's wrapping of each product (operand checks,
-//! the output's allocation, the dispatch) costs more than the product at
-//! a 16-64-16 net's shapes (`cargo bench --bench hot_path`).
+//! `cpublas::gemm`); and the one-observation layer of acting, a call to
+//! its `sgemv_` with the arguments `addmv` picks (`addmv_impl_cpu`).
+//! libtorch's wrapping of each product (operand checks, the output's
+//! allocation, the dispatch) costs more than the product at a 16-64-16
+//! net's shapes (`cargo bench --bench hot_path`).
 //!
-//! The symbol is resolved in libtorch's own library (`dlopen` of the
+//! The symbols are resolved in libtorch's own library (`dlopen` of the
 //! already loaded `libtorch_cpu.so`, then `dlsym` on that handle), never
 //! process-wide: a process that also loads another BLAS (an ILP64 one, say,
 //! whose `sgemm_` takes 64-bit sizes) cannot hand us that one. libtorch
-//! itself calls this `sgemm_` with 32-bit sizes, which is what `Sgemm`
-//! declares; three small products are still checked against libtorch's
+//! itself calls these with 32-bit sizes, which is what `Sgemm` and
+//! `Sgemv` declare; four small products are still checked against libtorch's
 //! (to float tolerance) before the path is trusted. Where there is no such
 //! library or symbol (macOS, whose libtorch is a `.dylib`; an aarch64 or
 //! other wheel built without a Fortran BLAS interface), [`Blas::find`] is
@@ -44,10 +46,26 @@ type Sgemm = unsafe extern "C" fn(
     ldc: *const c_int,
 ) -> ();
 
+/// Fortran BLAS `sgemv`: y ← α op(A) x + β y, column-major, 32-bit ints.
+type Sgemv = unsafe extern "C" fn(
+    trans: *const c_char,
+    m: *const c_int,
+    n: *const c_int,
+    alpha: *const f32,
+    a: *const f32,
+    lda: *const c_int,
+    x: *const f32,
+    incx: *const c_int,
+    beta: *const f32,
+    y: *mut f32,
+    incy: *const c_int,
+) -> ();
+
 /// The BLAS libtorch carries.
 #[derive(Clone, Copy)]
 pub struct Blas {
     sgemm: Sgemm,
+    sgemv: Sgemv,
 }
 
 impl Blas {
@@ -61,21 +79,27 @@ impl Blas {
             // SAFETY: dlopen with RTLD_NOLOAD only returns a handle to a
             // library already in the process (it loads nothing); dlsym on
             // that handle searches that library and its dependencies.
-            let symbol = unsafe {
+            let (gemm, gemv) = unsafe {
                 let handle = libc::dlopen(c"libtorch_cpu.so".as_ptr(), libc::RTLD_NOLOAD | libc::RTLD_LAZY);
                 if handle.is_null() {
                     return None;
                 }
-                let symbol = libc::dlsym(handle, c"sgemm_".as_ptr());
+                let symbols = (
+                    libc::dlsym(handle, c"sgemm_".as_ptr()),
+                    libc::dlsym(handle, c"sgemv_".as_ptr()),
+                );
                 libc::dlclose(handle);
-                symbol
+                symbols
             };
-            if symbol.is_null() {
+            if gemm.is_null() || gemv.is_null() {
                 return None;
             }
-            let blas = Blas {
-                // SAFETY: as above.
-                sgemm: unsafe { std::mem::transmute::<*mut libc::c_void, Sgemm>(symbol) },
+            // SAFETY: as above; each symbol is the Fortran routine of its name.
+            let blas = unsafe {
+                Blas {
+                    sgemm: std::mem::transmute::<*mut libc::c_void, Sgemm>(gemm),
+                    sgemv: std::mem::transmute::<*mut libc::c_void, Sgemv>(gemv),
+                }
             };
             agrees_with_libtorch(&blas).then_some(blas)
         })
@@ -151,6 +175,39 @@ impl Blas {
         );
     }
 
+    /// z ← b + W x for one row: x `[fan_in]`, W `[fan_out, fan_in]`
+    /// row-major, b and z `[fan_out]` (`b.addmv(W, x)`, how a one-observation
+    /// forward steps through a layer: the bias copied into z, then W x added
+    /// by `sgemv` on Wᵀ's column-major view).
+    pub fn linear_one(&self, x: &[f32], w: &[f32], bias: &[f32], z: &mut [f32]) {
+        let (fan_in, fan_out) = (x.len(), bias.len());
+        assert!(
+            w.len() == fan_in * fan_out && z.len() == fan_out,
+            "shapes of a one-row layer"
+        );
+        z.copy_from_slice(bias);
+        let int = |v: usize| c_int::try_from(v).expect("a BLAS size fits in 32 bits");
+        let (m, n, lda, one) = (int(fan_in), int(fan_out), int(fan_in.max(1)), 1 as c_int);
+        let (trans, alpha, beta) = (b'T' as c_char, 1.0f32, 1.0f32);
+        // SAFETY: W is fan_out columns of fan_in (its slice's length, checked
+        // above), x and z hold m and n values, z borrowed mutably.
+        unsafe {
+            (self.sgemv)(
+                &trans,
+                &m,
+                &n,
+                &alpha,
+                w.as_ptr(),
+                &lda,
+                x.as_ptr(),
+                &one,
+                &beta,
+                z.as_mut_ptr(),
+                &one,
+            )
+        };
+    }
+
     /// dW ← dzᵀ h: dz `[rows, fan_out]`, h `[rows, fan_in]`, dW `[fan_out, fan_in]`
     /// (`dz.t().mm(h)`).
     pub fn weight_gradient(&self, dz: &[f32], h: &[f32], dw: &mut [f32], rows: usize) {
@@ -198,8 +255,8 @@ pub fn close(a: &[f32], b: &[f32]) -> bool {
             .all(|(x, y)| (x - y).abs() <= 1e-6 + 1e-5 * y.abs())
 }
 
-/// True when `blas`'s three products equal libtorch's `linear`,
-/// `dz.t().mm(h)` and `dz.mm(W)` to float tolerance on a small case.
+/// True when `blas`'s four products equal libtorch's `linear`,
+/// `dz.t().mm(h)`, `dz.mm(W)` and `addmv` to float tolerance on a small case.
 fn agrees_with_libtorch(blas: &Blas) -> bool {
     let (rows, fan_in, fan_out) = (5usize, 3usize, 4usize);
     let values =
@@ -223,10 +280,14 @@ fn agrees_with_libtorch(blas: &Blas) -> bool {
     blas.weight_gradient(&dz, &x, dw.as_mut_slice(), rows);
     let mut dh = Aligned::zeros(rows * fan_in);
     blas.input_gradient(&dz, &w, dh.as_mut_slice(), rows);
+    let mut one = Aligned::zeros(fan_out);
+    blas.linear_one(&x[..fan_in], &w, &bias, one.as_mut_slice());
     let agrees = |t: Tensor, ours: &Aligned| host(t).is_some_and(|v| close(ours.as_slice(), &v));
-    agrees(xt.linear(&wt, Some(&Tensor::from_slice(&bias))), &z)
+    let bias_t = Tensor::from_slice(&bias);
+    agrees(xt.linear(&wt, Some(&bias_t)), &z)
         && agrees(dzt.tr().mm(&xt), &dw)
         && agrees(dzt.mm(&wt), &dh)
+        && agrees(bias_t.addmv(&wt, &xt.get(0)), &one)
 }
 
 /// f32 values starting on a 64-byte boundary, as libtorch's CPU allocator
@@ -285,7 +346,8 @@ mod tests {
     }
 
     /// Each product equals libtorch's to 1e-5 relative at the update's
-    /// shapes (the 4-input first layer, the 2-action last, 64 and 128 rows).
+    /// shapes (the 4-input first layer, the 2-action last, 64 and 128 rows),
+    /// and the one-row layer equals `addmv` at each layer's shape.
     #[test]
     fn the_products_are_libtorchs() {
         let Some(blas) = Blas::find() else {
@@ -343,6 +405,18 @@ mod tests {
             assert!(
                 close(dh.as_slice(), &values(&dz.mm(&w))),
                 "dh {fan_in}→{fan_out}, {rows} rows"
+            );
+            let mut one = Aligned::zeros(fan_out as usize);
+            let x0 = x.get(0);
+            blas.linear_one(
+                aligned(&values(&x0)).as_slice(),
+                aligned(&values(&w)).as_slice(),
+                &values(&b),
+                one.as_mut_slice(),
+            );
+            assert!(
+                close(one.as_slice(), &values(&b.addmv(&w, &x0))),
+                "one row {fan_in}→{fan_out}"
             );
         }
     }

@@ -22,7 +22,7 @@ use std::ffi::c_int;
 use tch::{Kind, Tensor};
 
 use super::blas::{Aligned, Blas};
-use super::td::{Target, row_gradient, row_target};
+use super::td::{Target, first_argmax, row_gradient, row_target};
 use crate::config::Loss;
 use crate::error::{Error, Result};
 use crate::model::Mlp;
@@ -359,6 +359,8 @@ pub struct DirectUpdate {
     /// ∂loss/∂z of the layer being stepped back through, and of the one below.
     dz: Aligned,
     dh: Aligned,
+    /// Acting on one observation: its values, then each layer's output.
+    acting: Vec<Aligned>,
 }
 
 impl DirectUpdate {
@@ -383,6 +385,7 @@ impl DirectUpdate {
                 "batch_size = {batch_size} at width {widest} outgrows BLAS's 32-bit sizes"
             )));
         }
+        let acting = widths.iter().map(|&n| Aligned::zeros(n)).collect();
         Ok(Self {
             blas,
             online: layers,
@@ -394,7 +397,38 @@ impl DirectUpdate {
             target_out: Vec::new(),
             dz: Aligned::zeros(0),
             dh: Aligned::zeros(0),
+            acting,
         })
+    }
+
+    /// The online net's greedy action for one observation: each layer as a
+    /// one-observation forward steps it (`Blas::linear_one`, ReLU between
+    /// them, as `Mlp::forward` on one observation), then the first action
+    /// of the largest Q.
+    pub fn greedy_action(&mut self, obs: &[f32]) -> Result<usize> {
+        let Self {
+            blas, online, acting, ..
+        } = self;
+        let Some((input, _)) = acting.split_first_mut() else {
+            return Err(misfit("a net without layers"));
+        };
+        if obs.len() != input.len() {
+            return Err(misfit("an observation of another width than its net's"));
+        }
+        input.as_mut_slice().copy_from_slice(obs);
+        for (l, layer) in online.iter().enumerate() {
+            let (w, bias) = (
+                f32s(&layer.weight).ok_or_else(not_f32)?,
+                f32s(&layer.bias).ok_or_else(not_f32)?,
+            );
+            let (below, here) = acting.split_at_mut(l + 1);
+            let z = here[0].as_mut_slice();
+            blas.linear_one(below[l].as_slice(), w, bias, z);
+            if l + 1 < online.len() {
+                relu(z);
+            }
+        }
+        Ok(first_argmax(acting[online.len()].as_slice()))
     }
 
     fn size_for(&mut self, rows: usize) {

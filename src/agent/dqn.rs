@@ -246,6 +246,16 @@ impl DqnAgent {
         })
     }
 
+    /// The online net's greedy action for one observation: on the direct
+    /// path from that path's own buffers (no libtorch call), else through
+    /// the network (`QNetwork::greedy_action`).
+    pub fn greedy_action(&mut self, obs: &[f32]) -> Result<usize> {
+        match &mut self.path {
+            UpdatePath::Direct(direct) => direct.greedy_action(obs),
+            UpdatePath::Autograd => Ok(self.online.greedy_action(obs)),
+        }
+    }
+
     /// The update path's name: `direct`, or `autograd (why)`.
     pub fn update_path(&self) -> &str {
         &self.path_name
@@ -524,7 +534,7 @@ mod tests {
     /// round their sums and products in other orders), and the same greedy
     /// actions, for DQN and Double DQN, both losses, clipping, n-step
     /// discounts with importance weights, 16-64-16 and 256-256 nets,
-    /// batches of 64 rows and of 3.
+    /// batches of 64 rows and of 3; and the direct path's acting.
     #[test]
     fn the_direct_path_steps_as_autograd_does_to_float_tolerance() {
         let mut rng = InitRng::new(9);
@@ -590,6 +600,19 @@ mod tests {
             assert!(
                 greedy(&direct).equal(&greedy(&autograd)),
                 "{algo:?} {hidden:?}: greedy actions"
+            );
+            // Acting one observation at a time on the direct path's own
+            // buffers chooses as the network does, on the updated weights.
+            let expected = Vec::<i64>::try_from(greedy(&autograd)).expect("i64s");
+            let observations = Vec::<f32>::try_from(probe.reshape([-1])).expect("f32s");
+            let acted: Vec<i64> = observations
+                .chunks(4)
+                .map(|obs| direct.greedy_action(obs).expect("act") as i64)
+                .collect();
+            assert_eq!(acted, expected, "{algo:?} {hidden:?}: acting");
+            assert!(
+                direct.greedy_action(&[0.0; 3]).is_err(),
+                "an observation of the wrong width"
             );
         }
     }

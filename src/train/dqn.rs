@@ -1,5 +1,5 @@
-//! One DQN or Double DQN training run as an object: what the loop in
-//! `train::train` steps through, and what a checkpoint saves.
+//! One DQN or Double DQN training run as an object: its loop
+//! ([`DqnRun::run`]), the step that loop takes, and what a checkpoint saves.
 
 use std::time::Instant;
 
@@ -183,15 +183,36 @@ impl<'a> DqnRun<'a> {
         (self.counters.global_step - self.start_step) as f64 / self.started.elapsed().as_secs_f64()
     }
 
+    /// The training loop: a step at a time until the run is finished or
+    /// Ctrl-C asks it to stop, evaluating, checkpointing and redrawing the
+    /// progress bar when due, `observe` told of each step; then the final
+    /// evaluation.
+    pub fn run(mut self, observe: &mut dyn FnMut(&super::RunStatus)) -> Result<Outcome> {
+        let mut interrupted = false;
+        while !self.finished() {
+            if interrupt::requested() {
+                interrupted = true;
+                break;
+            }
+            if let Err(e) = self.step().and_then(|()| self.evaluate_if_due()) {
+                return Err(self.stopped_by(e));
+            }
+            self.checkpoint_if_due()?;
+            self.show_progress();
+            observe(&self.status());
+        }
+        self.finish(interrupted)
+    }
+
     /// One environment step: act ε-greedily (noisy nets: on fresh noise),
     /// step the env, store the transition, learn every `train_frequency`
     /// steps, sync the target every `target_network_frequency` steps.
     pub fn step(&mut self) -> Result<()> {
         if self.cfg.rainbow.noisy {
             self.agent.resample_acting_noise();
-            self.act(|agent, obs| agent.online.noisy_action(obs))?;
+            self.act(|agent, obs| Ok(agent.online.noisy_action(obs)))?;
         } else {
-            self.act(|agent, obs| agent.online.greedy_action(obs))?;
+            self.act(|agent, obs| agent.greedy_action(obs))?;
         }
         if self.learning_due() {
             for _ in 0..self.cfg.dqn.gradient_steps {
@@ -216,7 +237,7 @@ impl<'a> DqnRun<'a> {
     /// The first half of a step: ε-greedy action (`greedy` gives the online
     /// net's choice for an observation, asked only when exploiting), the
     /// env's step, the transition stored, the episode's end logged.
-    pub fn act(&mut self, greedy: impl FnOnce(&DqnAgent, &[f32]) -> usize) -> Result<()> {
+    pub fn act(&mut self, greedy: impl FnOnce(&mut DqnAgent, &[f32]) -> Result<usize>) -> Result<()> {
         let cfg = self.cfg;
         self.counters.global_step += 1;
         let global_step = self.counters.global_step;
@@ -224,7 +245,7 @@ impl<'a> DqnRun<'a> {
         let action = if self.rng.random::<f64>() < self.epsilon {
             self.rng.random_range(0..self.env.n_actions())
         } else {
-            greedy(&self.agent, &self.obs)
+            greedy(&mut self.agent, &self.obs)?
         };
 
         let shaping = self.shaper.potential != Potential::None;

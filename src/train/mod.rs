@@ -8,8 +8,9 @@
 //!                → checkpoint now and then
 //! ```
 //!
-//! [`DqnRun`] holds everything one run needs and does one of those steps
-//! per call; the maths lives in `agent::dqn`. Tabular learners train
+//! [`DqnRun`] holds everything one run needs, runs that loop
+//! (`DqnRun::run`) and does one of those steps per `DqnRun::step`; the
+//! maths lives in `agent`. Tabular learners train
 //! through `tabular`, with the same run folder and episode log.
 //!
 //! Seeding: the env's resets use `seed`, exploration and replay sampling
@@ -191,28 +192,12 @@ pub fn train_observed(
         });
         return Ok(outcome);
     }
-    let mut dqn = if resume {
+    let dqn = if resume {
         DqnRun::resume(cfg, run, verbosity)?
     } else {
         DqnRun::new(cfg, run, verbosity)?
     };
-    let mut interrupted = false;
-    while !dqn.finished() {
-        if interrupt::requested() {
-            interrupted = true;
-            break;
-        }
-        if let Err(e) = dqn.step() {
-            return Err(dqn.stopped_by(e));
-        }
-        if let Err(e) = dqn.evaluate_if_due() {
-            return Err(dqn.stopped_by(e));
-        }
-        dqn.checkpoint_if_due()?;
-        dqn.show_progress();
-        observe(&dqn.status());
-    }
-    dqn.finish(interrupted)
+    dqn.run(observe)
 }
 
 /// The episode log of a run, its event file opened (and the
