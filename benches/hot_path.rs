@@ -82,6 +82,12 @@ fn main() {
         println!(
             "greedy action, net {hidden}: {act_us:.2} µs on the direct path (through libtorch: {libtorch_act_us:.2} µs)"
         );
+        let rows: Vec<f32> = (0..10).flat_map(|i| obs.map(|v| v * (1.0 + i as f32))).collect();
+        let mut actions = Vec::new();
+        let batch_us = median_us(20_000, || {
+            agent.greedy_actions(&rows, 10, &mut actions).expect("act");
+        });
+        println!("  greedy actions of 10 observations (num_envs = 10), one forward: {batch_us:.2} µs");
     }
     extensions();
     conv_updates();

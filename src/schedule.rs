@@ -1,6 +1,7 @@
 //! Schedules as pure functions of progress: ε, as in CleanRL's
-//! `linear_schedule`, the per-episode exponential decay the course uses, and
-//! prioritised replay's β.
+//! `linear_schedule`, the per-episode exponential decay the course uses,
+//! prioritised replay's β, and when a thing done every so many env steps
+//! falls due.
 
 use crate::config::{Config, EpsilonSchedule};
 
@@ -50,6 +51,18 @@ pub fn epsilon(cfg: &Config, step: u64, episodes: u64) -> f64 {
     }
 }
 
+/// The first multiple of `every` after `step`.
+pub fn next_multiple(step: u64, every: u64) -> u64 {
+    (step / every + 1) * every
+}
+
+/// Multiples of `every` in (`step` − `n`, `step`]: how often something due
+/// every `every` env steps falls in a vector step of `n` envs ending at
+/// `step` (one env: 1 when `step` is a multiple, else 0).
+pub fn passed(step: u64, n: u64, every: u64) -> u64 {
+    step / every - step.saturating_sub(n) / every
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -71,5 +84,24 @@ mod tests {
         // 0.99^459 ≈ 0.00995 < 0.01: the floor holds from there on.
         assert_eq!(exponential(1.0, 0.01, 0.99, 459), 0.01);
         assert_eq!(exponential(1.0, 0.01, 0.99, u64::MAX), 0.01);
+    }
+
+    #[test]
+    fn a_vector_step_passes_each_multiple_it_spans() {
+        // One env: due exactly on the multiples.
+        let one: Vec<u64> = (1..=9).map(|step| passed(step, 1, 3)).collect();
+        assert_eq!(one, vec![0, 0, 1, 0, 0, 1, 0, 0, 1]);
+        // Ten envs, every 10: once a vector step; every 4: two or three times.
+        assert_eq!(passed(10, 10, 10), 1);
+        assert_eq!(passed(20, 10, 10), 1);
+        assert_eq!(passed(10, 10, 4), 2);
+        assert_eq!(passed(20, 10, 4), 3);
+        // Every 500 steps with 10 envs: at 500, not at 490 or 510.
+        assert_eq!(
+            (passed(490, 10, 500), passed(500, 10, 500), passed(510, 10, 500)),
+            (0, 1, 0)
+        );
+        assert_eq!(next_multiple(0, 500), 500);
+        assert_eq!(next_multiple(500, 500), 1000);
     }
 }

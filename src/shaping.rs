@@ -71,6 +71,19 @@ impl Shaper {
     }
 }
 
+/// The reward the learner stores: the env's, clipped to its sign when
+/// `clip` (the Atari DQN's rule), plus the shaping term. Reported returns
+/// are the env's, unclipped and unshaped.
+pub fn learnt_reward(reward: f64, clip: bool, shaping_bonus: f64) -> f64 {
+    let reward = match clip {
+        false => reward,
+        true if reward > 0.0 => 1.0,
+        true if reward < 0.0 => -1.0,
+        true => 0.0,
+    };
+    reward + shaping_bonus
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -185,5 +198,14 @@ mod tests {
         assert!((s.bonus(&b, &[0.5, 0.01], true) - (-phi(&b))).abs() < 1e-12);
         // Entering the goal from just below it is (almost) free, not a penalty.
         assert!(s.bonus(&b, &[0.5, 0.01], true) > 0.0);
+    }
+
+    #[test]
+    fn the_learnt_reward_is_clipped_to_its_sign_and_shaped() {
+        assert_eq!(learnt_reward(2.0, true, 0.0), 1.0);
+        assert_eq!(learnt_reward(-3.5, true, 0.0), -1.0);
+        assert_eq!(learnt_reward(0.0, true, 0.0), 0.0);
+        assert_eq!(learnt_reward(2.0, false, 0.0), 2.0);
+        assert_eq!(learnt_reward(-1.0, false, 0.25), -0.75);
     }
 }

@@ -22,10 +22,10 @@ use std::ffi::c_int;
 use tch::{Kind, Tensor};
 
 use super::blas::{Aligned, Blas};
-use super::td::{Target, first_argmax, row_gradient, row_target};
+use super::td::{Target, row_gradient, row_target};
 use crate::config::Loss;
 use crate::error::{Error, Result};
-use crate::model::Mlp;
+use crate::model::{Mlp, first_argmax};
 use crate::replay::Batch;
 
 /// A batch's per-row values, copied out of its CPU tensors.
@@ -361,6 +361,10 @@ pub struct DirectUpdate {
     dh: Aligned,
     /// Acting on one observation: its values, then each layer's output.
     acting: Vec<Aligned>,
+    /// Acting on several (one a vector env's copy): the rows, then each
+    /// layer's output, for `acting_rows` rows.
+    acting_batch: Vec<Aligned>,
+    acting_rows: usize,
 }
 
 impl DirectUpdate {
@@ -398,6 +402,8 @@ impl DirectUpdate {
             dz: Aligned::zeros(0),
             dh: Aligned::zeros(0),
             acting,
+            acting_batch: Vec::new(),
+            acting_rows: 0,
         })
     }
 
@@ -429,6 +435,30 @@ impl DirectUpdate {
             }
         }
         Ok(first_argmax(acting[online.len()].as_slice()))
+    }
+
+    /// The greedy action of each of `n` observations (`rows`, one after
+    /// another) into `actions`: one forward of the `n` rows (a matrix
+    /// product a layer, as the update's), then each row's first largest Q.
+    pub fn greedy_actions(&mut self, rows: &[f32], n: usize, actions: &mut Vec<usize>) -> Result<()> {
+        let (obs_dim, n_actions) = (self.widths[0], self.widths[self.widths.len() - 1]);
+        if rows.len() != n * obs_dim
+            || n.saturating_mul(self.widths.iter().copied().max().unwrap_or(0)) > c_int::MAX as usize
+        {
+            return Err(misfit("observations of another shape than its net's"));
+        }
+        if self.acting_rows != n {
+            self.acting_batch = self.widths.iter().map(|&w| Aligned::zeros(n * w)).collect();
+            self.acting_rows = n;
+        }
+        let online = views(self.online.iter().map(|l| (&l.weight, &l.bias)))?;
+        let (input, outs) = self.acting_batch.split_at_mut(1);
+        input[0].as_mut_slice().copy_from_slice(rows);
+        forward(self.blas, &online, &self.widths, input[0].as_slice(), outs, n);
+        let q = outs[outs.len() - 1].as_slice();
+        actions.clear();
+        actions.extend(q.chunks_exact(n_actions).map(first_argmax));
+        Ok(())
     }
 
     fn size_for(&mut self, rows: usize) {

@@ -256,6 +256,20 @@ impl DqnAgent {
         }
     }
 
+    /// The greedy action of each of `n` observations (`rows`, one after
+    /// another) into `actions`, from one forward of all of them (the
+    /// direct path's buffers, else the network).
+    pub fn greedy_actions(&mut self, rows: &[f32], n: usize, actions: &mut Vec<usize>) -> Result<()> {
+        match &mut self.path {
+            UpdatePath::Direct(direct) => direct.greedy_actions(rows, n, actions),
+            UpdatePath::Autograd => {
+                actions.clear();
+                actions.extend(self.online.greedy_actions(rows, n));
+                Ok(())
+            }
+        }
+    }
+
     /// The update path's name: `direct`, or `autograd (why)`.
     pub fn update_path(&self) -> &str {
         &self.path_name

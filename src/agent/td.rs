@@ -19,6 +19,7 @@
 use tch::{Kind, Tensor};
 
 use crate::config::{Algo, Loss};
+use crate::model::first_argmax;
 
 /// Which net picks the next action a′ of the bootstrap. Matched
 /// exhaustively wherever a target is computed, so a new rule cannot be
@@ -91,19 +92,6 @@ pub fn td_target(
         None => bootstrap(rewards, terminated, gamma, &value),
         Some(_) => rewards + row_discounts(terminated, discounts, gamma) * value,
     }
-}
-
-/// The index of the first largest value (libtorch's `argmax` on ties; a
-/// NaN counts as the largest, as there).
-pub fn first_argmax(values: &[f32]) -> usize {
-    let mut best = 0;
-    for (j, &v) in values.iter().enumerate().skip(1) {
-        let b = values[best];
-        if v > b || (v.is_nan() && !b.is_nan()) {
-            best = j;
-        }
-    }
-    best
 }
 
 /// One row's TD target from its Q_target(s′) and (Double DQN) Q_online(s′)
@@ -279,17 +267,6 @@ mod tests {
         assert_eq!(vec(&target), vec![0.25, 0.5]);
         polyak_update(&[(online.shallow_clone(), target.shallow_clone())], 1.0);
         assert_eq!(vec(&target), vec![1.0, 2.0]);
-    }
-
-    #[test]
-    fn the_first_largest_value_wins_as_in_libtorch() {
-        assert_eq!(first_argmax(&[1.0, 3.0, 3.0]), 1);
-        assert_eq!(first_argmax(&[2.0]), 0);
-        assert_eq!(first_argmax(&[1.0, f32::NAN, 5.0]), 1);
-        let t = Tensor::from_slice(&[1.0f32, 3.0, 3.0, f32::NAN, 7.0]);
-        assert_eq!(t.narrow(0, 0, 3).argmax(0, false).int64_value(&[]), 1);
-        assert_eq!(t.argmax(0, false).int64_value(&[]), 3);
-        assert_eq!(first_argmax(&vec(&t)), 3);
     }
 
     /// Each row's written-out gradient against autograd's on the same loss.

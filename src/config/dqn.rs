@@ -120,6 +120,10 @@ pub enum OptimizerKind {
     Rmsprop,
 }
 
+/// The most envs one run steps in lockstep: more is memory and seeds
+/// (seed + i) without a use on one machine.
+pub const MAX_ENVS: usize = 4096;
+
 /// The keys of `dqn` and `ddqn`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -152,6 +156,10 @@ pub struct DqnKeys {
     pub train_frequency: u64,
     /// Gradient steps per training round.
     pub gradient_steps: u64,
+    /// Copies of the env stepped in lockstep (env i seeded seed + i), acted
+    /// on by one batched greedy forward; every step count above is in env
+    /// steps, a vector step counting `num_envs`.
+    pub num_envs: usize,
     /// libtorch intra-op threads.
     pub torch_threads: i32,
     /// `auto` (CUDA when libtorch sees a GPU), `cpu` or `cuda`.
@@ -177,6 +185,7 @@ impl Default for DqnKeys {
             learning_starts: 1_000,
             train_frequency: 1,
             gradient_steps: 1,
+            num_envs: 1,
             torch_threads: 1,
             device: DeviceChoice::Auto,
             update: UpdateChoice::Auto,
@@ -219,6 +228,23 @@ impl DqnKeys {
         // More gradient steps a round than this is hours of updates on a
         // handful of transitions, not a setting anyone trains with.
         check::count("gradient_steps", self.gradient_steps, 1, 1000)?;
+        check::count("num_envs", self.num_envs as u64, 1, MAX_ENVS as u64)?;
+        if self.num_envs > 1 {
+            // The frame replay stores one env's frames, and the bridge runs
+            // one Gymnasium env a child process.
+            if matches!(common.env, EnvId::Gym(_)) || common.env.is_pixels() {
+                return Err(Invalid::Rule(format!(
+                    "num_envs = {} steps copies of an env observed as a vector; {} steps one env (num_envs = 1)",
+                    self.num_envs, common.env
+                )));
+            }
+            if self.buffer_size < self.num_envs * 2 {
+                return Err(Invalid::Rule(format!(
+                    "buffer_size = {} holds less than two vector steps of num_envs = {}",
+                    self.buffer_size, self.num_envs
+                )));
+            }
+        }
         if !(1..=256).contains(&self.torch_threads) {
             return Err(Invalid::Rule(format!(
                 "torch_threads = {} is outside [1, 256]",

@@ -147,6 +147,14 @@ impl Config {
                     self.dqn.learning_starts, common.total_timesteps
                 )));
             }
+            let (n, envs) = (self.rainbow.n_step, self.dqn.num_envs);
+            if envs > 1 && n > 1 && n * envs >= self.dqn.buffer_size {
+                return Err(Invalid::Rule(format!(
+                    "n_step = {n} with num_envs = {envs} needs a buffer_size above {} (buffer_size = {}): a return sums n_step steps of one env, every num_envs-th slot",
+                    n * envs,
+                    self.dqn.buffer_size
+                )));
+            }
             if self.rainbow.n_step >= self.dqn.buffer_size {
                 return Err(Invalid::Rule(format!(
                     "n_step = {} needs a buffer_size above it (buffer_size = {}): a return sums that many stored steps",
@@ -706,6 +714,31 @@ mod tests {
             err.contains("dueling applies to dqn, ddqn and rainbow, not algo = 'qlearning'"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn num_envs_is_checked_and_refused_where_its_copies_cannot_step() {
+        assert_eq!(with(&["num_envs=10"]).expect("ten envs").dqn.num_envs, 10);
+        let err = with(&["num_envs=0"]).expect_err("no env");
+        assert!(err.starts_with("--set num_envs=0: num_envs"), "{err}");
+        let err =
+            with(&["env=\"cartpole-pixels\"", "network=\"cnn2013\"", "num_envs=2"]).expect_err("pixels");
+        assert!(
+            err.contains("num_envs = 2 steps copies of an env observed as a vector; cartpole-pixels steps one env (num_envs = 1)"),
+            "{err}"
+        );
+        let err = with(&["num_envs=64", "buffer_size=100", "batch_size=32"]).expect_err("a small buffer");
+        assert!(
+            err.contains("buffer_size = 100 holds less than two vector steps of num_envs = 64"),
+            "{err}"
+        );
+        let err = with(&["num_envs=10", "n_step=3", "buffer_size=30", "batch_size=8"]).expect_err("windows");
+        assert!(
+            err.contains("n_step = 3 with num_envs = 10 needs a buffer_size above 30"),
+            "{err}"
+        );
+        let err = on(SWEEP_DEFAULT_TOML, &["num_envs=4"]).expect_err("a table steps one env");
+        assert!(err.contains("num_envs applies to dqn, ddqn and rainbow"), "{err}");
     }
 
     #[test]

@@ -14,12 +14,14 @@ pub mod discretize;
 pub mod gym;
 pub mod mountain_car;
 pub mod time_limit;
+pub mod vector;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
 pub use catch::Catch;
 pub use mountain_car::MountainCar;
 pub use time_limit::TimeLimit;
+pub use vector::VectorEnv;
 
 /// What one call of [`Env::step`] returns.
 #[derive(Debug, Clone, PartialEq)]

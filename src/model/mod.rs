@@ -402,6 +402,27 @@ impl QNetwork {
         self.action(obs, true)
     }
 
+    /// The greedy action of each of `n` observations (`rows`, one after
+    /// another), from one forward of all of them.
+    pub fn greedy_actions(&self, rows: &[f32], n: usize) -> Vec<usize> {
+        tch::no_grad(|| {
+            let device = self.vs.device();
+            let input = Tensor::from_slice(rows).view([n as i64, -1]).to_device(device);
+            let q = match &self.body {
+                Body::Layered(net) => net.q_values(&input, false),
+                Body::Mlp(mlp) => mlp.forward(&input),
+            };
+            let q = q.to_device(Device::Cpu).contiguous();
+            let len = q.numel();
+            let mut values = vec![0f32; len];
+            q.copy_data(&mut values, len);
+            values
+                .chunks_exact(values.len() / n.max(1))
+                .map(first_argmax)
+                .collect()
+        })
+    }
+
     fn action(&self, obs: &[f32], noise: bool) -> usize {
         tch::no_grad(|| {
             let device = self.vs.device();
@@ -421,16 +442,22 @@ impl QNetwork {
             let n = q.numel();
             let mut values = vec![0f32; n];
             q.copy_data(&mut values, n);
-            values
-                .iter()
-                .enumerate()
-                .fold(
-                    (0, f32::NEG_INFINITY),
-                    |best, (a, &v)| if v > best.1 { (a, v) } else { best },
-                )
-                .0
+            first_argmax(&values)
         })
     }
+}
+
+/// The index of the first largest value (libtorch's `argmax` on ties; a
+/// NaN counts as the largest, as there): the greedy action over Q-values.
+pub fn first_argmax(values: &[f32]) -> usize {
+    let mut best = 0;
+    for (j, &v) in values.iter().enumerate().skip(1) {
+        let b = values[best];
+        if v > b || (v.is_nan() && !b.is_nan()) {
+            best = j;
+        }
+    }
+    best
 }
 
 #[cfg(test)]
@@ -533,6 +560,17 @@ mod tests {
             largest <= bound && largest > 0.9 * bound,
             "|w| up to {largest}, bound {bound}"
         );
+    }
+
+    #[test]
+    fn the_first_largest_value_wins_as_in_libtorch() {
+        assert_eq!(first_argmax(&[1.0, 3.0, 3.0]), 1);
+        assert_eq!(first_argmax(&[2.0]), 0);
+        assert_eq!(first_argmax(&[1.0, f32::NAN, 5.0]), 1);
+        let t = Tensor::from_slice(&[1.0f32, 3.0, 3.0, f32::NAN, 7.0]);
+        assert_eq!(t.narrow(0, 0, 3).argmax(0, false).int64_value(&[]), 1);
+        assert_eq!(t.argmax(0, false).int64_value(&[]), 3);
+        assert_eq!(first_argmax(&Vec::<f32>::try_from(&t).expect("f32s")), 3);
     }
 
     #[test]

@@ -64,6 +64,7 @@ impl FrameReplay {
 
     /// As [`FrameReplay::new`], drawing batches as `sampling` says.
     pub fn with_sampling(capacity: usize, stack: usize, frame_len: usize, sampling: Sampling) -> Self {
+        assert_eq!(sampling.streams, 1, "the frame replay stores one env's frames");
         debug_assert!(
             capacity > stack,
             "capacity {capacity} must exceed the stack {stack}"
@@ -392,6 +393,7 @@ mod tests {
                 n_step: n,
                 gamma,
                 priority,
+                streams: 1,
             };
             let mut buffer = FrameReplay::with_sampling(capacity, 3, 1, sampling);
             let pushed = fill(&mut buffer, &lengths);
@@ -440,6 +442,7 @@ mod tests {
             n_step: 1,
             gamma: 0.99,
             priority: Some((1.0, 1e-6)),
+            streams: 1,
         };
         let mut buffer = FrameReplay::with_sampling(50, 3, 1, sampling);
         fill(&mut buffer, &[5, 2]);

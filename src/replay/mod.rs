@@ -30,6 +30,10 @@ pub struct Sampling {
     pub gamma: f64,
     /// Prioritised replay's (α, ε); `None`: uniform.
     pub priority: Option<(f64, f64)>,
+    /// The envs whose steps the buffer interleaves (`num_envs`), one slot
+    /// each per vector step in env order: the next step of the same env is
+    /// `streams` slots on, so an n-step window strides by it.
+    pub streams: usize,
 }
 
 impl Default for Sampling {
@@ -39,6 +43,7 @@ impl Default for Sampling {
             n_step: 1,
             gamma: 0.99,
             priority: None,
+            streams: 1,
         }
     }
 }
@@ -51,6 +56,7 @@ impl Sampling {
             n_step: r.n_step,
             gamma: cfg.common.gamma,
             priority: r.prioritized().then_some((r.priority_alpha, r.priority_eps)),
+            streams: cfg.dqn.num_envs,
         }
     }
 
@@ -83,6 +89,26 @@ pub enum Replay {
 }
 
 impl Replay {
+    /// The replay `cfg` asks for: frames for a pixel env (shifted where
+    /// `augment_shift` says), vectors of `obs_dim` otherwise.
+    pub fn for_config(cfg: &Config, obs_dim: usize) -> Self {
+        let sampling = Sampling::from_config(cfg);
+        let p = &cfg.pixels;
+        if cfg.common.env.is_pixels() {
+            let frame = p.frame_size * p.width();
+            Replay::Frames(
+                FrameReplay::with_sampling(cfg.dqn.buffer_size, p.frame_stack, frame, sampling)
+                    .with_shift((p.width(), p.frame_size), p.augment_shift),
+            )
+        } else {
+            Replay::Vectors(ReplayBuffer::with_sampling(
+                cfg.dqn.buffer_size,
+                obs_dim,
+                sampling,
+            ))
+        }
+    }
+
     /// Stores one transition.
     pub fn push(&mut self, t: &Transition) {
         match self {

@@ -84,8 +84,8 @@ pub struct ReplayBuffer {
     sampling: Sampling,
     /// Prioritised replay's tree, when drawing by priority.
     priorities: Option<Priorities>,
-    /// Transitions whose n-step windows are not whole yet: not drawn.
-    pending: n_step::Pending,
+    /// Per env, the transitions whose n-step windows are not whole yet: not drawn.
+    pending: Vec<n_step::Pending>,
     /// Scratch space for one batch, reused between samples.
     scratch: Scratch,
 }
@@ -109,8 +109,15 @@ impl ReplayBuffer {
         Self::with_sampling(capacity, obs_dim, Sampling::default())
     }
 
-    /// As [`ReplayBuffer::new`], drawing batches as `sampling` says.
+    /// As [`ReplayBuffer::new`], drawing batches as `sampling` says; the
+    /// capacity is rounded down to whole vector steps of `sampling.streams`.
     pub fn with_sampling(capacity: usize, obs_dim: usize, sampling: Sampling) -> Self {
+        let streams = sampling.streams.max(1);
+        assert!(
+            capacity >= streams,
+            "capacity {capacity} holds no vector step of {streams} envs"
+        );
+        let capacity = capacity - capacity % streams;
         Self {
             capacity,
             obs_dim,
@@ -123,7 +130,7 @@ impl ReplayBuffer {
             pos: 0,
             len: 0,
             priorities: sampling.priorities(capacity),
-            pending: n_step::Pending::new(sampling.n_step),
+            pending: vec![n_step::Pending::new(sampling.n_step); streams],
             sampling,
             scratch: Scratch::default(),
         }
@@ -154,7 +161,8 @@ impl ReplayBuffer {
         if let Some(p) = &mut self.priorities {
             p.clear(self.pos);
         }
-        for whole in self.pending.push(self.pos, t.episode_over) {
+        let stream = self.pos % self.pending.len();
+        for whole in self.pending[stream].push(self.pos, t.episode_over) {
             if let Some(p) = &mut self.priorities {
                 p.add(whole);
             }
@@ -187,11 +195,13 @@ impl ReplayBuffer {
         s.actions.clear();
         s.probabilities.clear();
         s.slots.clear();
-        let newest = (self.pos + self.capacity - 1) % self.capacity;
+        let streams = self.pending.len();
+        // The newest step of each env: the last vector step's slots.
+        let newest = |at: usize| (self.pos + self.capacity - 1 - at) % self.capacity < streams;
         // Until one window is whole (the first steps of the first episode),
         // the pending ones are drawn uniformly, their windows cut at the
         // newest step.
-        let wait = self.pending.len() < self.len;
+        let wait = self.pending.iter().map(n_step::Pending::len).sum::<usize>() < self.len;
         for j in 0..batch_size {
             let i = match (&self.priorities, wait) {
                 (Some(p), true) => {
@@ -203,7 +213,7 @@ impl ReplayBuffer {
                 (priorities, _) => {
                     let i = loop {
                         let i = rng.random_range(0..self.len);
-                        if !(wait && self.pending.contains(i)) {
+                        if !(wait && self.pending[i % streams].contains(i)) {
                             break i;
                         }
                     };
@@ -222,14 +232,14 @@ impl ReplayBuffer {
                 s.terminated.push(self.terminated[i]);
             } else {
                 let w = n_step::window(self.sampling.n_step, self.sampling.gamma, |k| {
-                    let at = (i + k) % self.capacity;
+                    let at = (i + k * streams) % self.capacity;
                     Step {
                         reward: self.rewards[at],
                         terminated: self.terminated[at] != 0.0,
-                        continues: !self.episode_over[at] && at != newest,
+                        continues: !self.episode_over[at] && !newest(at),
                     }
                 });
-                last = (i + w.last) % self.capacity;
+                last = (i + w.last * streams) % self.capacity;
                 s.rewards.push(w.reward);
                 s.terminated.push(if w.terminated { 1.0 } else { 0.0 });
                 s.discounts.push(self.sampling.gamma.powi(w.steps as i32) as f32);
@@ -360,12 +370,88 @@ mod tests {
         buf
     }
 
+    /// Two envs' steps interleaved slot by slot give each env the n-step
+    /// windows it would get alone: the same returns, bootstraps and
+    /// discounts, the same starts left out while their windows are not
+    /// whole, and never a window that mixes the two envs.
+    #[test]
+    fn interleaved_envs_keep_their_own_n_step_windows() {
+        let sampling = |streams| Sampling {
+            n_step: 3,
+            gamma: 0.5,
+            priority: None,
+            streams,
+        };
+        // Env e's step t: obs 100·e + t, reward 10·e + t + 1; env 0's
+        // episodes end at t = 4 (terminated) and 9 (truncated), env 1's at 6.
+        let ends = |e: usize, t: usize| match e {
+            0 => (t == 4, t == 4 || t == 9),
+            _ => (t == 6, t == 6),
+        };
+        let transition = |e: usize, t: usize, obs: &mut [f32; 2]| {
+            let (terminated, over) = ends(e, t);
+            obs[0] = (100 * e + t) as f32;
+            obs[1] = obs[0] + 0.5;
+            (10 * e + t + 1, terminated, over)
+        };
+        let mut both = ReplayBuffer::with_sampling(40, 1, sampling(2));
+        let mut alone = [
+            ReplayBuffer::with_sampling(20, 1, sampling(1)),
+            ReplayBuffer::with_sampling(20, 1, sampling(1)),
+        ];
+        for t in 0..12 {
+            for (e, single) in alone.iter_mut().enumerate() {
+                let mut obs = [0f32; 2];
+                let (reward, terminated, over) = transition(e, t, &mut obs);
+                let step = Transition {
+                    obs: &obs[..1],
+                    action: 0,
+                    reward: reward as f64,
+                    next_obs: &obs[1..],
+                    terminated,
+                    episode_over: over,
+                };
+                both.push(&step);
+                single.push(&step);
+            }
+        }
+        type Row = (u32, u32, bool, u32, u32);
+        let rows = |buf: &mut ReplayBuffer| -> std::collections::BTreeSet<Row> {
+            let batch = buf.sample(2000, &mut StdRng::seed_from_u64(3));
+            let v = |t: &Tensor| Vec::<f32>::try_from(&t.reshape([-1])).expect("f32");
+            let (obs, next, rewards, term) = (
+                v(&batch.obs),
+                v(&batch.next_obs),
+                v(&batch.rewards),
+                v(&batch.terminated),
+            );
+            let discounts = v(batch.discounts.as_ref().expect("n-step"));
+            (0..2000)
+                .map(|r| {
+                    let bits = |x: f32| (x * 8.0) as u32;
+                    (
+                        bits(obs[r]),
+                        bits(rewards[r]),
+                        term[r] == 1.0,
+                        bits(next[r]),
+                        bits(discounts[r]),
+                    )
+                })
+                .collect()
+        };
+        let mut expected = rows(&mut alone[0]);
+        expected.extend(rows(&mut alone[1]));
+        assert_eq!(rows(&mut both), expected);
+        assert!(expected.len() > 15, "most starts drawn ({})", expected.len());
+    }
+
     #[test]
     fn n_step_targets_equal_hand_computed_windows() {
         let sampling = Sampling {
             n_step: 3,
             gamma: 0.5,
             priority: None,
+            streams: 1,
         };
         // start t: (return, terminated, bootstrap state, m)
         let want = [
@@ -432,6 +518,7 @@ mod tests {
             n_step: 1,
             gamma: 0.99,
             priority: Some((0.6, 1e-6)),
+            streams: 1,
         };
         let mut buf = episodes(10, sampling);
         let mut rng = StdRng::seed_from_u64(5);

@@ -10,7 +10,7 @@ use super::{Outcome, open_log, status_line, write_plot};
 use crate::agent::DqnAgent;
 use crate::checkpoint::{self, Counters};
 use crate::config::Config;
-use crate::env::Env;
+use crate::env::VectorEnv;
 use crate::envs;
 use crate::error::{Error, Result};
 use crate::eval::greedy::{EvalEnv, FINAL_EVAL_SEED_OFFSET};
@@ -20,16 +20,17 @@ use crate::metrics::MetricsCsv;
 use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::model::{InitRng, QNetwork};
-use crate::replay::{Batch, FrameReplay, Replay, ReplayBuffer, Sampling, Transition};
+use crate::replay::{Batch, Replay, Transition};
 use crate::run_dir::RunDir;
 use crate::schedule;
-use crate::shaping::{Potential, Shaper};
+use crate::shaping::{Potential, Shaper, learnt_reward};
 
 /// Everything one run needs between two environment steps.
 pub struct DqnRun<'a> {
     cfg: &'a Config,
     run: &'a RunDir,
-    env: Box<dyn Env>,
+    /// The `num_envs` copies of the env, each with its episode under way.
+    envs: VectorEnv,
     agent: DqnAgent,
     /// The weights of the best greedy evaluation so far.
     best: QNetwork,
@@ -44,10 +45,11 @@ pub struct DqnRun<'a> {
     started: Instant,
     start_step: u64,
     wall_before: f64,
-    /// The episode under way.
-    obs: Vec<f32>,
-    episode_return: f64,
-    episode_length: u64,
+    /// This step's action per env, whether it explored, and (several envs)
+    /// their observations as rows of one forward.
+    actions: Vec<usize>,
+    exploring: Vec<bool>,
+    rows: Vec<f32>,
     /// Transitions in the buffer since this process started.
     collected: u64,
     epsilon: f64,
@@ -105,13 +107,17 @@ impl<'a> DqnRun<'a> {
         let counters = saved
             .as_ref()
             .map_or_else(Counters::default, |(_, _, c)| c.clone());
+        // Env i is seeded seed + i (CleanRL's), a resumed run's from its step on.
         let env_seed = cfg.common.seed.wrapping_add(counters.global_step);
-        let mut env = envs::make(cfg.common.env, env_seed, cfg.pixel_settings())?;
-        let (obs_dim, n_actions) = (env.observation_dim(), env.n_actions());
+        let copies = (0..cfg.dqn.num_envs as u64)
+            .map(|i| envs::make(cfg.common.env, env_seed.wrapping_add(i), cfg.pixel_settings()))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        let envs = VectorEnv::new(copies)?;
+        let (obs_dim, n_actions) = (envs.first().observation_dim(), envs.first().n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
         let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
-        let buffer = replay_for(cfg, obs_dim);
+        let buffer = Replay::for_config(cfg, obs_dim);
         let mut returns = Vec::new();
         let mut rng = StdRng::seed_from_u64(cfg.common.seed);
         let metrics = if let Some((path, state, _)) = &saved {
@@ -138,11 +144,10 @@ impl<'a> DqnRun<'a> {
             counters.global_step,
         )?;
         let start_step = counters.global_step;
-        let obs = env.reset()?;
         Ok(Self {
             cfg,
             run,
-            env,
+            envs,
             agent,
             best,
             buffer,
@@ -153,14 +158,14 @@ impl<'a> DqnRun<'a> {
             log,
             started,
             start_step,
-            obs,
-            episode_return: 0.0,
-            episode_length: 0,
+            actions: Vec::new(),
+            exploring: Vec::new(),
+            rows: Vec::new(),
             collected: 0,
             epsilon: cfg.exploration.start_e,
             last_step: false,
             last_td_loss: None,
-            next_log_step: next_multiple(start_step, cfg.log.log_frequency),
+            next_log_step: schedule::next_multiple(start_step, cfg.log.log_frequency),
             shaper: cfg.shaper(),
             saved_at: resume.then_some(start_step),
             eval_env: None,
@@ -204,60 +209,102 @@ impl<'a> DqnRun<'a> {
         self.finish(interrupted)
     }
 
-    /// One environment step: act ε-greedily (noisy nets: on fresh noise),
-    /// step the env, store the transition, learn every `train_frequency`
-    /// steps, sync the target every `target_network_frequency` steps.
+    /// One vector step (one env step with `num_envs = 1`): act ε-greedily
+    /// in every env (noisy nets: on fresh noise), step them, store their
+    /// transitions; learn `gradient_steps` for every multiple of
+    /// `train_frequency` env steps this step passed, sync the target for
+    /// every multiple of `target_network_frequency`.
     pub fn step(&mut self) -> Result<()> {
-        if self.cfg.rainbow.noisy {
-            self.agent.resample_acting_noise();
-            self.act(|agent, obs| Ok(agent.online.noisy_action(obs)))?;
-        } else {
-            self.act(|agent, obs| agent.greedy_action(obs))?;
-        }
-        if self.learning_due() {
-            for _ in 0..self.cfg.dqn.gradient_steps {
-                let batch = self.sample();
-                let stats = self.agent.update(&batch)?;
-                if self.cfg.rainbow.prioritized() {
-                    self.buffer.update_priorities(&batch.slots, &stats.errors()?);
-                }
-                self.record_update(&stats)?;
-                if interrupt::requested() {
-                    break;
-                }
+        self.agent.resample_acting_noise();
+        self.act()?;
+        let rounds = self.due(self.cfg.dqn.train_frequency);
+        'learning: for _ in 0..rounds * self.cfg.dqn.gradient_steps {
+            let batch = self.sample();
+            let stats = self.agent.update(&batch)?;
+            if self.cfg.rainbow.prioritized() {
+                self.buffer.update_priorities(&batch.slots, &stats.errors()?);
+            }
+            self.record_update(&stats)?;
+            if interrupt::requested() {
+                break 'learning;
             }
         }
-        if self.sync_due() {
+        for _ in 0..self.due(self.cfg.dqn.target_network_frequency) {
             self.agent.sync_target(self.cfg.dqn.tau);
         }
         self.end_step();
         Ok(())
     }
 
-    /// The first half of a step: ε-greedy action (`greedy` gives the online
-    /// net's choice for an observation, asked only when exploiting), the
-    /// env's step, the transition stored, the episode's end logged.
-    pub fn act(&mut self, greedy: impl FnOnce(&mut DqnAgent, &[f32]) -> Result<usize>) -> Result<()> {
-        let cfg = self.cfg;
-        self.counters.global_step += 1;
-        let global_step = self.counters.global_step;
-        self.epsilon = schedule::epsilon(cfg, global_step, self.log.episodes());
-        let action = if self.rng.random::<f64>() < self.epsilon {
-            self.rng.random_range(0..self.env.n_actions())
-        } else {
-            greedy(&mut self.agent, &self.obs)?
-        };
+    /// The first half of a step: the env steps counted, ε, every env's
+    /// action, then each env's step, its transition stored and its
+    /// episode's end logged.
+    fn act(&mut self) -> Result<()> {
+        let n = self.envs.len();
+        self.counters.global_step += n as u64;
+        self.epsilon = schedule::epsilon(self.cfg, self.counters.global_step, self.log.episodes());
+        self.choose_actions()?;
+        for i in 0..n {
+            self.step_env(i, self.actions[i])?;
+        }
+        Ok(())
+    }
 
+    /// Each env's ε-greedy action into `actions`: ε drawn env by env (a
+    /// random action where it explores); the others' greedy actions from
+    /// the online net (one forward over every env's observation when there
+    /// are several; the noisy net's own choice, env by env, for noisy nets).
+    fn choose_actions(&mut self) -> Result<()> {
+        let (n, n_actions) = (self.envs.len(), self.envs.first().n_actions());
+        self.exploring.clear();
+        self.actions.clear();
+        for _ in 0..n {
+            let explore = self.rng.random::<f64>() < self.epsilon;
+            self.exploring.push(explore);
+            self.actions.push(if explore {
+                self.rng.random_range(0..n_actions)
+            } else {
+                0
+            });
+        }
+        if self.exploring.iter().all(|&e| e) {
+            return Ok(());
+        }
+        let greedy = if self.cfg.rainbow.noisy {
+            (0..n)
+                .map(|i| self.agent.online.noisy_action(self.envs.observation(i)))
+                .collect()
+        } else if n == 1 {
+            vec![self.agent.greedy_action(self.envs.observation(0))?]
+        } else {
+            self.envs.observations_into(&mut self.rows);
+            let mut greedy = Vec::with_capacity(n);
+            self.agent.greedy_actions(&self.rows, n, &mut greedy)?;
+            greedy
+        };
+        for ((action, &explore), greedy) in self.actions.iter_mut().zip(&self.exploring).zip(greedy) {
+            if !explore {
+                *action = greedy;
+            }
+        }
+        Ok(())
+    }
+
+    /// Env `i`'s step with `action`: the transition stored (its reward
+    /// clipped or shaped where the config says), the env moved on, and an
+    /// episode that ended logged.
+    fn step_env(&mut self, i: usize, action: usize) -> Result<()> {
+        let cfg = self.cfg;
         let shaping = self.shaper.potential != Potential::None;
-        let state = if shaping { self.env.state() } else { Vec::new() };
-        let step = self.env.step(action)?;
+        let state = if shaping { self.envs.state(i) } else { Vec::new() };
+        let step = self.envs.step(i, action)?;
         let bonus = if shaping {
-            self.shaper.bonus(&state, &self.env.state(), step.terminated)
+            self.shaper.bonus(&state, &self.envs.state(i), step.terminated)
         } else {
             0.0
         };
         self.buffer.push(&Transition {
-            obs: &self.obs,
+            obs: self.envs.observation(i),
             action,
             reward: learnt_reward(step.reward, cfg.pixels.clip_rewards, bonus),
             next_obs: &step.obs,
@@ -265,41 +312,26 @@ impl<'a> DqnRun<'a> {
             episode_over: step.done(),
         });
         self.collected += 1;
-        self.episode_return += step.reward;
-        self.episode_length += 1;
-        if step.done() {
+        if let Some(episode) = self.envs.advance(i, step)? {
             let wall = self.wall();
-            let ended = (self.episode_return, self.episode_length);
-            if let Some(message) = self
-                .log
-                .record(global_step, ended.0, ended.1, self.epsilon, wall)?
+            let (step, epsilon) = (self.counters.global_step, self.epsilon);
+            if let Some(message) =
+                self.log
+                    .record(step, episode.episode_return, episode.length, epsilon, wall)?
             {
                 self.progress.note(&message);
             }
-            (self.episode_return, self.episode_length) = (0.0, 0);
-            self.obs = self.env.reset()?;
-        } else {
-            self.obs = step.obs;
         }
         Ok(())
     }
 
-    /// Whether this step trains (`gradient_steps` rounds).
-    pub fn learning_due(&self) -> bool {
-        self.collected > self.cfg.dqn.learning_starts
-            && self
-                .counters
-                .global_step
-                .is_multiple_of(self.cfg.dqn.train_frequency)
-    }
-
-    /// Whether this step syncs the target network.
-    pub fn sync_due(&self) -> bool {
-        self.collected > self.cfg.dqn.learning_starts
-            && self
-                .counters
-                .global_step
-                .is_multiple_of(self.cfg.dqn.target_network_frequency)
+    /// How many multiples of `every` env steps the last vector step passed
+    /// (with one env: 1 on a multiple, else 0), once learning has started.
+    fn due(&self, every: u64) -> u64 {
+        if self.collected <= self.cfg.dqn.learning_starts {
+            return 0;
+        }
+        schedule::passed(self.counters.global_step, self.envs.len() as u64, every)
     }
 
     /// A minibatch from this run's replay, with this run's generator (the
@@ -314,9 +346,9 @@ impl<'a> DqnRun<'a> {
     }
 
     /// The step's end: whether it was the last one.
-    pub fn end_step(&mut self) {
+    fn end_step(&mut self) {
         let cfg = self.cfg;
-        self.last_step = self.counters.global_step == cfg.common.total_timesteps
+        self.last_step = self.counters.global_step >= cfg.common.total_timesteps
             || (cfg.common.early_stop && self.log.solved_at.is_some());
     }
 
@@ -331,7 +363,7 @@ impl<'a> DqnRun<'a> {
     pub fn record_update(&mut self, stats: &crate::agent::dqn::UpdateStats) -> Result<()> {
         let global_step = self.counters.global_step;
         if self.log_due() {
-            self.next_log_step = next_multiple(global_step, self.cfg.log.log_frequency);
+            self.next_log_step = schedule::next_multiple(global_step, self.cfg.log.log_frequency);
             let td_loss = stats.td_loss();
             if !td_loss.is_finite() {
                 return Err(self.diverged(&format!("the TD loss is {td_loss}")));
@@ -358,11 +390,6 @@ impl<'a> DqnRun<'a> {
     /// The agent's update path, as the run's first line names it.
     pub fn update_path(&self) -> &str {
         self.agent.update_path()
-    }
-
-    /// The observation the next action is taken on.
-    pub fn observation(&self) -> &[f32] {
-        &self.obs
     }
 
     /// The error that stops a run whose numbers stopped being finite; the
@@ -395,7 +422,10 @@ impl<'a> DqnRun<'a> {
     /// start states of their own; the best weights so far are kept.
     pub fn evaluate_if_due(&mut self) -> Result<()> {
         let (cfg, step) = (self.cfg, self.counters.global_step);
-        if cfg.eval.eval_frequency == 0 || !(step.is_multiple_of(cfg.eval.eval_frequency) || self.last_step) {
+        let n = self.envs.len() as u64;
+        if cfg.eval.eval_frequency == 0
+            || !(schedule::passed(step, n, cfg.eval.eval_frequency) > 0 || self.last_step)
+        {
             return Ok(());
         }
         if !self.agent.online.is_finite() {
@@ -433,11 +463,8 @@ impl<'a> DqnRun<'a> {
 
     /// Every `checkpoint_frequency` steps: latest weights, resume state, rewards.png.
     pub fn checkpoint_if_due(&mut self) -> Result<()> {
-        if self
-            .counters
-            .global_step
-            .is_multiple_of(self.cfg.log.checkpoint_frequency)
-        {
+        let n = self.envs.len() as u64;
+        if schedule::passed(self.counters.global_step, n, self.cfg.log.checkpoint_frequency) > 0 {
             self.save_state()?;
         }
         Ok(())
@@ -563,48 +590,49 @@ impl<'a> DqnRun<'a> {
     }
 }
 
-/// The replay `cfg` asks for: frames for a pixel env (shifted where
-/// `augment_shift` says), vectors of `obs_dim` otherwise.
-fn replay_for(cfg: &Config, obs_dim: usize) -> Replay {
-    let sampling = Sampling::from_config(cfg);
-    let p = &cfg.pixels;
-    if cfg.common.env.is_pixels() {
-        let frame = p.frame_size * p.width();
-        Replay::Frames(
-            FrameReplay::with_sampling(cfg.dqn.buffer_size, p.frame_stack, frame, sampling)
-                .with_shift((p.width(), p.frame_size), p.augment_shift),
-        )
-    } else {
-        Replay::Vectors(ReplayBuffer::with_sampling(
-            cfg.dqn.buffer_size,
-            obs_dim,
-            sampling,
-        ))
-    }
-}
-
-/// The first multiple of `every` after `step`.
-fn next_multiple(step: u64, every: u64) -> u64 {
-    (step / every + 1) * every
-}
-
-/// The reward the learner stores: the env's, clipped to its sign when
-/// `clip` (the Atari DQN's rule), plus the shaping term. Reported returns
-/// are the env's, unclipped and unshaped.
-fn learnt_reward(reward: f64, clip: bool, shaping_bonus: f64) -> f64 {
-    let reward = match clip {
-        false => reward,
-        true if reward > 0.0 => 1.0,
-        true if reward < 0.0 => -1.0,
-        true => 0.0,
-    };
-    reward + shaping_bonus
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::metrics::progress::Verbosity;
+
+    /// Four envs: a vector step counts four env steps, stores four
+    /// transitions, and the budget ends on the first vector step that
+    /// reaches it; every env's episodes are logged.
+    #[test]
+    fn a_vector_step_counts_and_stores_every_env() {
+        let set: Vec<String> = [
+            "num_envs=4",
+            "total_timesteps=402",
+            "learning_starts=100",
+            "eval_frequency=0",
+            "tensorboard=false",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let cfg = crate::config::load(None, &set).expect("config");
+        let dir = std::env::temp_dir().join(format!("trainer-dqnrun-vector-{}", std::process::id()));
+        let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
+        let mut dqn = DqnRun::new(&cfg, &run, Verbosity::Quiet).expect("run");
+        dqn.step().expect("step");
+        assert_eq!((dqn.counters.global_step, dqn.collected), (4, 4));
+        while !dqn.finished() {
+            dqn.step().expect("step");
+        }
+        assert_eq!(dqn.counters.global_step, 404, "101 vector steps reach 402");
+        let Replay::Vectors(buffer) = &dqn.buffer else {
+            panic!("vector replay")
+        };
+        assert_eq!(buffer.len(), 404);
+        // CartPole pays 1 a step: the episodes' returns are their lengths.
+        let steps: f64 = dqn.log.returns.iter().sum();
+        assert!(
+            dqn.log.episodes() >= 4 && steps <= 404.0,
+            "{} episodes, {steps} steps",
+            dqn.log.episodes()
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn shaping_reaches_the_stored_reward_and_max_episodes_ends_the_run() {
@@ -622,9 +650,9 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("trainer-dqnrun-{}", std::process::id()));
         let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
         let mut dqn = DqnRun::new(&cfg, &run, Verbosity::Quiet).expect("run");
-        let before = dqn.env.state();
+        let before = dqn.envs.state(0);
         dqn.step().expect("step");
-        let after = dqn.env.state();
+        let after = dqn.envs.state(0);
         let bonus = dqn.shaper.bonus(&before, &after, false);
         assert!(bonus.abs() > 1e-6, "the angle potential moved");
         let stored = dqn.buffer.sample(1, 1.0, &mut dqn.rng).rewards.double_value(&[0]);
@@ -682,14 +710,5 @@ mod tests {
         );
         assert!(!plain.obs.equal(&shifted.obs), "the states are shifted");
         assert!(!plain.next_obs.equal(&shifted.next_obs), "the next states too");
-    }
-
-    #[test]
-    fn the_learnt_reward_is_clipped_to_its_sign_and_shaped() {
-        assert_eq!(learnt_reward(2.0, true, 0.0), 1.0);
-        assert_eq!(learnt_reward(-3.5, true, 0.0), -1.0);
-        assert_eq!(learnt_reward(0.0, true, 0.0), 0.0);
-        assert_eq!(learnt_reward(2.0, false, 0.0), 2.0);
-        assert_eq!(learnt_reward(-1.0, false, 0.25), -0.75);
     }
 }
