@@ -133,7 +133,9 @@ fn a_group_trains_every_seed_as_alone_and_reports_over_them() {
     assert!(
         table.starts_with("| | g | g |")
             && table.contains("| final greedy score, IQM |")
-            && table.contains("| P(run beats a run of g) [95 % CI] | - | 0.50 ["),
+            // Three seeds: values, and no interval (fewer than 5 seeds).
+            && table.contains("| P(run beats a run of g) [95 % CI] | - | 0.50 (no interval: 3 seeds) |")
+            && table.contains("(no interval: 3 seeds) |"),
         "{table}"
     );
     assert!(image::open(&plot).is_ok());

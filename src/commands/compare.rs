@@ -115,7 +115,11 @@ fn table(columns: &[(String, report::Summary)]) -> String {
                 _ => {
                     let p =
                         stats::bootstrap_pair(&s.final_scores(), &base, stats::probability_of_improvement);
-                    format!(" {:.2} [{:.2}, {:.2}] |", p.value, p.low, p.high)
+                    let seeds = s.seeds.len().min(base.len());
+                    match seeds >= stats::MIN_SEEDS_FOR_AN_INTERVAL {
+                        true => format!(" {:.2} [{:.2}, {:.2}] |", p.value, p.low, p.high),
+                        false => format!(" {:.2} (no interval: {seeds} seeds) |", p.value),
+                    }
                 }
             };
         }
@@ -132,7 +136,7 @@ fn table(columns: &[(String, report::Summary)]) -> String {
                 let m = &s.metrics[i];
                 out += &format!(
                     " {} |",
-                    report::interval(if pick == 0 { &m.iqm } else { &m.mean })
+                    report::shown(if pick == 0 { &m.iqm } else { &m.mean }, m.seeds)
                 );
             }
             out += "\n";

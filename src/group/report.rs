@@ -229,12 +229,8 @@ impl Summary {
         }
         out += "| metric | IQM [95 % CI] | mean [95 % CI] |\n|---|---|---|\n";
         for m in &self.metrics {
-            let shown = |e: &Estimate| match m.seeds >= stats::MIN_SEEDS_FOR_AN_INTERVAL {
-                true => interval(e),
-                false if m.seeds == 0 => "- (no seed)".to_string(),
-                false => format!("{:.1} (no interval: {} seeds)", e.value, m.seeds),
-            };
-            out += &format!("| {} | {} | {} |\n", m.name, shown(&m.iqm), shown(&m.mean));
+            let (iqm, mean) = (shown(&m.iqm, m.seeds), shown(&m.mean, m.seeds));
+            out += &format!("| {} | {} | {} |\n", m.name, iqm, mean);
         }
         out += &format!(
             "\n(episodes and steps to solved are over the {} seeds that solved only)\n\n",
@@ -271,6 +267,16 @@ impl Summary {
 }
 
 /// `500.0 [480.2, 500.0]` (`-` for a metric over no seed).
+/// An estimate over `seeds` seeds as a table shows it: with its interval
+/// from `MIN_SEEDS_FOR_AN_INTERVAL` seeds on, else the value alone and why.
+pub fn shown(e: &Estimate, seeds: usize) -> String {
+    match seeds >= stats::MIN_SEEDS_FOR_AN_INTERVAL {
+        true => interval(e),
+        false if seeds == 0 => "- (no seed)".to_string(),
+        false => format!("{:.1} (no interval: {seeds} seeds)", e.value),
+    }
+}
+
 pub fn interval(e: &Estimate) -> String {
     if e.value.is_nan() {
         return "-".to_string();
