@@ -595,23 +595,25 @@ mod tests {
     use super::*;
     use crate::metrics::progress::Verbosity;
 
+    /// The default config with `set` (no evaluations, no event files) and a
+    /// run folder path of its own for test `name`.
+    fn config_and_folder(set: &[&str], name: &str) -> (Config, std::path::PathBuf) {
+        let mut overrides: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        overrides.extend(["eval_frequency=0".to_string(), "tensorboard=false".to_string()]);
+        let cfg = crate::config::load(None, &overrides).expect("config");
+        let dir = std::env::temp_dir().join(format!("trainer-dqnrun-{name}-{}", std::process::id()));
+        (cfg, dir)
+    }
+
     /// Four envs: a vector step counts four env steps, stores four
     /// transitions, and the budget ends on the first vector step that
     /// reaches it; every env's episodes are logged.
     #[test]
     fn a_vector_step_counts_and_stores_every_env() {
-        let set: Vec<String> = [
-            "num_envs=4",
-            "total_timesteps=402",
-            "learning_starts=100",
-            "eval_frequency=0",
-            "tensorboard=false",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        let cfg = crate::config::load(None, &set).expect("config");
-        let dir = std::env::temp_dir().join(format!("trainer-dqnrun-vector-{}", std::process::id()));
+        let (cfg, dir) = config_and_folder(
+            &["num_envs=4", "total_timesteps=402", "learning_starts=100"],
+            "vector",
+        );
         let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
         let mut dqn = DqnRun::new(&cfg, &run, Verbosity::Quiet).expect("run");
         dqn.step().expect("step");
@@ -636,18 +638,8 @@ mod tests {
 
     #[test]
     fn shaping_reaches_the_stored_reward_and_max_episodes_ends_the_run() {
-        let set: Vec<String> = [
-            "shaping=angle",
-            "shaping_scale=2",
-            "max_episodes=3",
-            "eval_frequency=0",
-            "tensorboard=false",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        let cfg = crate::config::load(None, &set).expect("config");
-        let dir = std::env::temp_dir().join(format!("trainer-dqnrun-{}", std::process::id()));
+        let (cfg, dir) =
+            config_and_folder(&["shaping=angle", "shaping_scale=2", "max_episodes=3"], "shaping");
         let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
         let mut dqn = DqnRun::new(&cfg, &run, Verbosity::Quiet).expect("run");
         let before = dqn.envs.state(0);
@@ -677,21 +669,17 @@ mod tests {
     #[test]
     fn augment_shift_shifts_the_sampled_frames() {
         let batch_of = |shift: usize| {
-            let set: Vec<String> = [
+            let augment = format!("augment_shift={shift}");
+            let set = [
                 "env=cartpole-pixels",
                 "network=cnn2013",
                 "frame_size=36",
                 "frame_width=44",
                 "learning_starts=1000",
                 "total_timesteps=2000",
-                "tensorboard=false",
-                &format!("augment_shift={shift}"),
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-            let cfg = crate::config::load(None, &set).expect("config");
-            let dir = std::env::temp_dir().join(format!("trainer-shift-{shift}-{}", std::process::id()));
+                &augment,
+            ];
+            let (cfg, dir) = config_and_folder(&set, &format!("shift-{shift}"));
             let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
             let mut dqn = DqnRun::new(&cfg, &run, Verbosity::Quiet).expect("run");
             for _ in 0..200 {
