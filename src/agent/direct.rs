@@ -442,6 +442,10 @@ impl DirectUpdate {
     /// product a layer, as the update's), then each row's first largest Q.
     pub fn greedy_actions(&mut self, rows: &[f32], n: usize, actions: &mut Vec<usize>) -> Result<()> {
         let (obs_dim, n_actions) = (self.widths[0], self.widths[self.widths.len() - 1]);
+        actions.clear();
+        if n == 0 {
+            return Ok(());
+        }
         if rows.len() != n * obs_dim
             || n.saturating_mul(self.widths.iter().copied().max().unwrap_or(0)) > c_int::MAX as usize
         {
@@ -456,7 +460,6 @@ impl DirectUpdate {
         input[0].as_mut_slice().copy_from_slice(rows);
         forward(self.blas, &online, &self.widths, input[0].as_slice(), outs, n);
         let q = outs[outs.len() - 1].as_slice();
-        actions.clear();
         actions.extend(q.chunks_exact(n_actions).map(first_argmax));
         Ok(())
     }

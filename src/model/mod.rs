@@ -405,6 +405,9 @@ impl QNetwork {
     /// The greedy action of each of `n` observations (`rows`, one after
     /// another), from one forward of all of them.
     pub fn greedy_actions(&self, rows: &[f32], n: usize) -> Vec<usize> {
+        if n == 0 {
+            return Vec::new();
+        }
         tch::no_grad(|| {
             let device = self.vs.device();
             let input = Tensor::from_slice(rows).view([n as i64, -1]).to_device(device);
@@ -416,10 +419,7 @@ impl QNetwork {
             let len = q.numel();
             let mut values = vec![0f32; len];
             q.copy_data(&mut values, len);
-            values
-                .chunks_exact(values.len() / n.max(1))
-                .map(first_argmax)
-                .collect()
+            values.chunks_exact(values.len() / n).map(first_argmax).collect()
         })
     }
 

@@ -46,10 +46,11 @@ pub struct DqnRun<'a> {
     start_step: u64,
     wall_before: f64,
     /// This step's action per env, whether it explored, and (several envs)
-    /// their observations as rows of one forward.
+    /// their observations as rows of one forward and its greedy actions.
     actions: Vec<usize>,
     exploring: Vec<bool>,
     rows: Vec<f32>,
+    greedy: Vec<usize>,
     /// Transitions in the buffer since this process started.
     collected: u64,
     epsilon: f64,
@@ -161,6 +162,7 @@ impl<'a> DqnRun<'a> {
             actions: Vec::new(),
             exploring: Vec::new(),
             rows: Vec::new(),
+            greedy: Vec::new(),
             collected: 0,
             epsilon: cfg.exploration.start_e,
             last_step: false,
@@ -270,21 +272,17 @@ impl<'a> DqnRun<'a> {
         if self.exploring.iter().all(|&e| e) {
             return Ok(());
         }
-        let greedy = if self.cfg.rainbow.noisy {
-            (0..n)
-                .map(|i| self.agent.online.noisy_action(self.envs.observation(i)))
-                .collect()
+        if self.cfg.rainbow.noisy {
+            for i in (0..n).filter(|&i| !self.exploring[i]) {
+                self.actions[i] = self.agent.online.noisy_action(self.envs.observation(i));
+            }
         } else if n == 1 {
-            vec![self.agent.greedy_action(self.envs.observation(0))?]
+            self.actions[0] = self.agent.greedy_action(self.envs.observation(0))?;
         } else {
             self.envs.observations_into(&mut self.rows);
-            let mut greedy = Vec::with_capacity(n);
-            self.agent.greedy_actions(&self.rows, n, &mut greedy)?;
-            greedy
-        };
-        for ((action, &explore), greedy) in self.actions.iter_mut().zip(&self.exploring).zip(greedy) {
-            if !explore {
-                *action = greedy;
+            self.agent.greedy_actions(&self.rows, n, &mut self.greedy)?;
+            for i in (0..n).filter(|&i| !self.exploring[i]) {
+                self.actions[i] = self.greedy[i];
             }
         }
         Ok(())
