@@ -5,8 +5,13 @@
 //! update of each conv net on a batch of 32 stacked frames and per
 //! `cartpole-pixels` step (draw, grey, shrink, stack); and what each DQN
 //! extension costs per update (sampling, update, priority update) against
-//! plain DDQN, and prioritised sampling alone at capacity 100 000.
-//! `cargo bench --bench hot_path`.
+//! plain DDQN, and prioritised sampling alone at capacity 100 000; for
+//! PQN (`configs/cartpole_pqn.toml`: a 120-84 LayerNorm MLP, RAdam), the
+//! greedy actions of its 4 envs, a minibatch update of 128 and the
+//! bootstrap values of a 512-step rollout, on both paths.
+//! `cargo bench --bench hot_path` runs every section; naming some runs
+//! those alone (`cargo bench --bench hot_path -- pqn`; the sections are
+//! `dqn`, `extensions`, `pqn`, `pixels`, `env`).
 //! Each figure is the median of 5 timed rounds after one warm-up round.
 
 use rand::SeedableRng;
@@ -33,6 +38,27 @@ fn main() {
     // As `trainer train` runs: denormals flushed, one libtorch thread.
     trainer::float_mode::flush_denormals();
     tch::set_num_threads(1);
+    let named: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let wanted = |section: &str| named.is_empty() || named.iter().any(|n| n == section);
+    if wanted("dqn") {
+        dqn();
+    }
+    if wanted("extensions") {
+        extensions();
+    }
+    if wanted("pqn") {
+        pqn();
+    }
+    if wanted("pixels") {
+        conv_updates();
+    }
+    if wanted("env") {
+        env_steps();
+    }
+}
+
+/// The DDQN update on both paths, sampling, and acting, for both MLPs.
+fn dqn() {
     let mut buffer = filled_buffer(20_000);
     let mut rng = StdRng::seed_from_u64(0);
     for hidden in ["[16, 64, 16]", "[256, 256]"] {
@@ -89,8 +115,10 @@ fn main() {
         });
         println!("  greedy actions of 10 observations (num_envs = 10), one forward: {batch_us:.2} µs");
     }
-    extensions();
-    conv_updates();
+}
+
+/// CartPole's raw step.
+fn env_steps() {
     let mut env = envs::make(envs::EnvId::CartPole, 0, pixels::PixelSettings::default()).expect("builds");
     env.reset().expect("reset");
     let mut i = 0usize;
@@ -147,6 +175,41 @@ fn matmul_floor(hidden: &[i64], b: i64) -> f64 {
             }
         })
     })
+}
+
+/// PQN's pieces on the direct path (`agent::norm_mlp`) and on autograd.
+fn pqn() {
+    use trainer::agent::pqn::{Minibatch, PqnAgent};
+    let base = include_str!("../configs/cartpole_pqn.toml");
+    let mut rng = InitRng::new(5);
+    let rollout: Vec<f32> = (0..512 * 4).map(|_| rng.uniform(-1.0, 1.0)).collect();
+    let actions: Vec<i64> = (0..128).map(|i| i % 2).collect();
+    let returns: Vec<f32> = (0..128).map(|_| rng.uniform(0.0, 50.0)).collect();
+    let timed = |update: &str| {
+        let cfg = config::load_or(None, base, &[format!("update={update}")]).expect("config");
+        let mut agent = PqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent");
+        let mut greedy = Vec::new();
+        let act = median_us(20_000, || {
+            agent.greedy_actions(&rollout[..16], 4, &mut greedy).expect("act");
+        });
+        let batch = Minibatch {
+            obs: &rollout[..128 * 4],
+            actions: &actions,
+            returns: &returns,
+        };
+        let learn = median_us(2000, || {
+            agent.learn(&batch, false).expect("learn");
+        });
+        let bootstrap = median_us(2000, || {
+            std::hint::black_box(agent.max_q(&rollout, 512).expect("max q"));
+        });
+        (act, learn, bootstrap, agent.path_name().to_string())
+    };
+    let (direct, autograd) = (timed("auto"), timed("autograd"));
+    println!(
+        "pqn, net [120, 84] with layer norm ({} against {}): greedy actions of 4 envs {:.2} µs ({:.2}); minibatch update of 128 with RAdam {:.1} µs ({:.1}); bootstrap values of 512 rows {:.1} µs ({:.1})",
+        direct.3, autograd.3, direct.0, autograd.0, direct.1, autograd.1, direct.2, autograd.2
+    );
 }
 
 /// µs per training step of each DQN extension on the default CartPole

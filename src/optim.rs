@@ -1,5 +1,5 @@
-//! Adam and RMSProp written out over tensors, with PyTorch's exact update
-//! rules and defaults, so that their state (moments, step count) can be
+//! Adam, RAdam and RMSProp written out over tensors, with PyTorch's exact
+//! update rules and defaults, so that their state (moments, step count) can be
 //! saved in a checkpoint and a resumed run continues where it stopped.
 //! tch's built-in optimisers keep that state inside C++ where it cannot be
 //! read back.
@@ -7,6 +7,10 @@
 //! ```text
 //! Adam:    m ← β1 m + (1 − β1) g;  v ← β2 v + (1 − β2) g²
 //!          θ ← θ − lr · (m / (1 − β1ᵗ)) / (√(v / (1 − β2ᵗ)) + ε)
+//! RAdam:   m, v as Adam;  ρ∞ = 2 / (1 − β2) − 1,  ρₜ = ρ∞ − 2t β2ᵗ / (1 − β2ᵗ)
+//!          ρₜ > 5: θ ← θ − lr · r · (m / (1 − β1ᵗ)) · √(1 − β2ᵗ) / (√v + ε),
+//!                  r = √((ρₜ − 4)(ρₜ − 2) ρ∞ / ((ρ∞ − 4)(ρ∞ − 2) ρₜ))
+//!          else:   θ ← θ − lr · m / (1 − β1ᵗ)
 //! RMSProp: s ← α s + (1 − α) g²;   θ ← θ − lr · g / (√s + ε)
 //! ```
 
@@ -84,6 +88,11 @@ impl Optimizer {
     pub fn with_adam_eps(mut self, eps: f64) -> Self {
         self.adam_eps = eps;
         self
+    }
+
+    /// Sets the learning rate of the next steps (PQN anneals it).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
     }
 
     /// The number of values this optimiser's parameters hold.
@@ -196,6 +205,25 @@ impl Optimizer {
                 let denom = (self.v.sqrt() / bias2.sqrt()) + self.adam_eps;
                 let _ = self.flat.addcdiv_(&self.m.g_mul_scalar(-self.lr / bias1), &denom);
             }
+            OptimizerKind::Radam => {
+                let _ = self.m.lerp_(&g, 1.0 - BETA1);
+                let _ = self
+                    .v
+                    .g_mul_scalar_(BETA2)
+                    .addcmul_(&g, &g.g_mul_scalar(1.0 - BETA2));
+                let bias1 = 1.0 - BETA1.powi(t);
+                match fused::radam_rectifier(t, BETA2) {
+                    Some(r) => {
+                        let bias2 = 1.0 - BETA2.powi(t);
+                        let denom = self.v.sqrt() + self.adam_eps;
+                        let step = -self.lr * r * bias2.sqrt() / bias1;
+                        let _ = self.flat.addcdiv_(&self.m.g_mul_scalar(step), &denom);
+                    }
+                    None => {
+                        let _ = self.flat.g_add_(&self.m.g_mul_scalar(-self.lr / bias1));
+                    }
+                }
+            }
             OptimizerKind::Rmsprop => {
                 let _ = self
                     .v
@@ -246,6 +274,25 @@ impl Optimizer {
             OptimizerKind::Adam => {
                 let constants =
                     fused::AdamConstants::at_step(self.count as i32, self.lr, BETA1, BETA2, self.adam_eps);
+                fused::adam(theta, m, v, g, constants);
+            }
+            OptimizerKind::Radam => {
+                let t = self.count as i32;
+                let bias1 = 1.0 - BETA1.powi(t);
+                let constants = match fused::radam_rectifier(t, BETA2) {
+                    // Adam's loop with RAdam's step size: a = lr r √(1 − β2ᵗ) / (1 − β1ᵗ), b = ε.
+                    Some(r) => fused::AdamConstants {
+                        beta1: BETA1 as f32,
+                        beta2: BETA2 as f32,
+                        step_size: (self.lr * r * (1.0 - BETA2.powi(t)).sqrt() / bias1) as f32,
+                        eps: self.adam_eps as f32,
+                    },
+                    None => {
+                        let step = (self.lr / bias1) as f32;
+                        fused::momentum(theta, m, v, g, BETA1 as f32, BETA2 as f32, step);
+                        return true;
+                    }
+                };
                 fused::adam(theta, m, v, g, constants);
             }
             OptimizerKind::Rmsprop => {
@@ -353,6 +400,18 @@ pub mod fused {
         }
     }
 
+    /// RAdam's rectifier r at step `t` (1 for the first) when its variance
+    /// estimate is tractable (ρₜ > 5); `None` for the first steps, which
+    /// take an unadapted momentum step.
+    pub fn radam_rectifier(t: i32, beta2: f64) -> Option<f64> {
+        let rho_inf = 2.0 / (1.0 - beta2) - 1.0;
+        let beta2_t = beta2.powi(t);
+        let rho_t = rho_inf - 2.0 * f64::from(t) * beta2_t / (1.0 - beta2_t);
+        (rho_t > 5.0).then(|| {
+            ((rho_t - 4.0) * (rho_t - 2.0) * rho_inf / ((rho_inf - 4.0) * (rho_inf - 2.0) * rho_t)).sqrt()
+        })
+    }
+
     /// The widest vectors the loops may use: what the CPU has, capped by
     /// `TRAINER_SIMD` (`avx2` or `baseline`), which lets a machine with
     /// AVX-512 run the code a narrower one runs (`scripts/test` does).
@@ -445,6 +504,17 @@ pub mod fused {
                 *m += (1.0 - c.beta1) * (g - *m);
                 *v = c.beta2 * *v + (1.0 - c.beta2) * g * g;
                 *p -= c.step_size * *m / (v.sqrt() + c.eps);
+            }
+        }
+    }
+
+    widest_vectors! {
+        /// Adam's moments, then θ ← θ − step · m: RAdam's first steps.
+        pub fn momentum(theta: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], beta1: f32, beta2: f32, step: f32) -> () {
+            for (((p, m), v), &g) in theta.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+                *m += (1.0 - beta1) * (g - *m);
+                *v = beta2 * *v + (1.0 - beta2) * g * g;
+                *p -= step * *m;
             }
         }
     }
@@ -567,6 +637,7 @@ mod tests {
         let mut theirs = match kind {
             OptimizerKind::Adam => nn::Adam::default().build(&vs_b, 0.01),
             OptimizerKind::Rmsprop => nn::RmsProp::default().build(&vs_b, 0.01),
+            OptimizerKind::Radam => panic!("tch has no RAdam; radam_takes_torchs_recorded_steps checks ours"),
         }
         .expect("optimiser");
         let x = Tensor::from_slice(&[0.5f32, -1.0, 2.0, 1.0, 0.0, -0.5]).view([2, 3]);
@@ -597,6 +668,58 @@ mod tests {
         matches_builtin(OptimizerKind::Rmsprop);
     }
 
+    /// `tests/fixtures/record_radam.py` ran `torch.optim.RAdam` (lr 0.01,
+    /// its defaults otherwise) on four parameters for 12 steps of set
+    /// gradients, the first five before its rectifier switches on: both
+    /// our paths take the same steps, to f32 noise.
+    #[test]
+    fn radam_takes_torchs_recorded_steps() {
+        let fixture: serde_json::Value =
+            serde_json::from_str(include_str!("../tests/fixtures/radam_steps.json")).expect("fixture");
+        let floats = |v: &serde_json::Value| -> Vec<f32> {
+            v.as_array()
+                .expect("list")
+                .iter()
+                .map(|x| x.as_f64().expect("number") as f32)
+                .collect()
+        };
+        let start = floats(&fixture["params"]);
+        let grads: Vec<Vec<f32>> = fixture["grads"]
+            .as_array()
+            .expect("grads")
+            .iter()
+            .map(floats)
+            .collect();
+        let after: Vec<Vec<f32>> = fixture["after"]
+            .as_array()
+            .expect("after")
+            .iter()
+            .map(floats)
+            .collect();
+        let lr = fixture["lr"].as_f64().expect("lr");
+        for fused_loop in [true, false] {
+            let p = Tensor::from_slice(&start).set_requires_grad(true);
+            let mut opt = Optimizer::new(OptimizerKind::Radam, lr, vec![("p".to_string(), p)]);
+            for (t, (g, want)) in grads.iter().zip(&after).enumerate() {
+                tch::no_grad(|| opt.grad.copy_(&Tensor::from_slice(g)));
+                opt.count += 1;
+                tch::no_grad(|| match fused_loop {
+                    true => assert!(opt.apply_fused(0.0)),
+                    false => opt.apply_tensors(0.0),
+                });
+                let got = Vec::<f32>::try_from(&opt.flat).expect("values");
+                for (a, b) in got.iter().zip(want) {
+                    assert!(
+                        (a - b).abs() <= 1e-6 + 1e-5 * b.abs(),
+                        "step {}: {got:?} against torch's {want:?}",
+                        t + 1
+                    );
+                }
+            }
+        }
+        assert!(fused::radam_rectifier(5, 0.999).is_none() && fused::radam_rectifier(6, 0.999).is_some());
+    }
+
     #[test]
     fn the_tensor_path_steps_as_the_fused_loop_does() {
         // The tensor path runs where the fused loop cannot (CUDA); on the CPU
@@ -604,6 +727,7 @@ mod tests {
         for (kind, clip) in [
             (OptimizerKind::Adam, 0.0),
             (OptimizerKind::Adam, 0.3),
+            (OptimizerKind::Radam, 0.3),
             (OptimizerKind::Rmsprop, 0.3),
         ] {
             let params = || {

@@ -163,7 +163,7 @@ fn bad_input_is_one_line_exit_two_and_no_panic() {
                 "--set",
                 "buffer_size=10",
             ],
-            "buffer_size applies to dqn, ddqn and rainbow, not algo = 'qlearning'",
+            "buffer_size applies to dqn, ddqn, rainbow and pqn, not algo = 'qlearning'",
         ),
         (
             vec!["train", "--set", "learning_rate=1e309"],

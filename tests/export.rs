@@ -188,6 +188,31 @@ fn rainbow_noisy_c51_exports_on_its_mean_weights() {
     );
 }
 
+/// PQN's nets: LayerNorm after each hidden layer of the MLP, and after
+/// each conv (over its channels) and the hidden dense layer of a conv net.
+#[test]
+fn layer_norm_nets_export() {
+    let pqn = [
+        "algo=pqn",
+        "layer_norm=true",
+        "weight_init=orthogonal",
+        "optimizer=radam",
+        "num_envs=4",
+        "num_steps=32",
+    ];
+    let with = |more: &[&'static str]| -> Vec<&'static str> { pqn.iter().chain(more).copied().collect() };
+    exported_network_acts_as_trainer(
+        "pqn-mlp",
+        "cartpole",
+        &with(&["hidden=[120, 84]", "total_timesteps=4096", "eval_frequency=2048"]),
+    );
+    exported_network_acts_as_trainer(
+        "pqn-conv",
+        "catch-pixels",
+        &with(&["total_timesteps=1024", "eval_frequency=512"]),
+    );
+}
+
 #[test]
 fn conv_nets_export() {
     exported_network_acts_as_trainer(

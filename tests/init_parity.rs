@@ -57,6 +57,9 @@ fn libtorch_built(arch: &Architecture, n_actions: i64, seed: i64) -> nn::VarStor
     let gain = |init| match init {
         WeightInit::Pytorch => NonLinearity::ExplicitGain(0.577_350_269_189_625_8),
         WeightInit::Kaiming => NonLinearity::ReLU,
+        WeightInit::Orthogonal => {
+            unreachable!("orthogonal weights are checked by their Gram matrices (model::init)")
+        }
     };
     let kaiming = |init| nn::Init::Kaiming {
         dist: NormalOrUniform::Uniform,

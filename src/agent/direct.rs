@@ -148,7 +148,7 @@ struct Layer {
 }
 
 /// The values of a contiguous CPU f32 tensor, in place.
-fn f32s(t: &Tensor) -> Option<&[f32]> {
+pub(super) fn f32s(t: &Tensor) -> Option<&[f32]> {
     if t.device() != tch::Device::Cpu || t.kind() != Kind::Float || !t.is_contiguous() {
         return None;
     }
@@ -169,7 +169,7 @@ fn f32s(t: &Tensor) -> Option<&[f32]> {
 /// optimiser's own gradient buffer, which nothing else reads or writes
 /// during an update.
 #[allow(clippy::mut_from_ref)]
-unsafe fn f32s_mut(t: &Tensor) -> Option<&mut [f32]> {
+pub(super) unsafe fn f32s_mut(t: &Tensor) -> Option<&mut [f32]> {
     if t.device() != tch::Device::Cpu || t.kind() != Kind::Float || !t.is_contiguous() {
         return None;
     }
@@ -182,7 +182,7 @@ unsafe fn f32s_mut(t: &Tensor) -> Option<&mut [f32]> {
 }
 
 /// ReLU in place: x ≤ 0 (and −0) becomes +0, NaN stays (as `relu_`).
-fn relu(z: &mut [f32]) {
+pub(super) fn relu(z: &mut [f32]) {
     for v in z {
         // A select, not a branch: the signs are a coin toss.
         *v = if *v <= 0.0 { 0.0 } else { *v };
@@ -190,7 +190,7 @@ fn relu(z: &mut [f32]) {
 }
 
 /// Σ over the `rows` rows of `m` (`[rows, out.len()]`, row-major) into `out`.
-fn column_sums(m: &[f32], rows: usize, out: &mut [f32]) {
+pub(super) fn column_sums(m: &[f32], rows: usize, out: &mut [f32]) {
     out.fill(0.0);
     for row in m.chunks_exact(out.len()).take(rows) {
         for (o, v) in out.iter_mut().zip(row) {

@@ -47,6 +47,7 @@ pub enum UpdatePath {
 /// alone (`None`: it can, given a BLAS).
 pub fn direct_unavailable(cfg: &Config, device: tch::Device) -> Option<String> {
     let r = &cfg.rainbow;
+    let pqn = cfg.common.algo == crate::config::Algo::Pqn;
     let why = if cfg.dqn.network.is_conv() {
         format!("a {} conv net", cfg.dqn.network.name())
     } else if r.distributional {
@@ -55,6 +56,9 @@ pub fn direct_unavailable(cfg: &Config, device: tch::Device) -> Option<String> {
         "noisy layers".to_string()
     } else if r.dueling {
         "dueling heads".to_string()
+    } else if cfg.dqn.layer_norm && !pqn {
+        // PQN's direct path (`agent::norm_mlp`) has the norms; DQN's has not.
+        "layer_norm".to_string()
     } else if device != tch::Device::Cpu {
         format!("device {device:?}")
     } else {

@@ -4,12 +4,15 @@
 //! agent that holds the networks and their optimiser and updates them
 //! through one of two paths, chosen once: autograd, or `direct` (a plain
 //! MLP on the CPU, its products on libtorch's BLAS through `blas`).
-//! `tabular` holds Q-learning and SARSA.
+//! `pqn` is PQN's learner (Q(λ) returns over rollouts, no replay, no
+//! target network), through autograd. `tabular` holds Q-learning and SARSA.
 
 pub mod blas;
 pub mod direct;
 pub mod distributional;
 pub mod dqn;
+pub mod norm_mlp;
+pub mod pqn;
 pub mod tabular;
 pub mod td;
 

@@ -68,6 +68,12 @@ pub fn export(run: &Path, which: Which, format: Format, out: Option<&Path>) -> R
             cfg.common.algo
         )));
     }
+    if cfg.dqn.layer_norm && cfg.rainbow.dueling {
+        return Err(Error::Input(format!(
+            "{}: a dueling net with layer_norm does not export yet (trainer_qnet.py normalises a single chain); allowed: layer_norm or dueling",
+            run.display()
+        )));
+    }
     // Loading checks that the file is this config's network.
     crate::checkpoint::load_network(&cfg, &weights)?;
     let n_actions = envs::make(cfg.common.env, 0, cfg.pixel_settings())?.n_actions();

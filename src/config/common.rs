@@ -27,6 +27,10 @@ pub enum Algo {
     Qlearning,
     /// Tabular SARSA over discretised observations (on-policy target).
     Sarsa,
+    /// PQN (Gallici et al. 2025, CleanRL's `pqn.py`): no replay and no
+    /// target network; Q(λ) returns over short rollouts of `num_envs` envs,
+    /// learnt in shuffled minibatches by a LayerNorm MLP (`config/pqn.rs`).
+    Pqn,
 }
 
 impl Algo {
@@ -50,6 +54,7 @@ impl fmt::Display for Algo {
             Algo::Rainbow => "rainbow",
             Algo::Qlearning => "qlearning",
             Algo::Sarsa => "sarsa",
+            Algo::Pqn => "pqn",
         })
     }
 }
@@ -64,7 +69,7 @@ pub struct CommonKeys {
     /// `catch-pixels`, any Gymnasium env as `gym:<id>` (`gym:LunarLander-v3`),
     /// or a name a program registered (`envs::custom::register`).
     pub env: EnvId,
-    /// `dqn`, `ddqn`, `rainbow` (networks) or `qlearning`, `sarsa` (a table over `bins`).
+    /// `dqn`, `ddqn`, `rainbow`, `pqn` (networks) or `qlearning`, `sarsa` (a table over `bins`).
     pub algo: Algo,
     /// Seeds the env, exploration, replay sampling and network initialisation.
     pub seed: u64,

@@ -1,5 +1,7 @@
-//! The keys of the network learners (`dqn`, `ddqn`): replay, target network,
-//! Q-network, loss, optimiser, training cadence and where it all runs.
+//! The keys of the network learners (`dqn`, `ddqn`, `rainbow`, `pqn`):
+//! replay, target network, Q-network, loss, optimiser, training cadence and
+//! where it all runs. PQN has neither replay nor target network: those keys
+//! are refused under it (`Config::unused_keys`).
 
 use std::fmt;
 
@@ -19,7 +21,7 @@ pub enum Loss {
     Huber,
 }
 
-/// How an MLP's weights are drawn at the start (biases are U(±1/√fan_in) either way).
+/// How an MLP's weights are drawn at the start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum WeightInit {
@@ -27,6 +29,8 @@ pub enum WeightInit {
     Pytorch,
     /// He (Kaiming) uniform for ReLU, U(±√(6/fan_in)): tch's default, √6 times wider.
     Kaiming,
+    /// Orthogonal with gain √2 and zero biases: CleanRL's `layer_init`, where its `pqn.py` starts.
+    Orthogonal,
 }
 
 /// The Q-network's architecture.
@@ -118,6 +122,10 @@ pub enum UpdateChoice {
 pub enum OptimizerKind {
     Adam,
     Rmsprop,
+    /// Rectified Adam (Liu et al. 2020), PyTorch's `RAdam`: Adam whose
+    /// adaptive step is switched on as its variance estimate becomes
+    /// reliable; CleanRL's `pqn.py` learns with it.
+    Radam,
 }
 
 /// The most envs one run steps in lockstep: more is memory and seeds
@@ -140,13 +148,16 @@ pub struct DqnKeys {
     pub network: Network,
     /// Hidden layer widths of the MLP Q-network (ReLU between layers).
     pub hidden: Vec<i64>,
-    /// The MLP's initial weights: `pytorch` (U(±1/√fan_in), as SB3) or `kaiming` (U(±√(6/fan_in))).
+    /// The MLP's initial weights: `pytorch` (U(±1/√fan_in), as SB3),
+    /// `kaiming` (U(±√(6/fan_in))) or `orthogonal` (gain √2, zero biases, as CleanRL's `layer_init`).
     pub weight_init: WeightInit,
+    /// LayerNorm after each hidden linear layer of the MLP, before its ReLU (PQN's network).
+    pub layer_norm: bool,
     /// `mse` or `huber`.
     pub loss: Loss,
-    /// `adam` or `rmsprop`.
+    /// `adam`, `radam` or `rmsprop`.
     pub optimizer: OptimizerKind,
-    /// Adam's ε, the floor of its step's denominator: PyTorch's 1e-8 (Rainbow's Atari runs used 1.5e-4).
+    /// Adam's (and RAdam's) ε, the floor of its step's denominator: PyTorch's 1e-8 (Rainbow's Atari runs used 1.5e-4).
     pub adam_eps: f64,
     /// Clip the gradient's global norm to this; 0 turns clipping off.
     pub max_grad_norm: f64,
@@ -178,6 +189,7 @@ impl Default for DqnKeys {
             network: Network::Mlp,
             hidden: vec![16, 64, 16],
             weight_init: WeightInit::Pytorch,
+            layer_norm: false,
             loss: Loss::Mse,
             optimizer: OptimizerKind::Adam,
             adam_eps: 1e-8,
@@ -198,7 +210,7 @@ impl DqnKeys {
     pub fn applies(common: &CommonKeys) -> Result<(), Invalid> {
         if common.algo.is_tabular() {
             Err(Invalid::Inapplicable(format!(
-                "applies to dqn, ddqn and rainbow, not algo = '{}'",
+                "applies to dqn, ddqn, rainbow and pqn, not algo = '{}'",
                 common.algo
             )))
         } else {
@@ -207,38 +219,23 @@ impl DqnKeys {
     }
 
     pub fn validate(&self, common: &CommonKeys) -> Result<(), Invalid> {
-        check::count("buffer_size", self.buffer_size as u64, 1, u64::MAX)?;
-        check::count("batch_size", self.batch_size as u64, 1, u64::MAX)?;
-        if self.buffer_size < self.batch_size {
-            return Err(Invalid::Rule(format!(
-                "buffer_size = {} is smaller than batch_size = {}",
-                self.buffer_size, self.batch_size
-            )));
+        if common.algo != super::Algo::Pqn {
+            self.validate_replay()?;
         }
-        check::within_open_low("tau", self.tau, 0.0, 1.0)?;
         check::within_open_low("adam_eps", self.adam_eps, 0.0, 1.0)?;
-        check::count(
-            "target_network_frequency",
-            self.target_network_frequency,
-            1,
-            u64::MAX,
-        )?;
         check::non_negative("max_grad_norm", self.max_grad_norm)?;
-        check::count("train_frequency", self.train_frequency, 1, u64::MAX)?;
-        // More gradient steps a round than this is hours of updates on a
-        // handful of transitions, not a setting anyone trains with.
-        check::count("gradient_steps", self.gradient_steps, 1, 1000)?;
         check::count("num_envs", self.num_envs as u64, 1, MAX_ENVS as u64)?;
         if self.num_envs > 1 {
-            // The frame replay stores one env's frames, and the bridge runs
-            // one Gymnasium env a child process.
-            if matches!(common.env, EnvId::Gym(_)) || common.env.is_pixels() {
+            // The frame replay stores one env's frames (PQN keeps no
+            // replay), and the bridge runs one Gymnasium env a child process.
+            let pixel_replay = common.env.is_pixels() && common.algo != super::Algo::Pqn;
+            if matches!(common.env, EnvId::Gym(_)) || pixel_replay {
                 return Err(Invalid::Rule(format!(
                     "num_envs = {} steps copies of an env observed as a vector; {} steps one env (num_envs = 1)",
                     self.num_envs, common.env
                 )));
             }
-            if self.buffer_size < self.num_envs * 2 {
+            if self.buffer_size < self.num_envs * 2 && common.algo != super::Algo::Pqn {
                 return Err(Invalid::Rule(format!(
                     "buffer_size = {} holds less than two vector steps of num_envs = {}",
                     self.buffer_size, self.num_envs
@@ -275,6 +272,29 @@ impl DqnKeys {
         // (`trainer train` resolves the device), not when a config is read:
         // `eval` and a group's report read CUDA runs on any machine.
         Ok(())
+    }
+
+    /// The replay learners' keys (PQN refuses them as unused instead).
+    fn validate_replay(&self) -> Result<(), Invalid> {
+        check::count("buffer_size", self.buffer_size as u64, 1, u64::MAX)?;
+        check::count("batch_size", self.batch_size as u64, 1, u64::MAX)?;
+        if self.buffer_size < self.batch_size {
+            return Err(Invalid::Rule(format!(
+                "buffer_size = {} is smaller than batch_size = {}",
+                self.buffer_size, self.batch_size
+            )));
+        }
+        check::within_open_low("tau", self.tau, 0.0, 1.0)?;
+        check::count(
+            "target_network_frequency",
+            self.target_network_frequency,
+            1,
+            u64::MAX,
+        )?;
+        check::count("train_frequency", self.train_frequency, 1, u64::MAX)?;
+        // More gradient steps a round than this is hours of updates on a
+        // handful of transitions, not a setting anyone trains with.
+        check::count("gradient_steps", self.gradient_steps, 1, 1000)
     }
 }
 

@@ -11,7 +11,7 @@ use serde::de::DeserializeOwned;
 use crate::envs::EnvId;
 
 use super::{
-    Algo, CommonKeys, Config, DqnKeys, EvalKeys, ExplorationKeys, LogKeys, PixelKeys, RainbowKeys,
+    Algo, CommonKeys, Config, DqnKeys, EvalKeys, ExplorationKeys, LogKeys, PixelKeys, PqnKeys, RainbowKeys,
     TabularKeys, rainbow,
 };
 
@@ -186,6 +186,7 @@ fn load_with(
         exploration: sources.take(&mut table, Ok(()))?,
         dqn: sources.take(&mut table, DqnKeys::applies(&common))?,
         rainbow: sources.take(&mut table, RainbowKeys::applies(&common))?,
+        pqn: sources.take(&mut table, PqnKeys::applies(&common))?,
         tabular: sources.take(&mut table, TabularKeys::applies(&common))?,
         pixels: sources.take(&mut table, PixelKeys::applies(&common))?,
         eval: sources.take(&mut table, Ok(()))?,
@@ -252,7 +253,10 @@ fn refuse_unused(
     let refuse = |key: &str, why: &str| {
         Err(ConfigError::new(
             sources.blame(key),
-            format!("{key} {why}; remove it or turn that on"),
+            match why.starts_with("is used only with") {
+                true => format!("{key} {why}; remove it or turn that on"),
+                false => format!("{key} {why}; remove it"),
+            },
         ))
     };
     if let Some((key, why)) = unused.iter().find(|(k, _)| sources.set_of(k).is_some()) {
@@ -422,12 +426,13 @@ pub(super) fn group_keys<G: Serialize>(group: &G) -> toml::Table {
 }
 
 /// Every group's keys with their defaults, in the order of `config.toml`.
-fn all_groups() -> [toml::Table; 8] {
+fn all_groups() -> [toml::Table; 9] {
     [
         group_keys(&CommonKeys::default()),
         group_keys(&ExplorationKeys::default()),
         group_keys(&DqnKeys::default()),
         group_keys(&RainbowKeys::default()),
+        group_keys(&PqnKeys::default()),
         group_keys(&TabularKeys::default()),
         group_keys(&PixelKeys::default()),
         group_keys(&EvalKeys::default()),

@@ -5,7 +5,8 @@
 //! - `common.rs`: env, algo, seed, budget, learning rate, discount, shaping, solved check
 //! - `exploration.rs`: the ε schedule
 //! - `dqn.rs`: replay, target net, Q-network, loss, optimiser (network learners)
-//! - `rainbow.rs`: dueling, prioritised replay, n-step, noisy nets, C51 (network learners)
+//! - `rainbow.rs`: dueling, prioritised replay, n-step, noisy nets, C51 (replay learners)
+//! - `pqn.rs`: rollouts, minibatches, epochs and λ (pqn only)
 //! - `tabular.rs`: bins, intervals, initial Q (qlearning, sarsa only)
 //! - `pixels.rs`: frame size, stack, action repeat, reward clipping (pixel envs only)
 //! - `eval.rs`: greedy evaluation during and after training
@@ -25,6 +26,7 @@ mod exploration;
 mod load;
 mod log;
 mod pixels;
+mod pqn;
 mod rainbow;
 mod tabular;
 
@@ -38,6 +40,7 @@ pub use load::{
 };
 pub use log::LogKeys;
 pub use pixels::PixelKeys;
+pub use pqn::PqnKeys;
 pub use rainbow::{RainbowKeys, ReplayKind};
 pub use tabular::TabularKeys;
 
@@ -57,6 +60,15 @@ pub const SWEEP_DEFAULT_TOML: &str = include_str!("../../configs/mountaincar_qle
 pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
     let tabular = algo.is_some_and(Algo::is_tabular);
     let id = env.unwrap_or(EnvId::CartPole);
+    if algo == Some(Algo::Pqn) {
+        // CleanRL's pqn.py settings for each classic env; a conv net's for pixels.
+        return match id {
+            _ if id.is_pixels() => include_str!("../../configs/catch_pixels_pqn.toml"),
+            EnvId::Acrobot => include_str!("../../configs/acrobot_pqn.toml"),
+            EnvId::MountainCar => include_str!("../../configs/mountaincar_pqn.toml"),
+            _ => include_str!("../../configs/cartpole_pqn.toml"),
+        };
+    }
     match (id, id.row()) {
         (EnvId::Ours { pixels: true, .. }, Some(row)) if !tabular => row.pixels_config,
         (EnvId::Ours { pixels: false, .. }, Some(row)) => match (tabular, row.table) {
@@ -108,6 +120,18 @@ pub(crate) fn conv_sees_whole_frame(
     )))
 }
 
+/// The network keys PQN has no use for: replay, target network and the
+/// replay learners' cadence.
+const PQN_UNUSED: [&str; 7] = [
+    "buffer_size",
+    "batch_size",
+    "tau",
+    "target_network_frequency",
+    "learning_starts",
+    "train_frequency",
+    "gradient_steps",
+];
+
 /// The first line of every `config.toml` this version writes.
 pub const CONFIG_TOML_HEADER: &str = "# every run";
 
@@ -117,10 +141,12 @@ pub const CONFIG_TOML_HEADER: &str = "# every run";
 pub struct Config {
     pub common: CommonKeys,
     pub exploration: ExplorationKeys,
-    /// Defaults unless `algo` is dqn, ddqn or rainbow.
+    /// Defaults unless `algo` is dqn, ddqn, rainbow or pqn.
     pub dqn: DqnKeys,
     /// The DQN extensions; defaults unless `algo` is dqn, ddqn or rainbow.
     pub rainbow: RainbowKeys,
+    /// Defaults unless `algo` is pqn.
+    pub pqn: PqnKeys,
     /// Defaults unless `algo` is qlearning or sarsa.
     pub tabular: TabularKeys,
     /// Defaults unless `env` is a pixel env.
@@ -138,7 +164,10 @@ impl Config {
         self.exploration.validate()?;
         self.eval.validate()?;
         self.log.validate()?;
-        if DqnKeys::applies(common).is_ok() {
+        if PqnKeys::applies(common).is_ok() {
+            self.dqn.validate(common)?;
+            self.pqn.validate(self.dqn.num_envs, common.total_timesteps)?;
+        } else if DqnKeys::applies(common).is_ok() {
             self.dqn.validate(common)?;
             self.rainbow.validate()?;
             if self.dqn.learning_starts >= common.total_timesteps {
@@ -210,6 +239,17 @@ impl Config {
         if DqnKeys::applies(&self.common).is_err() {
             return Vec::new();
         }
+        if PqnKeys::applies(&self.common).is_ok() {
+            return PQN_UNUSED
+                .iter()
+                .map(|&key| {
+                    (
+                        key,
+                        "is unused by pqn, which keeps no replay and no target network".into(),
+                    )
+                })
+                .collect();
+        }
         let mut out: Vec<(&'static str, String)> = self
             .rainbow
             .unused()
@@ -275,8 +315,13 @@ impl Config {
         let mut out = group(&CONFIG_TOML_HEADER[2..], common);
         out += &group("exploration", &self.exploration);
         if DqnKeys::applies(common).is_ok() {
-            out += &group("dqn, ddqn and rainbow", &used(load::group_keys(&self.dqn)));
+            out += &group("network learners", &used(load::group_keys(&self.dqn)));
+        }
+        if RainbowKeys::applies(common).is_ok() {
             out += &group("dqn extensions (rainbow)", &used(load::group_keys(&self.rainbow)));
+        }
+        if PqnKeys::applies(common).is_ok() {
+            out += &group("pqn", &self.pqn);
         }
         if TabularKeys::applies(common).is_ok() {
             out += &group("qlearning and sarsa", &self.tabular);
@@ -309,7 +354,7 @@ mod tests {
     #[test]
     fn the_builtin_config_matches_the_env_and_kind_of_learner() {
         for env in [EnvId::CartPole, EnvId::MountainCar, EnvId::Acrobot] {
-            for algo in [Algo::Dqn, Algo::Ddqn, Algo::Qlearning, Algo::Sarsa] {
+            for algo in [Algo::Dqn, Algo::Ddqn, Algo::Pqn, Algo::Qlearning, Algo::Sarsa] {
                 let overrides = [format!("env={env}"), format!("algo={algo}")];
                 let cfg = load_or(None, builtin(Some(env), Some(algo)), &overrides).expect("builtin loads");
                 let text = builtin(Some(env), Some(algo));
@@ -410,7 +455,7 @@ mod tests {
             ("loss=l1", "loss: unknown variant `l1`, expected `mse` or `huber`"),
             (
                 "weight_init=xavier",
-                "weight_init: unknown variant `xavier`, expected `pytorch` or `kaiming`",
+                "weight_init: unknown variant `xavier`, expected one of `pytorch`, `kaiming`, `orthogonal`",
             ),
             (
                 "env=pong",
@@ -524,12 +569,12 @@ mod tests {
             (
                 DEFAULT_TOML,
                 &["algo=qlearning", "bins=[5, 5, 5, 5]"],
-                "built-in default config: batch_size applies to dqn, ddqn and rainbow, not algo = 'qlearning'",
+                "built-in default config: batch_size applies to dqn, ddqn, rainbow and pqn, not algo = 'qlearning'",
             ),
             (
                 SWEEP_DEFAULT_TOML,
                 &["buffer_size=1000"],
-                "--set buffer_size=1000: buffer_size applies to dqn, ddqn and rainbow, not algo = 'qlearning'",
+                "--set buffer_size=1000: buffer_size applies to dqn, ddqn, rainbow and pqn, not algo = 'qlearning'",
             ),
             (
                 DEFAULT_TOML,
@@ -582,7 +627,7 @@ mod tests {
             .map(|e| e.to_string())
             .unwrap_or_default();
         assert!(
-            err.contains("buffer_size applies to dqn, ddqn and rainbow"),
+            err.contains("buffer_size applies to dqn, ddqn, rainbow and pqn"),
             "{err}"
         );
         std::fs::write(&path, &text).ok();
@@ -738,7 +783,10 @@ mod tests {
             "{err}"
         );
         let err = on(SWEEP_DEFAULT_TOML, &["num_envs=4"]).expect_err("a table steps one env");
-        assert!(err.contains("num_envs applies to dqn, ddqn and rainbow"), "{err}");
+        assert!(
+            err.contains("num_envs applies to dqn, ddqn, rainbow and pqn"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -8,7 +8,6 @@ use serde::{Deserialize, Serialize};
 
 use super::check::{self, Invalid};
 use super::common::CommonKeys;
-use super::dqn::DqnKeys;
 
 /// How the replay buffer picks a minibatch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -92,9 +91,16 @@ pub const PRESET: &[(&str, &str)] = &[
 ];
 
 impl RainbowKeys {
-    /// These keys mean something only to the network learners.
+    /// These keys mean something only to the replay learners (PQN keeps
+    /// no replay and no target network).
     pub fn applies(common: &CommonKeys) -> Result<(), Invalid> {
-        DqnKeys::applies(common)
+        if common.algo == super::Algo::Pqn || common.algo.is_tabular() {
+            return Err(Invalid::Inapplicable(format!(
+                "applies to dqn, ddqn and rainbow, not algo = '{}'",
+                common.algo
+            )));
+        }
+        Ok(())
     }
 
     /// Whether any extension is on (a group then trains its seeds one by one).

@@ -93,6 +93,49 @@ impl InitRng {
     }
 }
 
+impl InitRng {
+    /// One standard normal draw (Box–Muller over two 32-bit uniforms).
+    /// Not the values PyTorch's `normal_` draws: orthogonal weights are
+    /// compared with PyTorch's by their properties, not value for value.
+    pub fn normal(&mut self) -> f64 {
+        let unit = |bits: u32| (f64::from(bits) + 0.5) / 4_294_967_296.0;
+        let (u1, u2) = (unit(self.next_u32()), unit(self.next_u32()));
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// A `[rows, cols]` matrix with orthonormal rows or columns (whichever
+    /// are fewer) times `gain`, made as `torch.nn.init.orthogonal_` makes
+    /// it: the Q of a standard normal matrix's QR decomposition (of its
+    /// transpose when it is wide), its columns' signs set by R's diagonal.
+    pub fn orthogonal_tensor(
+        &mut self,
+        rows: i64,
+        cols: i64,
+        gain: f64,
+        device: Device,
+    ) -> Result<Tensor, tch::TchError> {
+        let values: Vec<f64> = (0..rows * cols).map(|_| self.normal()).collect();
+        let mut flat = Tensor::f_from_slice(&values)?.f_view([rows, cols])?;
+        let wide = rows < cols;
+        if wide {
+            flat = flat.f_t_()?.f_contiguous()?;
+        }
+        let (q, r) = Tensor::f_linalg_qr(&flat, "reduced")?;
+        let signs = r.f_diagonal(0, 0, 1)?.f_sign()?;
+        let mut q = q.f_mul(&signs)?;
+        if wide {
+            q = q.f_t_()?;
+        }
+        q.f_mul_scalar(gain)?
+            .f_contiguous()?
+            .f_to_kind(Kind::Float)?
+            .f_to_device(device)
+    }
+}
+
+/// The gain CleanRL's `layer_init` gives every layer, √2 (ReLU's).
+pub const ORTHOGONAL_GAIN: f64 = std::f64::consts::SQRT_2;
+
 /// The weight bound of a layer with `fan_in` inputs per output, as
 /// `init` says: PyTorch's default U(±1/√fan_in) or He uniform U(±√(6/fan_in)),
 /// computed as `√3 · gain / √fan_in` in f64, the expression libtorch's
@@ -101,6 +144,8 @@ pub fn weight_bound(init: WeightInit, fan_in: i64) -> f64 {
     let gain = match init {
         WeightInit::Pytorch => 0.577_350_269_189_625_8, // √(1/3)
         WeightInit::Kaiming => 2f64.sqrt(),
+        // Orthogonal weights have no bound: `orthogonal_tensor` makes them.
+        WeightInit::Orthogonal => 0.0,
     };
     3f64.sqrt() * (gain / (fan_in as f64).sqrt())
 }
@@ -138,6 +183,40 @@ mod tests {
         assert_eq!(v.len(), 64 * 32);
         assert!(v.iter().all(|x| x.abs() <= 0.25));
         assert!(v.iter().any(|&x| x > 0.24) && v.iter().any(|&x| x < -0.24));
+    }
+
+    /// As `orthogonal_` makes them: Wᵀ W = gain² I for a tall matrix,
+    /// W Wᵀ = gain² I for a wide one, and another seed another matrix.
+    #[test]
+    fn orthogonal_weights_have_orthonormal_rows_or_columns_times_the_gain() {
+        for (rows, cols) in [(120, 4), (2, 84), (84, 120)] {
+            let w = InitRng::new(1)
+                .orthogonal_tensor(rows, cols, ORTHOGONAL_GAIN, Device::Cpu)
+                .expect("w");
+            assert_eq!(w.size(), [rows, cols]);
+            let gram = if rows >= cols {
+                w.transpose(0, 1).matmul(&w)
+            } else {
+                w.matmul(&w.transpose(0, 1))
+            };
+            let eye = Tensor::eye(rows.min(cols), (Kind::Float, Device::Cpu)) * 2.0;
+            let off = (gram - eye).abs().max().double_value(&[]);
+            assert!(off < 1e-4, "{rows}×{cols}: Gram matrix off 2·I by {off}");
+            let other = InitRng::new(2)
+                .orthogonal_tensor(rows, cols, ORTHOGONAL_GAIN, Device::Cpu)
+                .expect("w");
+            assert!(!w.allclose(&other, 1e-3, 1e-3, false));
+        }
+        let z: Vec<f64> = {
+            let mut rng = InitRng::new(7);
+            (0..20_000).map(|_| rng.normal()).collect()
+        };
+        let mean = z.iter().sum::<f64>() / z.len() as f64;
+        let var = z.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / z.len() as f64;
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.03,
+            "mean {mean}, var {var}"
+        );
     }
 
     #[test]

@@ -13,6 +13,12 @@
 //!
 //! The dueling streams each take the last hidden layer (the paper's two
 //! 512-unit streams on the Nature net); the layers before it are shared.
+//!
+//! With `layer_norm` (PQN's nets), every hidden layer's output is
+//! normalised before its ReLU: a dense layer's over its features, a conv
+//! layer's over its channels at each position (as Flax's `LayerNorm` on
+//! the NHWC maps of PQN's own conv nets). Each norm has its gain and bias
+//! (`<layer>_norm.weight`, `.bias`, PyTorch's ε 1e-5).
 
 use tch::{Kind, Tensor, nn};
 
@@ -31,6 +37,8 @@ pub struct Heads {
     pub atoms: i64,
     /// C51's support [v_min, v_max].
     pub support: (f64, f64),
+    /// LayerNorm after every hidden layer (`layer_norm`).
+    pub layer_norm: bool,
 }
 
 impl Heads {
@@ -40,6 +48,7 @@ impl Heads {
         noisy: None,
         atoms: 1,
         support: (0.0, 0.0),
+        layer_norm: false,
     };
 
     pub fn from_config(cfg: &Config) -> Self {
@@ -49,12 +58,13 @@ impl Heads {
             noisy: r.noisy.then_some(r.noisy_sigma),
             atoms: if r.distributional { r.n_atoms as i64 } else { 1 },
             support: (r.v_min, r.v_max),
+            layer_norm: cfg.dqn.layer_norm,
         }
     }
 
-    /// A net these options give needs autograd (noisy or distributional).
+    /// A net these options give needs autograd (noisy, distributional or normalised).
     pub fn needs_autograd(&self) -> bool {
-        self.noisy.is_some() || self.atoms > 1
+        self.noisy.is_some() || self.atoms > 1 || self.layer_norm
     }
 
     /// `, dueling, noisy, 51 atoms` for messages; empty for the plain head.
@@ -69,36 +79,66 @@ impl Heads {
         if self.atoms > 1 {
             out += &format!(", {} atoms", self.atoms);
         }
+        if self.layer_norm {
+            out += ", layer norm";
+        }
         out
     }
 }
 
-/// A dense layer, plain or noisy.
-pub enum Dense {
+/// A dense layer's weights, plain or noisy.
+pub enum Weights {
     Plain(nn::Linear),
     Noisy(NoisyLinear),
 }
 
+/// A dense layer, and the LayerNorm after it (hidden layers under `layer_norm`).
+pub struct Dense {
+    weights: Weights,
+    norm: Option<nn::LayerNorm>,
+}
+
+/// PyTorch's `nn.LayerNorm` ε.
+const NORM_EPS: f64 = 1e-5;
+
+/// A LayerNorm over `width` features under `<path>_norm`: gain 1, bias 0.
+fn layer_norm(path: &nn::Path, name: &str, width: i64) -> nn::LayerNorm {
+    let config = nn::LayerNormConfig {
+        eps: NORM_EPS,
+        ..Default::default()
+    };
+    nn::layer_norm(path / format!("{name}_norm"), vec![width], config)
+}
+
 impl Dense {
-    /// A layer `from → to` under `path`, drawn from `rng` (bias first).
+    /// A layer `from → to` named `name` under `path`, drawn from `rng`
+    /// (bias first); a hidden layer under `layer_norm` gets its norm.
+    #[allow(clippy::too_many_arguments)]
     fn new(
         path: &nn::Path,
-        from: i64,
-        to: i64,
+        name: &str,
+        (from, to): (i64, i64),
+        hidden: bool,
         init: WeightInit,
         heads: &Heads,
         rng: &mut InitRng,
     ) -> Result<Self, tch::TchError> {
-        match heads.noisy {
-            Some(sigma0) => Ok(Dense::Noisy(NoisyLinear::new(path, from, to, sigma0, rng)?)),
-            None => Ok(Dense::Plain(super::linear(path, from, to, init, rng)?)),
-        }
+        let weights = match heads.noisy {
+            Some(sigma0) => Weights::Noisy(NoisyLinear::new(&(path / name), from, to, sigma0, rng)?),
+            None => Weights::Plain(super::linear(&(path / name), from, to, init, rng)?),
+        };
+        let norm = (hidden && heads.layer_norm).then(|| layer_norm(path, name, to));
+        Ok(Self { weights, norm })
     }
 
     fn forward(&self, x: &Tensor, noise: bool) -> Tensor {
-        match self {
-            Dense::Plain(l) => x.linear(&l.ws, l.bs.as_ref()),
-            Dense::Noisy(l) => l.forward(x, noise),
+        let h = match &self.weights {
+            Weights::Plain(l) => x.linear(&l.ws, l.bs.as_ref()),
+            Weights::Noisy(l) => l.forward(x, noise),
+        };
+        match &self.norm {
+            Some(norm) => h.apply(norm),
+            None => h,
         }
     }
 }
@@ -126,6 +166,8 @@ enum Head {
 /// The conv layers of a pixel net and how its input is shaped.
 struct ConvStack {
     layers: Vec<nn::Conv2D>,
+    /// Each layer's LayerNorm over its channels (`layer_norm`).
+    norms: Vec<nn::LayerNorm>,
     stack: i64,
     height: i64,
     width: i64,
@@ -138,8 +180,12 @@ impl ConvStack {
             x.to_kind(Kind::Float)
                 .g_div_scalar(255.0)
                 .view([-1, self.stack, self.height, self.width]);
-        for layer in &self.layers {
-            h = h.apply(layer).relu();
+        for (i, layer) in self.layers.iter().enumerate() {
+            h = h.apply(layer);
+            if let Some(norm) = self.norms.get(i) {
+                h = h.permute([0, 2, 3, 1]).apply(norm).permute([0, 3, 1, 2]);
+            }
+            h = h.relu();
         }
         h.flatten(1, -1)
     }
@@ -165,11 +211,13 @@ fn conv_stack(
     network: Network,
     stack: i64,
     (height, width): (i64, i64),
+    normalised: bool,
     rng: &mut InitRng,
 ) -> Result<(ConvStack, i64, i64), tch::TchError> {
     let (shapes, fc) = network.conv_shapes();
     let (mut channels, mut rows, mut columns) = (stack, height, width);
     let mut layers = Vec::new();
+    let mut norms = Vec::new();
     for (i, &(filters, kernel, stride)) in shapes.iter().enumerate() {
         let config = nn::ConvConfig {
             stride,
@@ -192,6 +240,9 @@ fn conv_stack(
                 .f_copy_(&rng.uniform_tensor(&layer.ws.size(), bound, device)?)
         })?;
         layers.push(layer);
+        if normalised {
+            norms.push(layer_norm(path, &format!("conv{i}"), filters));
+        }
         (channels, rows, columns) = (
             filters,
             (rows - kernel) / stride + 1,
@@ -200,6 +251,7 @@ fn conv_stack(
     }
     let convs = ConvStack {
         layers,
+        norms,
         stack,
         height,
         width,
@@ -225,7 +277,8 @@ impl LayeredNet {
                 width,
             } => {
                 let side = (*height as i64, *width as i64);
-                let (stack, flat, fc) = conv_stack(path, *network, *stack as i64, side, rng)?;
+                let (stack, flat, fc) =
+                    conv_stack(path, *network, *stack as i64, side, heads.layer_norm, rng)?;
                 let names = vec!["fc".to_string(), "out".to_string()];
                 (Some(stack), flat, vec![fc], names, WeightInit::Pytorch)
             }
@@ -249,25 +302,20 @@ impl LayeredNet {
         };
         let mut trunk = Vec::new();
         for i in 0..shared {
-            trunk.push(Dense::new(
-                &(path / &names[i]),
-                widths[i],
-                widths[i + 1],
-                init,
-                heads,
-                rng,
-            )?);
+            let sides = (widths[i], widths[i + 1]);
+            trunk.push(Dense::new(path, &names[i], sides, true, init, heads, rng)?);
         }
         let mut stream = |prefix: &str, out: i64| -> Result<Vec<Dense>, tch::TchError> {
             (shared..names.len())
                 .map(|i| {
-                    let to = if i + 1 == names.len() { out } else { widths[i + 1] };
+                    let last = i + 1 == names.len();
+                    let to = if last { out } else { widths[i + 1] };
                     let p = if prefix.is_empty() {
-                        path / &names[i]
+                        path.clone()
                     } else {
-                        path / prefix / &names[i]
+                        path / prefix
                     };
-                    Dense::new(&p, widths[i], to, init, heads, rng)
+                    Dense::new(&p, &names[i], (widths[i], to), !last, init, heads, rng)
                 })
                 .collect()
         };
@@ -346,9 +394,9 @@ impl LayeredNet {
         self.trunk
             .iter()
             .chain(streams)
-            .filter_map(|d| match d {
-                Dense::Noisy(l) => Some(l),
-                Dense::Plain(_) => None,
+            .filter_map(|d| match &d.weights {
+                Weights::Noisy(l) => Some(l),
+                Weights::Plain(_) => None,
             })
             .collect()
     }
@@ -391,6 +439,7 @@ mod tests {
             noisy: noisy.then_some(0.5),
             atoms,
             support: (-10.0, 10.0),
+            layer_norm: false,
         }
     }
 

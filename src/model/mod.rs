@@ -35,6 +35,14 @@ pub(crate) fn linear(
     rng: &mut InitRng,
 ) -> Result<nn::Linear, tch::TchError> {
     let device = path.device();
+    if init == WeightInit::Orthogonal {
+        let bs = path.f_var_copy("bias", &Tensor::f_zeros([to], (Kind::Float, device))?)?;
+        let ws = path.f_var_copy(
+            "weight",
+            &rng.orthogonal_tensor(to, from, init::ORTHOGONAL_GAIN, device)?,
+        )?;
+        return Ok(nn::Linear { ws, bs: Some(bs) });
+    }
     let bs = path.f_var_copy("bias", &rng.uniform_tensor(&[to], bias_bound(from), device)?)?;
     let ws = path.f_var_copy(
         "weight",

@@ -67,7 +67,8 @@ def _chain(shapes, prefix, noisy):
     """The dense layers whose weights sit under `prefix` (e.g. `value.`), in order."""
     names = sorted({k[len(prefix):].split(".")[0] for k in shapes
                     if k.startswith(prefix) and k.endswith(".weight") and k[len(prefix):].count(".") == 1
-                    and not k[len(prefix):].startswith("conv")}, key=_dense_order)
+                    and not k[len(prefix):].startswith("conv") and not k.endswith("_norm.weight")},
+                   key=_dense_order)
     layers = nn.ModuleDict()
     for name in names:
         out_dim, in_dim = shapes[f"{prefix}{name}.weight"]
@@ -104,6 +105,8 @@ class TrainerQNet(nn.Module):
             for i, stride in enumerate(strides):
                 out_c, in_c, k, _ = shapes[f"conv{i}.weight"]
                 self.add_module(f"conv{i}", nn.Conv2d(in_c, out_c, k, stride=stride))
+                if f"conv{i}_norm.weight" in shapes:  # layer_norm: over the channels at each position
+                    self.add_module(f"conv{i}_norm", nn.LayerNorm(out_c, eps=1e-5))
             self.n_conv = len(strides)
         self.dueling = any(k.startswith("value.") for k in shapes)
         # Without streams every dense layer is one chain; with them, the
@@ -111,6 +114,8 @@ class TrainerQNet(nn.Module):
         self.trunk = _chain(shapes, "", noisy)
         for name, layer in self.trunk.items():
             self.add_module(name, layer)
+            if f"{name}_norm.weight" in shapes:  # layer_norm: after the linear layer, before its ReLU
+                self.add_module(f"{name}_norm", nn.LayerNorm(shapes[f"{name}_norm.weight"][0], eps=1e-5))
         if self.dueling:
             self.value = _chain(shapes, "value.", noisy)
             self.advantage = _chain(shapes, "advantage.", noisy)
@@ -118,20 +123,26 @@ class TrainerQNet(nn.Module):
         self.register_buffer("support", torch.linspace(lo, hi, self.atoms), persistent=False)
         del self._modules["trunk"]
 
-    def _trunk_layers(self):
-        return [getattr(self, name) for name in sorted(
-            (n for n in self._modules if re.fullmatch(r"layer\d+|fc|out", n)), key=_dense_order)]
+    def _trunk_names(self):
+        return sorted((n for n in self._modules if re.fullmatch(r"layer\d+|fc|out", n)), key=_dense_order)
 
     def logits(self, obs):
         h = obs.float()
         if self.frames:
             h = (h / 255.0).view(-1, self.stack, self.height, self.width)
             for i in range(self.n_conv):
-                h = torch.relu(getattr(self, f"conv{i}")(h))
+                h = getattr(self, f"conv{i}")(h)
+                norm = getattr(self, f"conv{i}_norm", None)
+                if norm is not None:
+                    h = norm(h.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+                h = torch.relu(h)
             h = h.flatten(1)
-        trunk = self._trunk_layers()
-        for i, layer in enumerate(trunk):
-            h = layer(h)
+        trunk = self._trunk_names()
+        for i, name in enumerate(trunk):
+            h = getattr(self, name)(h)
+            norm = getattr(self, f"{name}_norm", None)
+            if norm is not None:
+                h = norm(h)
             if self.dueling or i + 1 < len(trunk):
                 h = torch.relu(h)
         if not self.dueling:

@@ -68,7 +68,7 @@ pub struct DqnRun<'a> {
 }
 
 /// A run folder's resume state: its path, its tensors and the loop's counters.
-fn saved_state(
+pub(super) fn saved_state(
     run: &RunDir,
 ) -> Result<(
     std::path::PathBuf,

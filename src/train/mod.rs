@@ -10,7 +10,8 @@
 //!
 //! [`DqnRun`] holds everything one run needs, runs that loop
 //! (`DqnRun::run`) and does one of those steps per `DqnRun::step`; the
-//! maths lives in `agent`. Tabular learners train
+//! maths lives in `agent`. PQN trains through [`PqnRun`] (rollouts, no
+//! replay), in `pqn.rs`. Tabular learners train
 //! through `tabular`, with the same run folder and episode log.
 //!
 //! Seeding: the env's resets use `seed`, exploration and replay sampling
@@ -25,9 +26,11 @@
 //! there with an empty replay buffer and a fresh episode.
 
 mod dqn;
+mod pqn;
 pub mod tabular;
 
 pub use dqn::DqnRun;
+pub use pqn::PqnRun;
 
 use crate::config::Config;
 use crate::error::{Error, Result};
@@ -174,7 +177,7 @@ pub fn train_observed(
     if cfg.common.algo.is_tabular() {
         if resume {
             return Err(Error::Input(format!(
-                "--resume continues dqn, ddqn and rainbow runs; {} runs train in seconds and restart instead",
+                "--resume continues dqn, ddqn, rainbow and pqn runs; {} runs train in seconds and restart instead",
                 cfg.common.algo
             )));
         }
@@ -191,6 +194,9 @@ pub fn train_observed(
             .unwrap_or(0.0),
         });
         return Ok(outcome);
+    }
+    if cfg.common.algo == crate::config::Algo::Pqn {
+        return PqnRun::start(cfg, run, verbosity, resume)?.run(observe);
     }
     let dqn = if resume {
         DqnRun::resume(cfg, run, verbosity)?
