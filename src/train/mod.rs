@@ -11,7 +11,8 @@
 //! [`DqnRun`] holds everything one run needs, runs that loop
 //! (`DqnRun::run`) and does one of those steps per `DqnRun::step`; the
 //! maths lives in `agent`. PQN trains through [`PqnRun`] (rollouts, no
-//! replay), in `pqn.rs`. Tabular learners train
+//! replay), in `pqn.rs`; both keep their counters, episode log, best
+//! weights and saved state in `book.rs`. Tabular learners train
 //! through `tabular`, with the same run folder and episode log.
 //!
 //! Seeding: the env's resets use `seed`, exploration and replay sampling
@@ -25,6 +26,7 @@
 //! (also every `checkpoint_frequency` steps), and `--resume` continues from
 //! there with an empty replay buffer and a fresh episode.
 
+mod book;
 mod dqn;
 mod pqn;
 pub mod tabular;

@@ -20,19 +20,16 @@ use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 
-use super::{Outcome, open_log, status_line, write_plot};
+use super::Outcome;
+use super::book::Book;
+use super::dqn::{resumed_seed, saved_state, vector_env};
 use crate::agent::pqn::{Minibatch, PqnAgent, gather, q_lambda_returns};
-use crate::checkpoint::{self, Counters};
+use crate::checkpoint::Counters;
 use crate::config::Config;
 use crate::env::VectorEnv;
-use crate::envs;
-use crate::error::{Error, Result};
-use crate::eval::greedy::{EvalEnv, FINAL_EVAL_SEED_OFFSET};
-use crate::eval::summary::{Selection, mean_std};
+use crate::error::Result;
 use crate::interrupt;
-use crate::metrics::MetricsCsv;
-use crate::metrics::episodes::EpisodeLog;
-use crate::metrics::progress::{Progress, Verbosity};
+use crate::metrics::progress::Verbosity;
 use crate::model::{InitRng, QNetwork};
 use crate::run_dir::RunDir;
 use crate::schedule;
@@ -63,32 +60,20 @@ impl Rollout {
 /// Everything one PQN run needs between two rollouts.
 pub struct PqnRun<'a> {
     cfg: &'a Config,
-    run: &'a RunDir,
     envs: VectorEnv,
     agent: PqnAgent,
-    /// The weights of the best greedy evaluation so far.
-    best: QNetwork,
     rollout: Rollout,
     /// Exploration and minibatch shuffling.
     rng: StdRng,
-    counters: Counters,
-    log: EpisodeLog,
-    progress: Progress,
-    started: Instant,
-    start_step: u64,
-    wall_before: f64,
+    /// Counters, episode log, progress, clock, best weights (`train::book`).
+    book: Book<'a>,
     /// This step's observations as rows, its actions and greedy actions.
     rows: Vec<f32>,
     actions: Vec<usize>,
     greedy: Vec<usize>,
     /// A minibatch's rows, actions and returns, gathered from the rollout.
     batch: (Vec<f32>, Vec<i64>, Vec<f32>),
-    epsilon: f64,
-    last_step: bool,
-    last_td_loss: Option<f64>,
     shaper: Shaper,
-    saved_at: Option<u64>,
-    eval_env: Option<EvalEnv>,
 }
 
 impl<'a> PqnRun<'a> {
@@ -99,69 +84,36 @@ impl<'a> PqnRun<'a> {
         tch::set_num_threads(cfg.dqn.torch_threads);
         let device = cfg.dqn.device.resolve()?;
         let saved = match resume {
-            true => Some(super::dqn::saved_state(run)?),
+            true => Some(saved_state(run)?),
             false => None,
         };
         let counters = saved
             .as_ref()
             .map_or_else(Counters::default, |(_, _, c)| c.clone());
-        let env_seed = cfg.common.seed.wrapping_add(counters.global_step);
-        let copies = (0..cfg.dqn.num_envs as u64)
-            .map(|i| envs::make(cfg.common.env, env_seed.wrapping_add(i), cfg.pixel_settings()))
-            .collect::<std::result::Result<Vec<_>, _>>()?;
-        let envs = VectorEnv::new(copies)?;
+        let envs = vector_env(cfg, counters.global_step)?;
         let (obs_dim, n_actions) = (envs.first().observation_dim(), envs.first().n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = PqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
         let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
-        let mut returns = Vec::new();
         let mut rng = StdRng::seed_from_u64(cfg.common.seed);
-        let metrics = if let Some((path, state, _)) = &saved {
-            let network = crate::model::describe(cfg, obs_dim, n_actions);
+        let network = crate::model::describe(cfg, obs_dim, n_actions);
+        if let Some((path, state, _)) = &saved {
             agent.load_training_state(state, path, &network)?;
-            if counters.best_score.is_some() {
-                checkpoint::load(&best.vs, &run.best(), &network)?;
-            }
-            returns = MetricsCsv::returns(&run.metrics_csv(), counters.episodes)?;
-            let resumed_seed = cfg.common.seed ^ counters.global_step.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-            rng = StdRng::seed_from_u64(resumed_seed);
-            MetricsCsv::rewrite(&run.metrics_csv(), counters.episodes)?
-        } else {
-            MetricsCsv::create(&run.metrics_csv())?
-        };
-        let log = open_log(
-            cfg,
-            run,
-            metrics,
-            returns,
-            counters.solved_at_episode,
-            counters.global_step,
-        )?;
-        let start_step = counters.global_step;
+            rng = StdRng::seed_from_u64(resumed_seed(cfg, counters.global_step));
+        }
+        let book = Book::open(cfg, run, verbosity, (started, counters, resume), best, &network)?;
         Ok(Self {
             cfg,
-            run,
             envs,
             agent,
-            best,
             rollout: Rollout::default(),
             rng,
-            progress: Progress::new(verbosity, cfg.common.total_timesteps, start_step),
-            wall_before: counters.wall_seconds,
-            counters,
-            log,
-            started,
-            start_step,
+            book,
             rows: Vec::new(),
             actions: Vec::new(),
             greedy: Vec::new(),
             batch: Default::default(),
-            epsilon: cfg.exploration.start_e,
-            last_step: false,
-            last_td_loss: None,
             shaper: cfg.shaper(),
-            saved_at: resume.then_some(start_step),
-            eval_env: None,
         })
     }
 
@@ -178,17 +130,9 @@ impl<'a> PqnRun<'a> {
     /// No whole rollout fits the budget, or a stopping rule fired.
     pub fn finished(&self) -> bool {
         let max_episodes = self.cfg.common.max_episodes;
-        self.last_step
-            || self.counters.global_step + self.rollout_steps() > self.cfg.common.total_timesteps
-            || (max_episodes > 0 && self.log.episodes() >= max_episodes)
-    }
-
-    fn wall(&self) -> f64 {
-        self.wall_before + self.started.elapsed().as_secs_f64()
-    }
-
-    fn sps(&self) -> f64 {
-        (self.counters.global_step - self.start_step) as f64 / self.started.elapsed().as_secs_f64()
+        self.book.last_step
+            || self.book.counters.global_step + self.rollout_steps() > self.cfg.common.total_timesteps
+            || (max_episodes > 0 && self.book.log.episodes() >= max_episodes)
     }
 
     /// The training loop: a rollout and its updates at a time until the
@@ -197,7 +141,8 @@ impl<'a> PqnRun<'a> {
         let mut interrupted = false;
         while !self.finished() {
             if let Err(e) = self.collect(observe) {
-                return Err(self.stopped_by(e));
+                let state = self.agent.training_state();
+                return Err(self.book.stopped_by(e, &self.agent.online, state));
             }
             if interrupt::requested() {
                 interrupted = true;
@@ -207,14 +152,16 @@ impl<'a> PqnRun<'a> {
             self.evaluate_if_due()?;
             self.checkpoint_if_due()?;
         }
-        self.finish(interrupted)
+        let state = self.agent.training_state();
+        let update = self.agent.path_name().to_string();
+        self.book.finish(&self.agent.online, state, interrupted, update)
     }
 
     /// One rollout: `num_steps` vector steps, their transitions kept, the
     /// learning rate annealed for the updates that follow.
     pub fn collect(&mut self, observe: &mut dyn FnMut(&super::RunStatus)) -> Result<()> {
         let cfg = self.cfg;
-        let done = self.counters.global_step / self.rollout_steps();
+        let done = self.book.counters.global_step / self.rollout_steps();
         if cfg.pqn.anneal_lr {
             let frac = 1.0 - done as f64 / self.rollouts() as f64;
             self.agent.set_lr(frac * cfg.common.learning_rate);
@@ -225,8 +172,8 @@ impl<'a> PqnRun<'a> {
                 return Ok(());
             }
             self.vector_step()?;
-            self.show_progress();
-            observe(&self.status());
+            self.book.show_progress();
+            observe(&self.book.status());
         }
         Ok(())
     }
@@ -235,13 +182,14 @@ impl<'a> PqnRun<'a> {
     /// from one forward), steps, and its transition joins the rollout.
     fn vector_step(&mut self) -> Result<()> {
         let (n, n_actions) = (self.envs.len(), self.envs.first().n_actions());
-        self.counters.global_step += n as u64;
-        self.epsilon = schedule::epsilon(self.cfg, self.counters.global_step, self.log.episodes());
+        let book = &mut self.book;
+        book.counters.global_step += n as u64;
+        book.epsilon = schedule::epsilon(self.cfg, book.counters.global_step, book.log.episodes());
         self.envs.observations_into(&mut self.rows);
         self.actions.clear();
         let mut exploit = false;
         for _ in 0..n {
-            if self.rng.random::<f64>() < self.epsilon {
+            if self.rng.random::<f64>() < self.book.epsilon {
                 self.actions.push(self.rng.random_range(0..n_actions));
             } else {
                 self.actions.push(usize::MAX);
@@ -256,11 +204,10 @@ impl<'a> PqnRun<'a> {
                 }
             }
         }
-        let r = &mut self.rollout;
-        r.obs.extend_from_slice(&self.rows);
+        self.rollout.obs.extend_from_slice(&self.rows);
+        let shaping = self.shaper.potential != Potential::None;
         for i in 0..n {
             let action = self.actions[i];
-            let shaping = self.shaper.potential != Potential::None;
             let state = if shaping { self.envs.state(i) } else { Vec::new() };
             let step = self.envs.step(i, action)?;
             let bonus = if shaping {
@@ -276,13 +223,7 @@ impl<'a> PqnRun<'a> {
             r.ended.push(step.done());
             r.next_obs.extend_from_slice(&step.obs);
             if let Some(episode) = self.envs.advance(i, step)? {
-                let (step, epsilon, wall) = (self.counters.global_step, self.epsilon, self.wall());
-                if let Some(message) =
-                    self.log
-                        .record(step, episode.episode_return, episode.length, epsilon, wall)?
-                {
-                    self.progress.note(&message);
-                }
+                self.book.record(episode)?;
             }
         }
         Ok(())
@@ -328,74 +269,29 @@ impl<'a> PqnRun<'a> {
         let Some((td_loss, q_mean)) = last else {
             return Ok(());
         };
-        let step = self.counters.global_step;
-        if !td_loss.is_finite() {
-            return Err(self.diverged(&format!("the TD loss is {td_loss}")));
+        let step = self.book.counters.global_step;
+        self.book.td_loss(td_loss)?;
+        if self.book.log.events.is_some() {
+            let (sps, epsilon) = (self.book.sps(), self.book.epsilon);
+            let log = &mut self.book.log;
+            log.scalar("losses/td_loss", td_loss, step)?;
+            log.scalar("losses/q_values", q_mean, step)?;
+            log.scalar("charts/SPS", sps, step)?;
+            log.scalar("charts/epsilon", epsilon, step)?;
         }
-        self.last_td_loss = Some(td_loss);
-        if self.log.events.is_some() {
-            self.log.scalar("losses/td_loss", td_loss, step)?;
-            self.log.scalar("losses/q_values", q_mean, step)?;
-            let sps = self.sps();
-            self.log.scalar("charts/SPS", sps, step)?;
-            self.log.scalar("charts/epsilon", self.epsilon, step)?;
-        }
-        self.last_step = cfg.common.early_stop && self.log.solved_at.is_some();
+        self.book.last_step = cfg.common.early_stop && self.book.log.solved_at.is_some();
         Ok(())
-    }
-
-    /// The error that stops a run whose numbers stopped being finite.
-    fn diverged(&self, what: &str) -> Error {
-        let kept = match self.saved_at {
-            Some(step) => format!("{} holds the weights of step {step}", self.run.latest().display()),
-            None => "no checkpoint was written".to_string(),
-        };
-        Error::Failed(format!(
-            "training diverged at step {}: {what} (is learning_rate = {} too large?); {kept}",
-            self.counters.global_step,
-            crate::config::short_number(self.cfg.common.learning_rate)
-        ))
     }
 
     /// After a rollout in which an `eval_frequency` multiple fell, and
     /// after the last: greedy episodes on start states of their own; the
     /// best weights so far are kept.
     pub fn evaluate_if_due(&mut self) -> Result<()> {
-        let (cfg, step) = (self.cfg, self.counters.global_step);
+        let (cfg, step) = (self.cfg, self.book.counters.global_step);
         let due = cfg.eval.eval_frequency > 0
             && (schedule::passed(step, self.rollout_steps(), cfg.eval.eval_frequency) > 0 || self.finished());
-        if !due {
-            return Ok(());
-        }
-        if !self.agent.online.is_finite() {
-            return Err(self.diverged("the weights hold NaN or infinite values"));
-        }
-        let eval_env = EvalEnv::in_slot(&mut self.eval_env, cfg, self.start_step)?;
-        let net = &self.agent.online;
-        let returns = eval_env.returns(
-            &|obs: &[f32]| net.greedy_action(obs),
-            cfg.eval.eval_during_episodes,
-        )?;
-        if interrupt::requested() {
-            return Ok(());
-        }
-        let score = mean_std(&returns).0;
-        self.log.scalar("eval/episodic_return", score, step)?;
-        if self.counters.best_score.is_none_or(|b| score > b) {
-            self.progress.note(&format!(
-                "eval at step {step}: greedy mean {score:.1} (new best, kept)"
-            ));
-            self.counters.best_score = Some(score);
-            self.counters.best_step = Some(step);
-            self.best.vs.copy(&self.agent.online.vs)?;
-            checkpoint::save(&self.best.vs, &self.run.best())?;
-        }
-        if score >= cfg.eval.eval_stop_at {
-            self.progress.note(&format!(
-                "eval at step {step}: greedy mean {score:.1} ≥ eval_stop_at {}, stopping",
-                cfg.eval.eval_stop_at
-            ));
-            self.last_step = true;
+        if due {
+            self.book.evaluate(&self.agent.online)?;
         }
         Ok(())
     }
@@ -403,114 +299,11 @@ impl<'a> PqnRun<'a> {
     /// After a rollout in which a `checkpoint_frequency` multiple fell.
     pub fn checkpoint_if_due(&mut self) -> Result<()> {
         let every = self.cfg.log.checkpoint_frequency;
-        if schedule::passed(self.counters.global_step, self.rollout_steps(), every) > 0 {
-            self.save_state()?;
+        if schedule::passed(self.book.counters.global_step, self.rollout_steps(), every) > 0 {
+            let state = self.agent.training_state();
+            self.book.save(&self.agent.online, state)?;
         }
         Ok(())
-    }
-
-    pub fn status(&self) -> super::RunStatus {
-        super::RunStatus {
-            step: self.counters.global_step,
-            episodes: self.log.episodes(),
-            rolling_mean: self.log.rolling_mean(),
-        }
-    }
-
-    fn show_progress(&mut self) {
-        let (log, counters, epsilon) = (&self.log, &self.counters, self.epsilon);
-        let (start_step, started) = (self.start_step, self.started);
-        self.progress.update(counters.global_step, || {
-            let sps = (counters.global_step - start_step) as f64 / started.elapsed().as_secs_f64();
-            let best = counters.best_score.map_or("-".to_string(), |b| format!("{b:.1}"));
-            status_line(log, epsilon, sps, &format!("  best greedy {best}"))
-        });
-    }
-
-    /// A failed env step saves the state first, so `--resume` keeps what was learnt.
-    fn stopped_by(&mut self, error: Error) -> Error {
-        if !matches!(error, Error::Env(_)) {
-            return error;
-        }
-        self.progress.finish();
-        match self.save_state() {
-            Ok(()) => Error::Failed(format!(
-                "{error}; training stopped at step {}, state saved in {} (continue with --resume)",
-                self.counters.global_step,
-                self.run.root.display()
-            )),
-            Err(save) => Error::Failed(format!("{error}; and saving the state failed too: {save}")),
-        }
-    }
-
-    /// Writes `latest.safetensors`, `resume.safetensors` and `rewards.png`.
-    fn save_state(&mut self) -> Result<()> {
-        if !self.agent.online.is_finite() {
-            return Err(self.diverged("the weights hold NaN or infinite values"));
-        }
-        self.counters.episodes = self.log.episodes();
-        self.counters.solved_at_episode = self.log.solved_at;
-        self.counters.wall_seconds = self.wall();
-        checkpoint::save(&self.agent.online.vs, &self.run.latest())?;
-        self.saved_at = Some(self.counters.global_step);
-        let mut state = self.agent.training_state();
-        state.extend(self.counters.to_named());
-        checkpoint::save_named(&state, &self.run.resume_state())?;
-        write_plot(self.cfg, self.run, &self.log.returns)
-    }
-
-    /// Saves the state, scores the final weights and the best checkpoint
-    /// on fresh start states unless `interrupted`, and reports.
-    pub fn finish(mut self, interrupted: bool) -> Result<Outcome> {
-        self.progress.finish();
-        self.save_state()?;
-        let cfg = self.cfg;
-        let final_net = &self.agent.online;
-        let best_net = &self.best;
-        let best_policy = |obs: &[f32]| best_net.greedy_action(obs);
-        let best = self.counters.best_score.map(|mean| {
-            let selection = Selection {
-                step: self.counters.best_step,
-                mean,
-                episodes: cfg.eval.eval_during_episodes,
-            };
-            (&best_policy as &dyn Fn(&[f32]) -> usize, selection)
-        });
-        if best.is_none() {
-            checkpoint::save(&final_net.vs, &self.run.best())?;
-        }
-        let scores = match interrupted {
-            true => None,
-            false => super::final_evaluation(
-                cfg,
-                &|obs: &[f32]| final_net.greedy_action(obs),
-                best,
-                self.counters.global_step,
-            )?,
-        };
-        if let Some((returns, _)) = &scores {
-            let step = self.counters.global_step;
-            self.log
-                .scalar("eval/episodic_return", mean_std(returns).0, step)?;
-        }
-        self.log.flush()?;
-        let interrupted = scores.is_none();
-        let (eval_returns, best) = scores.unwrap_or_default();
-        Ok(Outcome {
-            steps: self.counters.global_step,
-            episodes: self.log.episodes(),
-            wall_seconds: self.counters.wall_seconds,
-            solved_at_episode: self.log.solved_at,
-            eval_returns,
-            best,
-            eval_seed: cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET),
-            kept: "weights",
-            frames: super::frames(cfg, self.counters.global_step),
-            episode_returns: self.log.returns,
-            interrupted,
-            last_td_loss: self.last_td_loss,
-            update: Some(self.agent.path_name().to_string()),
-        })
     }
 }
 
@@ -544,12 +337,12 @@ mod tests {
         let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
         let mut pqn = PqnRun::start(&cfg, &run, Verbosity::Quiet, false).expect("run");
         pqn.collect(&mut |_| {}).expect("rollout");
-        assert_eq!(pqn.counters.global_step, 64);
+        assert_eq!(pqn.book.counters.global_step, 64);
         assert_eq!(pqn.rollout.actions.len(), 64);
         assert_eq!(pqn.rollout.obs.len(), 64 * 4);
         assert_eq!(pqn.rollout.next_obs.len(), 64 * 4);
         pqn.learn().expect("learn");
-        assert!(pqn.last_td_loss.is_some_and(f64::is_finite));
+        assert!(pqn.book.last_td_loss.is_some_and(f64::is_finite));
         let outcome = pqn.run(&mut |_| {}).expect("run");
         assert_eq!(outcome.steps, 960, "15 rollouts of 64 fit in 1 000 steps");
         let steps: f64 = outcome.episode_returns.iter().sum();
