@@ -30,7 +30,7 @@ use crate::error::{Error, Result};
 use crate::model::first_argmax;
 
 /// PyTorch's `nn.LayerNorm` ε, as the autograd net's.
-const NORM_EPS: f32 = 1e-5;
+const NORM_EPS: f32 = crate::model::layered::NORM_EPS as f32;
 
 /// Σ v in eight running sums (a loop the compiler vectorises; one order
 /// of summation whatever the machine).

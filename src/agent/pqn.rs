@@ -81,7 +81,7 @@ pub struct PqnAgent {
     max_grad_norm: f64,
 }
 
-/// A minibatch, as rows and values (the direct path) or tensors (autograd).
+/// A minibatch gathered from a rollout: observations (one row each), actions, Q(λ) returns.
 pub struct Minibatch<'m> {
     pub obs: &'m [f32],
     pub actions: &'m [i64],

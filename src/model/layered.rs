@@ -98,8 +98,8 @@ pub struct Dense {
     norm: Option<nn::LayerNorm>,
 }
 
-/// PyTorch's `nn.LayerNorm` ε.
-const NORM_EPS: f64 = 1e-5;
+/// PyTorch's `nn.LayerNorm` ε (PQN's direct path normalises with it too).
+pub(crate) const NORM_EPS: f64 = 1e-5;
 
 /// A LayerNorm over `width` features under `<path>_norm`: gain 1, bias 0.
 fn layer_norm(path: &nn::Path, name: &str, width: i64) -> nn::LayerNorm {
