@@ -6,6 +6,8 @@
 //! final evaluation and the report. In one place, so the two loops differ
 //! only in how they act and learn.
 
+use std::collections::HashMap;
+use std::path::PathBuf;
 use std::time::Instant;
 
 use tch::Tensor;
@@ -13,7 +15,9 @@ use tch::Tensor;
 use super::{Outcome, RunStatus, open_log, status_line, write_plot};
 use crate::checkpoint::{self, Counters};
 use crate::config::Config;
+use crate::env::VectorEnv;
 use crate::env::vector::Episode;
+use crate::envs;
 use crate::error::{Error, Result};
 use crate::eval::greedy::{EvalEnv, FINAL_EVAL_SEED_OFFSET};
 use crate::eval::summary::{Selection, mean_std};
@@ -23,6 +27,73 @@ use crate::metrics::episodes::EpisodeLog;
 use crate::metrics::progress::{Progress, Verbosity};
 use crate::model::QNetwork;
 use crate::run_dir::RunDir;
+
+/// What both runs set up before their learner: the clock, the process's
+/// float mode and threads, the device, a resumed run's saved state and
+/// counters (default for a fresh run), and its envs, continuing from the
+/// saved step's seed.
+pub(super) struct Start {
+    pub started: Instant,
+    pub device: tch::Device,
+    pub saved: Option<(PathBuf, HashMap<String, Tensor>, Counters)>,
+    pub counters: Counters,
+    pub envs: VectorEnv,
+}
+
+/// [`Start`] for `cfg` in `run` (`resume`: from its saved state).
+pub(super) fn start(cfg: &Config, run: &RunDir, resume: bool) -> Result<Start> {
+    let started = Instant::now();
+    crate::float_mode::flush_denormals();
+    tch::set_num_threads(cfg.dqn.torch_threads);
+    let device = cfg.dqn.device.resolve()?;
+    // A resumed run's counters first: its env continues from its step's seed.
+    let saved = match resume {
+        true => Some(saved_state(run)?),
+        false => None,
+    };
+    let counters = saved
+        .as_ref()
+        .map_or_else(Counters::default, |(_, _, c)| c.clone());
+    let envs = vector_env(cfg, counters.global_step)?;
+    Ok(Start {
+        started,
+        device,
+        saved,
+        counters,
+        envs,
+    })
+}
+
+/// A run folder's resume state: its path, its tensors and the loop's counters.
+fn saved_state(
+    run: &RunDir,
+) -> Result<(
+    std::path::PathBuf,
+    std::collections::HashMap<String, tch::Tensor>,
+    Counters,
+)> {
+    let path = run.resume_state();
+    let state = checkpoint::load_named(&path)?;
+    let counters = Counters::from_named(&state)
+        .map_err(|m| Error::Input(format!("checkpoint {}: {m}", path.display())))?;
+    Ok((path, state, counters))
+}
+
+/// The generator seed of a run resumed at `step`: a new stream of
+/// randomness (the interrupted run's generator state is not saved).
+pub(super) fn resumed_seed(cfg: &Config, step: u64) -> u64 {
+    cfg.common.seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
+/// The `num_envs` copies of the env, copy i seeded seed + i (CleanRL's),
+/// a resumed run's from its step on.
+fn vector_env(cfg: &Config, step: u64) -> Result<VectorEnv> {
+    let env_seed = cfg.common.seed.wrapping_add(step);
+    let copies = (0..cfg.dqn.num_envs as u64)
+        .map(|i| envs::make(cfg.common.env, env_seed.wrapping_add(i), cfg.pixel_settings()))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    Ok(VectorEnv::new(copies)?)
+}
 
 /// A run's books.
 pub(super) struct Book<'a> {

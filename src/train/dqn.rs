@@ -1,19 +1,15 @@
 //! One DQN or Double DQN training run as an object: its loop
 //! ([`DqnRun::run`]), the step that loop takes, and what a checkpoint saves.
 
-use std::time::Instant;
-
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
 use super::Outcome;
-use super::book::Book;
+use super::book::{self, Book, Start, resumed_seed};
 use crate::agent::DqnAgent;
-use crate::checkpoint::{self, Counters};
 use crate::config::Config;
 use crate::env::VectorEnv;
-use crate::envs;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::interrupt;
 use crate::metrics::progress::Verbosity;
 use crate::model::{InitRng, QNetwork};
@@ -47,37 +43,6 @@ pub struct DqnRun<'a> {
     shaper: Shaper,
 }
 
-/// A run folder's resume state: its path, its tensors and the loop's counters.
-pub(super) fn saved_state(
-    run: &RunDir,
-) -> Result<(
-    std::path::PathBuf,
-    std::collections::HashMap<String, tch::Tensor>,
-    Counters,
-)> {
-    let path = run.resume_state();
-    let state = checkpoint::load_named(&path)?;
-    let counters = Counters::from_named(&state)
-        .map_err(|m| Error::Input(format!("checkpoint {}: {m}", path.display())))?;
-    Ok((path, state, counters))
-}
-
-/// The generator seed of a run resumed at `step`: a new stream of
-/// randomness (the interrupted run's generator state is not saved).
-pub(super) fn resumed_seed(cfg: &Config, step: u64) -> u64 {
-    cfg.common.seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-}
-
-/// The `num_envs` copies of the env, copy i seeded seed + i (CleanRL's),
-/// a resumed run's from its step on.
-pub(super) fn vector_env(cfg: &Config, step: u64) -> Result<VectorEnv> {
-    let env_seed = cfg.common.seed.wrapping_add(step);
-    let copies = (0..cfg.dqn.num_envs as u64)
-        .map(|i| envs::make(cfg.common.env, env_seed.wrapping_add(i), cfg.pixel_settings()))
-        .collect::<std::result::Result<Vec<_>, _>>()?;
-    Ok(VectorEnv::new(copies)?)
-}
-
 impl<'a> DqnRun<'a> {
     /// A fresh run: networks drawn from `cfg.common.seed`, an empty replay buffer,
     /// a new `metrics.csv`.
@@ -92,19 +57,13 @@ impl<'a> DqnRun<'a> {
     }
 
     fn start(cfg: &'a Config, run: &'a RunDir, verbosity: Verbosity, resume: bool) -> Result<Self> {
-        let started = Instant::now();
-        crate::float_mode::flush_denormals();
-        tch::set_num_threads(cfg.dqn.torch_threads);
-        let device = cfg.dqn.device.resolve()?;
-        // A resumed run's counters first: its env continues from its step's seed.
-        let saved = match resume {
-            true => Some(saved_state(run)?),
-            false => None,
-        };
-        let counters = saved
-            .as_ref()
-            .map_or_else(Counters::default, |(_, _, c)| c.clone());
-        let envs = vector_env(cfg, counters.global_step)?;
+        let Start {
+            started,
+            device,
+            saved,
+            counters,
+            envs,
+        } = book::start(cfg, run, resume)?;
         let (obs_dim, n_actions) = (envs.first().observation_dim(), envs.first().n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;

@@ -14,17 +14,13 @@
 //! of the rollout in which their step came due; a resumed run starts a
 //! new rollout.
 
-use std::time::Instant;
-
 use rand::rngs::StdRng;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 
 use super::Outcome;
-use super::book::Book;
-use super::dqn::{resumed_seed, saved_state, vector_env};
+use super::book::{self, Book, Start, resumed_seed};
 use crate::agent::pqn::{Minibatch, PqnAgent, gather, q_lambda_returns};
-use crate::checkpoint::Counters;
 use crate::config::Config;
 use crate::env::VectorEnv;
 use crate::error::Result;
@@ -79,18 +75,13 @@ pub struct PqnRun<'a> {
 impl<'a> PqnRun<'a> {
     /// A fresh run (`resume`: the one saved in `run`, its weights, optimiser and counters).
     pub fn start(cfg: &'a Config, run: &'a RunDir, verbosity: Verbosity, resume: bool) -> Result<Self> {
-        let started = Instant::now();
-        crate::float_mode::flush_denormals();
-        tch::set_num_threads(cfg.dqn.torch_threads);
-        let device = cfg.dqn.device.resolve()?;
-        let saved = match resume {
-            true => Some(saved_state(run)?),
-            false => None,
-        };
-        let counters = saved
-            .as_ref()
-            .map_or_else(Counters::default, |(_, _, c)| c.clone());
-        let envs = vector_env(cfg, counters.global_step)?;
+        let Start {
+            started,
+            device,
+            saved,
+            counters,
+            envs,
+        } = book::start(cfg, run, resume)?;
         let (obs_dim, n_actions) = (envs.first().observation_dim(), envs.first().n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = PqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
