@@ -1,15 +1,18 @@
 //! The Gymnasium bridge's cost per step: CartPole-v1 stepped in Python
 //! directly (Gymnasium's own loop, the floor), through the bridge from Rust
 //! (`--env gym:CartPole-v1`), and our own `cartpole` for scale. The same
-//! random actions, resets when an episode ends, best of 5 rounds.
+//! random actions, resets when an episode ends, best of 5 rounds. Then
+//! `COPIES` copies: Gymnasium's `SyncVectorEnv` stepped in Python, the
+//! same in one bridge child (`num_envs` with a `gym:` id), and as many
+//! single-env children stepped one after the other, per env step.
 //! `cargo bench --bench gym_bridge` (needs Gymnasium in the venv:
 //! `scripts/gym-packages`).
 
 use std::process::Command;
 use std::time::Instant;
 
-use trainer::env::Env;
-use trainer::env::gym::{self, GymEnv};
+use trainer::env::gym::{self, GymEnv, GymVector};
+use trainer::env::{Env, VectorEnv};
 use trainer::envs;
 use trainer::envs::EnvId;
 use trainer::pixels::PixelSettings;
@@ -43,6 +46,56 @@ print(best)
         .expect("python runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8_lossy(&out.stdout).trim().parse().expect("µs")
+}
+
+/// Copies in the vector comparisons.
+const COPIES: usize = 8;
+
+/// Python stepping Gymnasium's vector env of `COPIES` itself, µs an env step (best round).
+fn python_vector() -> f64 {
+    let vector_steps = STEPS / COPIES;
+    let code = format!(
+        r#"
+import time, gymnasium as gym, numpy as np
+envs = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1") for _ in range({COPIES})],
+                                autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+actions = np.random.default_rng(0).integers(0, 2, ({vector_steps}, {COPIES}))
+best = 1e9
+for _ in range({ROUNDS}):
+    envs.reset(seed=0)
+    t = time.perf_counter()
+    for a in actions:
+        envs.step(a)
+    best = min(best, (time.perf_counter() - t) / {STEPS} * 1e6)
+print(best)
+"#
+    );
+    let out = Command::new(gym::python())
+        .arg("-c")
+        .arg(code)
+        .output()
+        .expect("python runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).trim().parse().expect("µs")
+}
+
+/// µs an env step of `vector`, best of the rounds.
+fn vector_stepped(vector: &mut VectorEnv) -> f64 {
+    let n = vector.len();
+    let mut steps = Vec::new();
+    let mut best = f64::INFINITY;
+    for _ in 0..ROUNDS {
+        let start = Instant::now();
+        for t in 0..STEPS / n {
+            let actions: Vec<usize> = (0..n).map(|i| (t * 7919 + i * 31 + t / 3) % 2).collect();
+            vector.step(&actions, &mut steps).expect("step");
+            for (i, step) in steps.drain(..).enumerate() {
+                vector.advance(i, step).expect("advance");
+            }
+        }
+        best = best.min(start.elapsed().as_secs_f64() * 1e6 / STEPS as f64);
+    }
+    best
 }
 
 /// µs a step of `env`, best of the rounds.
@@ -80,4 +133,18 @@ fn main() {
         bridge - direct
     );
     println!("  trainer's own cartpole             {native:8.3}");
+
+    let direct = python_vector();
+    let mut one_child = VectorEnv::gym(GymVector::new(name, 0, COPIES).expect("child")).expect("reset");
+    let vector = vector_stepped(&mut one_child);
+    let singles = (0..COPIES as u64)
+        .map(|i| GymEnv::new(name, i).map(|e| Box::new(e) as Box<dyn Env>))
+        .collect::<Result<Vec<_>, _>>()
+        .expect("children");
+    let mut children = VectorEnv::new(singles).expect("reset");
+    let apart = vector_stepped(&mut children);
+    println!("{COPIES} copies of CartPole-v1 (µs per env step):");
+    println!("  Gymnasium's SyncVectorEnv in Python          {direct:8.2}");
+    println!("  num_envs = {COPIES}: one child, one request a step {vector:8.2}");
+    println!("  {COPIES} single-env children, one after another  {apart:8.2}");
 }

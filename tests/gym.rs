@@ -10,8 +10,8 @@ use std::process::Output;
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use trainer::env::Env;
-use trainer::env::gym::{self, GymEnv};
+use trainer::env::gym::{self, GymEnv, GymVector};
+use trainer::env::{Env, VectorEnv};
 use trainer::envs;
 use trainer::envs::EnvId;
 use trainer::pixels::PixelSettings;
@@ -297,5 +297,103 @@ fn an_atari_game_goes_through_the_pixel_pipeline_and_trains() {
         cfg.contains("network = \"nature\"") && cfg.contains("action_repeat = 1"),
         "{cfg}"
     );
+
+    // The frame replay and the pixel pipeline take one env; the refusal
+    // is the config's, before any folder is made.
+    let vector = dir.join("vector");
+    let out = common::trainer()
+        .args([
+            "train",
+            "--env",
+            "gym:ALE/Pong-v5",
+            "--quiet",
+            "--set",
+            "num_envs=2",
+            "--run-dir",
+        ])
+        .arg(&vector)
+        .output()
+        .expect("runs");
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains(
+            "num_envs = 2 steps copies of an env observed as a vector; gym:ALE/Pong-v5 steps one env"
+        ),
+        "{}",
+        stderr(&out)
+    );
+    assert!(!vector.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `num_envs` copies of a Gymnasium env in one child step as the same
+/// number of single envs seeded seed + i: every observation, reward, flag
+/// and next episode's start equal, copy by copy; and a run trains on them.
+#[test]
+fn a_gymnasium_vector_env_in_one_child_steps_as_its_copies_alone() {
+    let Ok(EnvId::Gym(name)) = "gym:CartPole-v1".parse::<EnvId>() else {
+        panic!("a Gymnasium id");
+    };
+    let (seed, n) = (11u64, 3usize);
+    let mut vector =
+        VectorEnv::gym(GymVector::new(name, seed, n).expect("the child starts")).expect("resets");
+    assert_eq!(
+        (vector.len(), vector.observation_dim(), vector.n_actions()),
+        (3, 4, 2)
+    );
+    let mut alone: Vec<GymEnv> = (0..n as u64)
+        .map(|i| GymEnv::new(name, seed + i).expect("the bridge starts"))
+        .collect();
+    for (i, env) in alone.iter_mut().enumerate() {
+        assert_eq!(
+            env.reset().expect("resets"),
+            vector.observation(i),
+            "copy {i}'s first observation"
+        );
+    }
+    let mut rng = StdRng::seed_from_u64(seed);
+    let (mut steps, mut ended) = (Vec::new(), 0);
+    for t in 0..300 {
+        let actions: Vec<usize> = (0..n).map(|_| rng.random_range(0..2)).collect();
+        vector.step(&actions, &mut steps).expect("a vector step");
+        for (i, step) in steps.drain(..).enumerate() {
+            let single = alone[i].step(actions[i]).expect("a step");
+            assert_eq!(step, single, "copy {i} at step {t}");
+            let episode = vector.advance(i, step).expect("advances");
+            if single.done() {
+                let first = alone[i].reset().expect("resets");
+                assert_eq!(
+                    vector.observation(i),
+                    &first[..],
+                    "copy {i}'s next start at step {t}"
+                );
+                assert!(episode.is_some_and(|e| e.length > 0));
+                ended += 1;
+            } else {
+                assert_eq!(episode, None);
+            }
+        }
+    }
+    assert!(ended > 20, "episodes ended and restarted in the child ({ended})");
+
+    let dir = common::temp_dir("gym-vector");
+    let run = dir.join("run");
+    let out = common::trainer()
+        .args(["train", "--env", "gym:CartPole-v1", "--quiet", "--run-dir"])
+        .arg(&run)
+        .args([
+            "--set",
+            "num_envs=4",
+            "--set",
+            "total_timesteps=2000",
+            "--set",
+            "eval_episodes=2",
+        ])
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = common::metrics_rows(&run);
+    assert!(rows.len() > 40 && rows.iter().all(|r| r.1 <= 2000), "{rows:?}");
+    assert!(run.join("eval.json").is_file());
     let _ = std::fs::remove_dir_all(&dir);
 }

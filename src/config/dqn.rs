@@ -227,9 +227,11 @@ impl DqnKeys {
         check::count("num_envs", self.num_envs as u64, 1, MAX_ENVS as u64)?;
         if self.num_envs > 1 {
             // The frame replay stores one env's frames (PQN keeps no
-            // replay), and the bridge runs one Gymnasium env a child process.
+            // replay), and a Gymnasium env's images go through the pixel
+            // pipeline one env at a time.
             let pixel_replay = common.env.is_pixels() && common.algo != super::Algo::Pqn;
-            if matches!(common.env, EnvId::Gym(_)) || pixel_replay {
+            let gym_images = matches!(common.env, EnvId::Gym(_)) && common.env.is_pixels();
+            if gym_images || pixel_replay {
                 return Err(Invalid::Rule(format!(
                     "num_envs = {} steps copies of an env observed as a vector; {} steps one env (num_envs = 1)",
                     self.num_envs, common.env

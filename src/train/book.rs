@@ -16,8 +16,9 @@ use super::{Outcome, RunStatus, open_log, status_line, write_plot};
 use crate::checkpoint::{self, Counters};
 use crate::config::Config;
 use crate::env::VectorEnv;
+use crate::env::gym::GymVector;
 use crate::env::vector::Episode;
-use crate::envs;
+use crate::envs::{self, EnvId};
 use crate::error::{Error, Result};
 use crate::eval::greedy::{EvalEnv, FINAL_EVAL_SEED_OFFSET};
 use crate::eval::summary::{Selection, mean_std};
@@ -86,9 +87,12 @@ pub(super) fn resumed_seed(cfg: &Config, step: u64) -> u64 {
 }
 
 /// The `num_envs` copies of the env, copy i seeded seed + i (CleanRL's),
-/// a resumed run's from its step on.
+/// a resumed run's from its step on; a Gymnasium env's copies in one child.
 fn vector_env(cfg: &Config, step: u64) -> Result<VectorEnv> {
     let env_seed = cfg.common.seed.wrapping_add(step);
+    if let (EnvId::Gym(name), n @ 2..) = (cfg.common.env, cfg.dqn.num_envs) {
+        return Ok(VectorEnv::gym(GymVector::new(name, env_seed, n)?)?);
+    }
     let copies = (0..cfg.dqn.num_envs as u64)
         .map(|i| envs::make(cfg.common.env, env_seed.wrapping_add(i), cfg.pixel_settings()))
         .collect::<std::result::Result<Vec<_>, _>>()?;

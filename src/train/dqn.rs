@@ -8,7 +8,7 @@ use super::Outcome;
 use super::book::{self, Book, Start, resumed_seed};
 use crate::agent::DqnAgent;
 use crate::config::Config;
-use crate::env::VectorEnv;
+use crate::env::{Step, VectorEnv};
 use crate::error::Result;
 use crate::interrupt;
 use crate::metrics::progress::Verbosity;
@@ -35,6 +35,9 @@ pub struct DqnRun<'a> {
     exploring: Vec<bool>,
     rows: Vec<f32>,
     greedy: Vec<usize>,
+    /// This step's env steps, and (under shaping) each env's state before it.
+    steps: Vec<Step>,
+    before: Vec<Vec<f64>>,
     /// Transitions in the buffer since this process started.
     collected: u64,
     /// The first step at which the next TD loss point is due.
@@ -64,7 +67,7 @@ impl<'a> DqnRun<'a> {
             counters,
             envs,
         } = book::start(cfg, run, resume)?;
-        let (obs_dim, n_actions) = (envs.first().observation_dim(), envs.first().n_actions());
+        let (obs_dim, n_actions) = (envs.observation_dim(), envs.n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
         let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
@@ -90,6 +93,8 @@ impl<'a> DqnRun<'a> {
             exploring: Vec::new(),
             rows: Vec::new(),
             greedy: Vec::new(),
+            steps: Vec::new(),
+            before: Vec::new(),
             collected: 0,
             next_log_step: schedule::next_multiple(start_step, cfg.log.log_frequency),
             shaper: cfg.shaper(),
@@ -164,9 +169,17 @@ impl<'a> DqnRun<'a> {
         self.book.epsilon =
             schedule::epsilon(self.cfg, self.book.counters.global_step, self.book.log.episodes());
         self.choose_actions()?;
-        for i in 0..n {
-            self.step_env(i, self.actions[i])?;
+        let shaping = self.shaper.potential != Potential::None;
+        self.before.clear();
+        if shaping {
+            self.before.extend((0..n).map(|i| self.envs.state(i)));
         }
+        let mut steps = std::mem::take(&mut self.steps);
+        self.envs.step(&self.actions, &mut steps)?;
+        for (i, step) in steps.drain(..).enumerate() {
+            self.store(i, step)?;
+        }
+        self.steps = steps;
         Ok(())
     }
 
@@ -175,7 +188,7 @@ impl<'a> DqnRun<'a> {
     /// the online net (one forward over every env's observation when there
     /// are several; the noisy net's own choice, env by env, for noisy nets).
     fn choose_actions(&mut self) -> Result<()> {
-        let (n, n_actions) = (self.envs.len(), self.envs.first().n_actions());
+        let (n, n_actions) = (self.envs.len(), self.envs.n_actions());
         self.exploring.clear();
         self.actions.clear();
         for _ in 0..n {
@@ -206,22 +219,18 @@ impl<'a> DqnRun<'a> {
         Ok(())
     }
 
-    /// Env `i`'s step with `action`: the transition stored (its reward
-    /// clipped or shaped where the config says), the env moved on, and an
-    /// episode that ended logged.
-    fn step_env(&mut self, i: usize, action: usize) -> Result<()> {
+    /// Env `i`'s `step`: the transition stored (its reward clipped or
+    /// shaped where the config says), the env moved on, and an episode that
+    /// ended logged.
+    fn store(&mut self, i: usize, step: Step) -> Result<()> {
         let cfg = self.cfg;
-        let shaping = self.shaper.potential != Potential::None;
-        let state = if shaping { self.envs.state(i) } else { Vec::new() };
-        let step = self.envs.step(i, action)?;
-        let bonus = if shaping {
-            self.shaper.bonus(&state, &self.envs.state(i), step.terminated)
-        } else {
-            0.0
+        let bonus = match self.before.get(i) {
+            Some(before) => self.shaper.bonus(before, &self.envs.state(i), step.terminated),
+            None => 0.0,
         };
         self.buffer.push(&Transition {
             obs: self.envs.observation(i),
-            action,
+            action: self.actions[i],
             reward: learnt_reward(step.reward, cfg.pixels.clip_rewards, bonus),
             next_obs: &step.obs,
             terminated: step.terminated,

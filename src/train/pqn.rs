@@ -22,7 +22,7 @@ use super::Outcome;
 use super::book::{self, Book, Start, resumed_seed};
 use crate::agent::pqn::{Minibatch, PqnAgent, gather, q_lambda_returns};
 use crate::config::Config;
-use crate::env::VectorEnv;
+use crate::env::{Step, VectorEnv};
 use crate::error::Result;
 use crate::interrupt;
 use crate::metrics::progress::Verbosity;
@@ -67,6 +67,8 @@ pub struct PqnRun<'a> {
     rows: Vec<f32>,
     actions: Vec<usize>,
     greedy: Vec<usize>,
+    /// This vector step's env steps.
+    steps: Vec<Step>,
     /// A minibatch's rows, actions and returns, gathered from the rollout.
     batch: (Vec<f32>, Vec<i64>, Vec<f32>),
     shaper: Shaper,
@@ -82,7 +84,7 @@ impl<'a> PqnRun<'a> {
             counters,
             envs,
         } = book::start(cfg, run, resume)?;
-        let (obs_dim, n_actions) = (envs.first().observation_dim(), envs.first().n_actions());
+        let (obs_dim, n_actions) = (envs.observation_dim(), envs.n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = PqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
         let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
@@ -103,6 +105,7 @@ impl<'a> PqnRun<'a> {
             rows: Vec::new(),
             actions: Vec::new(),
             greedy: Vec::new(),
+            steps: Vec::new(),
             batch: Default::default(),
             shaper: cfg.shaper(),
         })
@@ -172,7 +175,7 @@ impl<'a> PqnRun<'a> {
     /// Every env acts ε-greedily (ε drawn env by env, the greedy actions
     /// from one forward), steps, and its transition joins the rollout.
     fn vector_step(&mut self) -> Result<()> {
-        let (n, n_actions) = (self.envs.len(), self.envs.first().n_actions());
+        let (n, n_actions) = (self.envs.len(), self.envs.n_actions());
         let book = &mut self.book;
         book.counters.global_step += n as u64;
         book.epsilon = schedule::epsilon(self.cfg, book.counters.global_step, book.log.episodes());
@@ -197,14 +200,17 @@ impl<'a> PqnRun<'a> {
         }
         self.rollout.obs.extend_from_slice(&self.rows);
         let shaping = self.shaper.potential != Potential::None;
-        for i in 0..n {
+        let before: Vec<Vec<f64>> = match shaping {
+            true => (0..n).map(|i| self.envs.state(i)).collect(),
+            false => Vec::new(),
+        };
+        let mut steps = std::mem::take(&mut self.steps);
+        self.envs.step(&self.actions, &mut steps)?;
+        for (i, step) in steps.drain(..).enumerate() {
             let action = self.actions[i];
-            let state = if shaping { self.envs.state(i) } else { Vec::new() };
-            let step = self.envs.step(i, action)?;
-            let bonus = if shaping {
-                self.shaper.bonus(&state, &self.envs.state(i), step.terminated)
-            } else {
-                0.0
+            let bonus = match before.get(i) {
+                Some(before) => self.shaper.bonus(before, &self.envs.state(i), step.terminated),
+                None => 0.0,
             };
             let r = &mut self.rollout;
             r.actions.push(action as i64);
@@ -217,6 +223,7 @@ impl<'a> PqnRun<'a> {
                 self.book.record(episode)?;
             }
         }
+        self.steps = steps;
         Ok(())
     }
 

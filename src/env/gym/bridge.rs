@@ -86,10 +86,19 @@ pub struct Bridge {
 }
 
 impl Bridge {
-    /// Starts `python -c BRIDGE_PY id` and reads its header.
-    pub fn spawn(python: &Path, id: &str, timeout: Duration) -> Result<Self, BridgeError> {
+    /// Starts `python -c BRIDGE_PY id` (with `vector`, `python -c
+    /// BRIDGE_PY id n`: n copies as one Gymnasium vector env) and reads its header.
+    pub fn spawn(
+        python: &Path,
+        id: &str,
+        vector: Option<usize>,
+        timeout: Duration,
+    ) -> Result<Self, BridgeError> {
         let mut command = Command::new(python);
         command.arg("-c").arg(BRIDGE_PY).arg(id);
+        if let Some(n) = vector {
+            command.arg(n.to_string());
+        }
         Self::spawn_command(command, timeout).map_err(|e| match e {
             BridgeError::Start(cause) => BridgeError::StartPython {
                 python: python.to_path_buf(),
@@ -140,6 +149,7 @@ impl Bridge {
                 high: Vec::new(),
                 reward_threshold: None,
                 max_episode_steps: None,
+                num_envs: 1,
             },
             timeout,
         };
@@ -256,9 +266,15 @@ impl Bridge {
     }
 
     pub fn request(&mut self, op: u8, arg: u64) -> Result<(), BridgeError> {
-        let mut msg = [0u8; 9];
-        msg[0] = op;
-        msg[1..].copy_from_slice(&arg.to_le_bytes());
+        self.request_with(op, arg, &[])
+    }
+
+    /// A request followed by `body` (a vector step's actions), in one write.
+    pub fn request_with(&mut self, op: u8, arg: u64, body: &[u8]) -> Result<(), BridgeError> {
+        let mut msg = Vec::with_capacity(9 + body.len());
+        msg.push(op);
+        msg.extend_from_slice(&arg.to_le_bytes());
+        msg.extend_from_slice(body);
         if self
             .stdin
             .write_all(&msg)
@@ -295,7 +311,17 @@ impl Bridge {
 
     /// Reads one observation into `obs` (f32 values, images as grey levels 0–255).
     pub fn read_obs(&mut self, raw: &mut Vec<u8>, obs: &mut Vec<f32>) -> Result<(), BridgeError> {
-        raw.resize(self.spec.obs_bytes(), 0);
+        self.read_rows(1, raw, obs)
+    }
+
+    /// Reads `count` observations, one after the other, into `obs`.
+    pub fn read_rows(
+        &mut self,
+        count: usize,
+        raw: &mut Vec<u8>,
+        obs: &mut Vec<f32>,
+    ) -> Result<(), BridgeError> {
+        raw.resize(count * self.spec.obs_bytes(), 0);
         let mut bytes = std::mem::take(raw);
         let read = self.read_exact(&mut bytes);
         *raw = bytes;

@@ -13,6 +13,13 @@
 #   the observation; state: u32 n, then n f64 (n = 0 when the env has none).
 #   Observations are the raw bytes of a C-ordered array of
 #   the header's shape, as f32 or u8.
+# A vector child (a second argument, n) runs n copies as one Gymnasium
+# SyncVectorEnv that resets a copy in the step its episode ends (SAME_STEP):
+#   b"R" reset(seed=arg), copy i seeded arg + i: status, then n observations;
+#   b"V" u64 n, then n u32 actions: status, then n f64 rewards, n u8
+#   terminated flags, n u8 truncated flags, n observations (the final one
+#   where an episode ended), then the first observation of each copy that
+#   was reset, in copy order; b"Q" quit.
 import json
 import os
 import select
@@ -78,11 +85,21 @@ def main():
             gym.register_envs(ale_py)
         except Exception as e:  # noqa: BLE001
             fail_start(f"cannot import ale_py ({e}); install it with scripts/gym-packages atari")
+    num_envs = int(sys.argv[2]) if len(sys.argv) > 2 else 0
     try:
-        env = gym.make(env_id)
+        if num_envs:
+            env = gym.vector.SyncVectorEnv(
+                [lambda: gym.make(env_id) for _ in range(num_envs)],
+                autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+            )
+            obs_space, act_space = env.single_observation_space, env.single_action_space
+            spec = env.envs[0].spec
+        else:
+            env = gym.make(env_id)
+            obs_space, act_space = env.observation_space, env.action_space
+            spec = env.spec
     except Exception as e:  # noqa: BLE001
         fail_start(f"gymnasium.make failed: {type(e).__name__}: {e}".splitlines()[0])
-    obs_space, act_space = env.observation_space, env.action_space
     if not isinstance(act_space, gym.spaces.Discrete):
         fail_start(f"action space {act_space} is not Discrete; trainer learns discrete actions")
     if not isinstance(obs_space, gym.spaces.Box):
@@ -91,7 +108,6 @@ def main():
     if not image and len(obs_space.shape) != 1:
         fail_start(f"observation shape {obs_space.shape} is neither a vector nor a uint8 image")
     dtype = np.uint8 if image else np.float32
-    spec = env.spec
     header = {
         "id": env_id,
         "n_actions": int(act_space.n),
@@ -103,6 +119,7 @@ def main():
         "high": [] if image else [min(float(v), 3.4e38) for v in obs_space.high.ravel()],
         "reward_threshold": None if spec is None else spec.reward_threshold,
         "max_episode_steps": None if spec is None else spec.max_episode_steps,
+        "num_envs": max(num_envs, 1),
     }
     data = json.dumps(header).encode()
     out.write(b"TRB1" + struct.pack("<I", len(data)) + data)
@@ -112,8 +129,11 @@ def main():
     for d in obs_space.shape:
         obs_len *= int(d)
     request = struct.Struct("<cQ")
-    step_head = struct.Struct("<BdBB")
     start = act_space.start
+    if num_envs:
+        serve_vector(env, num_envs, read, out, request, dtype, obs_len, start)
+        return
+    step_head = struct.Struct("<BdBB")
     while True:
         msg = read(9)
         if len(msg) < 9:
@@ -141,6 +161,62 @@ def main():
             if arr.size != obs_len:
                 raise ValueError(f"the env returned an observation of {arr.size} values; its space has {obs_len}")
             out.write(body + arr.tobytes())
+        except Exception as e:  # noqa: BLE001
+            message = f"{type(e).__name__}: {e}".splitlines()[0].encode()
+            out.write(b"\x01" + struct.pack("<I", len(message)) + message)
+        out.flush()
+
+
+def serve_vector(env, n, read, out, request, dtype, obs_len, start):
+    import numpy as np
+
+    def rows(obs):
+        arr = np.ascontiguousarray(obs, dtype=dtype)
+        if arr.size != n * obs_len:
+            raise ValueError(f"the env returned {arr.size} values for {n} observations of {obs_len}")
+        return arr.tobytes()
+
+    def rows_of(obs, ended):
+        return np.ascontiguousarray(np.asarray(obs, dtype=dtype)[ended]).tobytes()
+
+    while True:
+        msg = read(9)
+        if len(msg) < 9:
+            return
+        op, arg = request.unpack(msg)
+        actions = b""
+        if op == b"V":
+            actions = read(4 * n)
+            if len(actions) < 4 * n:
+                return
+        try:
+            if op == b"V":
+                if arg != n:
+                    raise ValueError(f"a vector step of {arg} actions for {n} envs")
+                act = np.frombuffer(actions, dtype="<u4").astype(np.int64) + start
+                obs, rewards, terminated, truncated, infos = env.step(act)
+                ended = np.logical_or(terminated, truncated)
+                flags = (
+                    np.asarray(rewards, dtype="<f8").tobytes()
+                    + np.asarray(terminated, dtype=np.uint8).tobytes()
+                    + np.asarray(truncated, dtype=np.uint8).tobytes()
+                )
+                if ended.any():
+                    final = np.array(obs, dtype=dtype, copy=True)
+                    for i in np.flatnonzero(ended):
+                        final[i] = infos["final_obs"][i]
+                    body = b"\x00" + flags + rows(final) + rows_of(obs, ended)
+                else:
+                    body = b"\x00" + flags + rows(obs)
+            elif op == b"R":
+                obs, _ = env.reset(seed=int(arg))
+                body = b"\x00" + rows(obs)
+            elif op == b"Q":
+                env.close()
+                return
+            else:
+                raise ValueError(f"unknown request {op!r} for a vector of envs")
+            out.write(body)
         except Exception as e:  # noqa: BLE001
             message = f"{type(e).__name__}: {e}".splitlines()[0].encode()
             out.write(b"\x01" + struct.pack("<I", len(message)) + message)

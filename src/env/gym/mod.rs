@@ -20,6 +20,7 @@
 //! checkpoints. The wire protocol is `bridge.rs`.
 
 mod bridge;
+mod vector;
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -30,6 +31,7 @@ use serde::Deserialize;
 
 use self::bridge::Bridge;
 pub use self::bridge::BridgeError;
+pub use self::vector::GymVector;
 use super::{Env, EnvError, Step};
 /// How long a reply may take by default, in seconds.
 const DEFAULT_TIMEOUT_S: f64 = 60.0;
@@ -49,6 +51,13 @@ pub struct GymSpec {
     pub high: Vec<f64>,
     pub reward_threshold: Option<f64>,
     pub max_episode_steps: Option<usize>,
+    /// Copies the child steps as one vector env (1: a single env).
+    #[serde(default = "one")]
+    pub num_envs: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl GymSpec {
@@ -107,7 +116,7 @@ pub fn spec(name: &'static str) -> Result<&'static GymSpec, BridgeError> {
     }
     let id = name.strip_prefix("gym:").unwrap_or(name);
     let started = timeout()
-        .and_then(|t| Bridge::spawn(&python(), id, t))
+        .and_then(|t| Bridge::spawn(&python(), id, None, t))
         .and_then(|bridge| {
             readable(&bridge.spec)?;
             Ok(bridge)
@@ -212,7 +221,7 @@ impl GymEnv {
             Some(bridge) => bridge,
             None => {
                 let id = name.strip_prefix("gym:").unwrap_or(name);
-                Bridge::spawn(&python(), id, timeout().map_err(failed)?).map_err(failed)?
+                Bridge::spawn(&python(), id, None, timeout().map_err(failed)?).map_err(failed)?
             }
         };
         Ok(Self::with_bridge(name, bridge, seed))
@@ -285,27 +294,38 @@ impl GymEnv {
         let bridge = self.bridge.as_mut().ok_or(BridgeError::Stopped)?;
         bridge.request(b'S', action as u64)?;
         bridge.status()?;
-        let mut head = [0u8; 10];
+        let mut head = [0u8; STEP_HEAD];
         bridge.read_exact(&mut head)?;
-        let reward = f64::from_le_bytes([
-            head[0], head[1], head[2], head[3], head[4], head[5], head[6], head[7],
-        ]);
-        let flag = |b: u8| match b {
-            0 => Ok(false),
-            1 => Ok(true),
-            other => Err(BridgeError::Protocol(format!(
-                "sent flag byte {other} (0 or 1 expected)"
-            ))),
-        };
-        let (terminated, truncated) = (flag(head[8])?, flag(head[9])?);
+        let step = step_head(&head)?;
         bridge.read_obs(&mut self.raw, &mut self.obs)?;
-        if !reward.is_finite() {
-            return Err(BridgeError::Refused(format!(
-                "returned reward {reward}; trainer learns from finite rewards"
-            )));
-        }
-        Ok((reward, terminated, truncated))
+        Ok(step)
     }
+}
+
+/// Bytes of a step's reward and flags on the pipe (f64, u8, u8).
+const STEP_HEAD: usize = 10;
+
+/// A step's reward and its terminated and truncated flags, from their
+/// `STEP_HEAD` bytes; a flag other than 0 or 1, or a reward that is not
+/// finite, is refused.
+fn step_head(head: &[u8]) -> Result<(f64, bool, bool), BridgeError> {
+    let mut bytes = [0u8; 8];
+    bytes.copy_from_slice(&head[..8]);
+    let reward = f64::from_le_bytes(bytes);
+    let flag = |b: u8| match b {
+        0 => Ok(false),
+        1 => Ok(true),
+        other => Err(BridgeError::Protocol(format!(
+            "sent flag byte {other} (0 or 1 expected)"
+        ))),
+    };
+    let (terminated, truncated) = (flag(head[8])?, flag(head[9])?);
+    if !reward.is_finite() {
+        return Err(BridgeError::Refused(format!(
+            "returned reward {reward}; trainer learns from finite rewards"
+        )));
+    }
+    Ok((reward, terminated, truncated))
 }
 
 /// A child that was never reset goes back to the registry for the next env
