@@ -92,6 +92,7 @@ pub fn dqn_needs(cfg: &Config, obs_dim: usize, n_actions: usize) -> Vec<Need> {
         Need {
             setting: match dqn.network {
                 Network::Mlp => format!("hidden = {:?}", dqn.hidden),
+                Network::Minatar => format!("network = 'minatar' on {}'s planes", cfg.common.env),
                 net => {
                     let p = &cfg.pixels;
                     let width = match p.frame_width {
@@ -135,8 +136,11 @@ pub fn table_needs(bins: &[usize], n_actions: usize, jobs: usize) -> Vec<Need> {
 
 /// The network's weight count, and the widest layer's width.
 fn parameters(cfg: &Config, obs_dim: usize, n_actions: usize) -> (f64, f64) {
-    let (height, width) = (cfg.pixels.frame_size as f64, cfg.pixels.width() as f64);
-    let stack = cfg.pixels.frame_stack as f64;
+    let p = &cfg.pixels;
+    let (stack, height, width) = match cfg.common.env.planes() {
+        Some((channels, rows, columns)) => (channels as f64, rows as f64, columns as f64),
+        None => (p.frame_stack as f64, p.frame_size as f64, p.width() as f64),
+    };
     let conv = |k: f64, s: f64, x: f64| ((x - k) / s).floor() + 1.0;
     let n = n_actions as f64;
     match cfg.dqn.network {
@@ -165,6 +169,11 @@ fn parameters(cfg: &Config, obs_dim: usize, n_actions: usize) -> (f64, f64) {
             let params =
                 32.0 * stack * 64.0 + 64.0 * 32.0 * 16.0 + 64.0 * 64.0 * 9.0 + dense(cfg, flat, &[512.0], n);
             (params, stack * height * width)
+        }
+        Network::Minatar => {
+            let flat = 16.0 * conv(3.0, 1.0, height) * conv(3.0, 1.0, width);
+            let params = 16.0 * stack * 9.0 + 16.0 + dense(cfg, flat, &[128.0], n);
+            (params, flat.max(stack * height * width))
         }
     }
 }

@@ -23,8 +23,28 @@ use crate::config::OptimizerKind;
 const BETA1: f64 = 0.9;
 const BETA2: f64 = 0.999;
 const ADAM_EPS: f64 = 1e-8;
-const RMS_ALPHA: f64 = 0.99;
-const RMS_EPS: f64 = 1e-8;
+
+/// RMSProp's settings; PyTorch's defaults are α 0.99, ε 1e-8, not centred.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rms {
+    /// Decay of the squared-gradient average.
+    pub alpha: f64,
+    /// Added to the root of the average (outside the square root, as PyTorch).
+    pub eps: f64,
+    /// Divide by the gradient's standard deviation (the square average less
+    /// the squared mean gradient) rather than its root mean square.
+    pub centered: bool,
+}
+
+impl Default for Rms {
+    fn default() -> Self {
+        Self {
+            alpha: 0.99,
+            eps: 1e-8,
+            centered: false,
+        }
+    }
+}
 
 /// An optimiser over a fixed list of named parameters.
 ///
@@ -37,13 +57,14 @@ pub struct Optimizer {
     lr: f64,
     /// Adam's ε.
     adam_eps: f64,
+    rms: Rms,
     /// (name, parameter) in a fixed order; each a view into `flat`.
     params: Vec<(String, Tensor)>,
     /// Every parameter, end to end.
     flat: Tensor,
     /// The gradient the next step follows, laid out like `flat`.
     grad: Tensor,
-    /// First moments (Adam), laid out like `flat`.
+    /// First moments (Adam) or gradient averages (centred RMSProp), laid out like `flat`.
     m: Tensor,
     /// Second moments (Adam) or squared-gradient averages (RMSProp).
     v: Tensor,
@@ -75,6 +96,7 @@ impl Optimizer {
             kind,
             lr,
             adam_eps: ADAM_EPS,
+            rms: Rms::default(),
             m: flat.zeros_like(),
             v: flat.zeros_like(),
             grad: flat.zeros_like(),
@@ -87,6 +109,12 @@ impl Optimizer {
     /// With Adam's ε at `eps` (PyTorch's default is 1e-8).
     pub fn with_adam_eps(mut self, eps: f64) -> Self {
         self.adam_eps = eps;
+        self
+    }
+
+    /// With RMSProp's settings at `rms`.
+    pub fn with_rms(mut self, rms: Rms) -> Self {
+        self.rms = rms;
         self
     }
 
@@ -225,11 +253,18 @@ impl Optimizer {
                 }
             }
             OptimizerKind::Rmsprop => {
+                let Rms { alpha, eps, centered } = self.rms;
                 let _ = self
                     .v
-                    .g_mul_scalar_(RMS_ALPHA)
-                    .addcmul_(&g, &g.g_mul_scalar(1.0 - RMS_ALPHA));
-                let denom = self.v.sqrt() + RMS_EPS;
+                    .g_mul_scalar_(alpha)
+                    .addcmul_(&g, &g.g_mul_scalar(1.0 - alpha));
+                let spread = if centered {
+                    let _ = self.m.g_mul_scalar_(alpha).g_add_(&g.g_mul_scalar(1.0 - alpha));
+                    &self.v - &self.m * &self.m
+                } else {
+                    self.v.shallow_clone()
+                };
+                let denom = spread.sqrt() + eps;
                 let _ = self.flat.addcdiv_(&g.g_mul_scalar(-self.lr), &denom);
             }
         }
@@ -296,7 +331,12 @@ impl Optimizer {
                 fused::adam(theta, m, v, g, constants);
             }
             OptimizerKind::Rmsprop => {
-                fused::rmsprop(theta, v, g, self.lr as f32, RMS_ALPHA as f32, RMS_EPS as f32);
+                let Rms { alpha, eps, centered } = self.rms;
+                let (lr, alpha, eps) = (self.lr as f32, alpha as f32, eps as f32);
+                match centered {
+                    true => fused::centered_rmsprop(theta, m, v, g, lr, alpha, eps),
+                    false => fused::rmsprop(theta, v, g, lr, alpha, eps),
+                }
             }
         }
         true
@@ -529,6 +569,17 @@ pub mod fused {
         }
     }
 
+    widest_vectors! {
+        /// s ← α s + (1 − α) g²;  ḡ ← α ḡ + (1 − α) g;  θ ← θ − lr · g / (√(s − ḡ²) + ε).
+        pub fn centered_rmsprop(theta: &mut [f32], mean: &mut [f32], s: &mut [f32], g: &[f32], lr: f32, alpha: f32, eps: f32) -> () {
+            for (((p, mean), s), &g) in theta.iter_mut().zip(mean.iter_mut()).zip(s.iter_mut()).zip(g) {
+                *s = alpha * *s + (1.0 - alpha) * g * g;
+                *mean = alpha * *mean + (1.0 - alpha) * g;
+                *p -= lr * g / ((*s - *mean * *mean).sqrt() + eps);
+            }
+        }
+    }
+
     #[cfg(test)]
     mod tests {
         use super::*;
@@ -609,7 +660,7 @@ mod tests {
 
     /// Trains the same tiny net with ours and with tch's built-in optimiser
     /// and checks that the weights stay equal.
-    fn matches_builtin(kind: OptimizerKind) {
+    fn matches_builtin(kind: OptimizerKind, rms: Rms) {
         // Two builds from one seed of our own generator: the same weights,
         // whatever other tests draw meanwhile.
         let build = || {
@@ -628,7 +679,7 @@ mod tests {
         };
         let (vs_a, net_a) = build();
         let (vs_b, net_b) = build();
-        let mut ours = Optimizer::new(kind, 0.01, vs_a.variables().into_iter().collect());
+        let mut ours = Optimizer::new(kind, 0.01, vs_a.variables().into_iter().collect()).with_rms(rms);
         let x0 = Tensor::from_slice(&[1.0f32, 1.0, 1.0]).view([1, 3]);
         assert!(
             net_a.forward(&x0).equal(&net_b.forward(&x0)),
@@ -636,7 +687,13 @@ mod tests {
         );
         let mut theirs = match kind {
             OptimizerKind::Adam => nn::Adam::default().build(&vs_b, 0.01),
-            OptimizerKind::Rmsprop => nn::RmsProp::default().build(&vs_b, 0.01),
+            OptimizerKind::Rmsprop => nn::RmsProp {
+                alpha: rms.alpha,
+                eps: rms.eps,
+                centered: rms.centered,
+                ..Default::default()
+            }
+            .build(&vs_b, 0.01),
             OptimizerKind::Radam => panic!("tch has no RAdam; radam_takes_torchs_recorded_steps checks ours"),
         }
         .expect("optimiser");
@@ -660,12 +717,23 @@ mod tests {
 
     #[test]
     fn adam_matches_libtorch_adam() {
-        matches_builtin(OptimizerKind::Adam);
+        matches_builtin(OptimizerKind::Adam, Rms::default());
     }
 
     #[test]
     fn rmsprop_matches_libtorch_rmsprop() {
-        matches_builtin(OptimizerKind::Rmsprop);
+        matches_builtin(OptimizerKind::Rmsprop, Rms::default());
+    }
+
+    /// The MinAtar paper's RMSProp: α 0.95, ε 0.01, centred.
+    #[test]
+    fn centred_rmsprop_matches_libtorchs() {
+        let rms = Rms {
+            alpha: 0.95,
+            eps: 0.01,
+            centered: true,
+        };
+        matches_builtin(OptimizerKind::Rmsprop, rms);
     }
 
     /// `tests/fixtures/record_radam.py` ran `torch.optim.RAdam` (lr 0.01,
@@ -779,7 +847,7 @@ mod tests {
         let mut opt = Optimizer::new(OptimizerKind::Rmsprop, 0.1, vec![("p".into(), p.shallow_clone())]);
         let loss = (&p * &p).sum(Kind::Float); // grad = (6, 8), norm 10
         opt.backward_step(&loss, 1.0);
-        let want = Tensor::from_slice(&[0.36f32, 0.64]) * (1.0 - RMS_ALPHA);
+        let want = Tensor::from_slice(&[0.36f32, 0.64]) * (1.0 - Rms::default().alpha);
         assert!(opt.v.allclose(&want, 1e-4, 1e-7, false), "{:?}", opt.v);
     }
 

@@ -229,7 +229,8 @@ impl DqnAgent {
             cfg.common.learning_rate,
             online.vs.variables().into_iter().collect(),
         )
-        .with_adam_eps(cfg.dqn.adam_eps);
+        .with_adam_eps(cfg.dqn.adam_eps)
+        .with_rms(cfg.dqn.rms());
         let pairs = pair_by_name(&online.vs, &target.vs);
         let plan = plan(cfg, device)?;
         let path = build_path(cfg, &plan, &online, &target, &optimizer)?;

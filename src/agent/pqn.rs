@@ -104,7 +104,8 @@ impl PqnAgent {
             cfg.common.learning_rate,
             online.vs.variables().into_iter().collect(),
         )
-        .with_adam_eps(cfg.dqn.adam_eps);
+        .with_adam_eps(cfg.dqn.adam_eps)
+        .with_rms(cfg.dqn.rms());
         let plan = plan(cfg, device)?;
         let path = match plan {
             Plan::Direct => Path::Direct(Box::new(NormMlp::new(&online.vs.variables(), |name| {

@@ -18,6 +18,7 @@ use serde_json::json;
 use crate::config::Config;
 use crate::envs;
 use crate::error::{Error, Result};
+use crate::model::Architecture;
 use crate::run_dir::{Which, open_run};
 
 #[derive(Debug, clap::Args)]
@@ -99,17 +100,24 @@ pub fn export(run: &Path, which: Which, format: Format, out: Option<&Path>) -> R
 /// What `trainer_qnet.py` needs beyond the weights' names and shapes.
 fn architecture(cfg: &Config, n_actions: usize) -> serde_json::Value {
     let r = &cfg.rainbow;
-    let input = if cfg.dqn.network.is_conv() {
-        let (shapes, _) = cfg.dqn.network.conv_shapes();
-        json!({
-            "kind": "frames",
-            "stack": cfg.pixels.frame_stack,
-            "height": cfg.pixels.frame_size,
-            "width": cfg.pixels.width(),
-            "conv_strides": shapes.iter().map(|s| s.2).collect::<Vec<_>>(),
-        })
-    } else {
-        json!({ "kind": "vector" })
+    let input = match Architecture::from_config(cfg, 0) {
+        Architecture::Conv {
+            network,
+            stack,
+            height,
+            width,
+        } => {
+            let (shapes, _) = network.conv_shapes();
+            json!({
+                "kind": "frames",
+                "stack": stack,
+                "height": height,
+                "width": width,
+                "scale": network.input_scale(),
+                "conv_strides": shapes.iter().map(|s| s.2).collect::<Vec<_>>(),
+            })
+        }
+        Architecture::Mlp { .. } => json!({ "kind": "vector" }),
     };
     json!({
         "format": "trainer-qnet-1",

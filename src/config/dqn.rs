@@ -45,6 +45,8 @@ pub enum Network {
     /// The 2015 Nature DQN conv net (SB3's NatureCNN): 32 8×8 stride 4,
     /// 64 4×4 stride 2, 64 3×3 stride 1, FC 512.
     Nature,
+    /// MinAtar's net (Young & Tian 2019): 16 3×3 stride 1, FC 128.
+    Minatar,
 }
 
 impl Network {
@@ -57,7 +59,17 @@ impl Network {
     pub fn conv_shapes(self) -> (&'static [(i64, i64, i64)], i64) {
         match self {
             Network::Nature => (&[(32, 8, 4), (64, 4, 2), (64, 3, 1)], 512),
+            Network::Minatar => (&[(16, 3, 1)], 128),
             Network::Cnn2013 | Network::Mlp => (&[(16, 8, 4), (32, 4, 2)], 256),
+        }
+    }
+
+    /// What a conv net's input is divided by: grey levels 0–255 for the
+    /// frame nets, MinAtar's 0/1 planes as they are.
+    pub fn input_scale(self) -> f64 {
+        match self {
+            Network::Minatar => 1.0,
+            _ => 255.0,
         }
     }
 
@@ -66,6 +78,7 @@ impl Network {
             Network::Mlp => "mlp",
             Network::Cnn2013 => "cnn2013",
             Network::Nature => "nature",
+            Network::Minatar => "minatar",
         }
     }
 }
@@ -159,6 +172,12 @@ pub struct DqnKeys {
     pub optimizer: OptimizerKind,
     /// Adam's (and RAdam's) ε, the floor of its step's denominator: PyTorch's 1e-8 (Rainbow's Atari runs used 1.5e-4).
     pub adam_eps: f64,
+    /// RMSProp's squared-gradient decay α (PyTorch's 0.99; the MinAtar and Nature DQN papers' 0.95).
+    pub rmsprop_alpha: f64,
+    /// RMSProp's ε, added to the root of the average (PyTorch's 1e-8; MinAtar's 0.01).
+    pub rmsprop_eps: f64,
+    /// Centred RMSProp (divide by the gradient's standard deviation), as MinAtar's DQN.
+    pub rmsprop_centered: bool,
     /// Clip the gradient's global norm to this; 0 turns clipping off.
     pub max_grad_norm: f64,
     /// Environment steps of pure collection before the first gradient step.
@@ -179,6 +198,17 @@ pub struct DqnKeys {
     pub update: UpdateChoice,
 }
 
+impl DqnKeys {
+    /// The optimiser's RMSProp settings.
+    pub fn rms(&self) -> crate::optim::Rms {
+        crate::optim::Rms {
+            alpha: self.rmsprop_alpha,
+            eps: self.rmsprop_eps,
+            centered: self.rmsprop_centered,
+        }
+    }
+}
+
 impl Default for DqnKeys {
     fn default() -> Self {
         Self {
@@ -193,6 +223,9 @@ impl Default for DqnKeys {
             loss: Loss::Mse,
             optimizer: OptimizerKind::Adam,
             adam_eps: 1e-8,
+            rmsprop_alpha: 0.99,
+            rmsprop_eps: 1e-8,
+            rmsprop_centered: false,
             max_grad_norm: 0.0,
             learning_starts: 1_000,
             train_frequency: 1,
@@ -223,6 +256,8 @@ impl DqnKeys {
             self.validate_replay()?;
         }
         check::within_open_low("adam_eps", self.adam_eps, 0.0, 1.0)?;
+        check::within("rmsprop_alpha", self.rmsprop_alpha, 0.0, 1.0)?;
+        check::within_open_low("rmsprop_eps", self.rmsprop_eps, 0.0, 1.0)?;
         check::non_negative("max_grad_norm", self.max_grad_norm)?;
         check::count("num_envs", self.num_envs as u64, 1, MAX_ENVS as u64)?;
         if self.num_envs > 1 {
@@ -257,6 +292,30 @@ impl DqnKeys {
             )));
         }
         let pixels = common.env.is_pixels();
+        if let Some((channels, rows, columns)) = common.env.planes() {
+            // Planes of 10 × 10 cells: MinAtar's net or an MLP over them.
+            if matches!(self.network, Network::Cnn2013 | Network::Nature) {
+                return Err(Invalid::Rule(format!(
+                    "network = '{}' reads 84 × 84 frames; {} observes {channels} planes of {rows} × {columns} cells: use network = 'minatar' or 'mlp'",
+                    self.network.name(),
+                    common.env
+                )));
+            }
+            return Ok(());
+        }
+        if self.network == Network::Minatar {
+            return Err(Invalid::Rule(format!(
+                "network = 'minatar' reads a MinAtar game's 0/1 planes ({}); {} observes {}: use {}",
+                minatar_envs(),
+                common.env,
+                if pixels { "grey frames" } else { "a vector" },
+                if pixels {
+                    "cnn2013 or nature"
+                } else {
+                    "network = 'mlp'"
+                }
+            )));
+        }
         if self.network.is_conv() && !pixels {
             return Err(Invalid::Rule(format!(
                 "network = '{}' reads stacked frames; use it with a pixel env ({}) or set network = 'mlp'",
@@ -301,6 +360,16 @@ impl DqnKeys {
 }
 
 /// The pixel envs' names, for messages.
+/// The MinAtar games' names (minimal action sets), for messages.
+fn minatar_envs() -> String {
+    EnvId::all()
+        .iter()
+        .filter(|id| matches!(id, EnvId::MinAtar { minimal: true, .. }))
+        .map(|id| id.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 pub(super) fn pixel_envs() -> String {
     EnvId::all()
         .iter()

@@ -70,6 +70,7 @@ pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
         };
     }
     match (id, id.row()) {
+        (EnvId::MinAtar { .. }, _) if !tabular => include_str!("../../configs/minatar_dqn.toml"),
         (EnvId::Ours { pixels: true, .. }, Some(row)) if !tabular => row.pixels_config,
         (EnvId::Ours { pixels: false, .. }, Some(row)) => match (tabular, row.table) {
             (false, _) => row.network_config,
@@ -785,6 +786,49 @@ mod tests {
         let err = on(SWEEP_DEFAULT_TOML, &["num_envs=4"]).expect_err("a table steps one env");
         assert!(
             err.contains("num_envs applies to dqn, ddqn, rainbow and pqn"),
+            "{err}"
+        );
+    }
+
+    /// A MinAtar game starts from the paper's DQN, reads its planes with
+    /// MinAtar's net or an MLP, and refuses the 84 × 84 frame nets; the
+    /// MinAtar net refuses the other envs.
+    #[test]
+    fn a_minatar_game_takes_its_own_net_or_an_mlp() {
+        let game = EnvId::MinAtar {
+            game: crate::env::minatar::Game::Seaquest,
+            minimal: true,
+        };
+        let cfg = load_or(
+            None,
+            builtin(Some(game), None),
+            &["env=\"minatar-seaquest\"".into()],
+        )
+        .expect("loads");
+        assert_eq!(
+            (cfg.dqn.network, cfg.dqn.optimizer),
+            (Network::Minatar, OptimizerKind::Rmsprop)
+        );
+        assert!(cfg.dqn.rmsprop_centered && cfg.dqn.rmsprop_alpha == 0.95 && cfg.dqn.rmsprop_eps == 0.01);
+        let mlp = ["env=\"minatar-seaquest\"".to_string(), "network=\"mlp\"".into()];
+        assert!(load_or(None, builtin(Some(game), None), &mlp).is_ok());
+        let nature = [
+            "env=\"minatar-seaquest\"".to_string(),
+            "network=\"nature\"".into(),
+        ];
+        let err = load_or(None, builtin(Some(game), None), &nature)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(
+            err.contains("network = 'nature' reads 84 × 84 frames; minatar-seaquest observes 10 planes of 10 × 10 cells: use network = 'minatar' or 'mlp'"),
+            "{err}"
+        );
+        let err = with(&["network=\"minatar\""]).expect_err("cartpole");
+        assert!(
+            err.contains(
+                "network = 'minatar' reads a MinAtar game's 0/1 planes (minatar-asterix, minatar-breakout,"
+            ) && err.contains("cartpole observes a vector: use network = 'mlp'"),
             "{err}"
         );
     }

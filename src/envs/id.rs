@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use super::custom;
 use super::table::{Builtin, ROWS, Returns, Row};
 use crate::env::gym;
+use crate::env::minatar::{self, Game};
 use crate::render::Scene;
 
 /// An env a run can name.
@@ -24,6 +25,8 @@ pub enum EnvId {
     /// One of ours: its physics observed as its state, or as stacked frames
     /// its scene draws (`pixels`).
     Ours { env: Builtin, pixels: bool },
+    /// A MinAtar game (`env::minatar`), with the minimal action set or all six.
+    MinAtar { game: Game, minimal: bool },
     /// A Gymnasium env stepped in a Python child process; holds trainer's
     /// name for it, `gym:<Gymnasium id>` ([`gym`]).
     Gym(&'static str),
@@ -53,26 +56,45 @@ impl EnvId {
         }
     }
 
-    /// Every id of ours, vector envs first, then their pixel views.
+    /// Every id of ours: vector envs, their pixel views, then the MinAtar
+    /// games (minimal action sets, then all six actions).
     pub fn all() -> Vec<EnvId> {
         let vector = ROWS.iter().map(|r| EnvId::ours(r.env));
-        vector.clone().chain(vector.map(EnvId::pixel_view)).collect()
+        let minatar = [true, false]
+            .into_iter()
+            .flat_map(|minimal| Game::ALL.map(|game| EnvId::MinAtar { game, minimal }));
+        vector
+            .clone()
+            .chain(vector.map(EnvId::pixel_view))
+            .chain(minatar)
+            .collect()
     }
 
-    /// The row of an env of ours (a pixel view's is its env's).
+    /// The row of an env of ours (a pixel view's is its env's; MinAtar's
+    /// games keep their facts in `env::minatar`).
     pub fn row(self) -> Option<&'static Row> {
         match self {
             EnvId::Ours { env, .. } => Some(env.row()),
-            EnvId::Gym(_) | EnvId::Custom(_) => None,
+            EnvId::MinAtar { .. } | EnvId::Gym(_) | EnvId::Custom(_) => None,
         }
     }
 
-    /// The name trainer writes (`cartpole`, `cartpole-pixels`).
+    /// The name trainer writes (`cartpole`, `cartpole-pixels`, `minatar-breakout`).
     pub fn name(self) -> &'static str {
         match self {
             EnvId::Ours { env, pixels: false } => env.row().name,
             EnvId::Ours { env, pixels: true } => env.row().pixels_name,
+            EnvId::MinAtar { game, minimal } => game.name(minimal),
             EnvId::Gym(name) | EnvId::Custom(name) => name,
+        }
+    }
+
+    /// A MinAtar game's planes (channels, rows, columns), the input of its
+    /// conv net; None for other envs.
+    pub fn planes(self) -> Option<(usize, usize, usize)> {
+        match self {
+            EnvId::MinAtar { game, .. } => Some((game.channels(), minatar::GRID, minatar::GRID)),
+            _ => None,
         }
     }
 
@@ -85,6 +107,7 @@ impl EnvId {
     pub fn gymnasium_id(self) -> Option<&'static str> {
         match self {
             EnvId::Ours { env, pixels: false } => env.row().gymnasium_id,
+            EnvId::MinAtar { game, minimal } => Some(game.gymnasium_id(minimal)),
             _ => None,
         }
     }
@@ -107,8 +130,12 @@ impl EnvId {
 
     /// The lowest undiscounted return an episode can have: 0 for +1 a
     /// step, minus the time limit for −1 a step, −1 for one reward at the
-    /// end. None for envs trainer does not know.
+    /// end, 0 for a MinAtar game (its rewards are never negative). None for
+    /// envs trainer does not know.
     pub fn worst_return(self) -> Option<f64> {
+        if let EnvId::MinAtar { .. } = self {
+            return Some(0.0);
+        }
         let row = self.row()?;
         Some(match row.returns {
             Returns::PlusOneAStep => 0.0,
@@ -131,7 +158,7 @@ impl EnvId {
         match self {
             EnvId::Ours { pixels, .. } => pixels,
             EnvId::Gym(name) => gym::spec(name).is_ok_and(|s| s.is_image()),
-            EnvId::Custom(_) => false,
+            EnvId::MinAtar { .. } | EnvId::Custom(_) => false,
         }
     }
 

@@ -1,6 +1,7 @@
 //! The envs a run can name and the one factory that builds them: ours from
 //! their rows (`table`: physics with Gymnasium's time limit, seen through
-//! the pixel view where the id asks for it), a Gymnasium env in its child
+//! the pixel view where the id asks for it), a MinAtar game under its time
+//! limit, a Gymnasium env in its child
 //! process (through the pixel view where it observes images), or one a
 //! library user registered (`custom`). It sits above `env`, `pixels` and
 //! `render`, so that none of them imports another's caller.
@@ -12,6 +13,7 @@ pub mod table;
 pub use id::{EnvId, UnknownEnv};
 pub use table::{Builtin, ROWS, Row};
 
+use crate::env::minatar::{self, MinAtar};
 use crate::env::{Env, EnvError, TimeLimit, gym};
 use crate::pixels::{PixelEnv, PixelSettings};
 
@@ -28,6 +30,10 @@ pub fn make(id: EnvId, seed: u64, pixels: PixelSettings) -> Result<Box<dyn Env>,
                 false => physics,
             })
         }
+        EnvId::MinAtar { game, minimal } => Ok(Box::new(TimeLimit::new(
+            Box::new(MinAtar::new(game, minimal, seed)),
+            minatar::MAX_EPISODE_STEPS,
+        ))),
         EnvId::Gym(name) => {
             let env = gym::GymEnv::new(name, seed)?;
             Ok(match env.spec().image_dims() {

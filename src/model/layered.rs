@@ -171,14 +171,16 @@ struct ConvStack {
     stack: i64,
     height: i64,
     width: i64,
+    /// What the input is divided by (`Network::input_scale`).
+    scale: f64,
 }
 
 impl ConvStack {
-    /// Grey levels `[B, stack·height·width]` (u8 or f32) → features `[B, flat]`.
+    /// Grey levels or planes `[B, stack·height·width]` (u8 or f32) → features `[B, flat]`.
     fn forward(&self, x: &Tensor) -> Tensor {
         let mut h =
             x.to_kind(Kind::Float)
-                .g_div_scalar(255.0)
+                .g_div_scalar(self.scale)
                 .view([-1, self.stack, self.height, self.width]);
         for (i, layer) in self.layers.iter().enumerate() {
             h = h.apply(layer);
@@ -255,6 +257,7 @@ fn conv_stack(
         stack,
         height,
         width,
+        scale: network.input_scale(),
     };
     Ok((convs, channels * rows * columns, fc))
 }

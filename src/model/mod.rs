@@ -214,6 +214,15 @@ pub enum Architecture {
 impl Architecture {
     /// The network `cfg` asks for, on observations of `obs_dim` values.
     pub fn from_config(cfg: &Config, obs_dim: usize) -> Self {
+        if let (true, Some((channels, rows, columns))) = (cfg.dqn.network.is_conv(), cfg.common.env.planes())
+        {
+            return Architecture::Conv {
+                network: cfg.dqn.network,
+                stack: channels,
+                height: rows,
+                width: columns,
+            };
+        }
         if cfg.dqn.network.is_conv() {
             Architecture::Conv {
                 network: cfg.dqn.network,

@@ -101,6 +101,8 @@ class TrainerQNet(nn.Module):
             # Exports before frame_width gave one side, "size".
             self.height = inp.get("height", inp.get("size"))
             self.width = inp.get("width", self.height)
+            # Grey levels are divided by 255; MinAtar's 0/1 planes (scale 1) are not.
+            self.scale = inp.get("scale", 255.0)
             strides = arch["input"]["conv_strides"]
             for i, stride in enumerate(strides):
                 out_c, in_c, k, _ = shapes[f"conv{i}.weight"]
@@ -129,7 +131,7 @@ class TrainerQNet(nn.Module):
     def logits(self, obs):
         h = obs.float()
         if self.frames:
-            h = (h / 255.0).view(-1, self.stack, self.height, self.width)
+            h = (h / self.scale).view(-1, self.stack, self.height, self.width)
             for i in range(self.n_conv):
                 h = getattr(self, f"conv{i}")(h)
                 norm = getattr(self, f"conv{i}_norm", None)
