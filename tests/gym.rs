@@ -397,3 +397,53 @@ fn a_gymnasium_vector_env_in_one_child_steps_as_its_copies_alone() {
     assert!(run.join("eval.json").is_file());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Our MinAtar games and the `minatar` package's through the bridge
+/// (`gym:MinAtar/<Game>-v1`, boolean boxes sent as channel-major planes),
+/// seeded alike and given the same actions: every observation, reward and
+/// flag equal, across episode ends.
+#[test]
+fn minatar_through_the_bridge_and_our_games_step_alike() {
+    use trainer::env::minatar::{Game, MinAtar};
+    for game in Game::ALL {
+        let gym_id = format!("gym:{}", game.gymnasium_id(true));
+        let Ok(EnvId::Gym(name)) = gym_id.parse::<EnvId>() else {
+            panic!("{gym_id} is a Gymnasium id");
+        };
+        let spec = gym::spec(name)
+            .unwrap_or_else(|why| panic!("{gym_id} cannot run ({why}); scripts/test installs minatar"));
+        assert_eq!(spec.planes(), Some((game.channels(), 10, 10)), "{gym_id}");
+        let id: EnvId = gym_id.parse().expect("an id");
+        assert_eq!(id.planes(), Some((game.channels(), 10, 10)));
+        let seed = 21;
+        let mut theirs = GymEnv::new(name, seed).expect("the bridge starts");
+        let mut ours = MinAtar::new(game, true, seed);
+        assert_eq!(
+            theirs.reset().expect("resets"),
+            ours.reset().expect("resets"),
+            "{gym_id}"
+        );
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut ends = 0;
+        for t in 0..600 {
+            let action = rng.random_range(0..ours.n_actions());
+            let (a, b) = (
+                ours.step(action).expect("steps"),
+                theirs.step(action).expect("steps"),
+            );
+            assert_eq!(a, b, "{gym_id} step {t}");
+            if a.done() {
+                ends += 1;
+                assert_eq!(
+                    ours.reset().expect("resets"),
+                    theirs.reset().expect("resets"),
+                    "{gym_id} step {t}"
+                );
+            }
+        }
+        assert!(
+            ends > 0 || game == Game::Freeway,
+            "{gym_id}: episodes ended ({ends})"
+        );
+    }
+}

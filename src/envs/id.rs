@@ -90,10 +90,12 @@ impl EnvId {
     }
 
     /// A MinAtar game's planes (channels, rows, columns), the input of its
-    /// conv net; None for other envs.
+    /// conv net, natively or through the bridge (`gym:MinAtar/…`, which
+    /// starts its child to ask); None for other envs.
     pub fn planes(self) -> Option<(usize, usize, usize)> {
         match self {
             EnvId::MinAtar { game, .. } => Some((game.channels(), minatar::GRID, minatar::GRID)),
+            EnvId::Gym(name) => gym::spec(name).ok()?.planes(),
             _ => None,
         }
     }

@@ -327,7 +327,7 @@ impl Bridge {
         *raw = bytes;
         read?;
         obs.clear();
-        if self.spec.is_image() {
+        if self.spec.is_image() || self.spec.is_planes() {
             obs.extend(raw.iter().map(|&b| b as f32));
         } else {
             obs.extend(

@@ -78,6 +78,13 @@ def main():
         import gymnasium as gym
     except Exception as e:  # noqa: BLE001
         fail_start(f"cannot import gymnasium ({e}); install it with scripts/gym-packages")
+    if env_id.startswith("MinAtar/"):
+        try:
+            import minatar.gym
+
+            minatar.gym.register_envs()
+        except Exception as e:  # noqa: BLE001
+            fail_start(f"cannot import minatar ({e}); install it with scripts/gym-packages minatar")
     if env_id.startswith("ALE/"):
         try:
             import ale_py
@@ -105,18 +112,23 @@ def main():
     if not isinstance(obs_space, gym.spaces.Box):
         fail_start(f"observation space {obs_space} is not a Box; trainer takes Box observations")
     image = obs_space.dtype == np.uint8 and len(obs_space.shape) in (2, 3)
-    if not image and len(obs_space.shape) != 1:
-        fail_start(f"observation shape {obs_space.shape} is neither a vector nor a uint8 image")
-    dtype = np.uint8 if image else np.float32
+    # Boolean [height, width, channels] boxes (MinAtar's) go as channel-major planes of 0/1 bytes.
+    planes = obs_space.dtype == np.bool_ and len(obs_space.shape) == 3
+    if not image and not planes and len(obs_space.shape) != 1:
+        fail_start(
+            f"observation shape {obs_space.shape} of {obs_space.dtype} is neither a vector, a uint8 image nor boolean planes"
+        )
+    dtype = np.uint8 if image or planes else np.float32
+    shape = [int(d) for d in obs_space.shape]
     header = {
         "id": env_id,
         "n_actions": int(act_space.n),
         "action_start": int(act_space.start),
-        "obs_shape": [int(d) for d in obs_space.shape],
-        "obs_dtype": "u8" if image else "f32",
+        "obs_shape": [shape[2], shape[0], shape[1]] if planes else shape,
+        "obs_dtype": "u8" if image else "bool" if planes else "f32",
         # JSON has no infinity: unbounded dimensions as ±f32::MAX.
-        "low": [] if image else [max(float(v), -3.4e38) for v in obs_space.low.ravel()],
-        "high": [] if image else [min(float(v), 3.4e38) for v in obs_space.high.ravel()],
+        "low": [] if image or planes else [max(float(v), -3.4e38) for v in obs_space.low.ravel()],
+        "high": [] if image or planes else [min(float(v), 3.4e38) for v in obs_space.high.ravel()],
         "reward_threshold": None if spec is None else spec.reward_threshold,
         "max_episode_steps": None if spec is None else spec.max_episode_steps,
         "num_envs": max(num_envs, 1),
@@ -130,8 +142,14 @@ def main():
         obs_len *= int(d)
     request = struct.Struct("<cQ")
     start = act_space.start
+    def wire(obs):
+        """An observation (or a vector env's batch of them) as sent: planes channel-major."""
+        if planes:
+            obs = np.moveaxis(np.asarray(obs), -1, -3)
+        return np.ascontiguousarray(obs, dtype=dtype)
+
     if num_envs:
-        serve_vector(env, num_envs, read, out, request, dtype, obs_len, start)
+        serve_vector(env, num_envs, read, out, request, wire, obs_len, start)
         return
     step_head = struct.Struct("<BdBB")
     while True:
@@ -157,7 +175,7 @@ def main():
                 return
             else:
                 raise ValueError(f"unknown request {op!r}")
-            arr = np.ascontiguousarray(obs, dtype=dtype)
+            arr = wire(obs)
             if arr.size != obs_len:
                 raise ValueError(f"the env returned an observation of {arr.size} values; its space has {obs_len}")
             out.write(body + arr.tobytes())
@@ -167,17 +185,17 @@ def main():
         out.flush()
 
 
-def serve_vector(env, n, read, out, request, dtype, obs_len, start):
+def serve_vector(env, n, read, out, request, wire, obs_len, start):
     import numpy as np
 
     def rows(obs):
-        arr = np.ascontiguousarray(obs, dtype=dtype)
+        arr = wire(obs)
         if arr.size != n * obs_len:
             raise ValueError(f"the env returned {arr.size} values for {n} observations of {obs_len}")
         return arr.tobytes()
 
     def rows_of(obs, ended):
-        return np.ascontiguousarray(np.asarray(obs, dtype=dtype)[ended]).tobytes()
+        return wire(np.asarray(obs)[ended]).tobytes()
 
     while True:
         msg = read(9)
@@ -202,7 +220,7 @@ def serve_vector(env, n, read, out, request, dtype, obs_len, start):
                     + np.asarray(truncated, dtype=np.uint8).tobytes()
                 )
                 if ended.any():
-                    final = np.array(obs, dtype=dtype, copy=True)
+                    final = np.array(obs, copy=True)
                     for i in np.flatnonzero(ended):
                         final[i] = infos["final_obs"][i]
                     body = b"\x00" + flags + rows(final) + rows_of(obs, ended)

@@ -45,7 +45,8 @@ pub struct GymSpec {
     /// The first action's number in Gymnasium's `Discrete(n, start)`; ours start at 0.
     pub action_start: i64,
     pub obs_shape: Vec<usize>,
-    /// `f32` (a vector) or `u8` (an image, `[height, width]` or `[height, width, channels]`).
+    /// `f32` (a vector), `u8` (an image, `[height, width]` or `[height, width, channels]`)
+    /// or `bool` (planes, `[channels, height, width]` after the child moves the channels first).
     pub obs_dtype: String,
     pub low: Vec<f64>,
     pub high: Vec<f64>,
@@ -66,6 +67,19 @@ impl GymSpec {
         self.obs_dtype == "u8"
     }
 
+    /// The observation is boolean planes (MinAtar's), sent channel-major as 0/1 bytes.
+    pub fn is_planes(&self) -> bool {
+        self.obs_dtype == "bool"
+    }
+
+    /// Planes' channels, rows and columns.
+    pub fn planes(&self) -> Option<(usize, usize, usize)> {
+        match (self.is_planes(), self.obs_shape.as_slice()) {
+            (true, [c, h, w]) => Some((*c, *h, *w)),
+            _ => None,
+        }
+    }
+
     /// Numbers in one observation.
     pub fn obs_len(&self) -> usize {
         self.obs_shape.iter().product()
@@ -73,7 +87,7 @@ impl GymSpec {
 
     /// Bytes of one observation on the pipe.
     fn obs_bytes(&self) -> usize {
-        self.obs_len() * if self.is_image() { 1 } else { 4 }
+        self.obs_len() * if self.is_image() || self.is_planes() { 1 } else { 4 }
     }
 
     /// An image's height, width and channels.
@@ -143,7 +157,8 @@ fn readable(spec: &GymSpec) -> Result<(), BridgeError> {
     if spec.n_actions == 0 {
         return Err(BridgeError::Spaces("its action space has no actions".into()));
     }
-    if !spec.is_image() && (spec.low.len() != spec.obs_len() || spec.high.len() != spec.obs_len()) {
+    let bytes = spec.is_image() || spec.is_planes();
+    if !bytes && (spec.low.len() != spec.obs_len() || spec.high.len() != spec.obs_len()) {
         return Err(BridgeError::Spaces(
             "its header's bounds do not match its observation shape".into(),
         ));
@@ -368,6 +383,9 @@ impl Env for GymEnv {
     fn observation_bounds(&self) -> Vec<[f64; 2]> {
         if self.spec.is_image() {
             return vec![[0.0, 255.0]; self.spec.obs_len()];
+        }
+        if self.spec.is_planes() {
+            return vec![[0.0, 1.0]; self.spec.obs_len()];
         }
         self.spec
             .low
