@@ -39,6 +39,11 @@ for _ in range({ROUNDS}):
 print(best)
 "#
     );
+    python_prints(&code)
+}
+
+/// The number `code`, run by the bridge's Python, prints.
+fn python_prints(code: &str) -> f64 {
     let out = Command::new(gym::python())
         .arg("-c")
         .arg(code)
@@ -70,13 +75,7 @@ for _ in range({ROUNDS}):
 print(best)
 "#
     );
-    let out = Command::new(gym::python())
-        .arg("-c")
-        .arg(code)
-        .output()
-        .expect("python runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8_lossy(&out.stdout).trim().parse().expect("µs")
+    python_prints(&code)
 }
 
 /// µs an env step of `vector`, best of the rounds.

@@ -194,5 +194,18 @@ fn a_short_dqn_run_on_freeway_beats_the_random_policy() {
         mean > random_best,
         "greedy mean {mean} over 10 episodes; random policy mean {random_mean}, best {random_best} over 100"
     );
+    // The trained agent as a GIF, drawn in the package's colours.
+    let gif = dir.join("freeway.gif");
+    let out = common::trainer()
+        .args(["eval", "--episodes", "1", "--gif"])
+        .arg(&gif)
+        .arg("--run")
+        .arg(&run)
+        .output()
+        .expect("runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let file = std::fs::File::open(&gif).expect("a GIF");
+    let reader = gif::DecodeOptions::new().read_info(file).expect("decodes");
+    assert_eq!((reader.width(), reader.height()), (300, 300));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -28,9 +28,9 @@ pub struct EvalArgs {
     /// Greedy episodes to play.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub episodes: u64,
-    /// Step cap per episode.
-    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(1..))]
-    pub max_steps: u64,
+    /// Step cap per episode (default: the run's eval_max_steps, the cap its own evaluations had).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_steps: Option<u64>,
     /// Seed of the evaluation episodes (default: the run's final-evaluation seed).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -95,7 +95,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<u8> {
         run,
         checkpoint,
         episodes: args.episodes as usize,
-        max_steps: args.max_steps as usize,
+        max_steps: args.max_steps.map(|n| n as usize),
         seed: args.seed,
         gif: args.gif,
         gif_episodes: args.gif_episodes.map(|n| n as usize),

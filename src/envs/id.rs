@@ -149,7 +149,10 @@ impl EnvId {
     /// How the env is drawn (a pixel view as the env it observes); None
     /// for envs trainer does not draw (Gymnasium's, a user's).
     pub fn scene(self) -> Option<Scene> {
-        self.row().map(|r| r.scene)
+        match self {
+            EnvId::MinAtar { game, .. } => Some(crate::render::minatar::scene(game)),
+            _ => self.row().map(|r| r.scene),
+        }
     }
 
     /// Observed as stacked greyscale frames: drawn by our rasteriser, or a

@@ -49,7 +49,7 @@ impl Recorder {
         // A pixel env is drawn as the env it wraps, at full size.
         let scene = env.scene().ok_or_else(|| {
             Error::Input(format!(
-                "--gif draws trainer's own scenes; {env} has none (MinAtar's games, Gymnasium's and registered envs are not drawn)"
+                "--gif draws trainer's own scenes; {env} has none (Gymnasium's and registered envs are not drawn)"
             ))
         })?;
         let delay_cs = ((100.0 * (opts.gif_every * steps_per_frame) as f64) / scene.fps as f64)

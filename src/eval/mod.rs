@@ -38,7 +38,9 @@ pub struct EvalOptions {
     pub run: PathBuf,
     pub checkpoint: Which,
     pub episodes: usize,
-    pub max_steps: usize,
+    /// The step cap per episode (default: the run's `eval_max_steps`, the
+    /// cap its own evaluations had).
+    pub max_steps: Option<usize>,
     /// Seed of the evaluation env (default: the run's final-evaluation seed).
     pub seed: Option<u64>,
     pub gif: Option<PathBuf>,
@@ -105,6 +107,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         .unwrap_or(cfg.common.seed.wrapping_add(FINAL_EVAL_SEED_OFFSET));
     let mut env = envs::make(cfg.common.env, seed, cfg.pixel_settings())?;
     let policy = load_policy(&cfg, &weights, env.n_actions())?;
+    let max_steps = opts.max_steps.unwrap_or(cfg.eval.eval_max_steps);
 
     let mut recorder = match &opts.gif {
         Some(path) => {
@@ -123,7 +126,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         None => Ok(()),
     };
     let returns =
-        greedy::episode_returns_with(env.as_mut(), &policy, opts.episodes, opts.max_steps, &mut observe)?;
+        greedy::episode_returns_with(env.as_mut(), &policy, opts.episodes, max_steps, &mut observe)?;
     if interrupt::requested() {
         // Cut short: the GIF under way is dropped (its temporary removed).
         return Err(Error::Input("the evaluation was interrupted".to_string()));

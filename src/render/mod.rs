@@ -8,6 +8,7 @@ pub mod cartpole;
 pub mod catch;
 pub mod font;
 pub mod gif;
+pub mod minatar;
 pub mod mountain_car;
 
 pub use canvas::{Canvas, Rgb};
