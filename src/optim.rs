@@ -18,33 +18,11 @@ use std::collections::HashMap;
 
 use tch::{Kind, Tensor};
 
-use crate::config::OptimizerKind;
+use crate::config::{OptimizerKind, Rms};
 
 const BETA1: f64 = 0.9;
 const BETA2: f64 = 0.999;
 const ADAM_EPS: f64 = 1e-8;
-
-/// RMSProp's settings; PyTorch's defaults are α 0.99, ε 1e-8, not centred.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Rms {
-    /// Decay of the squared-gradient average.
-    pub alpha: f64,
-    /// Added to the root of the average (outside the square root, as PyTorch).
-    pub eps: f64,
-    /// Divide by the gradient's standard deviation (the square average less
-    /// the squared mean gradient) rather than its root mean square.
-    pub centered: bool,
-}
-
-impl Default for Rms {
-    fn default() -> Self {
-        Self {
-            alpha: 0.99,
-            eps: 1e-8,
-            centered: false,
-        }
-    }
-}
 
 /// An optimiser over a fixed list of named parameters.
 ///

@@ -27,7 +27,7 @@ pub enum Policy {
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]
 pub struct RolloutArgs {
-    /// Environment (cartpole, mountaincar, acrobot, or Gymnasium's ids).
+    /// Environment (cartpole, mountaincar, acrobot, catch, a MinAtar game such as minatar-breakout, or gym:<Gymnasium id>).
     #[arg(long, default_value = "cartpole")]
     pub env: EnvId,
     /// Start state instead of a seeded reset, comma-separated (cartpole: x,x_dot,theta,theta_dot; mountaincar: position,velocity; acrobot: theta1,theta2,theta1_dot,theta2_dot).

@@ -48,7 +48,8 @@ pub struct TrainArgs {
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1024))]
     pub jobs: Option<u64>,
     /// Environment; overrides the config's `env` (cartpole, mountaincar,
-    /// acrobot, or a pixel view: cartpole-pixels, mountaincar-pixels, acrobot-pixels).
+    /// acrobot, catch, a pixel view such as cartpole-pixels, a MinAtar game
+    /// such as minatar-breakout, or gym:<Gymnasium id>).
     #[arg(long)]
     pub env: Option<EnvId>,
     /// Where the networks train; overrides the config's `device`.

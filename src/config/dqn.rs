@@ -141,6 +141,28 @@ pub enum OptimizerKind {
     Radam,
 }
 
+/// RMSProp's settings; PyTorch's defaults are α 0.99, ε 1e-8, not centred.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rms {
+    /// Decay of the squared-gradient average.
+    pub alpha: f64,
+    /// Added to the root of the average (outside the square root, as PyTorch).
+    pub eps: f64,
+    /// Divide by the gradient's standard deviation (the square average less
+    /// the squared mean gradient) rather than its root mean square.
+    pub centered: bool,
+}
+
+impl Default for Rms {
+    fn default() -> Self {
+        Self {
+            alpha: 0.99,
+            eps: 1e-8,
+            centered: false,
+        }
+    }
+}
+
 /// The most envs one run steps in lockstep: more is memory and seeds
 /// (seed + i) without a use on one machine.
 pub const MAX_ENVS: usize = 4096;
@@ -200,8 +222,8 @@ pub struct DqnKeys {
 
 impl DqnKeys {
     /// The optimiser's RMSProp settings.
-    pub fn rms(&self) -> crate::optim::Rms {
-        crate::optim::Rms {
+    pub fn rms(&self) -> Rms {
+        Rms {
             alpha: self.rmsprop_alpha,
             eps: self.rmsprop_eps,
             centered: self.rmsprop_centered,

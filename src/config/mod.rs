@@ -32,7 +32,7 @@ mod tabular;
 
 pub use check::{Invalid, short as short_number};
 pub use common::{Algo, CommonKeys};
-pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, UpdateChoice, WeightInit};
+pub use dqn::{DeviceChoice, DqnKeys, Loss, Network, OptimizerKind, Rms, UpdateChoice, WeightInit};
 pub use eval::EvalKeys;
 pub use exploration::{EpsilonSchedule, ExplorationKeys};
 pub use load::{
