@@ -8,10 +8,13 @@
 //! plain DDQN, and prioritised sampling alone at capacity 100 000; for
 //! PQN (`configs/cartpole_pqn.toml`: a 120-84 LayerNorm MLP, RAdam), the
 //! greedy actions of its 4 envs, a minibatch update of 128 and the
-//! bootstrap values of a 512-step rollout, on both paths.
+//! bootstrap values of a 512-step rollout, on both paths; for MinAtar
+//! (`configs/minatar_dqn.toml` on Breakout's six actions), microseconds per
+//! DQN update on a batch of 32 from the byte frame replay and per greedy
+//! action, on both paths.
 //! `cargo bench --bench hot_path` runs every section; naming some runs
 //! those alone (`cargo bench --bench hot_path -- pqn`; the sections are
-//! `dqn`, `extensions`, `pqn`, `pixels`, `env`).
+//! `dqn`, `extensions`, `pqn`, `pixels`, `minatar`, `env`).
 //! Each figure is the median of 5 timed rounds after one warm-up round.
 
 use rand::SeedableRng;
@@ -51,6 +54,9 @@ fn main() {
     }
     if wanted("pixels") {
         conv_updates();
+    }
+    if wanted("minatar") {
+        minatar();
     }
     if wanted("env") {
         env_steps();
@@ -325,4 +331,62 @@ fn conv_updates() {
             1e6 / us
         );
     }
+}
+
+/// MinAtar: the paper's DQN update on Breakout's planes from the byte
+/// frame replay (batches sampled beforehand), and acting, on both paths.
+fn minatar() {
+    let id: envs::EnvId = "minatar-breakout-full".parse().expect("an env");
+    let mut env = envs::make(id, 0, pixels::PixelSettings::default()).expect("builds");
+    let n_actions = env.n_actions();
+    let overrides = vec![format!("env=\"{}\"", id.name())];
+    let cfg =
+        config::load(Some(std::path::Path::new("configs/minatar_dqn.toml")), &overrides).expect("config");
+    let mut replay = trainer::replay::Replay::for_config(&cfg, env.observation_dim());
+    let mut obs = env.reset().expect("reset");
+    for t in 0..5_000usize {
+        let step = env.step(t * 7 % n_actions).expect("step");
+        replay.push(&Transition {
+            obs: &obs,
+            action: t * 7 % n_actions,
+            reward: step.reward,
+            next_obs: &step.obs,
+            terminated: step.terminated,
+            episode_over: step.done(),
+        });
+        obs = if step.done() {
+            env.reset().expect("reset")
+        } else {
+            step.obs
+        };
+    }
+    let mut rng = StdRng::seed_from_u64(2);
+    let batches: Vec<_> = (0..64).map(|_| replay.sample(32, 1.0, &mut rng)).collect();
+    let agent = |update| {
+        let mut cfg = cfg.clone();
+        cfg.dqn.update = update;
+        DqnAgent::new(&cfg, obs.len(), n_actions, tch::Device::Cpu, &mut InitRng::new(0)).expect("agent")
+    };
+    let mut times = Vec::new();
+    for update in [config::UpdateChoice::Auto, config::UpdateChoice::Autograd] {
+        let mut agent = agent(update);
+        let mut k = 0;
+        let update_us = median_us(300, || {
+            k += 1;
+            let _ = agent.update(&batches[k % batches.len()]);
+        });
+        let act_us = median_us(3_000, || {
+            std::hint::black_box(agent.greedy_action(&obs).expect("act"));
+        });
+        times.push((agent.update_path().to_string(), update_us, act_us));
+    }
+    for (path, update_us, act_us) in &times {
+        println!(
+            "minatar-breakout-full dqn update, batch 32: {update_us:.0} µs, greedy action {act_us:.1} µs ({path})"
+        );
+    }
+    println!(
+        "  direct against autograd: {:.2}x the update's speed",
+        times[1].1 / times[0].1
+    );
 }

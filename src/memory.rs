@@ -60,10 +60,9 @@ pub fn check(needs: &[Need], available: Option<f64>) -> Result<()> {
 pub fn dqn_needs(cfg: &Config, obs_dim: usize, n_actions: usize) -> Vec<Need> {
     let dqn = &cfg.dqn;
     let buffer = dqn.buffer_size as f64;
-    let replay = if cfg.common.env.is_pixels() {
+    let replay = if let Some((_, frame)) = crate::replay::frame_layout(cfg) {
         // One u8 frame a transition plus its action, reward, flags and episode start.
-        let frame = (cfg.pixels.frame_size * cfg.pixels.width()) as f64;
-        buffer * (frame + 32.0)
+        buffer * (frame as f64 + 32.0)
     } else {
         // obs and next_obs as f32, action i64, reward and terminated f32, episode_over.
         buffer * (8.0 * obs_dim as f64 + 17.0)

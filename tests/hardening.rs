@@ -451,7 +451,7 @@ fn keys_that_would_be_ignored_and_values_nothing_can_hold_are_refused_in_one_lin
         ),
         (
             vec!["--set", "update=direct", "--set", "dueling=true"],
-            "update = \"direct\" runs a plain MLP on the CPU",
+            "update = \"direct\" runs a plain MLP or MinAtar's net on the CPU",
         ),
         (
             vec!["--resume", &rb, "--set", "noisy=false"],

@@ -11,20 +11,26 @@
 //! paths), and each per-row step is a few hundred flops, less than one
 //! libtorch call.
 //!
+//! MinAtar's net is one conv layer in front of such an MLP: the conv layer
+//! (`agent::conv`) turns the batch's planes into the MLP's input features,
+//! and takes the MLP's input gradient back to its own weight gradient.
+//!
 //! The agent picks this path once, when it is built (`agent::dqn::UpdatePath`),
-//! for a plain MLP (no dueling, noisy or C51 head) on the CPU; everything
-//! else takes autograd. Both paths compute the same mathematics, so they
+//! for a plain MLP (no dueling, noisy or C51 head) or DQN's MinAtar net on
+//! the CPU; everything else takes autograd. Both paths compute the same mathematics, so they
 //! agree to float tolerance, not to the bit: their products and sums may
 //! round in another order (`agent::dqn`'s tests compare them).
 
 use std::ffi::c_int;
 
-use tch::{Kind, Tensor};
+use tch::{Kind, Tensor, nn};
 
 use super::blas::{Aligned, Blas};
+use super::conv::{ConvFront, Net, Values};
 use super::td::{Target, row_gradient, row_target};
 use crate::config::Loss;
 use crate::error::{Error, Result};
+use crate::model::layered::PlainConv;
 use crate::model::{Mlp, first_argmax};
 use crate::replay::Batch;
 
@@ -161,6 +167,26 @@ pub(super) fn f32s(t: &Tensor) -> Option<&[f32]> {
     Some(unsafe { std::slice::from_raw_parts(t.data_ptr() as *const f32, n) })
 }
 
+/// The values of a contiguous CPU f32 or u8 tensor, in place.
+fn values(t: &Tensor) -> Option<Values<'_>> {
+    if t.device() != tch::Device::Cpu || !t.is_contiguous() {
+        return None;
+    }
+    match t.kind() {
+        Kind::Float => f32s(t).map(Values::F32),
+        Kind::Uint8 => {
+            let n = t.numel();
+            // SAFETY: a contiguous CPU u8 tensor holds `n` bytes at its data
+            // pointer, alive while `t` is borrowed.
+            Some(Values::U8(match n {
+                0 => &[],
+                _ => unsafe { std::slice::from_raw_parts(t.data_ptr() as *const u8, n) },
+            }))
+        }
+        _ => None,
+    }
+}
+
 /// As [`f32s`], to write into.
 ///
 /// # Safety
@@ -234,7 +260,9 @@ struct Passes<'a> {
 
 /// Back through the layers from ∂loss/∂Q (in `dz`), each weight and bias
 /// gradient straight into the optimiser's buffer (`grads`); `dz` and `dh`
-/// take turns as ∂loss/∂z of the layer being stepped back through.
+/// take turns as ∂loss/∂z of the layer being stepped back through. With
+/// `to_input`, ∂loss/∂x of the first layer's input is left in `dh` (for a
+/// conv layer below it).
 fn backward(
     blas: Blas,
     online: &[(&[f32], &[f32])],
@@ -242,6 +270,7 @@ fn backward(
     passes: Passes,
     grads: &mut [(&mut [f32], &mut [f32])],
     (dz, dh): (&mut Aligned, &mut Aligned),
+    to_input: bool,
 ) {
     let b = passes.rows;
     for l in (0..online.len()).rev() {
@@ -254,7 +283,9 @@ fn backward(
         let dz_l = &dz.as_slice()[..b * fan_out];
         blas.weight_gradient(dz_l, h, grad_weight, b);
         column_sums(dz_l, b, grad_bias);
-        if l > 0 {
+        if l == 0 && to_input {
+            blas.input_gradient(dz_l, online[0].0, &mut dh.as_mut_slice()[..b * fan_in], b);
+        } else if l > 0 {
             let dh_l = &mut dh.as_mut_slice()[..b * fan_in];
             blas.input_gradient(dz_l, online[l].0, dh_l, b);
             // h = relu(z) > 0 exactly where z > 0 (threshold_backward).
@@ -271,14 +302,17 @@ fn unfit(why: impl std::fmt::Display) -> Error {
     Error::Failed(format!("the direct update cannot run: {why}"))
 }
 
-/// The online net's layers with their gradient views in the optimiser's
-/// buffer, and the widths they chain (obs_dim, each hidden, n_actions);
-/// the error says which layer does not fit.
-fn online_layers(online: &Mlp, grad_of: impl Fn(&str) -> Option<Tensor>) -> Result<(Vec<Layer>, Vec<usize>)> {
+/// The online net's dense layers (named `names`) with their gradient
+/// views in the optimiser's buffer, and the widths they chain (input, each
+/// hidden, n_actions); the error says which layer does not fit.
+fn online_layers(
+    online: &[&nn::Linear],
+    names: &[String],
+    grad_of: impl Fn(&str) -> Option<Tensor>,
+) -> Result<(Vec<Layer>, Vec<usize>)> {
     let mut widths = Vec::new();
     let mut layers = Vec::new();
-    for (i, layer) in online.layers().iter().enumerate() {
-        let name = format!("layer{i}");
+    for (layer, name) in online.iter().zip(names) {
         let bias = layer
             .bs
             .as_ref()
@@ -323,9 +357,8 @@ fn online_layers(online: &Mlp, grad_of: impl Fn(&str) -> Option<Tensor>) -> Resu
 
 /// The target net's (weight, bias) per layer, each the shape of the
 /// online layer it follows.
-fn target_layers(target: &Mlp, online: &[Layer]) -> Result<Vec<(Tensor, Tensor)>> {
+fn target_layers(target: &[&nn::Linear], online: &[Layer]) -> Result<Vec<(Tensor, Tensor)>> {
     let layers: Option<Vec<(Tensor, Tensor)>> = target
-        .layers()
         .iter()
         .zip(online)
         .map(|(t, o)| {
@@ -340,18 +373,25 @@ fn target_layers(target: &Mlp, online: &[Layer]) -> Result<Vec<(Tensor, Tensor)>
         .ok_or_else(|| unfit("the target net is not the online net's shape"))
 }
 
-/// The online and target layers of a plain MLP and the update's buffers.
+/// The online and target layers of a plain MLP (or of a conv layer and a
+/// plain MLP) and the update's buffers.
 pub struct DirectUpdate {
     blas: Blas,
+    /// The conv layer in front of the dense ones (`agent::conv`), if any.
+    front: Option<ConvFront>,
     online: Vec<Layer>,
     /// The target net's (weight, bias) per layer.
     target: Vec<(Tensor, Tensor)>,
-    /// obs_dim, each hidden width, n_actions.
+    /// The dense layers' input width, each hidden width, n_actions.
     widths: Vec<usize>,
     /// The rows the buffers hold (B; the online forward takes 2B).
     rows: usize,
-    /// s then s′, `[2B, obs_dim]`.
+    /// The dense layers' input on s then s′, `[2B, widths[0]]`: the
+    /// observations, or the online conv layer's features of them.
     x: Aligned,
+    /// The target conv layer's features of s′, `[B, widths[0]]` (with a
+    /// conv layer only).
+    target_x: Aligned,
     /// Each online layer's output on s and s′, `[2B, width]`.
     online_out: Vec<Aligned>,
     /// Each target layer's output on s′, `[B, width]`.
@@ -377,11 +417,52 @@ impl DirectUpdate {
         batch_size: usize,
         grad_of: impl Fn(&str) -> Option<Tensor>,
     ) -> Result<Self> {
-        let blas = Blas::find().ok_or_else(|| unfit("this libtorch exports no LP64 sgemm_ to call"))?;
         if online.streams().is_some() || target.streams().is_some() {
             return Err(unfit("dueling heads"));
         }
-        let (layers, widths) = online_layers(online, grad_of)?;
+        let names: Vec<String> = (0..online.layers().len()).map(|i| format!("layer{i}")).collect();
+        let (online, target): (Vec<_>, Vec<_>) =
+            (online.layers().iter().collect(), target.layers().iter().collect());
+        Self::build(None, (&online, &target), &names, batch_size, grad_of)
+    }
+
+    /// For a conv net's `online` and `target` (one conv layer, then plain
+    /// dense ones `fc` …, `out`), as [`DirectUpdate::new`].
+    pub fn conv(
+        online: &PlainConv,
+        target: &PlainConv,
+        batch_size: usize,
+        grad_of: impl Fn(&str) -> Option<Tensor>,
+    ) -> Result<Self> {
+        let front = ConvFront::new(online, target, &grad_of)?;
+        let mut names = vec!["fc".to_string(); online.dense.len().saturating_sub(1)];
+        names.push("out".to_string());
+        if names.len() > 2 {
+            return Err(unfit("a conv net with more than one hidden dense layer"));
+        }
+        Self::build(
+            Some(front),
+            (&online.dense, &target.dense),
+            &names,
+            batch_size,
+            grad_of,
+        )
+    }
+
+    fn build(
+        front: Option<ConvFront>,
+        (online, target): (&[&nn::Linear], &[&nn::Linear]),
+        names: &[String],
+        batch_size: usize,
+        grad_of: impl Fn(&str) -> Option<Tensor>,
+    ) -> Result<Self> {
+        let blas = Blas::find().ok_or_else(|| unfit("this libtorch exports no LP64 sgemm_ to call"))?;
+        let (layers, widths) = online_layers(online, names, grad_of)?;
+        if let Some(front) = &front
+            && front.shape().features() != widths[0]
+        {
+            return Err(unfit("fc does not take the conv layer's features"));
+        }
         let target = target_layers(target, &layers)?;
         let widest = widths.iter().copied().max().unwrap_or(0);
         if batch_size.saturating_mul(2 * widest) > c_int::MAX as usize {
@@ -392,11 +473,13 @@ impl DirectUpdate {
         let acting = widths.iter().map(|&n| Aligned::zeros(n)).collect();
         Ok(Self {
             blas,
+            front,
             online: layers,
             target,
             widths,
             rows: 0,
             x: Aligned::zeros(0),
+            target_x: Aligned::zeros(0),
             online_out: Vec::new(),
             target_out: Vec::new(),
             dz: Aligned::zeros(0),
@@ -412,16 +495,31 @@ impl DirectUpdate {
     /// them, as `Mlp::forward` on one observation), then the first action
     /// of the largest Q.
     pub fn greedy_action(&mut self, obs: &[f32]) -> Result<usize> {
+        let obs_dim = self.obs_dim();
         let Self {
-            blas, online, acting, ..
+            blas,
+            front,
+            online,
+            acting,
+            ..
         } = self;
         let Some((input, _)) = acting.split_first_mut() else {
             return Err(misfit("a net without layers"));
         };
-        if obs.len() != input.len() {
+        if obs.len() != obs_dim {
             return Err(misfit("an observation of another width than its net's"));
         }
-        input.as_mut_slice().copy_from_slice(obs);
+        match front {
+            Some(front) => front.forward(
+                *blas,
+                Net::Online,
+                Values::F32(obs),
+                1,
+                false,
+                input.as_mut_slice(),
+            )?,
+            None => input.as_mut_slice().copy_from_slice(obs),
+        }
         for (l, layer) in online.iter().enumerate() {
             let (w, bias) = (
                 f32s(&layer.weight).ok_or_else(not_f32)?,
@@ -441,7 +539,7 @@ impl DirectUpdate {
     /// another) into `actions`: one forward of the `n` rows (a matrix
     /// product a layer, as the update's), then each row's first largest Q.
     pub fn greedy_actions(&mut self, rows: &[f32], n: usize, actions: &mut Vec<usize>) -> Result<()> {
-        let (obs_dim, n_actions) = (self.widths[0], self.widths[self.widths.len() - 1]);
+        let (obs_dim, n_actions) = (self.obs_dim(), self.widths[self.widths.len() - 1]);
         actions.clear();
         if n == 0 {
             return Ok(());
@@ -457,11 +555,29 @@ impl DirectUpdate {
         }
         let online = views(self.online.iter().map(|l| (&l.weight, &l.bias)))?;
         let (input, outs) = self.acting_batch.split_at_mut(1);
-        input[0].as_mut_slice().copy_from_slice(rows);
+        match &mut self.front {
+            Some(front) => front.forward(
+                self.blas,
+                Net::Online,
+                Values::F32(rows),
+                n,
+                false,
+                input[0].as_mut_slice(),
+            )?,
+            None => input[0].as_mut_slice().copy_from_slice(rows),
+        }
         forward(self.blas, &online, &self.widths, input[0].as_slice(), outs, n);
         let q = outs[outs.len() - 1].as_slice();
         actions.extend(q.chunks_exact(n_actions).map(first_argmax));
         Ok(())
+    }
+
+    /// Values per observation: the conv layer's input, else the first
+    /// dense layer's.
+    pub fn obs_dim(&self) -> usize {
+        self.front
+            .as_ref()
+            .map_or(self.widths[0], |f| f.shape().input_len())
     }
 
     fn size_for(&mut self, rows: usize) {
@@ -470,6 +586,9 @@ impl DirectUpdate {
         }
         let w = &self.widths;
         self.x = Aligned::zeros(2 * rows * w[0]);
+        if self.front.is_some() {
+            self.target_x = Aligned::zeros(rows * w[0]);
+        }
         self.online_out = w[1..].iter().map(|&n| Aligned::zeros(2 * rows * n)).collect();
         self.target_out = w[1..].iter().map(|&n| Aligned::zeros(rows * n)).collect();
         let widest = w.iter().copied().max().unwrap_or(0);
@@ -478,21 +597,28 @@ impl DirectUpdate {
         self.rows = rows;
     }
 
-    /// The batch's rows, s and s′, once they are checked to fit the nets.
-    fn checked<'b>(&self, batch: &'b Batch) -> Result<(Rows, &'b [f32], &'b [f32])> {
+    /// The batch's rows, s and s′, once they are checked to fit the nets
+    /// (f32s, or bytes where a conv layer reads them).
+    fn checked<'b>(&self, batch: &'b Batch) -> Result<(Rows, Values<'b>, Values<'b>)> {
         let rows = Rows::of(batch).ok_or_else(|| misfit("a batch that is not contiguous CPU rows"))?;
         let b = rows.len();
         let n = self.widths[self.widths.len() - 1];
-        let shape = [b as i64, self.widths[0] as i64];
+        let shape = [b as i64, self.obs_dim() as i64];
         if b == 0 || batch.obs.size() != shape || batch.next_obs.size() != shape || !rows.actions_below(n) {
             return Err(misfit("a batch of another shape than its nets'"));
         }
         if b.saturating_mul(2 * self.widths.iter().copied().max().unwrap_or(0)) > c_int::MAX as usize {
             return Err(misfit("a batch too large for BLAS's 32-bit sizes"));
         }
-        let obs = f32s(&batch.obs).ok_or_else(not_f32)?;
-        let next_obs = f32s(&batch.next_obs).ok_or_else(not_f32)?;
-        Ok((rows, obs, next_obs))
+        match (values(&batch.obs), values(&batch.next_obs)) {
+            (Some(obs @ Values::F32(_)), Some(next @ Values::F32(_))) => Ok((rows, obs, next)),
+            (Some(obs @ Values::U8(_)), Some(next @ Values::U8(_))) if self.front.is_some() => {
+                Ok((rows, obs, next))
+            }
+            _ => Err(misfit(
+                "observations that are neither f32s nor, for a conv layer, bytes",
+            )),
+        }
     }
 
     /// Writes ∂loss/∂θ of the batch's TD loss into the online net's
@@ -507,9 +633,39 @@ impl DirectUpdate {
         loss: Loss,
     ) -> Result<(Vec<f32>, Vec<f32>)> {
         let (rows, obs, next_obs) = self.checked(batch)?;
-        let (b, obs_dim) = (rows.len(), self.widths[0]);
+        let (b, width) = (rows.len(), self.widths[0]);
         let n = self.widths[self.widths.len() - 1];
         self.size_for(b);
+        // The online net on s and s′ (s alone for DQN).
+        let online_rows = match rule {
+            Target::Double => 2 * b,
+            Target::Dqn => b,
+        };
+        let (blas, x) = (self.blas, self.x.as_mut_slice());
+        match &mut self.front {
+            None => {
+                let (Values::F32(obs), Values::F32(next_obs)) = (obs, next_obs) else {
+                    return Err(not_f32());
+                };
+                x[..b * width].copy_from_slice(obs);
+                x[b * width..].copy_from_slice(next_obs);
+            }
+            Some(front) => {
+                let (on_s, on_next) = x.split_at_mut(b * width);
+                front.forward(blas, Net::Online, obs, b, true, on_s)?;
+                if online_rows > b {
+                    front.forward(blas, Net::Online, next_obs, b, false, on_next)?;
+                }
+                front.forward(
+                    blas,
+                    Net::Target,
+                    next_obs,
+                    b,
+                    false,
+                    self.target_x.as_mut_slice(),
+                )?;
+            }
+        }
         let online = views(self.online.iter().map(|l| (&l.weight, &l.bias)))?;
         let target = views(self.target.iter().map(|(w, bias)| (w, bias)))?;
         // SAFETY: the gradient views are disjoint and nothing else touches
@@ -520,17 +676,12 @@ impl DirectUpdate {
             .map(|l| unsafe { Some((f32s_mut(&l.grad_weight)?, f32s_mut(&l.grad_bias)?)) })
             .collect::<Option<_>>()
             .ok_or_else(not_f32)?;
-        let x = self.x.as_mut_slice();
-        x[..b * obs_dim].copy_from_slice(obs);
-        x[b * obs_dim..].copy_from_slice(next_obs);
-        let (blas, widths) = (self.blas, &self.widths);
-        let next_s = &self.x.as_slice()[b * obs_dim..];
-        forward(blas, &target, widths, next_s, &mut self.target_out, b);
-        // The online net on s and s′ (s alone for DQN).
-        let online_rows = match rule {
-            Target::Double => 2 * b,
-            Target::Dqn => b,
+        let widths = &self.widths;
+        let next_s = match self.front {
+            None => &self.x.as_slice()[b * width..],
+            Some(_) => self.target_x.as_slice(),
         };
+        forward(blas, &target, widths, next_s, &mut self.target_out, b);
         forward(
             blas,
             &online,
@@ -557,7 +708,12 @@ impl DirectUpdate {
             passes,
             &mut grads,
             (&mut self.dz, &mut self.dh),
+            self.front.is_some(),
         );
+        if let Some(front) = &mut self.front {
+            let features = &self.x.as_slice()[..b * width];
+            front.weight_gradient(blas, &self.dh.as_slice()[..b * width], features)?;
+        }
         Ok((q, y))
     }
 }

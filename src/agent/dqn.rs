@@ -4,10 +4,12 @@
 //! chosen once when the agent is built and named in the run's first line
 //! and its `eval.json` ([`UpdatePath`]):
 //!
-//! - **direct** (`agent::direct`): a plain MLP on the CPU, the gradient
-//!   written out on the agent's own buffers with no libtorch call;
-//! - **autograd**: anything else (conv nets, dueling, noisy or C51 heads,
-//!   a GPU), the loss recorded and differentiated by libtorch.
+//! - **direct** (`agent::direct`): a plain MLP on the CPU, or MinAtar's
+//!   net (one conv layer, `agent::conv`, in front of a plain MLP), the
+//!   gradient written out on the agent's own buffers with no libtorch call;
+//! - **autograd**: anything else (the frame nets' conv stacks, dueling,
+//!   noisy or C51 heads, a GPU), the loss recorded and differentiated by
+//!   libtorch.
 //!
 //! `update = "auto"` (the default) takes direct where it can run; `direct`
 //! is refused in one line where it cannot, `autograd` forces the general
@@ -48,7 +50,10 @@ pub enum UpdatePath {
 pub fn direct_unavailable(cfg: &Config, device: tch::Device) -> Option<String> {
     let r = &cfg.rainbow;
     let pqn = cfg.common.algo == crate::config::Algo::Pqn;
-    let why = if cfg.dqn.network.is_conv() {
+    // MinAtar's net (one conv layer) has a direct path for DQN
+    // (`agent::conv`); the frame nets' conv stacks and PQN's conv nets have not.
+    let direct_conv = cfg.dqn.network == crate::config::Network::Minatar && !pqn;
+    let why = if cfg.dqn.network.is_conv() && !direct_conv {
         format!("a {} conv net", cfg.dqn.network.name())
     } else if r.distributional {
         "a C51 head".to_string()
@@ -99,7 +104,7 @@ pub fn plan(cfg: &Config, device: tch::Device) -> Result<Plan> {
         (UpdateChoice::Auto, Some(why)) => Plan::Autograd(why),
         (UpdateChoice::Direct, Some(why)) => {
             return Err(Error::Input(format!(
-                "update = \"direct\" runs a plain MLP on the CPU, and this run has {why}; allowed here: auto, autograd"
+                "update = \"direct\" runs a plain MLP or MinAtar's net on the CPU, and this run has {why}; allowed here: auto, autograd"
             )));
         }
     })
@@ -116,13 +121,21 @@ fn build_path(
     match plan {
         Plan::Autograd(_) => Ok(UpdatePath::Autograd),
         Plan::Direct => {
-            let (Some(o), Some(t)) = (online.as_mlp(), target.as_mlp()) else {
+            let grad_of = |name: &str| optimizer.grad_of(name);
+            let batch = cfg.dqn.batch_size;
+            let direct = if let (Some(o), Some(t)) = (online.as_mlp(), target.as_mlp()) {
+                DirectUpdate::new(o, t, batch, grad_of)?
+            } else if let (Some(o), Some(t)) = (
+                online.as_layered().and_then(LayeredNet::as_plain_conv),
+                target.as_layered().and_then(LayeredNet::as_plain_conv),
+            ) {
+                DirectUpdate::conv(&o, &t, batch, grad_of)?
+            } else {
                 return Err(Error::Failed(
-                    "the direct update was planned for a network that is not a plain MLP".into(),
+                    "the direct update was planned for a network that is neither a plain MLP nor one conv layer and a plain MLP".into(),
                 ));
             };
-            DirectUpdate::new(o, t, cfg.dqn.batch_size, |name| optimizer.grad_of(name))
-                .map(|d| UpdatePath::Direct(Box::new(d)))
+            Ok(UpdatePath::Direct(Box::new(direct)))
         }
     }
 }
@@ -544,7 +557,7 @@ mod tests {
             .unwrap_or_default();
         assert_eq!(
             err,
-            "update = \"direct\" runs a plain MLP on the CPU, and this run has dueling heads; allowed here: auto, autograd"
+            "update = \"direct\" runs a plain MLP or MinAtar's net on the CPU, and this run has dueling heads; allowed here: auto, autograd"
         );
     }
 
@@ -632,6 +645,130 @@ mod tests {
             assert!(
                 direct.greedy_action(&[0.0; 3]).is_err(),
                 "an observation of the wrong width"
+            );
+        }
+    }
+
+    /// MinAtar's net on the direct path (`agent::conv`) against autograd:
+    /// the same Q(s, a) and weights to 1e-4 relative after 20 updates on
+    /// 0/1 planes (f32s, and bytes as the frame replay stores them), for DQN
+    /// and Double DQN under centred RMSProp, batches of 32 and of 3; the
+    /// same greedy actions, one observation at a time and
+    /// several at once. The frame nets and PQN's MinAtar net stay on autograd.
+    #[test]
+    fn minatars_net_steps_on_the_direct_path_as_autograd_does() {
+        let mut rng = InitRng::new(4);
+        let (channels, n) = (4i64, 6i64);
+        let width = channels * 100;
+        let mut planes = |rows: i64| {
+            rng.uniform_tensor(&[rows, width], 1.0, tch::Device::Cpu)
+                .expect("draw")
+                .ge(0.6)
+                .to_kind(Kind::Float)
+        };
+        let batch = |rows: i64, planes: &mut dyn FnMut(i64) -> Tensor| {
+            let actions: Vec<i64> = (0..rows).map(|i| (i * 7 + 3) % n).collect();
+            let rewards: Vec<f32> = (0..rows).map(|i| (i % 3) as f32 - 0.5).collect();
+            let terminated: Vec<f32> = (0..rows).map(|i| f32::from(i % 5 == 0)).collect();
+            Batch::new(
+                planes(rows),
+                Tensor::from_slice(&actions).view([rows, 1]),
+                Tensor::from_slice(&rewards),
+                planes(rows),
+                Tensor::from_slice(&terminated),
+            )
+        };
+        let (big, small) = (batch(32, &mut planes), batch(3, &mut planes));
+        // As the frame replay hands MinAtar's planes out: bytes.
+        let bytes = Batch::new(
+            big.obs.to_kind(Kind::Uint8),
+            big.actions.shallow_clone(),
+            big.rewards.shallow_clone(),
+            big.next_obs.to_kind(Kind::Uint8),
+            big.terminated.shallow_clone(),
+        );
+        let probe = planes(40);
+        for (algo, loss) in [("dqn", "huber"), ("ddqn", "mse")] {
+            let build = |update: &str| {
+                let set = [
+                    "env=\"minatar-breakout-full\"".to_string(),
+                    format!("algo=\"{algo}\""),
+                    format!("loss=\"{loss}\""),
+                    format!("update=\"{update}\""),
+                    "learning_rate=0.001".to_string(),
+                    "network=\"minatar\"".to_string(),
+                    "optimizer=\"rmsprop\"".to_string(),
+                    "rmsprop_centered=true".to_string(),
+                    "rmsprop_eps=0.01".to_string(),
+                ];
+                let cfg = crate::config::load(None, &set).expect("config");
+                assert_eq!(cfg.dqn.network, crate::config::Network::Minatar);
+                DqnAgent::new(
+                    &cfg,
+                    width as usize,
+                    n as usize,
+                    tch::Device::Cpu,
+                    &mut InitRng::new(3),
+                )
+                .expect("agent")
+            };
+            let (mut direct, mut autograd) = (build("auto"), build("autograd"));
+            assert_eq!(direct.update_path(), "direct", "MinAtar's net on the CPU");
+            for i in 0..20 {
+                let b = match i % 4 {
+                    3 => &small,
+                    1 => &bytes,
+                    _ => &big,
+                };
+                let (x, y) = (
+                    direct.update(b).expect("direct"),
+                    autograd.update(b).expect("autograd"),
+                );
+                assert!(
+                    x.q.allclose(&y.q, 1e-4, 1e-5, false),
+                    "{algo}: Q(s, a) at update {i}"
+                );
+                if i % 5 == 4 {
+                    direct.sync_target(1.0);
+                    autograd.sync_target(1.0);
+                }
+            }
+            let theirs = autograd.online.vs.variables();
+            for (name, ours) in direct.online.vs.variables() {
+                assert!(ours.allclose(&theirs[&name], 1e-4, 1e-5, false), "{algo}: {name}");
+            }
+            let expected =
+                Vec::<i64>::try_from(autograd.online.forward(&probe).argmax(1, false)).expect("i64s");
+            let rows = Vec::<f32>::try_from(probe.reshape([-1])).expect("f32s");
+            let one_by_one: Vec<i64> = rows
+                .chunks(width as usize)
+                .map(|obs| direct.greedy_action(obs).expect("act") as i64)
+                .collect();
+            assert_eq!(one_by_one, expected, "{algo}: acting on one observation");
+            let mut together = Vec::new();
+            direct.greedy_actions(&rows, 40, &mut together).expect("act");
+            assert_eq!(
+                together.iter().map(|&a| a as i64).collect::<Vec<_>>(),
+                expected,
+                "{algo}: acting on 40"
+            );
+            assert!(
+                direct.greedy_action(&rows[..10]).is_err(),
+                "an observation of the wrong width"
+            );
+        }
+        for set in [
+            ["env=\"cartpole-pixels\"", "network=\"nature\""],
+            ["env=\"minatar-breakout\"", "network=\"minatar\""],
+        ] {
+            let mut set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+            if set[0].contains("minatar") {
+                set.push("algo=\"pqn\"".into());
+            }
+            let cfg = crate::config::load(None, &set).expect("config");
+            assert!(
+                matches!(plan(&cfg, tch::Device::Cpu), Ok(Plan::Autograd(_))),
+                "{set:?}"
             );
         }
     }

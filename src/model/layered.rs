@@ -166,6 +166,8 @@ enum Head {
 /// The conv layers of a pixel net and how its input is shaped.
 struct ConvStack {
     layers: Vec<nn::Conv2D>,
+    /// Each layer's stride (none is padded, dilated or grouped).
+    strides: Vec<i64>,
     /// Each layer's LayerNorm over its channels (`layer_norm`).
     norms: Vec<nn::LayerNorm>,
     stack: i64,
@@ -191,6 +193,20 @@ impl ConvStack {
         }
         h.flatten(1, -1)
     }
+}
+
+/// A net of one conv layer and plain dense layers, as
+/// [`LayeredNet::as_plain_conv`] hands it out.
+pub struct PlainConv<'a> {
+    /// Unpadded, undilated, ungrouped.
+    pub conv: &'a nn::Conv2D,
+    pub stride: i64,
+    /// The input's (channels, rows, columns).
+    pub input: (i64, i64, i64),
+    /// What the input is divided by.
+    pub scale: f64,
+    /// `fc` …, then `out`.
+    pub dense: Vec<&'a nn::Linear>,
 }
 
 /// A Q-network of conv layers (or none), dense layers and a head.
@@ -220,6 +236,7 @@ fn conv_stack(
     let (mut channels, mut rows, mut columns) = (stack, height, width);
     let mut layers = Vec::new();
     let mut norms = Vec::new();
+    let strides = shapes.iter().map(|&(_, _, stride)| stride).collect();
     for (i, &(filters, kernel, stride)) in shapes.iter().enumerate() {
         let config = nn::ConvConfig {
             stride,
@@ -253,6 +270,7 @@ fn conv_stack(
     }
     let convs = ConvStack {
         layers,
+        strides,
         norms,
         stack,
         height,
@@ -387,6 +405,39 @@ impl LayeredNet {
     /// The atoms z_i.
     pub fn support(&self) -> &Tensor {
         &self.support
+    }
+
+    /// This net as one conv layer, ReLU, then plain dense layers (ReLU
+    /// between them, none after the last), which is what the direct update
+    /// runs (`agent::conv`); `None` for anything else: more conv layers,
+    /// LayerNorms, noisy or dueling heads, C51.
+    pub fn as_plain_conv(&self) -> Option<PlainConv<'_>> {
+        let convs = self.convs.as_ref()?;
+        let ([conv], []) = (convs.layers.as_slice(), convs.norms.as_slice()) else {
+            return None;
+        };
+        let Head::Single(head) = &self.head else {
+            return None;
+        };
+        if self.atoms != 1 {
+            return None;
+        }
+        let dense = self
+            .trunk
+            .iter()
+            .chain(head)
+            .map(|d| match (&d.weights, &d.norm) {
+                (Weights::Plain(l), None) => Some(l),
+                _ => None,
+            })
+            .collect::<Option<Vec<_>>>()?;
+        Some(PlainConv {
+            conv,
+            stride: convs.strides[0],
+            input: (convs.stack, convs.height, convs.width),
+            scale: convs.scale,
+            dense,
+        })
     }
 
     fn noisy_layers(&self) -> Vec<&NoisyLinear> {

@@ -12,6 +12,10 @@
 //! whose frames have partly been overwritten is never sampled. As in the
 //! vector buffer, `terminated` is stored apart from truncation; n-step
 //! returns follow consecutive frames of one episode.
+//!
+//! A MinAtar game's state is stored here as one "frame" of its C·10·10
+//! planes with a stack of one (`replay::frame_layout`): 0/1 as bytes, a
+//! state a transition.
 
 use rand::Rng;
 use tch::Tensor;

@@ -1,6 +1,8 @@
 //! Replay buffers: `uniform` holds vector observations in a preallocated
-//! ring; `frames` holds stacked-frame observations one frame a transition.
-//! [`Replay`] is whichever of the two a run's env needs. Both store one
+//! ring; `frames` holds stacked-frame observations one frame a transition,
+//! as bytes (and MinAtar's 0/1 planes as one-plane-set "frames", so that
+//! a transition costs one state of bytes, not two of f32s).
+//! [`Replay`] is whichever of the two a run's env needs ([`frame_layout`]). Both store one
 //! step a slot and can draw in proportion to priorities (`prioritized`,
 //! on a `sum_tree`) and put n-step returns together as they draw (`n_step`);
 //! `augment` shifts sampled frames at random (DrQ).
@@ -82,7 +84,24 @@ pub struct Transition<'a> {
     pub episode_over: bool,
 }
 
-/// The replay a run uses: frames for pixel envs, vectors otherwise.
+/// The frames a run's replay stores, (stack, values a frame), when it
+/// stores frames: a pixel env's grey frames; a MinAtar game's planes
+/// (one "frame" of C·10·10 values, no stack) under `network = "minatar"`
+/// with one env, whose net reads bytes as it reads f32s. Anything else
+/// (an MLP over the planes, which reads f32s; `num_envs` > 1, whose copies'
+/// steps interleave) stores f32 vectors.
+pub fn frame_layout(cfg: &Config) -> Option<(usize, usize)> {
+    let p = &cfg.pixels;
+    if cfg.common.env.is_pixels() {
+        return Some((p.frame_stack, p.frame_size * p.width()));
+    }
+    let planes = cfg.common.env.planes()?;
+    (cfg.dqn.network == crate::config::Network::Minatar && cfg.dqn.num_envs == 1)
+        .then_some((1, planes.0 * planes.1 * planes.2))
+}
+
+/// The replay a run uses: frames for pixel envs and MinAtar's planes
+/// ([`frame_layout`]), vectors otherwise.
 pub enum Replay {
     Vectors(ReplayBuffer),
     Frames(FrameReplay),
@@ -94,12 +113,12 @@ impl Replay {
     pub fn for_config(cfg: &Config, obs_dim: usize) -> Self {
         let sampling = Sampling::from_config(cfg);
         let p = &cfg.pixels;
-        if cfg.common.env.is_pixels() {
-            let frame = p.frame_size * p.width();
-            Replay::Frames(
-                FrameReplay::with_sampling(cfg.dqn.buffer_size, p.frame_stack, frame, sampling)
-                    .with_shift((p.width(), p.frame_size), p.augment_shift),
-            )
+        if let Some((stack, frame)) = frame_layout(cfg) {
+            let frames = FrameReplay::with_sampling(cfg.dqn.buffer_size, stack, frame, sampling);
+            Replay::Frames(match cfg.common.env.is_pixels() {
+                true => frames.with_shift((p.width(), p.frame_size), p.augment_shift),
+                false => frames,
+            })
         } else {
             Replay::Vectors(ReplayBuffer::with_sampling(
                 cfg.dqn.buffer_size,
