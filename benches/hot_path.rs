@@ -343,23 +343,8 @@ fn minatar() {
     let cfg =
         config::load(Some(std::path::Path::new("configs/minatar_dqn.toml")), &overrides).expect("config");
     let mut replay = trainer::replay::Replay::for_config(&cfg, env.observation_dim());
-    let mut obs = env.reset().expect("reset");
-    for t in 0..5_000usize {
-        let step = env.step(t * 7 % n_actions).expect("step");
-        replay.push(&Transition {
-            obs: &obs,
-            action: t * 7 % n_actions,
-            reward: step.reward,
-            next_obs: &step.obs,
-            terminated: step.terminated,
-            episode_over: step.done(),
-        });
-        obs = if step.done() {
-            env.reset().expect("reset")
-        } else {
-            step.obs
-        };
-    }
+    common::play(env.as_mut(), 5_000, |t| replay.push(t));
+    let obs = env.reset().expect("reset");
     let mut rng = StdRng::seed_from_u64(2);
     let batches: Vec<_> = (0..64).map(|_| replay.sample(32, 1.0, &mut rng)).collect();
     let agent = |update| {

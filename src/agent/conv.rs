@@ -24,7 +24,7 @@
 use tch::Tensor;
 
 use super::blas::{Aligned, Blas};
-use super::direct::{f32s, f32s_mut};
+use super::host::{Values, f32s, f32s_mut};
 use crate::error::{Error, Result};
 use crate::model::layered::PlainConv;
 
@@ -68,27 +68,6 @@ impl ConvShape {
     /// Features per input after the layer (F·P).
     pub fn features(&self) -> usize {
         self.filters * self.positions()
-    }
-}
-
-/// Inputs as the conv layer takes them: f32s (an env's observations), or
-/// the bytes the frame replay stores (`replay::frames`).
-#[derive(Debug, Clone, Copy)]
-pub enum Values<'a> {
-    F32(&'a [f32]),
-    U8(&'a [u8]),
-}
-
-impl Values<'_> {
-    pub fn len(&self) -> usize {
-        match self {
-            Values::F32(v) => v.len(),
-            Values::U8(v) => v.len(),
-        }
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
     }
 }
 

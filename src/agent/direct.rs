@@ -26,7 +26,8 @@ use std::ffi::c_int;
 use tch::{Kind, Tensor, nn};
 
 use super::blas::{Aligned, Blas};
-use super::conv::{ConvFront, Net, Values};
+use super::conv::{ConvFront, Net};
+use super::host::{Values, f32s, f32s_mut, values};
 use super::td::{Target, row_gradient, row_target};
 use crate::config::Loss;
 use crate::error::{Error, Result};
@@ -151,60 +152,6 @@ struct Layer {
     bias: Tensor,
     grad_weight: Tensor,
     grad_bias: Tensor,
-}
-
-/// The values of a contiguous CPU f32 tensor, in place.
-pub(super) fn f32s(t: &Tensor) -> Option<&[f32]> {
-    if t.device() != tch::Device::Cpu || t.kind() != Kind::Float || !t.is_contiguous() {
-        return None;
-    }
-    let n = t.numel();
-    if n == 0 {
-        return Some(&[]);
-    }
-    // SAFETY: a contiguous CPU f32 tensor holds `n` f32 at its data
-    // pointer, alive while `t` is borrowed.
-    Some(unsafe { std::slice::from_raw_parts(t.data_ptr() as *const f32, n) })
-}
-
-/// The values of a contiguous CPU f32 or u8 tensor, in place.
-fn values(t: &Tensor) -> Option<Values<'_>> {
-    if t.device() != tch::Device::Cpu || !t.is_contiguous() {
-        return None;
-    }
-    match t.kind() {
-        Kind::Float => f32s(t).map(Values::F32),
-        Kind::Uint8 => {
-            let n = t.numel();
-            // SAFETY: a contiguous CPU u8 tensor holds `n` bytes at its data
-            // pointer, alive while `t` is borrowed.
-            Some(Values::U8(match n {
-                0 => &[],
-                _ => unsafe { std::slice::from_raw_parts(t.data_ptr() as *const u8, n) },
-            }))
-        }
-        _ => None,
-    }
-}
-
-/// As [`f32s`], to write into.
-///
-/// # Safety
-/// No other reference to the tensor's memory may be alive while the slice
-/// is. Here: the online net's gradient views, disjoint slices of the
-/// optimiser's own gradient buffer, which nothing else reads or writes
-/// during an update.
-#[allow(clippy::mut_from_ref)]
-pub(super) unsafe fn f32s_mut(t: &Tensor) -> Option<&mut [f32]> {
-    if t.device() != tch::Device::Cpu || t.kind() != Kind::Float || !t.is_contiguous() {
-        return None;
-    }
-    let n = t.numel();
-    if n == 0 {
-        return Some(&mut []);
-    }
-    // SAFETY: as in `f32s`, with the caller's promise above.
-    Some(unsafe { std::slice::from_raw_parts_mut(t.data_ptr() as *mut f32, n) })
 }
 
 /// ReLU in place: x ≤ 0 (and −0) becomes +0, NaN stays (as `relu_`).
