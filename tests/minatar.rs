@@ -69,6 +69,10 @@ fn the_five_games_replay_the_packages_trajectories() {
     let text = include_str!("fixtures/minatar_trajectories.json");
     let fixture: Fixture = serde_json::from_str(text).expect("the fixture parses");
     assert_eq!(fixture.trajectories.len() % 5, 0);
+    // Space Invaders' wave refill (and its ramp) is replayed, not only
+    // translated: some recorded episode clears a wave.
+    let aliens = |obs: &[f32]| obs[100..200].iter().sum::<f32>();
+    let mut refills = 0;
     for t in &fixture.trajectories {
         let g = game(&t.game);
         let label = format!("{} {} seed {}", t.game, t.version, t.seed);
@@ -82,6 +86,9 @@ fn the_five_games_replay_the_packages_trajectories() {
             let reward = s.reward as i64;
             assert_eq!(s.reward, reward as f64, "{label}: integer rewards");
             h = fold(h, &s.obs, g.channels(), reward, s.terminated);
+            if t.game == "SpaceInvaders" && !s.terminated && aliens(&s.obs) > aliens(&obs) {
+                refills += 1;
+            }
             if reward != 0 || s.terminated {
                 let expected = events
                     .next()
@@ -105,8 +112,8 @@ fn the_five_games_replay_the_packages_trajectories() {
             }
         }
         assert!(events.next().is_none() && chain.next().is_none(), "{label}");
-        let _ = obs;
     }
+    assert!(refills > 0, "no recorded Space Invaders episode clears a wave");
 }
 
 #[test]
