@@ -23,8 +23,7 @@
 
 use tch::Tensor;
 
-use super::blas::{Aligned, Blas};
-use super::host::{Values, f32s, f32s_mut};
+use super::blas::{Aligned, Blas, Values, f32s, f32s_mut};
 use crate::error::{Error, Result};
 use crate::model::layered::PlainConv;
 

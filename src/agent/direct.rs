@@ -25,9 +25,8 @@ use std::ffi::c_int;
 
 use tch::{Kind, Tensor, nn};
 
-use super::blas::{Aligned, Blas};
+use super::blas::{Aligned, Blas, Values, f32s, f32s_mut, values};
 use super::conv::{ConvFront, Net};
-use super::host::{Values, f32s, f32s_mut, values};
 use super::td::{Target, row_gradient, row_target};
 use crate::config::Loss;
 use crate::error::{Error, Result};

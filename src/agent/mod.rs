@@ -13,7 +13,6 @@ pub mod conv;
 pub mod direct;
 pub mod distributional;
 pub mod dqn;
-pub mod host;
 pub mod norm_mlp;
 pub mod pqn;
 pub mod tabular;

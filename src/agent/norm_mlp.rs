@@ -22,9 +22,8 @@ use std::ffi::c_int;
 
 use tch::Tensor;
 
-use super::blas::{Aligned, Blas};
+use super::blas::{Aligned, Blas, f32s, f32s_mut};
 use super::direct::{column_sums, relu};
-use super::host::{f32s, f32s_mut};
 use super::td::row_gradient;
 use crate::config::Loss;
 use crate::error::{Error, Result};
