@@ -10,14 +10,16 @@
 //!   `[F, rows·P]`, then each row's F·P features copied out in the order
 //!   libtorch's `flatten` of `[rows, F, H′, W′]` has (bias added, ReLU'd);
 //! - the weight gradient is one product, the patches times the transpose
-//!   of ∂loss/∂z `[F, rows·P]` (the order MKL runs fastest at these sizes),
-//!   `[C·k·k, F]`, transposed into W's layout; the bias gradient is the
-//!   row sums of ∂loss/∂z.
+//!   of ∂loss/∂z `[F, rows·P]`, giving `[C·k·k, F]` (MKL takes this order
+//!   faster at these shapes than ∂loss/∂z times the patches' transpose),
+//!   transposed into W's layout; the bias gradient is the row sums of
+//!   ∂loss/∂z.
 //!
 //! The net's input gradient is never needed (the conv layer is the first),
 //! so nothing is scattered back. At 10 × 10 libtorch's conv (oneDNN) spends
 //! longer setting up each call than multiplying; `bench/vs_minatar_dqn`
-//! measures the whole update against its FLOP floor. The products agree
+//! measures the whole update against its FLOP floor and `cargo bench
+//! --bench hot_path -- minatar` against the autograd path. The products agree
 //! with libtorch's `conv2d` and its gradients to float tolerance (tests
 //! below, and `agent::dqn`'s against autograd).
 

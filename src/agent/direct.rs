@@ -381,11 +381,10 @@ impl DirectUpdate {
         grad_of: impl Fn(&str) -> Option<Tensor>,
     ) -> Result<Self> {
         let front = ConvFront::new(online, target, &grad_of)?;
-        let mut names = vec!["fc".to_string(); online.dense.len().saturating_sub(1)];
-        names.push("out".to_string());
-        if names.len() > 2 {
-            return Err(unfit("a conv net with more than one hidden dense layer"));
+        if online.dense.len() != 2 {
+            return Err(unfit("a conv net without exactly one hidden dense layer"));
         }
+        let names = ["fc".to_string(), "out".to_string()];
         Self::build(
             Some(front),
             (&online.dense, &target.dense),

@@ -758,13 +758,10 @@ mod tests {
             );
         }
         for set in [
-            ["env=\"cartpole-pixels\"", "network=\"nature\""],
-            ["env=\"minatar-breakout\"", "network=\"minatar\""],
+            &["env=\"cartpole-pixels\"", "network=\"nature\""][..],
+            &["env=\"minatar-breakout\"", "network=\"minatar\"", "algo=\"pqn\""],
         ] {
-            let mut set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
-            if set[0].contains("minatar") {
-                set.push("algo=\"pqn\"".into());
-            }
+            let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
             let cfg = crate::config::load(None, &set).expect("config");
             assert!(
                 matches!(plan(&cfg, tch::Device::Cpu), Ok(Plan::Autograd(_))),
