@@ -6,7 +6,7 @@
 //! same in one bridge child (`num_envs` with a `gym:` id), and as many
 //! single-env children stepped one after the other, per env step.
 //! `cargo bench --bench gym_bridge` (needs Gymnasium in the venv:
-//! `scripts/gym-packages`).
+//! `scripts/python-extras`).
 
 use std::process::Command;
 use std::time::Instant;
@@ -118,7 +118,7 @@ fn main() {
     let Ok(EnvId::Gym(name)) = "gym:CartPole-v1".parse::<EnvId>() else {
         panic!("a Gymnasium id");
     };
-    gym::spec(name).expect("gymnasium installed (scripts/gym-packages)");
+    gym::spec(name).expect("gymnasium installed (scripts/python-extras)");
     let direct = python_direct();
     let mut bridged = GymEnv::new(name, 0).expect("bridge");
     let bridge = stepped(&mut bridged);

@@ -46,7 +46,8 @@ ensure_libtorch() {
 # ensure_python_packages PKG...: installs each PKG into the venv (created if
 # need be, e.g. when LIBTORCH came from elsewhere) unless it is importable,
 # and exports TRAINER_PYTHON, the interpreter that has them.
-# Each argument is "import_name=pip_spec".
+# Each argument is "import_name=pip_spec", or "bin:name=pip_spec" for a
+# package that ships a program (found in the venv's bin/) instead of a module.
 ensure_python_packages() {
     local py="$TRAINER_VENV/bin/python" want=()
     if [ ! -x "$py" ]; then
@@ -54,7 +55,11 @@ ensure_python_packages() {
         python3 -m venv "$TRAINER_VENV" || return 1
     fi
     for item in "$@"; do
-        "$py" -c "import ${item%%=*}" 2>/dev/null || want+=("${item#*=}")
+        local have=${item%%=*}
+        case "$have" in
+            bin:*) [ -x "$TRAINER_VENV/bin/${have#bin:}" ] || want+=("${item#*=}") ;;
+            *) "$py" -c "import $have" 2>/dev/null || want+=("${item#*=}") ;;
+        esac
     done
     if [ ${#want[@]} -gt 0 ]; then
         echo "python: installing ${want[*]} into $TRAINER_VENV" >&2

@@ -28,7 +28,7 @@ fn same_trajectories(ours: EnvId, gym_id: &str, seeds: std::ops::Range<u64>) -> 
         panic!("gym:{gym_id} is a Gymnasium id");
     };
     gym::spec(name).unwrap_or_else(|why| {
-        panic!("gym:{gym_id} cannot run ({why}); scripts/test (or scripts/gym-packages) installs gymnasium")
+        panic!("gym:{gym_id} cannot run ({why}); scripts/test (or scripts/python-extras) installs gymnasium")
     });
     let mut steps = 0;
     for seed in seeds {

@@ -47,6 +47,16 @@ pub struct TrainArgs {
     /// With --seeds, on threads: runs trained at once (default: the CPU's cores).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1024))]
     pub jobs: Option<u64>,
+    /// With --seeds or --resume GROUP: each seed as a Ray task at ADDRESS
+    /// instead of a thread (`local` starts a Ray instance here, `auto` joins
+    /// this node's cluster, or ray://HOST:PORT); a task is `trainer train
+    /// --resume GROUP/<seed folder>` with this binary.
+    #[arg(long, value_name = "ADDRESS", conflicts_with = "emit")]
+    pub ray: Option<String>,
+    /// With --seeds or --resume GROUP: write a job script for a scheduler
+    /// instead of training (slurm: GROUP/slurm.sh, one array task per seed).
+    #[arg(long, value_enum, value_name = "SCHEDULER")]
+    pub emit: Option<Emit>,
     /// Environment; overrides the config's `env` (cartpole, mountaincar,
     /// acrobot, catch, a pixel view such as cartpole-pixels, a MinAtar game
     /// such as minatar-breakout, or gym:<Gymnasium id>).
@@ -71,6 +81,18 @@ pub struct TrainArgs {
     /// No progress lines on stderr.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// The schedulers `--emit` writes a job script for.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum Emit {
+    Slurm,
+}
+
+/// Who trains a group's seeds: threads of this process, or Ray tasks.
+enum Runner<'a> {
+    Threads(usize),
+    Ray { address: &'a str, local_cpus: usize },
 }
 
 /// `trainer train`: resolves the config, trains, writes `eval.json` and
@@ -152,10 +174,20 @@ fn overrides_of(args: &TrainArgs) -> Result<Vec<Override>> {
         )));
     }
     let group_resume = args.resume.as_deref().is_some_and(Group::is_group);
-    if args.jobs.is_some() && args.seeds.is_none() && !group_resume {
-        return Err(Error::Input(
-            "--jobs applies to a group of seeds (--seeds, or --resume GROUP)".into(),
-        ));
+    let group_flag = [
+        ("--jobs", args.jobs.is_some()),
+        ("--ray", args.ray.is_some()),
+        ("--emit", args.emit.is_some()),
+    ]
+    .into_iter()
+    .find(|&(_, given)| given);
+    if let (Some((flag, _)), None, false) = (group_flag, &args.seeds, group_resume) {
+        return Err(Error::Input(format!(
+            "{flag} applies to a group of seeds (--seeds, or --resume GROUP)"
+        )));
+    }
+    if let Some(address) = &args.ray {
+        group::ray::check_address(address)?;
     }
     Ok(overrides)
 }
@@ -358,8 +390,11 @@ fn train_group(spec: &str, overrides: &[Override], args: &TrainArgs) -> anyhow::
         ))
         .into());
     }
-    let _lock = lock::FolderLock::acquire(&root)?;
+    let mut lock = lock::FolderLock::acquire(&root)?;
     let group = Group::create(Some(&root), &cfg, &seeds, args.force)?;
+    if let Some(Emit::Slurm) = args.emit {
+        return emit_slurm(&group, &cfg);
+    }
     let jobs = group
         .runs()
         .into_iter()
@@ -369,14 +404,22 @@ fn train_group(spec: &str, overrides: &[Override], args: &TrainArgs) -> anyhow::
             resume: false,
         })
         .collect();
-    run_jobs(&group, &cfg, jobs, threads, args, "training")
+    run_jobs(
+        &group,
+        &mut lock,
+        &cfg,
+        jobs,
+        runner(args, threads),
+        args,
+        "training",
+    )
 }
 
 /// `--resume GROUP`: every seed that has not finished continues (from its
 /// resume state, or from the start when it never saved one).
 fn resume_group(dir: &Path, overrides: &[Override], args: &TrainArgs) -> anyhow::Result<u8> {
     let group = Group::open(dir)?;
-    let _lock = lock::FolderLock::acquire(dir)?;
+    let mut lock = lock::FolderLock::acquire(dir)?;
     let mut configs = Vec::new();
     for (_, run) in group.runs() {
         configs.push((load_resumed(&run.config(), overrides)?, run));
@@ -390,6 +433,9 @@ fn resume_group(dir: &Path, overrides: &[Override], args: &TrainArgs) -> anyhow:
         .count();
     let threads = threads(args.jobs, pending);
     preflight(&cfg, threads)?;
+    if let Some(Emit::Slurm) = args.emit {
+        return emit_slurm(&group, &cfg);
+    }
     let mut jobs = Vec::new();
     for (cfg, run) in configs {
         if run.eval_json().is_file() {
@@ -405,7 +451,51 @@ fn resume_group(dir: &Path, overrides: &[Override], args: &TrainArgs) -> anyhow:
         }
         jobs.push(Job { cfg, run, resume });
     }
-    run_jobs(&group, &cfg, jobs, threads, args, "resuming")
+    run_jobs(
+        &group,
+        &mut lock,
+        &cfg,
+        jobs,
+        runner(args, threads),
+        args,
+        "resuming",
+    )
+}
+
+/// `--ray ADDRESS` (a local instance gets `threads` cores), else `threads` threads.
+fn runner(args: &TrainArgs, threads: usize) -> Runner<'_> {
+    match &args.ray {
+        Some(address) => Runner::Ray {
+            address,
+            local_cpus: threads,
+        },
+        None => Runner::Threads(threads),
+    }
+}
+
+/// The cores a seed's process asks a scheduler for: its libtorch threads.
+fn cores_per_seed(cfg: &Config) -> usize {
+    cfg.dqn.torch_threads.max(1) as usize
+}
+
+/// `--emit slurm`: the group's array script, and how to submit it.
+fn emit_slurm(group: &Group, cfg: &Config) -> anyhow::Result<u8> {
+    let trainer = std::env::current_exe().context("--emit slurm: cannot find this program's own path")?;
+    let path = group::slurm::write(group, &trainer, cores_per_seed(cfg))?;
+    println!(
+        "wrote {} ({} array tasks, one per seed); submit it, then the report after it:",
+        path.display(),
+        group.members.seeds.len()
+    );
+    println!("  jid=$(sbatch --parsable {})", path.display());
+    println!(
+        "  sbatch --dependency=afterany:\"$jid\" --wrap \"{} train --resume {} --quiet\"",
+        trainer.display(),
+        std::path::absolute(&group.root)
+            .unwrap_or_else(|_| group.root.clone())
+            .display()
+    );
+    Ok(0)
 }
 
 /// The shipped config for the env and algo asked for, by flag or by
@@ -439,15 +529,23 @@ fn threads(jobs: Option<u64>, seeds: usize) -> usize {
 /// Trains the group's `jobs`, writes its report and prints it.
 fn run_jobs(
     group: &Group,
+    lock: &mut lock::FolderLock,
     cfg: &Config,
     jobs: Vec<Job>,
-    threads: usize,
+    runner: Runner,
     args: &TrainArgs,
     verb: &str,
 ) -> anyhow::Result<u8> {
     interrupt::install();
     let verbosity = verbosity(args);
-    let how = format!("{threads} at a time, each on its own thread as `trainer train --seed S` alone");
+    let how = match runner {
+        Runner::Threads(threads) => {
+            format!("{threads} at a time, each on its own thread as `trainer train --seed S` alone")
+        }
+        Runner::Ray { address, .. } => {
+            format!("each a Ray task at {address} (`trainer train --resume GROUP/<seed folder>`)")
+        }
+    };
     if !args.quiet && jobs.is_empty() {
         eprintln!(
             "every seed in {} has finished; nothing to train",
@@ -464,14 +562,23 @@ fn run_jobs(
             update_note(cfg)?
         );
     }
-    let outcome = group::train_all(jobs, threads, verbosity);
+    let (outcome, again) = match runner {
+        Runner::Threads(threads) => (group::train_all(jobs, threads, verbosity), String::new()),
+        Runner::Ray { address, local_cpus } => {
+            let cpus = (cores_per_seed(cfg), local_cpus);
+            let outcome = group::ray::train_all(lock, &jobs, address, cpus)
+                .map(|results| group::ray::outcome(&results))
+                .unwrap_or_else(|e| group::ray::failed_all(&jobs, &e));
+            (outcome, format!(" --ray {address}"))
+        }
+    };
     for (seed, message) in &outcome.failed {
         eprintln!("error: seed {seed}: {message}");
     }
     let summary = group::report(group, cfg)?;
     if outcome.interrupted {
         eprintln!(
-            "interrupted ({}); every seed under way saved its state; continue with: trainer train --resume {}",
+            "interrupted ({}); every seed under way saved its state; continue with: trainer train --resume {}{again}",
             interrupt::signal_name(),
             group.root.display()
         );
@@ -481,9 +588,10 @@ fn run_jobs(
     println!("group folder: {}", group.root.display());
     if !outcome.failed.is_empty() {
         return Err(Error::Failed(format!(
-            "{} of {} seeds failed (above); the report covers the others",
+            "{} of {} seeds did not finish (above); the report covers the others; continue with: trainer train --resume {}{again}",
             outcome.failed.len(),
-            summary.seeds.len()
+            group.members.seeds.len(),
+            group.root.display()
         ))
         .into());
     }

@@ -9,7 +9,9 @@
 //! so its run folder holds what that seed alone would write: the same
 //! bits on one machine (tested in `tests/group.rs`).
 
+pub mod ray;
 pub mod report;
+pub mod slurm;
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -184,7 +186,8 @@ fn unix_seconds() -> u64 {
 }
 
 /// The locks a command writing into the run folder `dir` holds: the
-/// folder's own and, when the folder is a member of a group, the group's.
+/// folder's own and, when the folder is a member of a group, the group's
+/// (shared: the seeds of a group may run as processes of their own at once).
 #[derive(Debug)]
 pub struct RunLocks {
     _held: Vec<crate::lock::FolderLock>,
@@ -194,7 +197,7 @@ pub struct RunLocks {
 pub fn lock_run_folder(dir: &Path) -> Result<RunLocks> {
     let mut held = Vec::new();
     if let Some(parent) = dir.parent().filter(|p| Group::is_group(p)) {
-        held.push(crate::lock::FolderLock::acquire(parent)?);
+        held.push(crate::lock::FolderLock::acquire_shared(parent)?);
     }
     held.push(crate::lock::FolderLock::acquire(dir)?);
     Ok(RunLocks { _held: held })

@@ -77,21 +77,21 @@ def main():
         import numpy as np
         import gymnasium as gym
     except Exception as e:  # noqa: BLE001
-        fail_start(f"cannot import gymnasium ({e}); install it with scripts/gym-packages")
+        fail_start(f"cannot import gymnasium ({e}); install it with scripts/python-extras")
     if env_id.startswith("MinAtar/"):
         try:
             import minatar.gym
 
             minatar.gym.register_envs()
         except Exception as e:  # noqa: BLE001
-            fail_start(f"cannot import minatar ({e}); install it with scripts/gym-packages minatar")
+            fail_start(f"cannot import minatar ({e}); install it with scripts/python-extras minatar")
     if env_id.startswith("ALE/"):
         try:
             import ale_py
 
             gym.register_envs(ale_py)
         except Exception as e:  # noqa: BLE001
-            fail_start(f"cannot import ale_py ({e}); install it with scripts/gym-packages atari")
+            fail_start(f"cannot import ale_py ({e}); install it with scripts/python-extras atari")
     num_envs = int(sys.argv[2]) if len(sys.argv) > 2 else 0
     try:
         if num_envs:

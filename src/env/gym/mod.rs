@@ -8,7 +8,7 @@
 //!
 //! Which Python: `TRAINER_PYTHON`, else the project's venv
 //! (`TRAINER_VENV`, default `~/.cache/trainer/torch-2.13.0`, where
-//! `scripts/gym-packages` installs Gymnasium and the envs' extras), else
+//! `scripts/python-extras` installs Gymnasium and the envs' extras), else
 //! `python3` on the `PATH`. Seeds pass through as Gymnasium intends: the
 //! first reset is `reset(seed=seed)`, later ones `reset()`.
 //!
