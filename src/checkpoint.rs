@@ -45,6 +45,7 @@ fn safetensors_bytes(named: &[(String, Tensor)]) -> Result<Vec<u8>> {
             tch::Kind::Float => ("F32", 4),
             tch::Kind::Double => ("F64", 8),
             tch::Kind::Int64 => ("I64", 8),
+            tch::Kind::Int16 => ("I16", 2),
             kind => {
                 return Err(Error::Input(format!(
                     "cannot save '{name}': {kind:?} tensors are not saved"

@@ -133,6 +133,87 @@ pub fn table_needs(bins: &[usize], n_actions: usize, jobs: usize) -> Vec<Need> {
     }]
 }
 
+/// About the bytes of a DQN-family run's `checkpoints/resume.safetensors`
+/// at the end of its budget: online and target weights with Adam's two
+/// moments, and under `save_replay` two bytes for every action its envs
+/// and its evaluation env are given, the priorities' tree and the last
+/// observations.
+pub fn resume_state_bytes(cfg: &Config, obs_dim: usize, n_actions: usize) -> f64 {
+    let (params, _) = parameters(cfg, obs_dim, n_actions);
+    let mut bytes = params * 4.0 * 4.0;
+    if cfg.dqn.save_replay && !cfg.common.algo.is_tabular() && cfg.common.algo != crate::config::Algo::Pqn {
+        let steps = cfg.common.total_timesteps as f64;
+        let e = &cfg.eval;
+        let evaluations = match e.eval_frequency {
+            0 => 0.0,
+            every => (steps / every as f64).ceil() + 1.0,
+        };
+        let eval_events = evaluations * e.eval_during_episodes as f64 * (e.eval_max_steps as f64 + 1.0);
+        let tree = match cfg.rainbow.prioritized() {
+            true => 16.0 * cfg.dqn.buffer_size.max(1).next_power_of_two() as f64,
+            false => 0.0,
+        };
+        bytes += 2.0 * (steps + eval_events) + tree + 4.0 * (obs_dim * cfg.dqn.num_envs) as f64;
+    }
+    bytes
+}
+
+/// The bytes free to this user on the file system that holds `dir` (or
+/// its nearest folder that exists); `None` where that cannot be read
+/// (then nothing is refused).
+pub fn free_disk_bytes(dir: &std::path::Path) -> Option<f64> {
+    let existing = dir.ancestors().find(|d| d.as_os_str().is_empty() || d.is_dir())?;
+    let existing = if existing.as_os_str().is_empty() {
+        std::path::Path::new(".")
+    } else {
+        existing
+    };
+    let c_path = std::ffi::CString::new(existing.as_os_str().as_encoded_bytes()).ok()?;
+    let mut stat = std::mem::MaybeUninit::<libc::statvfs>::uninit();
+    // SAFETY: statvfs writes the struct it is given for a NUL-ended path.
+    let rc = unsafe { libc::statvfs(c_path.as_ptr(), stat.as_mut_ptr()) };
+    if rc != 0 {
+        return None;
+    }
+    // SAFETY: statvfs returned 0, so it filled the struct.
+    let stat = unsafe { stat.assume_init() };
+    Some(stat.f_bavail as f64 * stat.f_frsize as f64)
+}
+
+/// Refuses a run (or `runs` runs) whose resume states would not fit in
+/// `free` bytes: each is written beside the one it replaces, so twice its
+/// size for a moment.
+pub fn check_disk(
+    cfg: &Config,
+    bytes: f64,
+    runs: usize,
+    dir: &std::path::Path,
+    free: Option<f64>,
+) -> Result<()> {
+    let Some(free) = free else { return Ok(()) };
+    let needed = 2.0 * bytes * runs.max(1) as f64;
+    if needed <= free {
+        return Ok(());
+    }
+    let what = match runs {
+        1 => "the run's resume state".to_string(),
+        n => format!("the resume states of {n} runs"),
+    };
+    let fix = match cfg.dqn.save_replay {
+        true => format!(
+            "free some space, lower total_timesteps = {}, or set save_replay = false",
+            cfg.common.total_timesteps
+        ),
+        false => "free some space, or choose another --run-dir".to_string(),
+    };
+    Err(Error::Input(format!(
+        "{what} needs about {} in {} (written beside the one it replaces), more than the {} free there; {fix}",
+        human(needed),
+        dir.display(),
+        human(free)
+    )))
+}
+
 /// The network's weight count, and the widest layer's width.
 fn parameters(cfg: &Config, obs_dim: usize, n_actions: usize) -> (f64, f64) {
     let p = &cfg.pixels;
@@ -227,6 +308,29 @@ mod tests {
     fn cfg(overrides: &[&str]) -> Config {
         let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         crate::config::load(None, &o).expect("config")
+    }
+
+    #[test]
+    fn resume_states_that_would_not_fit_on_the_disk_are_refused_in_one_line() {
+        let c = cfg(&["total_timesteps=50000000"]);
+        let bytes = resume_state_bytes(&c, 4, 2);
+        assert!(bytes > 1e8, "two bytes an action: {bytes}");
+        let off = resume_state_bytes(&cfg(&["total_timesteps=50000000", "save_replay=false"]), 4, 2);
+        assert!(off < 1e6, "the weights alone: {off}");
+        let dir = std::path::Path::new("/tmp/somewhere/new");
+        assert!(check_disk(&c, bytes, 1, dir, Some(1e12)).is_ok());
+        let e = check_disk(&c, bytes, 4, dir, Some(1e8)).unwrap_err().to_string();
+        assert!(
+            e.contains("resume states of 4 runs")
+                && e.contains("save_replay = false")
+                && e.contains("/tmp/somewhere/new")
+                && !e.contains('\n'),
+            "{e}"
+        );
+        assert!(
+            free_disk_bytes(dir).is_some_and(|b| b > 0.0),
+            "read from /tmp, the nearest folder there"
+        );
     }
 
     #[test]

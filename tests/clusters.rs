@@ -1,6 +1,6 @@
 //! Beyond one machine, for real on this one: a group's seeds as tasks of a
-//! local Ray instance (the same report as the threads path, a task killed
-//! mid-run and resumed), an Optuna study shared by two workers on one
+//! local Ray instance (a task killed mid-run and resumed, then the same
+//! report as the threads path, row for row), an Optuna study shared by two workers on one
 //! journal file (`scripts/tune`), and the SLURM array script that
 //! `--emit slurm` writes, checked by shellcheck. Ray, Optuna and
 //! shellcheck come from scripts/python-extras (scripts/test calls it).
@@ -147,16 +147,13 @@ fn a_group_on_local_ray_reports_as_the_threads_path_and_resumes_a_killed_task() 
         .expect("trainer runs");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     assert!(killed.join("eval.json").is_file());
+    // Every seed's report row is the threads path's, the killed one's too:
+    // its resume was exact (save_replay).
     let (by_threads, by_ray) = (seed_rows(&threads), seed_rows(&ray));
     assert_eq!(by_ray.len(), 4);
-    for (t, r) in by_threads.iter().zip(&by_ray).skip(1) {
-        assert_eq!(
-            t, r,
-            "seeds 1-3 ran untouched on Ray: the same report row as on threads"
-        );
+    for (t, r) in by_threads.iter().zip(&by_ray) {
+        assert_eq!(t, r, "the same report row on Ray as on threads");
     }
-    assert_eq!(by_ray[0]["seed"], 0);
-    assert!(by_ray[0]["final_greedy"].is_number(), "{}", by_ray[0]);
     let rows = common::metrics_rows(&killed);
     assert!(
         rows.last().is_some_and(|r| r.1 >= 7000),
@@ -270,5 +267,124 @@ fn the_slurm_array_script_is_shellcheck_clean_and_a_task_requeues_itself_until_i
     );
     let out = task().output().expect("once more");
     assert!(String::from_utf8_lossy(&out.stdout).contains("has finished; nothing to train"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn two_optuna_workers_share_one_journal_and_the_best_trial_is_a_config_that_trains() {
+    require("optuna");
+    let dir = common::temp_dir("tune");
+    let space = dir.join("space.toml");
+    std::fs::write(
+        &space,
+        "[learning_rate]\nlow = 1e-3\nhigh = 1e-2\nlog = true\n[hidden]\nchoices = [[32, 32], [64, 64]]\n",
+    )
+    .expect("space");
+    let journal = dir.join("study.log");
+    let worker = |trials: &str, seed: &str| {
+        let mut c = std::process::Command::new(common::python());
+        c.arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/tune.py"))
+            .args(["--trainer", env!("CARGO_BIN_EXE_trainer")])
+            .args([
+                "--base",
+                concat!(env!("CARGO_MANIFEST_DIR"), "/configs/cartpole_ddqn.toml"),
+            ])
+            .arg("--space")
+            .arg(&space)
+            .args([
+                "--study",
+                "tiny",
+                "--seeds",
+                "0-1",
+                "--trials",
+                trials,
+                "--sampler-seed",
+                seed,
+            ])
+            .arg("--storage")
+            .arg(format!("journal:{}", journal.display()))
+            .arg("--runs")
+            .arg(dir.join("runs"))
+            .args(["--set", "total_timesteps=1200", "--set", "learning_starts=200"])
+            .args(["--set", "eval_frequency=0", "--set", "eval_episodes=5"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped());
+        c
+    };
+    let (a, b) = (
+        worker("2", "1").spawn().expect("worker a"),
+        worker("2", "2").spawn().expect("worker b"),
+    );
+    for w in [a, b] {
+        let out = w.wait_with_output().expect("worker ends");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    // A trial whose rolling mean is below the threshold is stopped early
+    // and recorded as pruned; its group saved its state.
+    let out = worker("1", "4")
+        .args(["--pruner", "threshold:1000", "--report-every", "0.5"])
+        .args(["--set", "total_timesteps=200000", "--set", "early_stop=false"])
+        .output()
+        .expect("a pruned trial");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let pruned = dir.join("runs/tiny/trial-4");
+    assert!(
+        seed_dirs(&pruned)
+            .iter()
+            .all(|(_, d)| !d.join("eval.json").is_file()),
+        "stopped before its budget"
+    );
+    let best = dir.join("best.toml");
+    let out = worker("0", "3")
+        .arg("--out")
+        .arg(&best)
+        .output()
+        .expect("the best");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+
+    // The study as Optuna reads it back: 5 trials, numbered once each.
+    let check = format!(
+        "import optuna\nfrom optuna.storages.journal import JournalFileBackend, JournalStorage\n\
+         s = optuna.load_study(study_name='tiny', storage=JournalStorage(JournalFileBackend({:?})))\n\
+         print(sorted(t.number for t in s.trials), [t.state.name for t in sorted(s.trials, key=lambda t: t.number)], s.best_trial.number)",
+        journal.display().to_string()
+    );
+    let out = std::process::Command::new(common::python())
+        .args(["-c", &check])
+        .output()
+        .expect("python");
+    let read = String::from_utf8_lossy(&out.stdout);
+    let states = "['COMPLETE', 'COMPLETE', 'COMPLETE', 'COMPLETE', 'PRUNED']";
+    assert!(
+        read.starts_with(&format!("[0, 1, 2, 3, 4] {states} ")),
+        "{read}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let best_number: u32 = read
+        .split_whitespace()
+        .last()
+        .and_then(|n| n.parse().ok())
+        .expect("best trial");
+    for n in 0..4 {
+        assert!(
+            dir.join(format!("runs/tiny/trial-{n}/summary.json")).is_file(),
+            "trial {n} trained its group"
+        );
+    }
+    let text = std::fs::read_to_string(&best).expect("best.toml");
+    assert!(
+        text.starts_with(&format!(
+            "# Found by scripts/tune, study tiny: trial {best_number} of 5"
+        )),
+        "{text}"
+    );
+    let out = common::trainer()
+        .args(["train", "--quiet", "--set", "total_timesteps=300", "--config"])
+        .arg(&best)
+        .arg("--run-dir")
+        .arg(dir.join("best-run"))
+        .output()
+        .expect("trainer runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -1,7 +1,7 @@
 //! Ctrl-C (and SIGTERM) during training: the run stops at a step boundary, exits 130 (143) and
 //! leaves a loadable checkpoint, a complete metrics.csv, complete event
 //! files and a plot; `--resume` then continues the same step and episode
-//! numbering.
+//! numbering, and (`save_replay`, the default) the run itself, bit for bit.
 
 mod common;
 
@@ -108,12 +108,13 @@ fn sigint_saves_a_resumable_run_and_resume_continues_without_a_gap() {
     for (i, row) in after.iter().enumerate() {
         assert_eq!(row.0, i as u64 + 1, "episodes numbered without a gap");
     }
-    // The first resumed episode starts at the step after the interruption.
+    // The first resumed episode is the one under way at the stop (an
+    // exact resume continues it): it began by then and ended after.
     let first = after[before.len()];
-    assert_eq!(
+    assert!(
+        first.1 > stopped_at && first.1 - first.3 <= stopped_at,
+        "the first resumed episode ends at step {} after {} steps; stopped at {stopped_at}",
         first.1,
-        stopped_at + first.3,
-        "resumed episode ends {} steps after step {stopped_at}",
         first.3
     );
     let tb = common::read_tensorboard(&dir);
@@ -182,6 +183,88 @@ fn ctrl_c_cuts_long_inner_loops_short() {
         };
         assert_eq!(status.code(), Some(130), "{sets:?}");
         assert!(dir.join("checkpoints/resume.safetensors").is_file(), "{sets:?}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
+
+/// The `metrics.csv` rows of a run folder without their wall seconds.
+fn rows_without_time(dir: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap_or_default();
+    text.lines()
+        .map(|l| l.rsplit_once(',').map_or(l, |(rest, _)| rest).to_string())
+        .collect()
+}
+
+/// `save_replay = true` (the default): a run stopped by SIGTERM mid-run
+/// and resumed writes the `metrics.csv` of the same run never stopped, row
+/// for row (wall seconds aside), on a vector config and a pixel one
+/// (prioritised 3-step replay of frames, two libtorch threads).
+#[test]
+fn a_run_stopped_and_resumed_exactly_writes_the_uninterrupted_runs_metrics() {
+    let cases: [(&str, &[&str], usize); 2] = [
+        ("cartpole_ddqn.toml", &["total_timesteps=20000"], 60),
+        (
+            "catch_pixels_ddqn.toml",
+            &["total_timesteps=1500", "eval_stop_at=2"],
+            70,
+        ),
+    ];
+    for (config, sets, cut_at_rows) in cases {
+        let dir = common::temp_dir(&format!("exact-{config}"));
+        let train = |run: &str| {
+            let mut cmd = common::trainer();
+            cmd.args(["train", "--quiet", "--config"])
+                .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs").join(config))
+                .arg("--run-dir")
+                .arg(dir.join(run));
+            for set in sets {
+                cmd.args(["--set", set]);
+            }
+            cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
+            cmd
+        };
+        let out = train("whole").output().expect("trainer runs");
+        assert!(
+            out.status.success(),
+            "{config}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+
+        let child = train("stopped").spawn().expect("trainer starts");
+        wait_for_rows(&dir.join("stopped"), cut_at_rows, Duration::from_secs(120));
+        signal(&child, "-TERM");
+        let out = child.wait_with_output().expect("trainer exits");
+        assert_eq!(
+            out.status.code(),
+            Some(143),
+            "{config}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let cut = common::metrics_rows(&dir.join("stopped")).len();
+        let out = common::trainer()
+            .args(["train", "--quiet", "--resume"])
+            .arg(dir.join("stopped"))
+            .output()
+            .expect("trainer resumes");
+        assert!(
+            out.status.success(),
+            "{config}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+
+        let (whole, resumed) = (
+            rows_without_time(&dir.join("whole")),
+            rows_without_time(&dir.join("stopped")),
+        );
+        assert!(
+            cut + 1 < whole.len(),
+            "{config}: stopped after {cut} of {} episodes",
+            whole.len() - 1
+        );
+        assert_eq!(whole.len(), resumed.len(), "{config}: as many episodes");
+        for (i, (w, r)) in whole.iter().zip(&resumed).enumerate() {
+            assert_eq!(w, r, "{config}: row {i} (stopped after episode {cut})");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -84,6 +84,28 @@ fn a_malformed_resume_state_is_a_one_line_error() {
             "missing 'loop.counters'",
         ),
         (
+            "a saved action no env has",
+            Box::new(|n| {
+                n.insert("exact.actions".into(), Tensor::from_slice(&[0i16, 7, 1]));
+            }),
+            "'exact.actions' holds 3 actions, not whole steps of 1 envs with actions below 2",
+        ),
+        (
+            "the saved observation moved (an env that is not deterministic)",
+            Box::new(|n| {
+                let moved = &n["exact.obs"] + 0.5;
+                n.insert("exact.obs".into(), moved);
+            }),
+            "did not come back to where the run stopped",
+        ),
+        (
+            "a generator state cut short",
+            Box::new(|n| {
+                n.insert("exact.rng".into(), Tensor::from_slice(&[1i64, 2]));
+            }),
+            "a generator state has 7 words",
+        ),
+        (
             "a weight of another dtype",
             Box::new(|n| {
                 let w = n["online.layer0.weight"].to_kind(Kind::Double);

@@ -299,6 +299,16 @@ impl DqnAgent {
         self.noise = NoiseRng::new(seed);
     }
 
+    /// The noisy layers' generator, for an exact resume.
+    pub fn noise(&self) -> &crate::model::noisy::NoiseRng {
+        &self.noise
+    }
+
+    /// Continues the noise an exact resume saved.
+    pub fn set_noise(&mut self, noise: crate::model::noisy::NoiseRng) {
+        self.noise = noise;
+    }
+
     /// New noise for the online net's noisy layers (before an acting step).
     pub fn resample_acting_noise(&mut self) {
         if self.noisy {

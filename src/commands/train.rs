@@ -207,7 +207,7 @@ fn open_run_folder(args: &TrainArgs, overrides: &[Override]) -> Result<Opened> {
             // Killed before its first checkpoint: nothing to continue, so
             // the run starts again in its folder, from its own config.
             let cfg = load_resumed(&RunDir { root: dir.clone() }.config(), overrides)?;
-            preflight(&cfg, 1)?;
+            preflight(&cfg, 1, (dir, 1))?;
             let lock = crate::group::lock_run_folder(dir)?;
             let run = RunDir::create(Some(dir), &cfg, true)?;
             if !args.quiet {
@@ -221,18 +221,18 @@ fn open_run_folder(args: &TrainArgs, overrides: &[Override]) -> Result<Opened> {
         Some(dir) => {
             let run = RunDir::open(dir)?;
             let cfg = load_resumed(&run.config(), overrides)?;
-            preflight(&cfg, 1)?;
+            preflight(&cfg, 1, (&run.root, 1))?;
             let lock = crate::group::lock_run_folder(&run.root)?;
             run.write_config(&cfg)?;
             (cfg, run, true, lock)
         }
         None => {
             let cfg = config::resolve(args.config.as_deref(), builtin(overrides), overrides)?;
-            preflight(&cfg, 1)?;
             let root = args
                 .run_dir
                 .clone()
                 .unwrap_or_else(|| crate::run_dir::default_root(&cfg));
+            preflight(&cfg, 1, (&root, 1))?;
             if root.exists() && !root.is_dir() {
                 return Err(Error::Input(format!(
                     "run folder {} exists and is not a folder",
@@ -353,15 +353,18 @@ fn update_note(cfg: &Config) -> Result<String> {
 }
 
 /// What can still be wrong once the config reads well, checked before the
-/// run folder is touched: the device, and whether what the run allocates
-/// fits in the memory free here.
-fn preflight(cfg: &Config, at_once: usize) -> Result<()> {
+/// run folder is touched: the device, whether what the run allocates fits
+/// in the memory free here, and whether the resume states of the `runs`
+/// runs written in `dir` fit on its disk.
+fn preflight(cfg: &Config, at_once: usize, (dir, runs): (&Path, usize)) -> Result<()> {
     let env = envs::make(cfg.common.env, cfg.common.seed, cfg.pixel_settings())?;
     let mut needs = if cfg.common.algo.is_tabular() {
         memory::table_needs(&cfg.tabular.bins, env.n_actions(), 1)
     } else {
         let device = cfg.dqn.device.resolve()?;
         crate::agent::dqn::plan(cfg, device)?;
+        let resume = memory::resume_state_bytes(cfg, env.observation_dim(), env.n_actions());
+        memory::check_disk(cfg, resume, runs, dir, memory::free_disk_bytes(dir))?;
         memory::dqn_needs(cfg, env.observation_dim(), env.n_actions())
     };
     if at_once > 1 {
@@ -378,11 +381,11 @@ fn train_group(spec: &str, overrides: &[Override], args: &TrainArgs) -> anyhow::
     let seeds = sweep::parse_seeds(spec)?;
     let cfg = config::resolve(args.config.as_deref(), builtin(overrides), overrides)?;
     let threads = threads(args.jobs, seeds.len());
-    preflight(&cfg, threads)?;
     let root = args
         .run_dir
         .clone()
         .unwrap_or_else(|| Group::default_root(&cfg, &seeds));
+    preflight(&cfg, threads, (&root, seeds.len()))?;
     if root.exists() && !root.is_dir() {
         return Err(Error::Input(format!(
             "group folder {} exists and is not a folder",
@@ -432,7 +435,7 @@ fn resume_group(dir: &Path, overrides: &[Override], args: &TrainArgs) -> anyhow:
         .filter(|(_, run)| !run.eval_json().is_file())
         .count();
     let threads = threads(args.jobs, pending);
-    preflight(&cfg, threads)?;
+    preflight(&cfg, threads, (dir, pending))?;
     if let Some(Emit::Slurm) = args.emit {
         return emit_slurm(&group, &cfg);
     }

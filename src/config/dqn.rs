@@ -173,6 +173,12 @@ pub const MAX_ENVS: usize = 4096;
 pub struct DqnKeys {
     /// Replay capacity (transitions).
     pub buffer_size: usize,
+    /// Resume exactly: the resume state also keeps the actions each env
+    /// was given, the generators' positions and the replay priorities, from
+    /// which `--resume` rebuilds the envs and the replay buffer step for
+    /// step and continues as if the run had never stopped (`false`: an
+    /// empty buffer and a fresh episode, a new random stream).
+    pub save_replay: bool,
     /// Transitions per gradient step.
     pub batch_size: usize,
     /// Target update rate in (0, 1]: 1 copies the online net, less is Polyak averaging.
@@ -235,6 +241,7 @@ impl Default for DqnKeys {
     fn default() -> Self {
         Self {
             buffer_size: 100_000,
+            save_replay: true,
             batch_size: 64,
             tau: 0.05,
             target_network_frequency: 15,

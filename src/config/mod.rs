@@ -123,8 +123,9 @@ pub(crate) fn conv_sees_whole_frame(
 
 /// The network keys PQN has no use for: replay, target network and the
 /// replay learners' cadence.
-const PQN_UNUSED: [&str; 7] = [
+const PQN_UNUSED: [&str; 8] = [
     "buffer_size",
+    "save_replay",
     "batch_size",
     "tau",
     "target_network_frequency",

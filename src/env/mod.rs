@@ -12,6 +12,7 @@ pub mod cartpole;
 pub mod catch;
 pub mod discretize;
 pub mod gym;
+pub mod history;
 pub mod minatar;
 pub mod mountain_car;
 pub mod time_limit;

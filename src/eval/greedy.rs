@@ -4,6 +4,7 @@
 //! start states of its own (the seed offsets below).
 
 use crate::env::Env;
+use crate::env::history::{self, Event};
 use crate::error::Result;
 use crate::interrupt;
 
@@ -50,6 +51,11 @@ pub fn episode_returns(
 pub struct EvalEnv {
     env: Box<dyn Env>,
     max_steps: usize,
+    /// The step its seed was drawn for (see [`EvalEnv::new`]).
+    pub from_step: u64,
+    /// Every reset and action it was given, kept for an exact resume
+    /// (`save_replay`); `None` where it is not.
+    history: Option<Vec<Event>>,
 }
 
 impl EvalEnv {
@@ -64,7 +70,34 @@ impl EvalEnv {
         Ok(Self {
             env: crate::envs::make(cfg.common.env, seed, cfg.pixel_settings())?,
             max_steps: cfg.eval.eval_max_steps,
+            from_step,
+            history: cfg.dqn.save_replay.then(Vec::new),
         })
+    }
+
+    /// The evaluation env as it was after `events` (what
+    /// [`EvalEnv::history`] gave, from the same `from_step`): made again
+    /// and given them again.
+    pub fn replayed(cfg: &crate::config::Config, from_step: u64, events: &[Event]) -> Result<Self> {
+        let mut eval = Self::new(cfg, from_step)?;
+        history::replay(eval.env.as_mut(), events)?;
+        if let Some(h) = &mut eval.history {
+            h.extend_from_slice(events);
+        }
+        Ok(eval)
+    }
+
+    /// Every reset and action so far, when kept.
+    pub fn history(&self) -> Option<&[Event]> {
+        self.history.as_deref()
+    }
+
+    /// Forgets the events after the first `len` (an evaluation cut short,
+    /// which a resumed run evaluates again from its start).
+    pub fn truncate_history(&mut self, len: usize) {
+        if let Some(h) = &mut self.history {
+            h.truncate(len);
+        }
     }
 
     /// The evaluation env kept in `slot`, built there at the first call
@@ -94,7 +127,31 @@ impl EvalEnv {
         episodes: usize,
         observe: &mut dyn FnMut(Moment) -> Result<()>,
     ) -> Result<Vec<f64>> {
-        episode_returns_with(self.env.as_mut(), policy, episodes, self.max_steps, observe)
+        let Some(kept) = self.history.take() else {
+            return episode_returns_with(self.env.as_mut(), policy, episodes, self.max_steps, observe);
+        };
+        // Each reset (the moment at t = 0) and each action, in the order the env gets them.
+        let events = std::cell::RefCell::new(kept);
+        let recorded = |obs: &[f32]| {
+            let a = policy(obs);
+            events.borrow_mut().push(history::action(a));
+            a
+        };
+        let mut observed = |m: Moment| {
+            if m.t == 0 {
+                events.borrow_mut().push(history::RESET);
+            }
+            observe(m)
+        };
+        let returns = episode_returns_with(
+            self.env.as_mut(),
+            &recorded,
+            episodes,
+            self.max_steps,
+            &mut observed,
+        );
+        self.history = Some(events.into_inner());
+        returns
     }
 }
 

@@ -12,18 +12,28 @@
 //! names a plain layer has (`weight`, `bias`), σ as `weight_sigma` and
 //! `bias_sigma`: a noisy net's mean is read like a plain one.
 
-use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha12Rng;
 use tch::{Device, Tensor, nn};
 
 use super::init::{InitRng, bias_bound};
 
 /// The noise generator of one agent's noisy layers.
-pub struct NoiseRng(StdRng);
+pub struct NoiseRng(ChaCha12Rng);
 
 impl NoiseRng {
     pub fn new(seed: u64) -> Self {
-        Self(StdRng::seed_from_u64(seed ^ 0x6e6f_6973_795f_6e65))
+        Self(ChaCha12Rng::seed_from_u64(seed ^ 0x6e6f_6973_795f_6e65))
+    }
+
+    /// The generator itself (its state is saved for an exact resume).
+    pub fn generator(&self) -> &ChaCha12Rng {
+        &self.0
+    }
+
+    /// Continues from a generator saved with [`NoiseRng::generator`].
+    pub fn from_generator(rng: ChaCha12Rng) -> Self {
+        Self(rng)
     }
 
     /// f(x) = sgn(x) √|x| of `n` standard normal draws (Box–Muller).

@@ -48,7 +48,7 @@ pub struct FrameReplay {
     current_episode: Option<u64>,
     sampling: Sampling,
     /// Prioritised replay's tree over the slots, when drawing by priority.
-    priorities: Option<Priorities>,
+    pub(super) priorities: Option<Priorities>,
     /// Transitions whose n-step windows are not whole yet: not drawn.
     pending: n_step::Pending,
     scratch_obs: Vec<u8>,

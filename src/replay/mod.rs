@@ -20,7 +20,7 @@ pub use frames::FrameReplay;
 pub use uniform::{Batch, ReplayBuffer};
 
 use crate::config::Config;
-use prioritized::Priorities;
+pub use prioritized::Priorities;
 
 /// How a buffer turns its steps into a minibatch: the window of its
 /// returns and whether it draws by priority.
@@ -141,6 +141,22 @@ impl Replay {
         match self {
             Replay::Vectors(b) => b.sample_weighted(batch_size, beta, rng),
             Replay::Frames(b) => b.sample_weighted(batch_size, beta, rng),
+        }
+    }
+
+    /// The priorities, when the buffer draws by them.
+    pub fn priorities(&self) -> Option<&Priorities> {
+        match self {
+            Replay::Vectors(b) => b.priorities.as_ref(),
+            Replay::Frames(b) => b.priorities.as_ref(),
+        }
+    }
+
+    /// As [`Replay::priorities`], to change them.
+    pub fn priorities_mut(&mut self) -> Option<&mut Priorities> {
+        match self {
+            Replay::Vectors(b) => b.priorities.as_mut(),
+            Replay::Frames(b) => b.priorities.as_mut(),
         }
     }
 

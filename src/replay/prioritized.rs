@@ -29,6 +29,17 @@ impl Priorities {
         }
     }
 
+    /// The tree's nodes and the largest priority, for an exact resume.
+    pub fn state(&self) -> (&[f64], f64) {
+        (self.tree.nodes(), self.max_priority)
+    }
+
+    /// Puts back what [`Priorities::state`] gave; false when the sizes differ.
+    pub fn restore(&mut self, nodes: &[f64], max_priority: f64) -> bool {
+        self.max_priority = max_priority;
+        self.tree.restore(nodes)
+    }
+
     /// A transition was written to `slot`: it gets the largest priority so far.
     pub fn add(&mut self, slot: usize) {
         self.tree.set(slot, self.max_priority.powf(self.alpha));

@@ -20,6 +20,22 @@ impl SumTree {
         }
     }
 
+    /// Every node, leaves and sums, as they stand: an exact resume puts
+    /// them back whole, since sums rebuilt in another order round otherwise.
+    pub fn nodes(&self) -> &[f64] {
+        &self.nodes
+    }
+
+    /// Puts back what [`SumTree::nodes`] gave; false (and nothing changed)
+    /// when `nodes` is not of this tree's size.
+    pub fn restore(&mut self, nodes: &[f64]) -> bool {
+        if nodes.len() != self.nodes.len() {
+            return false;
+        }
+        self.nodes.copy_from_slice(nodes);
+        true
+    }
+
     /// The sum of every priority.
     pub fn total(&self) -> f64 {
         self.nodes[1]

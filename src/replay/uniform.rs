@@ -83,7 +83,7 @@ pub struct ReplayBuffer {
     len: usize,
     sampling: Sampling,
     /// Prioritised replay's tree, when drawing by priority.
-    priorities: Option<Priorities>,
+    pub(super) priorities: Option<Priorities>,
     /// Per env, the transitions whose n-step windows are not whole yet: not drawn.
     pending: Vec<n_step::Pending>,
     /// Scratch space for one batch, reused between samples.

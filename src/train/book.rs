@@ -12,6 +12,7 @@ use std::time::Instant;
 
 use tch::Tensor;
 
+use super::history::Saved;
 use super::{Outcome, RunStatus, open_log, status_line, write_plot};
 use crate::checkpoint::{self, Counters};
 use crate::config::Config;
@@ -39,6 +40,11 @@ pub(super) struct Start {
     pub saved: Option<(PathBuf, HashMap<String, Tensor>, Counters)>,
     pub counters: Counters,
     pub envs: VectorEnv,
+    /// The step the envs' seeds were drawn for: 0, a resumed run's step,
+    /// or (an exact resume) that of the envs it makes again.
+    pub env_step: u64,
+    /// The saved state is an exact resume's and `save_replay` is on.
+    pub exact: bool,
 }
 
 /// [`Start`] for `cfg` in `run` (`resume`: from its saved state).
@@ -55,13 +61,25 @@ pub(super) fn start(cfg: &Config, run: &RunDir, resume: bool) -> Result<Start> {
     let counters = saved
         .as_ref()
         .map_or_else(Counters::default, |(_, _, c)| c.clone());
-    let envs = vector_env(cfg, counters.global_step)?;
+    let exact = saved
+        .as_ref()
+        .is_some_and(|(_, named, _)| cfg.dqn.save_replay && Saved { named }.is_exact());
+    let env_step = match &saved {
+        Some((path, named, _)) if exact => Saved { named }
+            .int("exact.env_step")
+            .map_err(|m| Error::Input(format!("checkpoint {}: {m}", path.display())))?
+            as u64,
+        _ => counters.global_step,
+    };
+    let envs = vector_env(cfg, env_step)?;
     Ok(Start {
         started,
         device,
         saved,
         counters,
         envs,
+        env_step,
+        exact,
     })
 }
 
@@ -80,8 +98,8 @@ fn saved_state(
     Ok((path, state, counters))
 }
 
-/// The generator seed of a run resumed at `step`: a new stream of
-/// randomness (the interrupted run's generator state is not saved).
+/// The generator seed of a run resumed at `step` without its generator's
+/// state (`save_replay = false`): a new stream of randomness.
 pub(super) fn resumed_seed(cfg: &Config, step: u64) -> u64 {
     cfg.common.seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15)
 }
@@ -120,8 +138,12 @@ pub(super) struct Book<'a> {
     pub last_td_loss: Option<f64>,
     /// The step of the last checkpoint written, if any.
     saved_at: Option<u64>,
-    /// The env the evaluations during training step, built at the first.
+    /// The env the evaluations during training step, built at the first,
+    /// seeded for `eval_step`.
     eval_env: Option<EvalEnv>,
+    eval_step: u64,
+    /// An evaluation was cut short by Ctrl-C; an exact resume runs it again.
+    eval_cut: bool,
 }
 
 impl<'a> Book<'a> {
@@ -171,7 +193,39 @@ impl<'a> Book<'a> {
             last_td_loss: None,
             saved_at: resumed.then_some(start_step),
             eval_env: None,
+            eval_step: start_step,
+            eval_cut: false,
         })
+    }
+
+    /// An exact resume's evaluation env: made for the saved step and given
+    /// its saved resets and actions again; an evaluation the stop cut short
+    /// is run again here, from its start, at the step it was due.
+    pub fn replay_evaluations(&mut self, saved: &Saved, online: &QNetwork) -> Result<()> {
+        let bad = |m: String| Error::Input(m);
+        self.eval_step = saved.int("exact.eval_step").map_err(bad)? as u64;
+        let events = saved.events("exact.eval_events").map_err(bad)?;
+        if !events.is_empty() {
+            self.eval_env = Some(EvalEnv::replayed(self.cfg, self.eval_step, &events)?);
+        }
+        if saved.int("exact.eval_cut").map_err(bad)? != 0 {
+            self.evaluate(online)?;
+        }
+        Ok(())
+    }
+
+    /// What an exact resume needs of the evaluations: the eval env's seed
+    /// step, its resets and actions, and whether the last one was cut short.
+    fn evaluation_state(&self) -> Vec<(String, Tensor)> {
+        let events = self.eval_env.as_ref().and_then(EvalEnv::history).unwrap_or(&[]);
+        vec![
+            ("exact.eval_step".into(), super::history::int(self.eval_step)),
+            ("exact.eval_events".into(), super::history::events(events)),
+            (
+                "exact.eval_cut".into(),
+                super::history::int(u64::from(self.eval_cut)),
+            ),
+        ]
     }
 
     /// Wall seconds of training, across resumes.
@@ -241,13 +295,20 @@ impl<'a> Book<'a> {
         if !online.is_finite() {
             return Err(self.diverged("the weights hold NaN or infinite values"));
         }
-        let eval_env = EvalEnv::in_slot(&mut self.eval_env, cfg, self.start_step)?;
+        let eval_env = EvalEnv::in_slot(&mut self.eval_env, cfg, self.eval_step)?;
+        let before = eval_env.history().map(<[_]>::len);
         let returns = eval_env.returns(
             &|obs: &[f32]| online.greedy_action(obs),
             cfg.eval.eval_during_episodes,
         )?;
         if interrupt::requested() {
-            return Ok(()); // cut short: not a score to keep weights by
+            // Cut short: not a score to keep weights by. An exact resume
+            // forgets its steps and evaluates again from its start.
+            if let Some(len) = before {
+                eval_env.truncate_history(len);
+                self.eval_cut = true;
+            }
+            return Ok(());
         }
         let score = mean_std(&returns).0;
         self.log.scalar("eval/episodic_return", score, step)?;
@@ -284,6 +345,9 @@ impl<'a> Book<'a> {
         self.saved_at = Some(self.counters.global_step);
         let mut state = state;
         state.extend(self.counters.to_named());
+        if state.iter().any(|(name, _)| name == "exact.actions") {
+            state.extend(self.evaluation_state());
+        }
         checkpoint::save_named(&state, &self.run.resume_state())?;
         write_plot(self.cfg, self.run, &self.log.returns)
     }

@@ -1,14 +1,18 @@
 //! One DQN or Double DQN training run as an object: its loop
 //! ([`DqnRun::run`]), the step that loop takes, and what a checkpoint saves.
 
-use rand::rngs::StdRng;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
+use rand_chacha::ChaCha12Rng;
+use tch::Tensor;
 
 use super::Outcome;
 use super::book::{self, Book, Start, resumed_seed};
+use super::history::{self, Saved};
 use crate::agent::DqnAgent;
 use crate::config::Config;
+use crate::env::history::Event;
 use crate::env::{Step, VectorEnv};
+use crate::error::Error;
 use crate::error::Result;
 use crate::interrupt;
 use crate::metrics::progress::Verbosity;
@@ -26,7 +30,11 @@ pub struct DqnRun<'a> {
     agent: DqnAgent,
     buffer: Replay,
     /// Exploration and replay sampling.
-    rng: StdRng,
+    rng: ChaCha12Rng,
+    /// Every env's action at every vector step since the envs were made
+    /// (at step `env_step`), kept for an exact resume (`save_replay`).
+    history: Option<Vec<Event>>,
+    env_step: u64,
     /// Counters, episode log, progress, clock, best weights (`train::book`).
     book: Book<'a>,
     /// This step's action per env, whether it explored, and (several envs)
@@ -53,8 +61,9 @@ impl<'a> DqnRun<'a> {
         Self::start(cfg, run, verbosity, false)
     }
 
-    /// Continues the run saved in `run` (weights, optimiser, counters; the
-    /// replay buffer starts empty and a new episode begins).
+    /// Continues the run saved in `run`: exactly where its state was saved
+    /// for it (`save_replay`), else from its weights, optimiser and
+    /// counters with an empty replay buffer and a new episode.
     pub fn resume(cfg: &'a Config, run: &'a RunDir, verbosity: Verbosity) -> Result<Self> {
         Self::start(cfg, run, verbosity, true)
     }
@@ -66,28 +75,33 @@ impl<'a> DqnRun<'a> {
             saved,
             counters,
             envs,
+            env_step,
+            exact,
         } = book::start(cfg, run, resume)?;
         let (obs_dim, n_actions) = (envs.observation_dim(), envs.n_actions());
         let mut init = InitRng::new(cfg.common.seed);
         let mut agent = DqnAgent::new(cfg, obs_dim, n_actions, device, &mut init)?;
         let best = QNetwork::from_config(cfg, obs_dim, n_actions, device, &mut init)?;
         let buffer = Replay::for_config(cfg, obs_dim);
-        let mut rng = StdRng::seed_from_u64(cfg.common.seed);
+        let mut rng = history::generator(cfg.common.seed);
         let network = crate::model::describe(cfg, obs_dim, n_actions);
-        if let Some((path, state, _)) = &saved {
+        if let Some((path, state, _)) = saved.as_ref().filter(|_| !exact) {
             agent.load_training_state(state, path, &network)?;
             let seed = resumed_seed(cfg, counters.global_step);
-            rng = StdRng::seed_from_u64(seed);
+            rng = history::generator(seed);
             agent.reseed_noise(seed);
         }
         let start_step = counters.global_step;
         let book = Book::open(cfg, run, verbosity, (started, counters, resume), best, &network)?;
-        Ok(Self {
+        let keep = cfg.dqn.save_replay && n_actions <= crate::env::history::MAX_ACTIONS;
+        let mut dqn = Self {
             cfg,
             envs,
             agent,
             buffer,
             rng,
+            history: keep.then(Vec::new),
+            env_step,
             book,
             actions: Vec::new(),
             exploring: Vec::new(),
@@ -98,7 +112,109 @@ impl<'a> DqnRun<'a> {
             collected: 0,
             next_log_step: schedule::next_multiple(start_step, cfg.log.log_frequency),
             shaper: cfg.shaper(),
-        })
+        };
+        if let Some((path, state, _)) = saved.as_ref().filter(|_| exact) {
+            dqn.agent.load_training_state(state, path, &network)?;
+            let bad = |m: String| Error::Input(format!("checkpoint {}: {m}", path.display()));
+            dqn.replay(&Saved { named: state }).map_err(|e| match e {
+                NotBack::Bad(m) => bad(m),
+                NotBack::Failed(e) => e,
+            })?;
+        }
+        Ok(dqn)
+    }
+
+    /// An exact resume's way back to where the run stopped: its envs (made
+    /// again from the same seeds) given every saved action again through
+    /// the code that first took them, which stores the same transitions in
+    /// the same slots; then the generators, priorities and counters the
+    /// steps do not redo, and the evaluation env.
+    fn replay(&mut self, saved: &Saved) -> std::result::Result<(), NotBack> {
+        let n = self.envs.len();
+        let n_actions = self.envs.n_actions();
+        let actions = saved.events("exact.actions").map_err(NotBack::Bad)?;
+        if actions.len() % n != 0 || actions.iter().any(|&a| a < 0 || a as usize >= n_actions) {
+            return Err(NotBack::Bad(format!(
+                "'exact.actions' holds {} actions, not whole steps of {n} envs with actions below {n_actions}",
+                actions.len()
+            )));
+        }
+        for step in actions.chunks(n) {
+            self.actions.clear();
+            self.actions.extend(step.iter().map(|&a| a as usize));
+            self.take_actions(false).map_err(NotBack::Failed)?;
+        }
+        self.history = Some(actions);
+        let mut now = Vec::new();
+        self.envs.observations_into(&mut now);
+        let was = saved.floats("exact.obs").map_err(NotBack::Bad)?;
+        let same = was.len() == now.len()
+            && was
+                .iter()
+                .zip(&now)
+                .all(|(&w, &o)| (w as f32).to_bits() == o.to_bits());
+        if !same {
+            return Err(NotBack::Bad(format!(
+                "{} did not come back to where the run stopped when given its {} saved actions again (it is not deterministic from its seed); resume with --set save_replay=false (an empty replay buffer and a fresh episode)",
+                self.cfg.common.env,
+                self.history.as_ref().map_or(0, Vec::len)
+            )));
+        }
+        self.rng = history::generator_from(saved.tensor("exact.rng").map_err(NotBack::Bad)?)
+            .map_err(NotBack::Bad)?;
+        let noise = history::generator_from(saved.tensor("exact.noise").map_err(NotBack::Bad)?)
+            .map_err(NotBack::Bad)?;
+        self.agent
+            .set_noise(crate::model::noisy::NoiseRng::from_generator(noise));
+        self.collected = saved.int("exact.collected").map_err(NotBack::Bad)? as u64;
+        self.next_log_step = saved.int("exact.next_log_step").map_err(NotBack::Bad)? as u64;
+        if let Some(p) = self.buffer.priorities_mut() {
+            let nodes = saved.floats("exact.priorities").map_err(NotBack::Bad)?;
+            let max = saved.floats("exact.max_priority").map_err(NotBack::Bad)?;
+            if !p.restore(&nodes, max.first().copied().unwrap_or(1.0)) {
+                return Err(NotBack::Bad(
+                    "'exact.priorities' is not of this buffer's size".into(),
+                ));
+            }
+        }
+        self.book
+            .replay_evaluations(saved, &self.agent.online)
+            .map_err(|e| match e {
+                Error::Input(m) => NotBack::Bad(m),
+                e => NotBack::Failed(e),
+            })
+    }
+
+    /// What a checkpoint saves: the agent's training state and, for an
+    /// exact resume, what [`DqnRun::replay`] reads back.
+    fn saved_state(&self) -> Vec<(String, Tensor)> {
+        let mut state = self.agent.training_state();
+        let Some(actions) = &self.history else {
+            return state;
+        };
+        let mut obs = Vec::new();
+        self.envs.observations_into(&mut obs);
+        state.extend([
+            ("exact.actions".to_string(), history::events(actions)),
+            ("exact.env_step".to_string(), history::int(self.env_step)),
+            ("exact.obs".to_string(), Tensor::from_slice(&obs)),
+            ("exact.rng".to_string(), history::generator_state(&self.rng)),
+            (
+                "exact.noise".to_string(),
+                history::generator_state(self.agent.noise().generator()),
+            ),
+            ("exact.collected".to_string(), history::int(self.collected)),
+            (
+                "exact.next_log_step".to_string(),
+                history::int(self.next_log_step),
+            ),
+        ]);
+        if let Some(p) = self.buffer.priorities() {
+            let (nodes, max) = p.state();
+            state.push(("exact.priorities".to_string(), Tensor::from_slice(nodes)));
+            state.push(("exact.max_priority".to_string(), Tensor::from_slice(&[max])));
+        }
+        state
     }
 
     /// The step budget or `max_episodes` is spent, or a stopping rule fired.
@@ -121,14 +237,14 @@ impl<'a> DqnRun<'a> {
                 break;
             }
             if let Err(e) = self.step().and_then(|()| self.evaluate_if_due()) {
-                let state = self.agent.training_state();
+                let state = self.saved_state();
                 return Err(self.book.stopped_by(e, &self.agent.online, state));
             }
             self.checkpoint_if_due()?;
             self.book.show_progress();
             observe(&self.book.status());
         }
-        let state = self.agent.training_state();
+        let state = self.saved_state();
         let update = self.agent.update_path().to_string();
         self.book.finish(&self.agent.online, state, interrupted, update)
     }
@@ -149,7 +265,8 @@ impl<'a> DqnRun<'a> {
                 self.buffer.update_priorities(&batch.slots, &stats.errors()?);
             }
             self.record_update(&stats)?;
-            if interrupt::requested() {
+            // An exact resume continues from whole steps only.
+            if interrupt::requested() && self.history.is_none() {
                 break 'learning;
             }
         }
@@ -169,6 +286,16 @@ impl<'a> DqnRun<'a> {
         self.book.epsilon =
             schedule::epsilon(self.cfg, self.book.counters.global_step, self.book.log.episodes());
         self.choose_actions()?;
+        if let Some(h) = &mut self.history {
+            h.extend(self.actions.iter().map(|&a| crate::env::history::action(a)));
+        }
+        self.take_actions(true)
+    }
+
+    /// Every env's step on its action in `actions`, each transition stored
+    /// and (`log`) each episode that ended logged.
+    fn take_actions(&mut self, log: bool) -> Result<()> {
+        let n = self.envs.len();
         let shaping = self.shaper.potential != Potential::None;
         self.before.clear();
         if shaping {
@@ -177,7 +304,7 @@ impl<'a> DqnRun<'a> {
         let mut steps = std::mem::take(&mut self.steps);
         self.envs.step(&self.actions, &mut steps)?;
         for (i, step) in steps.drain(..).enumerate() {
-            self.store(i, step)?;
+            self.store(i, step, log)?;
         }
         self.steps = steps;
         Ok(())
@@ -221,8 +348,8 @@ impl<'a> DqnRun<'a> {
 
     /// Env `i`'s `step`: the transition stored (its reward clipped or
     /// shaped where the config says), the env moved on, and an episode that
-    /// ended logged.
-    fn store(&mut self, i: usize, step: Step) -> Result<()> {
+    /// ended logged (`log`).
+    fn store(&mut self, i: usize, step: Step, log: bool) -> Result<()> {
         let cfg = self.cfg;
         let bonus = match self.before.get(i) {
             Some(before) => self.shaper.bonus(before, &self.envs.state(i), step.terminated),
@@ -237,7 +364,7 @@ impl<'a> DqnRun<'a> {
             episode_over: step.done(),
         });
         self.collected += 1;
-        if let Some(episode) = self.envs.advance(i, step)? {
+        if let Some(episode) = self.envs.advance(i, step)?.filter(|_| log) {
             self.book.record(episode)?;
         }
         Ok(())
@@ -331,11 +458,18 @@ impl<'a> DqnRun<'a> {
             self.cfg.log.checkpoint_frequency,
         ) > 0
         {
-            let state = self.agent.training_state();
+            let state = self.saved_state();
             self.book.save(&self.agent.online, state)?;
         }
         Ok(())
     }
+}
+
+/// Why an exact resume could not get back: the saved state (a message
+/// the caller puts the file's name to), or the env failing as it stepped.
+enum NotBack {
+    Bad(String),
+    Failed(Error),
 }
 
 #[cfg(test)]

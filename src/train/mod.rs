@@ -21,13 +21,19 @@
 //! libtorch's process-wide one), so a seed and config give the same returns
 //! on the same machine, whatever else runs beside it.
 //!
-//! Interruption: Ctrl-C stops the loop at the next step; the weights, the
-//! optimiser state and the counters go to `checkpoints/resume.safetensors`
-//! (also every `checkpoint_frequency` steps), and `--resume` continues from
-//! there with an empty replay buffer and a fresh episode.
+//! Interruption: Ctrl-C (or SIGTERM) stops the loop at the next step; the
+//! weights, the optimiser state and the counters go to
+//! `checkpoints/resume.safetensors` (also every `checkpoint_frequency`
+//! steps), and `--resume` continues from there. With `save_replay` (the
+//! default) a DQN-family run continues exactly, as if never stopped: the
+//! state also holds the actions its envs were given, from which the resumed
+//! run rebuilds its envs and replay buffer step for step (`history.rs`).
+//! Without it (and for PQN) it continues with an empty replay buffer, a
+//! fresh episode and a new random stream.
 
 mod book;
 mod dqn;
+mod history;
 mod pqn;
 pub mod tabular;
 

@@ -83,6 +83,7 @@ impl<'a> PqnRun<'a> {
             saved,
             counters,
             envs,
+            ..
         } = book::start(cfg, run, resume)?;
         let (obs_dim, n_actions) = (envs.observation_dim(), envs.n_actions());
         let mut init = InitRng::new(cfg.common.seed);
