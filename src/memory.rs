@@ -141,7 +141,7 @@ pub fn table_needs(bins: &[usize], n_actions: usize, jobs: usize) -> Vec<Need> {
 pub fn resume_state_bytes(cfg: &Config, obs_dim: usize, n_actions: usize) -> f64 {
     let (params, _) = parameters(cfg, obs_dim, n_actions);
     let mut bytes = params * 4.0 * 4.0;
-    if cfg.dqn.save_replay && !cfg.common.algo.is_tabular() && cfg.common.algo != crate::config::Algo::Pqn {
+    if cfg.resumes_exactly() {
         let steps = cfg.common.total_timesteps as f64;
         let e = &cfg.eval;
         let evaluations = match e.eval_frequency {

@@ -294,6 +294,13 @@ impl Config {
         .map_err(Invalid::Bins)
     }
 
+    /// Whether a stopped run of this config resumes exactly: `save_replay`
+    /// under a replay learner (DQN, Double DQN, Rainbow; `train::history`).
+    pub fn resumes_exactly(&self) -> bool {
+        let algo = self.common.algo;
+        self.dqn.save_replay && !algo.is_tabular() && algo != Algo::Pqn
+    }
+
     /// The pixel wrapper's settings, as the config gives them.
     pub fn pixel_settings(&self) -> crate::pixels::PixelSettings {
         self.pixels.settings()

@@ -71,7 +71,7 @@ impl EvalEnv {
             env: crate::envs::make(cfg.common.env, seed, cfg.pixel_settings())?,
             max_steps: cfg.eval.eval_max_steps,
             from_step,
-            history: cfg.dqn.save_replay.then(Vec::new),
+            history: cfg.resumes_exactly().then(Vec::new),
         })
     }
 

@@ -63,7 +63,7 @@ pub(super) fn start(cfg: &Config, run: &RunDir, resume: bool) -> Result<Start> {
         .map_or_else(Counters::default, |(_, _, c)| c.clone());
     let exact = saved
         .as_ref()
-        .is_some_and(|(_, named, _)| cfg.dqn.save_replay && Saved { named }.is_exact());
+        .is_some_and(|(_, named, _)| cfg.resumes_exactly() && Saved { named }.is_exact());
     let env_step = match &saved {
         Some((path, named, _)) if exact => Saved { named }
             .int("exact.env_step")

@@ -93,7 +93,7 @@ impl<'a> DqnRun<'a> {
         }
         let start_step = counters.global_step;
         let book = Book::open(cfg, run, verbosity, (started, counters, resume), best, &network)?;
-        let keep = cfg.dqn.save_replay && n_actions <= crate::env::history::MAX_ACTIONS;
+        let keep = cfg.resumes_exactly() && n_actions <= crate::env::history::MAX_ACTIONS;
         let mut dqn = Self {
             cfg,
             envs,
