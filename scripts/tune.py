@@ -1,6 +1,6 @@
 """Hyperparameter search with Optuna, each trial a small group of seeds.
 
-    scripts/tune --base configs/cartpole_ddqn_fast.toml --space configs/spaces/cartpole_fast.toml \\
+    scripts/tune --base configs/cartpole_ddqn_fast.toml --space bench/cartpole_fast_space.toml \\
         --study cartpole-fast --storage journal:runs/tune/journal.log --trials 30 --seeds 100-104 \\
         --objective steps --out configs/cartpole_ddqn_tuned.toml
 
