@@ -1,4 +1,6 @@
-//! A full disk, for real: a small tmpfs as the run folder. Every failure is
+//! A full disk, for real: a small tmpfs as the run folder. A disk too small
+//! for the run's resume state is refused before anything is written; on
+//! one that fills up as the run writes, every failure is
 //! one line in the operating system's words, no temporary file stays
 //! behind, the event file holds whole records only, and `eval --gif` leaves
 //! no truncated GIF. Mounting needs root (CAP_SYS_ADMIN); where the mount
@@ -47,9 +49,31 @@ fn temporaries(dir: &Path) -> Vec<PathBuf> {
 
 #[test]
 fn a_full_disk_is_a_one_line_error_that_leaves_whole_files_only() {
-    for kib in [40, 120] {
+    // A disk too small for the run's resume state is refused before anything is written.
+    let Some(disk) = SmallDisk::mount("full-refused", 40) else {
+        eprintln!("skipped: cannot mount a tmpfs here (needs root)");
+        return;
+    };
+    let run = disk.0.join("run");
+    let out = common::trainer()
+        .args(["train", "--quiet", "--run-dir"])
+        .arg(&run)
+        .args(["--set", "total_timesteps=30000"])
+        .output()
+        .expect("trainer runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("the run's resume state needs about") && err.contains("set save_replay = false"),
+        "{err}"
+    );
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(!run.exists(), "nothing written");
+    drop(disk);
+
+    // Disks that hold the resume state but fill up as the run writes its other files.
+    for kib in [100, 120] {
         let Some(disk) = SmallDisk::mount(&format!("full-{kib}"), kib) else {
-            eprintln!("skipped: cannot mount a tmpfs here (needs root)");
             return;
         };
         let run = disk.0.join("run");
@@ -61,6 +85,8 @@ fn a_full_disk_is_a_one_line_error_that_leaves_whole_files_only() {
                 "total_timesteps=30000",
                 "--set",
                 "checkpoint_frequency=2000",
+                "--set",
+                "save_replay=false",
             ])
             .output()
             .expect("trainer runs");
