@@ -153,7 +153,16 @@ fn sigterm_saves_a_resumable_run_and_exits_143() {
 fn ctrl_c_cuts_long_inner_loops_short() {
     let cases: [(&[&str], usize); 2] = [
         (&["gradient_steps=1000"], 1),
-        (&["eval_frequency=300", "eval_during_episodes=100000000"], 5),
+        // Without save_replay: an exact resume's state would keep every
+        // action of those 10^8 episodes, and the run is refused for its disk.
+        (
+            &[
+                "eval_frequency=300",
+                "eval_during_episodes=100000000",
+                "save_replay=false",
+            ],
+            5,
+        ),
     ];
     for (sets, rows) in cases {
         let dir = common::temp_dir("interrupt-long");
