@@ -287,7 +287,8 @@ impl<'a> DqnRun<'a> {
             schedule::epsilon(self.cfg, self.book.counters.global_step, self.book.log.episodes());
         self.choose_actions()?;
         if let Some(h) = &mut self.history {
-            h.extend(self.actions.iter().map(|&a| crate::env::history::action(a)));
+            // Kept only where every action fits (n_actions <= MAX_ACTIONS).
+            h.extend(self.actions.iter().map(|&a| a as Event));
         }
         self.take_actions(true)
     }
