@@ -72,7 +72,8 @@ pub fn train_all(
         .map_err(|e| Error::Failed(format!("--ray: cannot find this program's own path: {e}")))?;
     let spec = serde_json::json!({
         "address": address,
-        "local_cpus": local_cpus,
+        // A local instance smaller than one task would never run it.
+        "local_cpus": local_cpus.max(cpus),
         "cpus": cpus,
         "tasks": jobs.iter().map(|job| serde_json::json!({
             "seed": job.cfg.common.seed,
