@@ -51,8 +51,6 @@ pub fn episode_returns(
 pub struct EvalEnv {
     env: Box<dyn Env>,
     max_steps: usize,
-    /// The step its seed was drawn for (see [`EvalEnv::new`]).
-    pub from_step: u64,
     /// Every reset and action it was given, kept for an exact resume
     /// (`save_replay`); `None` where it is not.
     history: Option<Vec<Event>>,
@@ -70,7 +68,6 @@ impl EvalEnv {
         Ok(Self {
             env: crate::envs::make(cfg.common.env, seed, cfg.pixel_settings())?,
             max_steps: cfg.eval.eval_max_steps,
-            from_step,
             history: cfg.resumes_exactly().then(Vec::new),
         })
     }
