@@ -151,6 +151,49 @@ struct Layer {
     bias: Tensor,
     grad_weight: Tensor,
     grad_bias: Tensor,
+    /// The weight and bias as acting reads them (see [`Pinned`]).
+    acting: (Pinned, Pinned),
+}
+
+/// A contiguous CPU f32 tensor's values, their place asked of libtorch
+/// once. Acting reads every layer each env step, and each question put to
+/// a tensor (its device, kind, layout, length, data pointer) is a call
+/// into libtorch that costs about as much as a small layer's arithmetic.
+/// The parameters are written in place (the optimiser's step, a target
+/// copy, a checkpoint's load), never moved, so the place stays theirs;
+/// `keep`, a second handle on the storage, keeps the values alive should
+/// a parameter ever be re-seated, and the update checks that none was
+/// ([`DirectUpdate::gradient`]).
+struct Pinned {
+    keep: Tensor,
+    ptr: *const f32,
+    len: usize,
+}
+
+// SAFETY: `ptr` points into `keep`'s storage, which this value owns a
+// handle on; a `Tensor` may move between threads, and so may this.
+unsafe impl Send for Pinned {}
+
+impl Pinned {
+    fn of(t: &Tensor) -> Option<Self> {
+        let values = f32s(t)?;
+        Some(Self {
+            keep: t.alias(),
+            ptr: values.as_ptr(),
+            len: values.len(),
+        })
+    }
+
+    fn values(&self) -> &[f32] {
+        // SAFETY: `keep` holds the storage `ptr` points into, with `len`
+        // f32s (checked by `f32s` when pinned); nothing resizes it.
+        unsafe { std::slice::from_raw_parts(self.ptr, self.len) }
+    }
+
+    /// Whether `t` still keeps its values where they were pinned.
+    fn still_at(&self, t: &[f32]) -> bool {
+        std::ptr::eq(t.as_ptr(), self.ptr) && t.len() == self.len && self.keep.defined()
+    }
 }
 
 /// ReLU in place: x ≤ 0 (and −0) becomes +0, NaN stays (as `relu_`).
@@ -285,6 +328,10 @@ fn online_layers(
         let shapes_fit = bias.size() == [fan_out]
             && grad_weight.size() == layer.ws.size()
             && grad_bias.size() == bias.size();
+        let acting = (Pinned::of(&layer.ws), Pinned::of(&bias));
+        let (Some(weight_view), Some(bias_view)) = acting else {
+            return Err(unfit(format!("{name} is not a contiguous f32 CPU tensor")));
+        };
         if !all.iter().all(|t| f32s(t).is_some()) || !shapes_fit {
             return Err(unfit(format!("{name} is not a contiguous f32 CPU tensor")));
         }
@@ -293,6 +340,7 @@ fn online_layers(
             bias,
             grad_weight,
             grad_bias,
+            acting: (weight_view, bias_view),
         });
     }
     if layers.is_empty() {
@@ -466,10 +514,7 @@ impl DirectUpdate {
             None => input.as_mut_slice().copy_from_slice(obs),
         }
         for (l, layer) in online.iter().enumerate() {
-            let (w, bias) = (
-                f32s(&layer.weight).ok_or_else(not_f32)?,
-                f32s(&layer.bias).ok_or_else(not_f32)?,
-            );
+            let (w, bias) = (layer.acting.0.values(), layer.acting.1.values());
             let (below, here) = acting.split_at_mut(l + 1);
             let z = here[0].as_mut_slice();
             blas.linear_one(below[l].as_slice(), w, bias, z);
@@ -498,7 +543,11 @@ impl DirectUpdate {
             self.acting_batch = self.widths.iter().map(|&w| Aligned::zeros(n * w)).collect();
             self.acting_rows = n;
         }
-        let online = views(self.online.iter().map(|l| (&l.weight, &l.bias)))?;
+        let online: Vec<(&[f32], &[f32])> = self
+            .online
+            .iter()
+            .map(|l| (l.acting.0.values(), l.acting.1.values()))
+            .collect();
         let (input, outs) = self.acting_batch.split_at_mut(1);
         match &mut self.front {
             Some(front) => front.forward(
@@ -612,6 +661,11 @@ impl DirectUpdate {
             }
         }
         let online = views(self.online.iter().map(|l| (&l.weight, &l.bias)))?;
+        let pinned =
+            |(l, (w, bias)): (&Layer, &(&[f32], &[f32]))| l.acting.0.still_at(w) && l.acting.1.still_at(bias);
+        if !self.online.iter().zip(&online).all(pinned) {
+            return Err(misfit("online weights that moved since the path was built"));
+        }
         let target = views(self.target.iter().map(|(w, bias)| (w, bias)))?;
         // SAFETY: the gradient views are disjoint and nothing else touches
         // them while these slices live (see `f32s_mut`).

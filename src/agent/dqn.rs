@@ -665,6 +665,34 @@ mod tests {
     /// and Double DQN under centred RMSProp, batches of 32 and of 3; the
     /// same greedy actions, one observation at a time and
     /// several at once. The frame nets and PQN's MinAtar net stay on autograd.
+    /// The direct path acts on the weights where it found them when it was
+    /// built; a weight re-seated behind its back (`set_data`, which nothing
+    /// calls once the path is built) makes the next update an error, not a
+    /// step that acting would never see, and acting keeps the kept values.
+    #[test]
+    fn a_weight_moved_behind_the_direct_path_is_refused() {
+        let mut cfg = Config::default();
+        cfg.common.algo = Algo::Ddqn;
+        let mut agent = DqnAgent::new(&cfg, 4, 2, tch::Device::Cpu, &mut InitRng::new(3)).expect("agent");
+        assert_eq!(agent.update_path(), "direct");
+        let batch = fixed_batch();
+        agent.update(&batch).expect("an update");
+        let obs = [0.1f32, -0.2, 0.3, 0.4];
+        let acted = agent.greedy_action(&obs).expect("act");
+        let mut vars = agent.online.vs.variables();
+        let weight = vars.values_mut().next().expect("a parameter");
+        let moved = weight.copy();
+        tch::no_grad(|| weight.set_data(&moved));
+        let Err(err) = agent.update(&batch) else {
+            panic!("an update on moved weights");
+        };
+        assert!(
+            err.to_string().contains("moved since the path was built"),
+            "{err}"
+        );
+        assert_eq!(agent.greedy_action(&obs).expect("act"), acted);
+    }
+
     #[test]
     fn minatars_net_steps_on_the_direct_path_as_autograd_does() {
         let mut rng = InitRng::new(4);
