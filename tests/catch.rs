@@ -40,3 +40,15 @@ fn the_pixel_config_learns_from_frames_within_a_ci_budget() {
     );
     assert!(mean >= 0.5, "greedy mean {mean}");
 }
+
+#[test]
+fn the_pixel_config_learns_in_four_envs_whose_frames_share_one_replay() {
+    // Four copies seeded 0–3, one frame lane each in the replay; the same
+    // updates per env step as one env, so about the same env steps.
+    let mean = greedy_after(
+        include_str!("../configs/catch_pixels_ddqn.toml"),
+        &["seed=0", "num_envs=4", "total_timesteps=8000"],
+        "catch-pixels-4",
+    );
+    assert!(mean >= 0.5, "greedy mean {mean}");
+}

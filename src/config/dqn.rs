@@ -290,12 +290,10 @@ impl DqnKeys {
         check::non_negative("max_grad_norm", self.max_grad_norm)?;
         check::count("num_envs", self.num_envs as u64, 1, MAX_ENVS as u64)?;
         if self.num_envs > 1 {
-            // The frame replay stores one env's frames (PQN keeps no
-            // replay), and a Gymnasium env's images go through the pixel
-            // pipeline one env at a time.
-            let pixel_replay = common.env.is_pixels() && common.algo != super::Algo::Pqn;
+            // A Gymnasium env's images go through the pixel pipeline one
+            // env at a time.
             let gym_images = matches!(common.env, EnvId::Gym(_)) && common.env.is_pixels();
-            if gym_images || pixel_replay {
+            if gym_images {
                 return Err(Invalid::Rule(format!(
                     "num_envs = {} steps copies of an env observed as a vector; {} steps one env (num_envs = 1)",
                     self.num_envs, common.env

@@ -207,9 +207,17 @@ impl Config {
         if PixelKeys::applies(common).is_ok() {
             self.pixels.validate()?;
             self.pixels.validate_crop(common.env)?;
-            if self.dqn.buffer_size <= self.pixels.frame_stack {
+            let envs = self.dqn.num_envs.max(1);
+            if self.dqn.buffer_size / envs <= self.pixels.frame_stack {
+                let share = match envs {
+                    1 => String::new(),
+                    _ => format!(
+                        " (each of num_envs = {envs} gets {} frames)",
+                        self.dqn.buffer_size / envs
+                    ),
+                };
                 return Err(Invalid::Rule(format!(
-                    "buffer_size = {} must exceed frame_stack = {}: a pixel transition needs its stack of frames in the buffer",
+                    "buffer_size = {}{share} must exceed frame_stack = {}: a pixel transition needs its stack of frames in the buffer",
                     self.dqn.buffer_size, self.pixels.frame_stack
                 )));
             }
@@ -775,10 +783,11 @@ mod tests {
         assert_eq!(with(&["num_envs=10"]).expect("ten envs").dqn.num_envs, 10);
         let err = with(&["num_envs=0"]).expect_err("no env");
         assert!(err.starts_with("--set num_envs=0: num_envs"), "{err}");
-        let err =
-            with(&["env=\"cartpole-pixels\"", "network=\"cnn2013\"", "num_envs=2"]).expect_err("pixels");
+        let pixels = ["env=\"cartpole-pixels\"", "network=\"cnn2013\"", "num_envs=4"];
+        assert_eq!(with(&pixels).expect("pixel envs in lanes").dqn.num_envs, 4);
+        let err = with(&[&pixels[..], &["buffer_size=16", "batch_size=8"]].concat()).expect_err("lanes");
         assert!(
-            err.contains("num_envs = 2 steps copies of an env observed as a vector; cartpole-pixels steps one env (num_envs = 1)"),
+            err.contains("buffer_size = 16 (each of num_envs = 4 gets 4 frames) must exceed frame_stack = 4"),
             "{err}"
         );
         let err = with(&["num_envs=64", "buffer_size=100", "batch_size=32"]).expect_err("a small buffer");

@@ -86,18 +86,17 @@ pub struct Transition<'a> {
 
 /// The frames a run's replay stores, (stack, values a frame), when it
 /// stores frames: a pixel env's grey frames; a MinAtar game's planes
-/// (one "frame" of C·10·10 values, no stack) under `network = "minatar"`
-/// with one env, whose net reads bytes as it reads f32s. Anything else
-/// (an MLP over the planes, which reads f32s; `num_envs` > 1, whose copies'
-/// steps interleave) stores f32 vectors.
+/// (one "frame" of C·10·10 values, no stack) under `network = "minatar"`,
+/// whose net reads bytes as it reads f32s. Anything else (an MLP over the
+/// planes, which reads f32s) stores f32 vectors. Several envs' frames go
+/// to lanes of one ring (`frames`).
 pub fn frame_layout(cfg: &Config) -> Option<(usize, usize)> {
     let p = &cfg.pixels;
     if cfg.common.env.is_pixels() {
         return Some((p.frame_stack, p.frame_size * p.width()));
     }
     let planes = cfg.common.env.planes()?;
-    (cfg.dqn.network == crate::config::Network::Minatar && cfg.dqn.num_envs == 1)
-        .then_some((1, planes.0 * planes.1 * planes.2))
+    (cfg.dqn.network == crate::config::Network::Minatar).then_some((1, planes.0 * planes.1 * planes.2))
 }
 
 /// The replay a run uses: frames for pixel envs and MinAtar's planes

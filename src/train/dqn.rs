@@ -519,6 +519,40 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
     }
 
+    /// Pixel envs and MinAtar's planes keep their frame replay with several
+    /// envs (a lane each): every env's transitions stored, as bytes.
+    #[test]
+    fn frame_envs_store_their_copies_frames_in_lanes() {
+        for (set, name) in [
+            (
+                vec!["env=catch-pixels", "network=cnn2013", "frame_size=44"],
+                "lanes-pixels",
+            ),
+            (vec!["env=minatar-breakout", "network=minatar"], "lanes-minatar"),
+        ] {
+            let mut set = set;
+            set.extend([
+                "num_envs=3",
+                "total_timesteps=300",
+                "learning_starts=60",
+                "batch_size=8",
+            ]);
+            let (cfg, dir) = config_and_folder(&set, name);
+            let run = RunDir::create(Some(&dir), &cfg, true).expect("run folder");
+            let mut dqn = DqnRun::new(&cfg, &run, Verbosity::Quiet).expect("run");
+            while !dqn.finished() {
+                dqn.step().expect("step");
+            }
+            let Replay::Frames(buffer) = &dqn.buffer else {
+                panic!("{name}: frame replay")
+            };
+            assert_eq!((buffer.len() as u64, dqn.collected), (300, 300), "{name}");
+            let batch = dqn.buffer.sample(8, 1.0, &mut dqn.rng);
+            assert_eq!(batch.obs.kind(), tch::Kind::Uint8, "{name}");
+            std::fs::remove_dir_all(&dir).ok();
+        }
+    }
+
     #[test]
     fn shaping_reaches_the_stored_reward_and_max_episodes_ends_the_run() {
         let (cfg, dir) =
