@@ -3,9 +3,10 @@ folders of `trainer train --env minatar-<game>-full --seeds ...` groups:
 per game the final weights' greedy mean (100 fresh episodes) of each seed,
 their mean with a 95 % percentile-bootstrap interval over seeds (10 000
 resamples), the mean of each seed's last 100 training episodes and its
-wall time; and one panel a game of the training return (each seed's mean
-over the last 100 episodes, then the mean over seeds) against frames,
-beside the paper's DQN score at 5 M frames.
+wall time, and how many seeds' final weights reach the paper's DQN score
+at 5 M frames; and one panel a game of the training return (each seed's
+mean over the last 100 episodes, then the mean over seeds) against
+frames, beside that score.
 
     python bench/minatar_table.py --out curves.png GROUP_DIR...
 """
@@ -58,8 +59,8 @@ def main():
             e = json.load(f)
         points, seconds = curve(run)
         games.setdefault(game, []).append((seed, e["mean"], e["training"]["last_episodes_mean"], seconds, points, e["update"]))
-    print("| game | seeds | final weights, seed by seed (100 episodes each) | mean [95 % bootstrap over seeds] | last 100 training episodes | s a run | the paper's DQN at 5 M frames |")
-    print("|---|---|---|---|---|---|---|")
+    print("| game | seeds | final weights, seed by seed (100 episodes each) | mean [95 % bootstrap over seeds] | last 100 training episodes | s a run | the paper's DQN at 5 M frames | seeds at or above it |")
+    print("|---|---|---|---|---|---|---|---|")
     for game in sorted(games):
         rows = sorted(games[game])
         finals = [r[1] for r in rows]
@@ -68,7 +69,7 @@ def main():
         last = sum(r[2] for r in rows) / len(rows)
         secs = [r[3] for r in rows]
         print(
-            f"| {game} | {', '.join(str(r[0]) for r in rows)} | {' / '.join(f'{v:.2f}' for v in finals)} | {mean:.2f} [{lo:.2f}, {hi:.2f}] | {last:.2f} | {min(secs):.0f}–{max(secs):.0f} | about {PAPER[game]} |"
+            f"| {game} | {', '.join(str(r[0]) for r in rows)} | {' / '.join(f'{v:.2f}' for v in finals)} | {mean:.2f} [{lo:.2f}, {hi:.2f}] | {last:.2f} | {min(secs):.0f}–{max(secs):.0f} | about {PAPER[game]} | {sum(v >= PAPER[game] for v in finals)} of {len(finals)} |"
         )
     print("update paths:", sorted({r[5] for rows in games.values() for r in rows}))
     if out:
@@ -80,7 +81,8 @@ def main():
         fig, axes = plt.subplots(1, len(games), figsize=(4 * len(games), 3.2))
         for ax, game in zip(axes, sorted(games)):
             rows = games[game]
-            grid = list(range(0, 250_001, 5_000))
+            end = max(p[0] for r in rows for p in r[4])
+            grid = list(range(0, end + 1, max(1, end // 50)))
             mean = []
             for x in grid:
                 at = [next((v for s, v in reversed(r[4]) if s <= x), 0.0) for r in rows]

@@ -61,9 +61,11 @@ pub fn builtin(env: Option<EnvId>, algo: Option<Algo>) -> &'static str {
     let tabular = algo.is_some_and(Algo::is_tabular);
     let id = env.unwrap_or(EnvId::CartPole);
     if algo == Some(Algo::Pqn) {
-        // CleanRL's pqn.py settings for each classic env; a conv net's for pixels.
+        // CleanRL's pqn.py settings for each classic env; a conv net's for
+        // pixels; purejaxql's for MinAtar.
         return match id {
             _ if id.is_pixels() => include_str!("../../configs/catch_pixels_pqn.toml"),
+            EnvId::MinAtar { .. } => include_str!("../../configs/minatar_pqn.toml"),
             EnvId::Acrobot => include_str!("../../configs/acrobot_pqn.toml"),
             EnvId::MountainCar => include_str!("../../configs/mountaincar_pqn.toml"),
             _ => include_str!("../../configs/cartpole_pqn.toml"),
@@ -405,6 +407,9 @@ mod tests {
             "mountaincar_pixels_ddqn",
             "acrobot_pixels_ddqn",
             "cartpole_ddqn_fast",
+            "minatar_dqn",
+            "minatar_dqn_fast",
+            "minatar_pqn",
             "../bench/zoo_cartpole_dqn",
             "../bench/course_cartpole_dqn",
         ] {
@@ -827,6 +832,16 @@ mod tests {
             (Network::Minatar, OptimizerKind::Rmsprop)
         );
         assert!(cfg.dqn.rmsprop_centered && cfg.dqn.rmsprop_alpha == 0.95 && cfg.dqn.rmsprop_eps == 0.01);
+        let pqn = load_or(
+            None,
+            builtin(Some(game), Some(Algo::Pqn)),
+            &["env=\"minatar-seaquest\"".into()],
+        )
+        .expect("pqn loads");
+        assert_eq!(
+            (pqn.common.algo, pqn.dqn.network, pqn.dqn.num_envs),
+            (Algo::Pqn, Network::Minatar, 128)
+        );
         let mlp = ["env=\"minatar-seaquest\"".to_string(), "network=\"mlp\"".into()];
         assert!(load_or(None, builtin(Some(game), None), &mlp).is_ok());
         let nature = [
