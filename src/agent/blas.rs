@@ -22,6 +22,10 @@
 //!
 //! Results agree with libtorch's to float tolerance, not to the bit: MKL
 //! picks its kernels by CPU, thread count and the operands' alignment.
+//!
+//! Beside the calls, the buffers they read and write: a tensor's values as
+//! a slice (`f32s`, `values`), their place kept for acting (`Pinned`), and
+//! 64-byte aligned scratch (`Aligned`).
 
 use std::ffi::{c_char, c_int};
 use std::sync::OnceLock;
@@ -424,6 +428,48 @@ impl Aligned {
 
     pub fn as_mut_slice(&mut self) -> &mut [f32] {
         &mut self.store[self.start..self.start + self.len]
+    }
+}
+
+/// A contiguous CPU f32 tensor's values, their place asked of libtorch
+/// once. Acting reads every layer each env step, and each question put to
+/// a tensor (its device, kind, layout, length, data pointer) is a call
+/// into libtorch that costs about as much as a small layer's arithmetic.
+/// The parameters are written in place (the optimiser's step, a target
+/// copy, a checkpoint's load), never moved, so the place stays theirs;
+/// `keep`, a second handle on the storage, keeps the values alive should
+/// a parameter ever be re-seated, and the update checks that none was
+/// (`agent::direct`'s `DirectUpdate::gradient`).
+pub struct Pinned {
+    keep: Tensor,
+    ptr: *const f32,
+    len: usize,
+}
+
+// SAFETY: `ptr` points into `keep`'s storage, which this value owns a
+// handle on; a `Tensor` may move between threads, and so may this.
+unsafe impl Send for Pinned {}
+
+impl Pinned {
+    pub fn of(t: &Tensor) -> Option<Self> {
+        let values = f32s(t)?;
+        Some(Self {
+            keep: t.alias(),
+            ptr: values.as_ptr(),
+            len: values.len(),
+        })
+    }
+
+    #[inline]
+    pub fn values(&self) -> &[f32] {
+        // SAFETY: `keep` holds the storage `ptr` points into, with `len`
+        // f32s (checked by `f32s` when pinned); nothing resizes it.
+        unsafe { std::slice::from_raw_parts(self.ptr, self.len) }
+    }
+
+    /// Whether `t` still keeps its values where they were pinned.
+    pub fn still_at(&self, t: &[f32]) -> bool {
+        std::ptr::eq(t.as_ptr(), self.ptr) && t.len() == self.len && self.keep.defined()
     }
 }
 

@@ -2,7 +2,7 @@
 //! CPU with no libtorch call between the sampled batch and the optimiser's
 //! step. The forward passes (the target net on s′, the online net on s and,
 //! for Double DQN, s′ in the same product), the per-row target and loss
-//! gradient (`Rows`, through the pure functions of `agent::td`) and the
+//! gradient (`agent::td`'s `Rows` and its pure functions) and the
 //! backward pass run on buffers this struct keeps; the 14 matrix products
 //! go to the BLAS libtorch carries (`agent::blas`); bias copies, ReLU, its
 //! mask and the bias gradients' column sums are loops. At these sizes
@@ -23,127 +23,16 @@
 
 use std::ffi::c_int;
 
-use tch::{Kind, Tensor, nn};
+use tch::{Tensor, nn};
 
-use super::blas::{Aligned, Blas, Values, f32s, f32s_mut, values};
+use super::blas::{Aligned, Blas, Pinned, Values, f32s, f32s_mut, values};
 use super::conv::{ConvFront, Net};
-use super::td::{Target, row_gradient, row_target};
+use super::td::{Rows, Target};
 use crate::config::Loss;
 use crate::error::{Error, Result};
 use crate::model::layered::PlainConv;
 use crate::model::{Mlp, first_argmax};
 use crate::replay::Batch;
-
-/// A batch's per-row values, copied out of its CPU tensors.
-pub struct Rows {
-    actions: Vec<i64>,
-    rewards: Vec<f32>,
-    terminated: Vec<f32>,
-    /// γ^m per row (n-step returns), else `None` (every row γ).
-    discounts: Option<Vec<f32>>,
-    /// Importance weights (prioritised replay), else `None`.
-    weights: Option<Vec<f32>>,
-}
-
-/// The values of a contiguous CPU tensor of `kind`, else `None`.
-fn copied<T: tch::kind::Element + Default + Clone>(t: &Tensor, kind: Kind) -> Option<Vec<T>> {
-    if t.device() != tch::Device::Cpu || t.kind() != kind || !t.is_contiguous() {
-        return None;
-    }
-    let n = t.numel();
-    let mut out = vec![T::default(); n];
-    t.f_copy_data(&mut out, n).ok()?;
-    Some(out)
-}
-
-/// The values of a contiguous CPU f32 tensor (`None` for anything else).
-pub fn host_f32(t: &Tensor) -> Option<Vec<f32>> {
-    copied(t, Kind::Float)
-}
-
-impl Rows {
-    /// The rows of `batch`; `None` unless every per-row tensor is a
-    /// contiguous CPU tensor of the kind the sampler makes.
-    pub fn of(batch: &Batch) -> Option<Self> {
-        let optional = |t: &Option<Tensor>| match t {
-            None => Some(None),
-            Some(t) => host_f32(t).map(Some),
-        };
-        let rows = Self {
-            actions: copied(&batch.actions, Kind::Int64)?,
-            rewards: host_f32(&batch.rewards)?,
-            terminated: host_f32(&batch.terminated)?,
-            discounts: optional(&batch.discounts)?,
-            weights: optional(&batch.weights)?,
-        };
-        let b = rows.rewards.len();
-        let all = [
-            rows.actions.len(),
-            rows.terminated.len(),
-            rows.discounts.as_ref().map_or(b, Vec::len),
-            rows.weights.as_ref().map_or(b, Vec::len),
-        ];
-        all.iter().all(|&n| n == b).then_some(rows)
-    }
-
-    /// How many rows.
-    pub fn len(&self) -> usize {
-        self.rewards.len()
-    }
-
-    /// True for a batch without rows.
-    pub fn is_empty(&self) -> bool {
-        self.rewards.is_empty()
-    }
-
-    /// The TD targets y, one per row, under `rule` from Q_target(s′) and,
-    /// for Double DQN, Q_online(s′) (each `[B · n]`, row-major, n actions).
-    pub fn targets(
-        &self,
-        rule: Target,
-        next_q_target: &[f32],
-        next_q_online: Option<&[f32]>,
-        n: usize,
-        gamma: f64,
-    ) -> Vec<f32> {
-        let gamma = gamma as f32;
-        (0..self.len())
-            .map(|i| {
-                let discount = self.discounts.as_ref().map_or(gamma, |d| d[i]);
-                row_target(
-                    rule,
-                    self.rewards[i],
-                    1.0 - self.terminated[i],
-                    discount,
-                    &next_q_target[i * n..(i + 1) * n],
-                    next_q_online.map(|q| &q[i * n..(i + 1) * n]),
-                )
-            })
-            .collect()
-    }
-
-    /// Q(s, a) per row and ∂loss/∂Q `[B · n]` (zero but at the action
-    /// taken) of the batch's mean `loss(Q(s, a), y)`, each row times its
-    /// importance weight where there are weights.
-    pub fn q_and_gradient(&self, q_all: &[f32], y: &[f32], n: usize, loss: Loss) -> (Vec<f32>, Vec<f32>) {
-        let b = self.len();
-        let mut q = Vec::with_capacity(b);
-        let mut dq = vec![0f32; b * n];
-        for i in 0..b {
-            let a = self.actions[i] as usize;
-            let q_sa = q_all[i * n + a];
-            let weight = self.weights.as_ref().map_or(1.0, |w| w[i]);
-            q.push(q_sa);
-            dq[i * n + a] = row_gradient(loss, q_sa - y[i], b, weight);
-        }
-        (q, dq)
-    }
-
-    /// True when every action is below `n` (a batch from this env's replay).
-    pub fn actions_below(&self, n: usize) -> bool {
-        self.actions.iter().all(|&a| a >= 0 && (a as usize) < n)
-    }
-}
 
 /// One linear layer of the online net and where its gradient goes.
 struct Layer {
@@ -153,47 +42,6 @@ struct Layer {
     grad_bias: Tensor,
     /// The weight and bias as acting reads them (see [`Pinned`]).
     acting: (Pinned, Pinned),
-}
-
-/// A contiguous CPU f32 tensor's values, their place asked of libtorch
-/// once. Acting reads every layer each env step, and each question put to
-/// a tensor (its device, kind, layout, length, data pointer) is a call
-/// into libtorch that costs about as much as a small layer's arithmetic.
-/// The parameters are written in place (the optimiser's step, a target
-/// copy, a checkpoint's load), never moved, so the place stays theirs;
-/// `keep`, a second handle on the storage, keeps the values alive should
-/// a parameter ever be re-seated, and the update checks that none was
-/// ([`DirectUpdate::gradient`]).
-struct Pinned {
-    keep: Tensor,
-    ptr: *const f32,
-    len: usize,
-}
-
-// SAFETY: `ptr` points into `keep`'s storage, which this value owns a
-// handle on; a `Tensor` may move between threads, and so may this.
-unsafe impl Send for Pinned {}
-
-impl Pinned {
-    fn of(t: &Tensor) -> Option<Self> {
-        let values = f32s(t)?;
-        Some(Self {
-            keep: t.alias(),
-            ptr: values.as_ptr(),
-            len: values.len(),
-        })
-    }
-
-    fn values(&self) -> &[f32] {
-        // SAFETY: `keep` holds the storage `ptr` points into, with `len`
-        // f32s (checked by `f32s` when pinned); nothing resizes it.
-        unsafe { std::slice::from_raw_parts(self.ptr, self.len) }
-    }
-
-    /// Whether `t` still keeps its values where they were pinned.
-    fn still_at(&self, t: &[f32]) -> bool {
-        std::ptr::eq(t.as_ptr(), self.ptr) && t.len() == self.len && self.keep.defined()
-    }
 }
 
 /// ReLU in place: x ≤ 0 (and −0) becomes +0, NaN stays (as `relu_`).
@@ -615,6 +463,38 @@ impl DirectUpdate {
         }
     }
 
+    /// The online net's input rows into `x` (s, then s′ under Double DQN)
+    /// and the target net's s′ into `target_x`: the observations
+    /// themselves, or with a conv layer in front its features.
+    fn inputs(&mut self, obs: &Values, next_obs: &Values, b: usize, double: bool) -> Result<()> {
+        let (blas, width, x) = (self.blas, self.widths[0], self.x.as_mut_slice());
+        match &mut self.front {
+            None => {
+                let (Values::F32(obs), Values::F32(next_obs)) = (obs, next_obs) else {
+                    return Err(not_f32());
+                };
+                x[..b * width].copy_from_slice(obs);
+                x[b * width..].copy_from_slice(next_obs);
+            }
+            Some(front) => {
+                let (on_s, on_next) = x.split_at_mut(b * width);
+                front.forward(blas, Net::Online, *obs, b, true, on_s)?;
+                if double {
+                    front.forward(blas, Net::Online, *next_obs, b, false, on_next)?;
+                }
+                front.forward(
+                    blas,
+                    Net::Target,
+                    *next_obs,
+                    b,
+                    false,
+                    self.target_x.as_mut_slice(),
+                )?;
+            }
+        }
+        Ok(())
+    }
+
     /// Writes ∂loss/∂θ of the batch's TD loss into the online net's
     /// gradient buffers; returns Q(s, a) and the targets y per row. A batch
     /// that does not fit the nets is an error, and nothing is written then
@@ -635,31 +515,8 @@ impl DirectUpdate {
             Target::Double => 2 * b,
             Target::Dqn => b,
         };
-        let (blas, x) = (self.blas, self.x.as_mut_slice());
-        match &mut self.front {
-            None => {
-                let (Values::F32(obs), Values::F32(next_obs)) = (obs, next_obs) else {
-                    return Err(not_f32());
-                };
-                x[..b * width].copy_from_slice(obs);
-                x[b * width..].copy_from_slice(next_obs);
-            }
-            Some(front) => {
-                let (on_s, on_next) = x.split_at_mut(b * width);
-                front.forward(blas, Net::Online, obs, b, true, on_s)?;
-                if online_rows > b {
-                    front.forward(blas, Net::Online, next_obs, b, false, on_next)?;
-                }
-                front.forward(
-                    blas,
-                    Net::Target,
-                    next_obs,
-                    b,
-                    false,
-                    self.target_x.as_mut_slice(),
-                )?;
-            }
-        }
+        self.inputs(&obs, &next_obs, b, online_rows > b)?;
+        let blas = self.blas;
         let online = views(self.online.iter().map(|l| (&l.weight, &l.bias)))?;
         let pinned =
             |(l, (w, bias)): (&Layer, &(&[f32], &[f32]))| l.acting.0.still_at(w) && l.acting.1.still_at(bias);
@@ -738,8 +595,10 @@ fn not_f32() -> Error {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::td::host_f32;
     use crate::agent::td::{td_target, weighted_td_loss};
     use crate::model::InitRng;
+    use tch::Kind;
 
     fn vec(t: &Tensor) -> Vec<f32> {
         host_f32(&t.contiguous()).expect("a CPU f32 tensor")
@@ -829,26 +688,5 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn batches_that_are_not_contiguous_cpu_rows_are_refused() {
-        let f = |n: i64| Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
-        let actions = Tensor::zeros([4, 1], (Kind::Int64, tch::Device::Cpu));
-        assert!(Rows::of(&Batch::new(f(4), actions.shallow_clone(), f(4), f(4), f(4))).is_some());
-        assert!(
-            Rows::of(&Batch::new(f(4), actions.shallow_clone(), f(4), f(4), f(3))).is_none(),
-            "mismatched rows"
-        );
-        let float_actions = Tensor::zeros([4, 1], (Kind::Float, tch::Device::Cpu));
-        assert!(
-            Rows::of(&Batch::new(f(4), float_actions, f(4), f(4), f(4))).is_none(),
-            "actions not i64"
-        );
-        let strided = Tensor::zeros([8], (Kind::Float, tch::Device::Cpu)).slice(0, 0, 8, 2);
-        assert!(
-            Rows::of(&Batch::new(f(4), actions, strided, f(4), f(4))).is_none(),
-            "not contiguous"
-        );
     }
 }

@@ -376,20 +376,7 @@ impl NormMlp {
         }
         let q = pass.z[pass.z.len() - 1].as_slice();
         let dq = &mut self.dz.as_mut_slice()[..b * a];
-        dq.fill(0.0);
-        let (mut total, mut q_sum) = (0f64, 0f64);
-        for r in 0..b {
-            let k = r * a + actions[r] as usize;
-            let diff = q[k] - returns[r];
-            dq[k] = row_gradient(loss, diff, b, 1.0);
-            let d = f64::from(diff);
-            total += match loss {
-                Loss::Mse => d * d,
-                Loss::Huber if d.abs() <= 1.0 => 0.5 * d * d,
-                Loss::Huber => d.abs() - 0.5,
-            };
-            q_sum += f64::from(q[k]);
-        }
+        let (total, q_sum) = loss_rows(q, actions, returns, loss, dq);
         let (blas, widths) = (self.blas, &self.widths);
         for l in (0..self.layers.len()).rev() {
             let layer = &self.layers[l];
@@ -445,6 +432,28 @@ impl NormMlp {
         }
         Ok((total / b as f64, q_sum / b as f64))
     }
+}
+
+/// Per row r, the loss of Q(s_r, a_r) (in `q`, `[B · n]` row-major)
+/// against the return G_r, its ∂loss/∂Q into `dq` (zero but at the
+/// action taken); returns the sum of the losses and of Q(s, a).
+fn loss_rows(q: &[f32], actions: &[i64], returns: &[f32], loss: Loss, dq: &mut [f32]) -> (f64, f64) {
+    let (b, a) = (returns.len(), dq.len() / returns.len().max(1));
+    dq.fill(0.0);
+    let (mut total, mut q_sum) = (0f64, 0f64);
+    for r in 0..b {
+        let k = r * a + actions[r] as usize;
+        let diff = q[k] - returns[r];
+        dq[k] = row_gradient(loss, diff, b, 1.0);
+        let d = f64::from(diff);
+        total += match loss {
+            Loss::Mse => d * d,
+            Loss::Huber if d.abs() <= 1.0 => 0.5 * d * d,
+            Loss::Huber => d.abs() - 0.5,
+        };
+        q_sum += f64::from(q[k]);
+    }
+    (total, q_sum)
 }
 
 #[cfg(test)]

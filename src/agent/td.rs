@@ -1,7 +1,8 @@
 //! The maths of one TD update, as pure functions on tensors (the autograd
 //! path records them) and on plain rows (the direct path writes them out):
 //! the target, the loss and its gradient with respect to Q(s, a), and the
-//! target network's sync.
+//! target network's sync. `Rows` carries a sampled batch's per-row values
+//! out of its CPU tensors to the row functions.
 //!
 //! ```text
 //! DQN:         y = r + γ^m (1 − terminated) · max_a' Q_target(s', a')
@@ -20,6 +21,7 @@ use tch::{Kind, Tensor};
 
 use crate::config::{Algo, Loss};
 use crate::model::first_argmax;
+use crate::replay::Batch;
 
 /// Which net picks the next action a′ of the bootstrap. Matched
 /// exhaustively wherever a target is computed, so a new rule cannot be
@@ -159,6 +161,117 @@ pub fn row_gradient(loss: Loss, diff: f32, batch: usize, weight: f32) -> f32 {
     g * weight
 }
 
+/// A batch's per-row values, copied out of its CPU tensors.
+pub struct Rows {
+    actions: Vec<i64>,
+    rewards: Vec<f32>,
+    terminated: Vec<f32>,
+    /// γ^m per row (n-step returns), else `None` (every row γ).
+    discounts: Option<Vec<f32>>,
+    /// Importance weights (prioritised replay), else `None`.
+    weights: Option<Vec<f32>>,
+}
+
+/// The values of a contiguous CPU tensor of `kind`, else `None`.
+fn copied<T: tch::kind::Element + Default + Clone>(t: &Tensor, kind: Kind) -> Option<Vec<T>> {
+    if t.device() != tch::Device::Cpu || t.kind() != kind || !t.is_contiguous() {
+        return None;
+    }
+    let n = t.numel();
+    let mut out = vec![T::default(); n];
+    t.f_copy_data(&mut out, n).ok()?;
+    Some(out)
+}
+
+/// The values of a contiguous CPU f32 tensor (`None` for anything else).
+pub fn host_f32(t: &Tensor) -> Option<Vec<f32>> {
+    copied(t, Kind::Float)
+}
+
+impl Rows {
+    /// The rows of `batch`; `None` unless every per-row tensor is a
+    /// contiguous CPU tensor of the kind the sampler makes.
+    pub fn of(batch: &Batch) -> Option<Self> {
+        let optional = |t: &Option<Tensor>| match t {
+            None => Some(None),
+            Some(t) => host_f32(t).map(Some),
+        };
+        let rows = Self {
+            actions: copied(&batch.actions, Kind::Int64)?,
+            rewards: host_f32(&batch.rewards)?,
+            terminated: host_f32(&batch.terminated)?,
+            discounts: optional(&batch.discounts)?,
+            weights: optional(&batch.weights)?,
+        };
+        let b = rows.rewards.len();
+        let all = [
+            rows.actions.len(),
+            rows.terminated.len(),
+            rows.discounts.as_ref().map_or(b, Vec::len),
+            rows.weights.as_ref().map_or(b, Vec::len),
+        ];
+        all.iter().all(|&n| n == b).then_some(rows)
+    }
+
+    /// How many rows.
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// True for a batch without rows.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// The TD targets y, one per row, under `rule` from Q_target(s′) and,
+    /// for Double DQN, Q_online(s′) (each `[B · n]`, row-major, n actions).
+    pub fn targets(
+        &self,
+        rule: Target,
+        next_q_target: &[f32],
+        next_q_online: Option<&[f32]>,
+        n: usize,
+        gamma: f64,
+    ) -> Vec<f32> {
+        let gamma = gamma as f32;
+        (0..self.len())
+            .map(|i| {
+                let discount = self.discounts.as_ref().map_or(gamma, |d| d[i]);
+                row_target(
+                    rule,
+                    self.rewards[i],
+                    1.0 - self.terminated[i],
+                    discount,
+                    &next_q_target[i * n..(i + 1) * n],
+                    next_q_online.map(|q| &q[i * n..(i + 1) * n]),
+                )
+            })
+            .collect()
+    }
+
+    /// Q(s, a) per row and ∂loss/∂Q `[B · n]` (zero but at the action
+    /// taken) of the batch's mean `loss(Q(s, a), y)`, each row times its
+    /// importance weight where there are weights.
+    pub fn q_and_gradient(&self, q_all: &[f32], y: &[f32], n: usize, loss: Loss) -> (Vec<f32>, Vec<f32>) {
+        let b = self.len();
+        let mut q = Vec::with_capacity(b);
+        let mut dq = vec![0f32; b * n];
+        for i in 0..b {
+            let a = self.actions[i] as usize;
+            let q_sa = q_all[i * n + a];
+            let weight = self.weights.as_ref().map_or(1.0, |w| w[i]);
+            q.push(q_sa);
+            dq[i * n + a] = row_gradient(loss, q_sa - y[i], b, weight);
+        }
+        (q, dq)
+    }
+
+    /// True when every action is below `n` (a batch from this env's replay).
+    pub fn actions_below(&self, n: usize) -> bool {
+        self.actions.iter().all(|&a| a >= 0 && (a as usize) < n)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -293,5 +406,26 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn batches_that_are_not_contiguous_cpu_rows_are_refused() {
+        let f = |n: i64| Tensor::zeros([n], (Kind::Float, tch::Device::Cpu));
+        let actions = Tensor::zeros([4, 1], (Kind::Int64, tch::Device::Cpu));
+        assert!(Rows::of(&Batch::new(f(4), actions.shallow_clone(), f(4), f(4), f(4))).is_some());
+        assert!(
+            Rows::of(&Batch::new(f(4), actions.shallow_clone(), f(4), f(4), f(3))).is_none(),
+            "mismatched rows"
+        );
+        let float_actions = Tensor::zeros([4, 1], (Kind::Float, tch::Device::Cpu));
+        assert!(
+            Rows::of(&Batch::new(f(4), float_actions, f(4), f(4), f(4))).is_none(),
+            "actions not i64"
+        );
+        let strided = Tensor::zeros([8], (Kind::Float, tch::Device::Cpu)).slice(0, 0, 8, 2);
+        assert!(
+            Rows::of(&Batch::new(f(4), actions, strided, f(4), f(4))).is_none(),
+            "not contiguous"
+        );
     }
 }

@@ -8,21 +8,15 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::config::{self, Config, Override};
-use crate::config::{Algo, DeviceChoice};
-use crate::envs;
-use crate::envs::EnvId;
-use crate::error::{Error, Result};
-use crate::group::{self, Group, Job};
-use crate::memory;
-use crate::sweep;
 use anyhow::Context as _;
 
-use crate::interrupt;
-use crate::lock;
+use crate::config::{self, Algo, Config, DeviceChoice, Override};
+use crate::envs::{self, EnvId};
+use crate::error::{Error, Result};
+use crate::group::{self, Group, Job};
 use crate::metrics::progress::Verbosity;
 use crate::run_dir::RunDir;
-use crate::train;
+use crate::{interrupt, lock, memory, sweep, train};
 
 #[derive(Debug, clap::Args)]
 #[command(allow_negative_numbers = true)]

@@ -318,6 +318,16 @@ impl DqnKeys {
                 self.hidden
             )));
         }
+        self.validate_network(common)?;
+        // `device = "cuda"` without a GPU is refused when a run starts
+        // (`trainer train` resolves the device), not when a config is read:
+        // `eval` and a group's report read CUDA runs on any machine.
+        Ok(())
+    }
+
+    /// The network against what the env observes (a vector, frames or
+    /// MinAtar's planes).
+    fn validate_network(&self, common: &CommonKeys) -> Result<(), Invalid> {
         let pixels = common.env.is_pixels();
         if let Some((channels, rows, columns)) = common.env.planes() {
             // Planes of 10 × 10 cells: MinAtar's net or an MLP over them.
@@ -356,9 +366,6 @@ impl DqnKeys {
                 common.env
             )));
         }
-        // `device = "cuda"` without a GPU is refused when a run starts
-        // (`trainer train` resolves the device), not when a config is read:
-        // `eval` and a group's report read CUDA runs on any machine.
         Ok(())
     }
 

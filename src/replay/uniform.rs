@@ -102,6 +102,24 @@ struct Scratch {
     slots: Vec<usize>,
 }
 
+impl Scratch {
+    /// Empties every vector, keeping its room.
+    fn clear(&mut self) {
+        for v in [
+            &mut self.obs,
+            &mut self.next_obs,
+            &mut self.rewards,
+            &mut self.terminated,
+            &mut self.discounts,
+        ] {
+            v.clear();
+        }
+        self.actions.clear();
+        self.probabilities.clear();
+        self.slots.clear();
+    }
+}
+
 impl ReplayBuffer {
     /// Allocates room for `capacity` transitions of `obs_dim` floats,
     /// sampled uniformly one step at a time.
@@ -183,18 +201,7 @@ impl ReplayBuffer {
     pub fn sample_weighted(&mut self, batch_size: usize, beta: f64, rng: &mut impl Rng) -> Batch {
         let d = self.obs_dim;
         let mut s = std::mem::take(&mut self.scratch);
-        for v in [
-            &mut s.obs,
-            &mut s.next_obs,
-            &mut s.rewards,
-            &mut s.terminated,
-            &mut s.discounts,
-        ] {
-            v.clear();
-        }
-        s.actions.clear();
-        s.probabilities.clear();
-        s.slots.clear();
+        s.clear();
         let streams = self.pending.len();
         // The newest step of each env: the last vector step's slots.
         let newest = |at: usize| (self.pos + self.capacity - 1 - at) % self.capacity < streams;

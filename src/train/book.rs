@@ -202,7 +202,7 @@ impl<'a> Book<'a> {
     /// its saved resets and actions again; an evaluation the stop cut short
     /// is run again here, from its start, at the step it was due.
     pub fn replay_evaluations(&mut self, saved: &Saved, online: &QNetwork) -> Result<()> {
-        let bad = |m: String| Error::Input(m);
+        let bad = |m: super::history::BadState| Error::Input(m.0);
         self.eval_step = saved.int("exact.eval_step").map_err(bad)? as u64;
         let events = saved.events("exact.eval_events").map_err(bad)?;
         if !events.is_empty() {

@@ -132,7 +132,7 @@ impl<'a> DqnRun<'a> {
     fn replay(&mut self, saved: &Saved) -> std::result::Result<(), NotBack> {
         let n = self.envs.len();
         let n_actions = self.envs.n_actions();
-        let actions = saved.events("exact.actions").map_err(NotBack::Bad)?;
+        let actions = saved.events("exact.actions")?;
         if actions.len() % n != 0 || actions.iter().any(|&a| a < 0 || a as usize >= n_actions) {
             return Err(NotBack::Bad(format!(
                 "'exact.actions' holds {} actions, not whole steps of {n} envs with actions below {n_actions}",
@@ -147,7 +147,7 @@ impl<'a> DqnRun<'a> {
         self.history = Some(actions);
         let mut now = Vec::new();
         self.envs.observations_into(&mut now);
-        let was = saved.floats("exact.obs").map_err(NotBack::Bad)?;
+        let was = saved.floats("exact.obs")?;
         let same = was.len() == now.len()
             && was
                 .iter()
@@ -160,17 +160,15 @@ impl<'a> DqnRun<'a> {
                 self.history.as_ref().map_or(0, Vec::len)
             )));
         }
-        self.rng = history::generator_from(saved.tensor("exact.rng").map_err(NotBack::Bad)?)
-            .map_err(NotBack::Bad)?;
-        let noise = history::generator_from(saved.tensor("exact.noise").map_err(NotBack::Bad)?)
-            .map_err(NotBack::Bad)?;
+        self.rng = history::generator_from(saved.tensor("exact.rng")?)?;
+        let noise = history::generator_from(saved.tensor("exact.noise")?)?;
         self.agent
             .set_noise(crate::model::noisy::NoiseRng::from_generator(noise));
-        self.collected = saved.int("exact.collected").map_err(NotBack::Bad)? as u64;
-        self.next_log_step = saved.int("exact.next_log_step").map_err(NotBack::Bad)? as u64;
+        self.collected = saved.int("exact.collected")? as u64;
+        self.next_log_step = saved.int("exact.next_log_step")? as u64;
         if let Some(p) = self.buffer.priorities_mut() {
-            let nodes = saved.floats("exact.priorities").map_err(NotBack::Bad)?;
-            let max = saved.floats("exact.max_priority").map_err(NotBack::Bad)?;
+            let nodes = saved.floats("exact.priorities")?;
+            let max = saved.floats("exact.max_priority")?;
             if !p.restore(&nodes, max.first().copied().unwrap_or(1.0)) {
                 return Err(NotBack::Bad(
                     "'exact.priorities' is not of this buffer's size".into(),
@@ -471,6 +469,12 @@ impl<'a> DqnRun<'a> {
 enum NotBack {
     Bad(String),
     Failed(Error),
+}
+
+impl From<history::BadState> for NotBack {
+    fn from(e: history::BadState) -> Self {
+        NotBack::Bad(e.0)
+    }
 }
 
 #[cfg(test)]

@@ -25,6 +25,20 @@ use tch::Tensor;
 
 use crate::env::history::Event;
 
+/// A saved entry that cannot be read back: the entry and what is wrong
+/// with it. The caller names the checkpoint file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BadState(pub String);
+
+impl std::fmt::Display for BadState {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// What reading a saved entry gives.
+pub type Read<T> = std::result::Result<T, BadState>;
+
 /// The generator exploration and replay sampling draw from, seeded as
 /// rand's `StdRng::seed_from_u64` is (the same ChaCha12 stream).
 pub fn generator(seed: u64) -> ChaCha12Rng {
@@ -46,10 +60,13 @@ pub fn generator_state(rng: &ChaCha12Rng) -> Tensor {
 }
 
 /// The generator [`generator_state`] saved.
-pub fn generator_from(state: &Tensor) -> Result<ChaCha12Rng, String> {
-    let words = Vec::<i64>::try_from(state).map_err(|e| e.to_string())?;
+pub fn generator_from(state: &Tensor) -> Read<ChaCha12Rng> {
+    let words = Vec::<i64>::try_from(state).map_err(|e| BadState(e.to_string()))?;
     if words.len() != 7 {
-        return Err(format!("a generator state has 7 words, this one {}", words.len()));
+        return Err(BadState(format!(
+            "a generator state has 7 words, this one {}",
+            words.len()
+        )));
     }
     let mut seed = [0u8; 32];
     for (chunk, word) in seed.chunks_exact_mut(8).zip(&words) {
@@ -72,31 +89,31 @@ impl Saved<'_> {
         self.named.contains_key("exact.actions")
     }
 
-    pub fn tensor(&self, name: &str) -> Result<&Tensor, String> {
+    pub fn tensor(&self, name: &str) -> Read<&Tensor> {
         self.named
             .get(name)
-            .ok_or_else(|| format!("missing '{name}' (written by save_replay = true)"))
+            .ok_or_else(|| BadState(format!("missing '{name}' (written by save_replay = true)")))
     }
 
-    pub fn int(&self, name: &str) -> Result<i64, String> {
+    pub fn int(&self, name: &str) -> Read<i64> {
         let t = self.tensor(name)?;
         match Vec::<i64>::try_from(t) {
             Ok(v) if v.len() == 1 => Ok(v[0]),
-            _ => Err(format!("'{name}' is not one integer")),
+            _ => Err(BadState(format!("'{name}' is not one integer"))),
         }
     }
 
-    pub fn events(&self, name: &str) -> Result<Vec<Event>, String> {
+    pub fn events(&self, name: &str) -> Read<Vec<Event>> {
         let t = self.tensor(name)?;
         if t.kind() != tch::Kind::Int16 || t.dim() != 1 {
-            return Err(format!("'{name}' is not a row of i16 actions"));
+            return Err(BadState(format!("'{name}' is not a row of i16 actions")));
         }
-        Vec::<i16>::try_from(t).map_err(|e| e.to_string())
+        Vec::<i16>::try_from(t).map_err(|e| BadState(e.to_string()))
     }
 
-    pub fn floats(&self, name: &str) -> Result<Vec<f64>, String> {
+    pub fn floats(&self, name: &str) -> Read<Vec<f64>> {
         let t = self.tensor(name)?;
-        Vec::<f64>::try_from(&t.to_kind(tch::Kind::Double).view(-1)).map_err(|e| e.to_string())
+        Vec::<f64>::try_from(&t.to_kind(tch::Kind::Double).view(-1)).map_err(|e| BadState(e.to_string()))
     }
 }
 
@@ -137,6 +154,7 @@ mod tests {
             saved
                 .int("exact.env_step")
                 .unwrap_err()
+                .0
                 .contains("exact.env_step")
         );
     }
