@@ -9,6 +9,8 @@ mean over the last 100 episodes, then the mean over seeds) against
 frames, beside that score.
 
     python bench/minatar_table.py --out curves.png GROUP_DIR...
+
+`--out` needs matplotlib (`$TRAINER_VENV/bin/pip install matplotlib`).
 """
 
 import csv
@@ -78,7 +80,8 @@ def main():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, len(games), figsize=(4 * len(games), 3.2))
+        fig, axes = plt.subplots(1, len(games), figsize=(4 * len(games), 3.2), squeeze=False)
+        axes = axes[0]
         for ax, game in zip(axes, sorted(games)):
             rows = games[game]
             end = max(p[0] for r in rows for p in r[4])

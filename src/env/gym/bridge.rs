@@ -187,6 +187,15 @@ impl Bridge {
         }
     }
 
+    /// The same bridge, its replies awaited at most `timeout` from now on:
+    /// a test's hung child, whose header came within the usual wait (a
+    /// Python start can take longer than the short wait on a busy machine).
+    #[cfg(test)]
+    pub fn with_reply_timeout(mut self, timeout: Duration) -> Self {
+        self.timeout = timeout;
+        self
+    }
+
     /// Waits until the child's stdout has bytes (or it closed), at most the
     /// timeout. A reply usually comes within tens of microseconds, sooner
     /// than the scheduler would wake a sleeping reader, so the wait first

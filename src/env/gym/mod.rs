@@ -487,7 +487,8 @@ out.write(b"TRB1" + struct.pack("<I", len(h)) + h); out.flush()
     #[test]
     fn a_hung_child_times_out() {
         let code = format!("{HEADER}\nsys.stdin.buffer.read(9)\ntime.sleep(30)");
-        let mut env = env_of(fake(&code, 0.5).expect("header"));
+        let bridge = fake(&code, 10.0).expect("header");
+        let mut env = env_of(bridge.with_reply_timeout(Duration::from_millis(500)));
         let started = std::time::Instant::now();
         let message = env.step(0).expect_err("hung").to_string();
         assert!(message.contains("no reply within 0.5 s"), "{message}");
