@@ -47,7 +47,10 @@ ensure_libtorch() {
 # need be, e.g. when LIBTORCH came from elsewhere) unless it is importable,
 # and exports TRAINER_PYTHON, the interpreter that has them.
 # Each argument is "import_name=pip_spec", or "bin:name=pip_spec" for a
-# package that ships a program (found in the venv's bin/) instead of a module.
+# package that ships a program (found in the venv's bin/) instead of a module,
+# or "py:STATEMENTS=pip_spec" where being importable is not enough: the spec
+# is installed unless the Python statements (no '=' in them) run without
+# error, e.g. a version bound another package's install may have broken.
 ensure_python_packages() {
     local py="$TRAINER_VENV/bin/python" want=()
     if [ ! -x "$py" ]; then
@@ -58,6 +61,7 @@ ensure_python_packages() {
         local have=${item%%=*}
         case "$have" in
             bin:*) [ -x "$TRAINER_VENV/bin/${have#bin:}" ] || want+=("${item#*=}") ;;
+            py:*) "$py" -c "${have#py:}" 2>/dev/null || want+=("${item#*=}") ;;
             *) "$py" -c "import $have" 2>/dev/null || want+=("${item#*=}") ;;
         esac
     done
