@@ -68,10 +68,36 @@ fn eval_writes_a_gif_with_the_expected_frames_size_and_delays() {
         run.join("CARTPOLE_DDQN.gif").is_file(),
         "a copy lands in the run folder"
     );
-    let eval_json: serde_json::Value =
+    // Three episodes do not replace training's 100-episode final score
+    // (the one a group report reads); as many episodes do.
+    let recorded = || -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap_or_default())
-            .expect("eval.json");
-    assert_eq!(eval_json["returns"], report["returns"]);
+            .expect("eval.json")
+    };
+    assert_eq!(recorded()["returns"].as_array().map(Vec::len), Some(100));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains(
+            "eval: not recorded: eval.json keeps its 100-episode score of the final weights (this evaluation had 3"
+        ),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = common::trainer()
+        .args([
+            "eval",
+            "--json",
+            "--episodes",
+            "100",
+            "--max-steps",
+            "40",
+            "--run",
+        ])
+        .arg(&run)
+        .output()
+        .expect("eval runs");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json report");
+    assert_eq!(recorded()["returns"], report["returns"]);
     std::fs::remove_dir_all(&dir).ok();
 }
 

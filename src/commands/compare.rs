@@ -15,6 +15,7 @@ use std::path::PathBuf;
 
 use crate::error::Error;
 use crate::group::{self, Group, report};
+use crate::metrics::plot;
 use crate::stats::{self, Estimate};
 
 #[derive(Debug, clap::Args)]
@@ -104,7 +105,10 @@ fn table(columns: &[(String, report::Summary)]) -> String {
     out += &"---|".repeat(columns.len());
     out += "\n| seeds solved |";
     for (_, s) in columns {
-        out += &format!(" {}/{} |", s.solved, s.seeds.len());
+        out += &match plot::drawn_threshold(s.solved_threshold) {
+            Some(_) => format!(" {}/{} |", s.solved, s.seeds.len()),
+            None => " - (no threshold) |".to_string(),
+        };
     }
     if let Some((first, base)) = columns.first() {
         out += &format!("\n| P(run beats a run of {first}) [95 % CI] |");

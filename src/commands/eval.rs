@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context as _;
 
 use crate::error::{Error, Result};
-use crate::eval::{Edges, EvalOptions, EvalReport, evaluate, record};
+use crate::eval::{Edges, EvalOptions, EvalReport, Recorded, evaluate, record};
 use crate::interrupt;
 use crate::run_dir::{RunDir, Which, newest_run};
 
@@ -121,7 +121,15 @@ pub fn run(args: EvalArgs) -> anyhow::Result<u8> {
     }
     let report = report?;
     print_report(&report, args.json)?;
-    record(&report).context("the evaluation above was printed but not recorded in the run folder")?;
+    let recorded =
+        record(&report).context("the evaluation above was printed but not recorded in the run folder")?;
+    if let Recorded::Kept { episodes } = recorded {
+        eprintln!(
+            "eval: not recorded: eval.json keeps its {episodes}-episode score of the {} (this evaluation had {}; pass --episodes {episodes} or more to replace it)",
+            report.scored.label(),
+            report.scores.episodes
+        );
+    }
     Ok(0)
 }
 

@@ -338,9 +338,10 @@ fn fill_extension_defaults(
     }
 }
 
-/// The solved threshold of an env trainer does not ship, where the config
-/// gives none: Gymnasium's `reward_threshold` (or a registered env's own);
-/// an env registered without one is never solved (`f64::MAX`).
+/// The solved threshold of an env without a shipped default config
+/// threshold, where the config gives none: Gymnasium's `reward_threshold`
+/// (or a registered env's own); an env registered without one, as every
+/// MinAtar game, is never solved (`f64::MAX`).
 fn external_threshold(table: &toml::Table) -> Option<f64> {
     let id: EnvId = table.get("env")?.as_str()?.parse().ok()?;
     let threshold = match id {
@@ -348,7 +349,8 @@ fn external_threshold(table: &toml::Table) -> Option<f64> {
         EnvId::Custom(_) => crate::envs::make(id, 0, Default::default())
             .ok()
             .map(|env| env.reward_threshold()),
-        _ => return None,
+        EnvId::MinAtar { .. } => None,
+        EnvId::Ours { .. } => return None,
     };
     Some(threshold.filter(|t| t.is_finite()).unwrap_or(f64::MAX))
 }

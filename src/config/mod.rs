@@ -966,4 +966,27 @@ mod tests {
         );
         assert!(cartpole.is_err(), "a vector env has no frames to shift");
     }
+
+    #[test]
+    fn an_env_that_registers_no_reward_threshold_is_never_solved() {
+        for algo in [Algo::Dqn, Algo::Pqn] {
+            let env: EnvId = "minatar-breakout-full".parse().expect("a MinAtar id");
+            let overrides = [format!("env={env}"), format!("algo={algo}")];
+            let cfg = load_or(None, builtin(Some(env), Some(algo)), &overrides).expect("builtin loads");
+            assert_eq!(
+                cfg.common.solved_threshold,
+                f64::MAX,
+                "{algo}: not CartPole's 200"
+            );
+        }
+        let given = on(
+            DEFAULT_TOML,
+            &["env=minatar-breakout-full", "solved_threshold=30"],
+        );
+        assert_eq!(
+            given.map(|c| c.common.solved_threshold),
+            Ok(30.0),
+            "a given threshold stays"
+        );
+    }
 }

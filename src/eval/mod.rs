@@ -146,16 +146,38 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     })
 }
 
+/// What [`record`] did with a report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Recorded {
+    Written,
+    /// `eval.json` already held a score of the same weights over this many
+    /// episodes, more than the report's: a shorter evaluation is a noisier
+    /// estimate, so it does not replace the one a group report reads.
+    Kept {
+        episodes: usize,
+    },
+}
+
 /// Records the report in its run folder's `eval.json` (replacing the
 /// scores of the weights it scored, keeping the rest), and its mean as an
-/// `eval/episodic_return` point at the run's last step.
-pub fn record(report: &EvalReport) -> Result<()> {
+/// `eval/episodic_return` point at the run's last step; unless the folder
+/// already holds a score of the same weights over more episodes.
+pub fn record(report: &EvalReport) -> Result<Recorded> {
     let run = RunDir {
         root: report.run.clone(),
     };
+    let old = EvalSummary::read(&run.eval_json()).ok();
+    let recorded = old
+        .as_ref()
+        .and_then(|o| o.scores_of(report.scored))
+        .map(|s| s.episodes);
+    if let Some(episodes) = recorded.filter(|&n| n > report.scores.episodes) {
+        return Ok(Recorded::Kept { episodes });
+    }
     EvalSummary::updated(&run.eval_json(), report.scored, report.scores.clone()).write(&run.eval_json())?;
     let step = MetricsCsv::last_step(&run.metrics_csv()).unwrap_or(0);
     let mut events = EventWriter::create(&run.root)?;
     events.scalar("eval/episodic_return", report.scores.mean, step)?;
-    events.flush()
+    events.flush()?;
+    Ok(Recorded::Written)
 }

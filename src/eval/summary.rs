@@ -167,6 +167,15 @@ impl EvalSummary {
         }
     }
 
+    /// The scores recorded of `which` weights, if any.
+    pub fn scores_of(&self, which: Scored) -> Option<&Scores> {
+        match (which, self.scored) {
+            (Scored::Final, Scored::Final) | (Scored::Best, Scored::Best) => Some(&self.scores),
+            (Scored::Best, Scored::Final) => self.best.as_ref().map(|b| &b.scores),
+            (Scored::Final, Scored::Best) => None,
+        }
+    }
+
     /// The summary in `path` with `scores` of `which` weights recorded (a
     /// later `trainer eval`): the final weights' replace the top level; the
     /// best checkpoint's replace the `best` scores, keeping what selected

@@ -206,16 +206,21 @@ impl Summary {
                 stats::MIN_SEEDS_FOR_AN_INTERVAL
             ),
         };
+        let solved = match plot::drawn_threshold(self.solved_threshold) {
+            Some(threshold) => format!(
+                "solved (mean of {} episodes ≥ {threshold}) on {}/{}{solved_interval}",
+                self.solved_window,
+                self.solved,
+                self.seeds.len()
+            ),
+            None => "no solved threshold (the env registers none)".to_string(),
+        };
         let mut out = format!(
-            "{} {}, {} seeds ({} finished), solved (mean of {} episodes ≥ {}) on {}/{}{solved_interval}\n\n",
+            "{} {}, {} seeds ({} finished), {solved}\n\n",
             self.env,
             self.algo,
             self.seeds.len(),
             finished,
-            self.solved_window,
-            self.solved_threshold,
-            self.solved,
-            self.seeds.len()
         );
         if !self.not_finished.is_empty() {
             let names: Vec<String> = self.not_finished.iter().map(u64::to_string).collect();
@@ -454,6 +459,18 @@ mod tests {
             curve[CURVE_POINTS - 1].1.value,
             stats::iqm(&[400.0, 300.0, 100.0, 450.0])
         );
+    }
+
+    #[test]
+    fn an_env_without_a_threshold_reports_no_solved_fraction() {
+        let mut cfg = crate::config::load(None, &[]).expect("config");
+        cfg.common.solved_threshold = f64::MAX;
+        let md = Summary::new(&cfg, vec![seed(0, 17.0, None, vec![(100, 3.0)])]).markdown();
+        assert!(
+            md.contains(", no solved threshold (the env registers none)\n"),
+            "{md}"
+        );
+        assert!(!md.contains("≥"), "{md}");
     }
 
     /// Six seeds: three solve, two do not, one diverged (no final
