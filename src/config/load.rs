@@ -338,9 +338,9 @@ fn fill_extension_defaults(
     }
 }
 
-/// The solved threshold of an env without a shipped default config
-/// threshold, where the config gives none: Gymnasium's `reward_threshold`
-/// (or a registered env's own); an env registered without one, as every
+/// The solved threshold where the config gives none, for an env whose
+/// threshold trainer does not ship: Gymnasium's `reward_threshold` (or a
+/// registered env's own). An env registered without one, like every
 /// MinAtar game, is never solved (`f64::MAX`).
 fn external_threshold(table: &toml::Table) -> Option<f64> {
     let id: EnvId = table.get("env")?.as_str()?.parse().ok()?;

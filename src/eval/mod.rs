@@ -166,11 +166,9 @@ pub fn record(report: &EvalReport) -> Result<Recorded> {
     let run = RunDir {
         root: report.run.clone(),
     };
-    let old = EvalSummary::read(&run.eval_json()).ok();
-    let recorded = old
-        .as_ref()
-        .and_then(|o| o.scores_of(report.scored))
-        .map(|s| s.episodes);
+    let recorded = EvalSummary::read(&run.eval_json())
+        .ok()
+        .and_then(|old| old.scores_of(report.scored).map(|s| s.episodes));
     if let Some(episodes) = recorded.filter(|&n| n > report.scores.episodes) {
         return Ok(Recorded::Kept { episodes });
     }
