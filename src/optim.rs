@@ -463,12 +463,12 @@ pub mod fused {
         })
     }
 
-    /// `pub fn name(args) -> ret { body }`, compiled for AVX-512, AVX2 and the
+    /// `fn name(args) -> ret { body }` (any visibility), compiled for AVX-512, AVX2 and the
     /// baseline, the widest [`width`] allows chosen when called.
     macro_rules! widest_vectors {
-        ($(#[$doc:meta])* pub fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
+        ($(#[$doc:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty $body:block) => {
             $(#[$doc])*
-            pub fn $name($($arg: $ty),*) -> $ret {
+            $vis fn $name($($arg: $ty),*) -> $ret {
                 #[inline(always)]
                 fn body($($arg: $ty),*) -> $ret $body
                 #[cfg(target_arch = "x86_64")]
@@ -477,6 +477,7 @@ pub mod fused {
                     fn avx512($($arg: $ty),*) -> $ret { body($($arg),*) }
                     #[target_feature(enable = "avx2")]
                     fn avx2($($arg: $ty),*) -> $ret { body($($arg),*) }
+                    use $crate::optim::fused::{Width, width};
                     if width() == Width::Avx512 {
                         // SAFETY: `width()` reports AVX-512 only where the CPU has AVX-512F.
                         return unsafe { avx512($($arg),*) };
@@ -490,6 +491,7 @@ pub mod fused {
             }
         };
     }
+    pub(crate) use widest_vectors;
 
     widest_vectors! {
         /// Σ g², summed in f64 over eight running sums (one order, whatever

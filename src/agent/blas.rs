@@ -251,24 +251,6 @@ impl Blas {
     }
 }
 
-impl Blas {
-    /// C ← A B for row-major A `[m, k]` and B `[k, n]` (`[n, k]`, and Bᵀ
-    /// taken, with `b_transposed`) into row-major C `[m, n]`: the conv
-    /// layer's products (`agent::conv`), whose operands are laid out for it.
-    pub fn product(
-        &self,
-        a: &[f32],
-        b: &[f32],
-        c: &mut [f32],
-        (m, k, n): (usize, usize, usize),
-        b_transposed: bool,
-    ) {
-        // Row-major C = A B is column-major Cᵀ = Bᵀ Aᵀ.
-        let (transb, ldb) = if b_transposed { (b'T', k) } else { (b'N', n) };
-        self.gemm((transb, b'N'), (n, m, k), b, ldb, a, k, 0.0, c, n);
-    }
-}
-
 /// Whether `a` and `b` hold the same values to 1e-5 relative (and 1e-6 absolute).
 pub fn close(a: &[f32], b: &[f32]) -> bool {
     a.len() == b.len()

@@ -1,33 +1,40 @@
 //! The direct update's conv layer: the one conv layer of MinAtar's net
 //! (`network = "minatar"`, 16 filters 3 × 3, stride 1, on 10 × 10 planes)
-//! as two matrix products on libtorch's BLAS, its patches and reorders as
-//! loops, in front of the direct path's dense layers (`agent::direct`).
+//! as loops over the input lines that hold a nonzero value, in front of
+//! the direct path's dense layers (`agent::direct`).
 //!
-//! The patches of `rows` inputs are laid out filter-input-major, `[C·k·k,
-//! rows·P]` for P output positions (a row per weight of a filter, a column
-//! per place the filter sits), so that:
-//! - the forward is one product, W `[F, C·k·k]` times the patches, giving
-//!   `[F, rows·P]`, then each row's F·P features copied out in the order
-//!   libtorch's `flatten` of `[rows, F, H′, W′]` has (bias added, ReLU'd);
-//! - the weight gradient is one product, the patches times the transpose
-//!   of ∂loss/∂z `[F, rows·P]`, giving `[C·k·k, F]` (MKL takes this order
-//!   faster at these shapes than ∂loss/∂z times the patches' transpose),
-//!   transposed into W's layout; the bias gradient is the row sums of
-//!   ∂loss/∂z.
+//! MinAtar's planes are booleans with a few cells set (a paddle, a ball, a
+//! wall of bricks), so most of a batch's input lines (a channel's row of
+//! cells) are all zero and add nothing to any output. The layer keeps the
+//! others ([`Lines`], each as the windows the kernel's columns see along
+//! it) and works output line by output line:
+//! - the forward adds, for each filter, each kept line's windows times
+//!   the weights of the kernel row it falls on to the output line that
+//!   row sits on, in the layout libtorch's `flatten` of `[rows, F, H′, W′]`
+//!   has; then bias and ReLU;
+//! - the weight gradient adds ∂loss/∂z of that output line times the same
+//!   windows into a lane per output column of each weight, then sums the
+//!   lanes; the bias gradient is ∂loss/∂z summed over positions.
 //!
-//! The net's input gradient is never needed (the conv layer is the first),
-//! so nothing is scattered back. At 10 × 10 libtorch's conv (oneDNN) spends
-//! longer setting up each call than multiplying; `bench/vs_minatar_dqn`
-//! measures the whole update against its FLOP floor and `cargo bench
-//! --bench hot_path -- minatar` against the autograd path. The products agree
-//! with libtorch's `conv2d` and its gradients to float tolerance (tests
-//! below, and `agent::dqn`'s against autograd).
+//! A dense input takes as many multiply-adds as an im2col product, in
+//! vector loops instead of a tuned kernel (a MinAtar batch keeps about a
+//! tenth of its lines). MinAtar's 3-wide kernel on 8 output columns is
+//! compiled with both sizes known (each output line one vector register);
+//! other shapes take the same loops over slices. Every sum runs in one
+//! order, element by element, so its bits do not depend on the vector
+//! width. The net's input gradient is never needed (the conv layer is the
+//! first). `bench/vs_minatar_dqn` measures the whole update against its
+//! FLOP floor and `cargo bench --bench hot_path -- minatar` against the
+//! autograd path; the sums agree with libtorch's `conv2d` and its
+//! gradients to float tolerance (tests below, and `agent::dqn`'s against
+//! autograd).
 
 use tch::Tensor;
 
-use super::blas::{Aligned, Blas, Values, f32s, f32s_mut};
+use super::blas::{Aligned, Values, f32s, f32s_mut};
 use crate::error::{Error, Result};
 use crate::model::layered::PlainConv;
+use crate::optim::fused::widest_vectors;
 
 /// A conv layer's sizes: input `channels × height × width`, `filters` of
 /// `kernel × kernel` moved by `stride`, no padding.
@@ -72,108 +79,279 @@ impl ConvShape {
     }
 }
 
-/// The patches of `rows` inputs `x` (`[rows, C·H·W]`, each divided by
-/// `scale`) into `col` `[C·k·k, rows·P]`: entry ((c, i, j), (r, p)) is the
-/// input value under weight (c, i, j) of a filter sitting at position p.
-pub fn patches<T: Copy + Into<f32>>(shape: &ConvShape, x: &[T], scale: f32, rows: usize, col: &mut [f32]) {
-    let (out_rows, out_cols) = shape.out_side();
-    let (positions, input) = (shape.positions(), shape.input_len());
-    let (k, s, w) = (shape.kernel, shape.stride, shape.width);
-    let span = rows * positions;
-    for c in 0..shape.channels {
-        for ki in 0..k {
-            for kj in 0..k {
-                let line = &mut col[((c * k + ki) * k + kj) * span..][..span];
-                for r in 0..rows {
-                    let plane = &x[r * input + c * shape.height * w..];
-                    for oi in 0..out_rows {
-                        let from = &plane[(oi * s + ki) * w + kj..];
-                        let to = &mut line[r * positions + oi * out_cols..][..out_cols];
-                        if let (1, Ok(to)) = (s, <&mut [f32; 8]>::try_from(&mut *to)) {
-                            // MinAtar's 8 columns as one fixed-size copy, inlined
-                            // (a memmove call for 32 bytes costs more than they do).
-                            for (v, &x) in to.iter_mut().zip(&from[..8]) {
-                                *v = x.into();
-                            }
-                        } else {
-                            for (oj, v) in to.iter_mut().enumerate() {
-                                *v = from[oj * s].into();
-                            }
-                        }
-                        if scale != 1.0 {
-                            for v in to.iter_mut() {
-                                *v /= scale;
-                            }
-                        }
-                    }
+/// The input lines of a batch that hold a nonzero value (most of a
+/// MinAtar plane's lines are empty), each as the `k` windows the filter's
+/// columns see along it: window j of a line holds its values under kernel
+/// column j at each output column (divided by the layer's scale).
+#[derive(Default)]
+struct Lines {
+    /// Per (row, channel, line y): where its windows start in `windows`,
+    /// or `EMPTY` for a line of zeros.
+    slot: Vec<usize>,
+    windows: Vec<f32>,
+    rows: usize,
+}
+
+const EMPTY: usize = usize::MAX;
+
+impl Lines {
+    /// The nonzero lines of `x`'s `rows` rows (a line with a NaN is kept:
+    /// NaN is not zero).
+    fn gather(&mut self, shape: &ConvShape, x: Values, rows: usize, scale: f32) {
+        let (k, s, width, out_cols) = (shape.kernel, shape.stride, shape.width, shape.out_side().1);
+        self.slot.clear();
+        self.windows.clear();
+        self.rows = rows;
+        let mut line = vec![0f32; width];
+        for start in (0..rows * shape.channels * shape.height).map(|l| l * width) {
+            // An OR over the line, not an early exit: it vectorises.
+            let any = match x {
+                Values::U8(x) => x[start..][..width].iter().fold(0, |a, &v| a | v) != 0,
+                Values::F32(x) => x[start..][..width].iter().any(|&v| v != 0.0),
+            };
+            if !any {
+                self.slot.push(EMPTY);
+                continue;
+            }
+            match x {
+                Values::U8(x) => {
+                    let from = &x[start..][..width];
+                    line.iter_mut()
+                        .zip(from)
+                        .for_each(|(l, &v)| *l = f32::from(v) / scale);
+                }
+                Values::F32(x) => {
+                    let from = &x[start..][..width];
+                    line.iter_mut().zip(from).for_each(|(l, &v)| *l = v / scale);
+                }
+            }
+            self.slot.push(self.windows.len());
+            for j in 0..k {
+                self.windows.extend((0..out_cols).map(|oj| line[oj * s + j]));
+            }
+        }
+    }
+
+    /// The nonzero lines under output line `oi` of row `r`, in (channel,
+    /// kernel row) order, into `terms`: where that kernel row's weights
+    /// start among a filter's (c·k·k + ki·k), and where the line's windows
+    /// start.
+    fn under(&self, shape: &ConvShape, r: usize, oi: usize, terms: &mut Vec<(usize, usize)>) {
+        let (k, h) = (shape.kernel, shape.height);
+        terms.clear();
+        for c in 0..shape.channels {
+            for ki in 0..k {
+                let slot = self.slot[(r * shape.channels + c) * h + oi * shape.stride + ki];
+                if slot != EMPTY {
+                    terms.push(((c * k + ki) * k, slot));
                 }
             }
         }
     }
 }
 
-/// Each row's features (`out`, `[rows, F·P]`, filter-major as `flatten`
-/// of `[rows, F, H′, W′]`) from the products `z` `[F, rows·P]`: bias
-/// added, then ReLU (x ≤ 0 becomes +0).
-pub fn features(z: &[f32], bias: &[f32], positions: usize, rows: usize, out: &mut [f32]) {
-    let filters = bias.len();
-    for (f, &b) in bias.iter().enumerate() {
-        let line = &z[f * rows * positions..][..rows * positions];
-        for r in 0..rows {
-            let from = &line[r * positions..][..positions];
-            let to = &mut out[(r * filters + f) * positions..][..positions];
-            for (o, &v) in to.iter_mut().zip(from) {
-                let v = v + b;
-                *o = if v <= 0.0 { 0.0 } else { v };
+/// `visit(r, (at_out, at_w), windows)` for each term of the conv layer:
+/// each row r, output line oi (starting at `at_out` = oi·W′ of a filter's
+/// plane) and nonzero input line under it, in (channel, kernel row) order,
+/// with where that kernel row's weights start among a filter's (`at_w`)
+/// and the line's windows.
+#[inline(always)]
+fn each_term(shape: &ConvShape, lines: &Lines, mut visit: impl FnMut(usize, (usize, usize), &[f32])) {
+    let (k, (out_rows, out_cols)) = (shape.kernel, shape.out_side());
+    let mut terms = Vec::new();
+    for r in 0..lines.rows {
+        for oi in 0..out_rows {
+            lines.under(shape, r, oi, &mut terms);
+            for &(at_w, at) in &terms {
+                visit(r, (oi * out_cols, at_w), &lines.windows[at..][..k * out_cols]);
             }
         }
     }
 }
 
-/// ∂loss/∂z `[F, rows·P]` (into `dz`) from ∂loss/∂features `[rows, F·P]`
-/// and the features the forward gave: zero where ReLU cut (feature ≤ 0).
-pub fn masked_gradient(
-    d_features: &[f32],
-    features: &[f32],
-    filters: usize,
-    positions: usize,
-    rows: usize,
-    dz: &mut [f32],
+/// A term of a forward, for every filter: each filter's output line (at
+/// `at_out` in its `[H′·W′]` plane of `z_r`, `[F, H′·W′]`) += Σ_j weight
+/// j of the term's kernel row (at `at_w` in the filter's `[C·k·k]`
+/// weights, `w`) · window j (`windows`, `k` of them), in order of j,
+/// element by element.
+#[inline(always)]
+fn add_term(
+    z_r: &mut [f32],
+    (positions, n): (usize, usize),
+    w: &[f32],
+    patch: usize,
+    (at_out, at_w): (usize, usize),
+    windows: &[f32],
 ) {
-    for f in 0..filters {
-        let line = &mut dz[f * rows * positions..][..rows * positions];
-        for r in 0..rows {
-            let at = (r * filters + f) * positions;
-            let (g, h) = (&d_features[at..][..positions], &features[at..][..positions]);
-            for ((o, &g), &h) in line[r * positions..][..positions].iter_mut().zip(g).zip(h) {
-                *o = if h <= 0.0 { 0.0 } else { g };
+    let k = windows.len() / n.max(1);
+    for (plane, weights) in z_r.chunks_exact_mut(positions).zip(w.chunks_exact(patch)) {
+        let to = &mut plane[at_out..][..n];
+        for (&weight, window) in weights[at_w..][..k].iter().zip(windows.chunks_exact(n)) {
+            for (t, &v) in to.iter_mut().zip(window) {
+                *t += weight * v;
             }
         }
     }
 }
 
-/// Σ of each of `out.len()` rows of `m` (row-major, `columns` wide), each
-/// summed in eight interleaved partial sums (one vector register), then those.
-fn row_sums(m: &[f32], columns: usize, out: &mut [f32]) {
-    for (o, row) in out.iter_mut().zip(m.chunks_exact(columns)) {
-        let mut lanes = [0f32; 8];
-        let chunks = row.chunks_exact(8);
-        let rest: f32 = chunks.remainder().iter().sum();
-        for chunk in chunks {
-            for (lane, v) in lanes.iter_mut().zip(chunk) {
-                *lane += v;
+/// [`add_term`] for a kernel `K` wide and windows `N` wide known when
+/// compiled: the loops unrolled, each line's sums in a vector register.
+#[inline(always)]
+fn add_term_of<const K: usize, const N: usize>(
+    z_r: &mut [f32],
+    positions: usize,
+    w: &[f32],
+    patch: usize,
+    (at_out, at_w): (usize, usize),
+    windows: &[f32],
+) {
+    let Ok(windows) = <&[[f32; N]; K]>::try_from(windows.as_chunks::<N>().0) else {
+        return add_term(z_r, (positions, N), w, patch, (at_out, at_w), windows);
+    };
+    for (plane, weights) in z_r.chunks_exact_mut(positions).zip(w.chunks_exact(patch)) {
+        let (to, weights) = (&mut plane[at_out..][..N], &weights[at_w..][..K]);
+        let mut sums = [0f32; N];
+        sums.copy_from_slice(to);
+        for (&weight, window) in weights.iter().zip(windows) {
+            for j in 0..N {
+                sums[j] += weight * window[j];
             }
         }
-        *o = lanes.iter().sum::<f32>() + rest;
+        to.copy_from_slice(&sums);
     }
 }
 
-/// `out` ← the transpose of `m` (`[rows, out.len() / rows]`, row-major).
-fn transpose(m: &[f32], rows: usize, out: &mut [f32]) {
-    let columns = out.len() / rows;
-    for (i, row) in m.chunks_exact(columns).take(rows).enumerate() {
-        for (j, &v) in row.iter().enumerate() {
-            out[j * rows + i] = v;
+widest_vectors! {
+    /// The sums before bias and ReLU of the `lines`' rows (`z`, `[rows, F,
+    /// H′·W′]`, the features' layout): each nonzero line's windows times
+    /// the weights (`w`, `[F, C·k·k]`, the tensor's own layout) of each
+    /// kernel row it falls on, added to the output line that kernel row
+    /// sits on.
+    fn products(shape: &ConvShape, w: &[f32], lines: &Lines, z: &mut [f32]) -> () {
+        let (k, out_cols, per_row) = (shape.kernel, shape.out_side().1, shape.features());
+        let positions = shape.positions();
+        let patch = shape.patch();
+        z[..lines.rows * per_row].fill(0.0);
+        each_term(shape, lines, #[inline(always)] |r, at, windows| {
+            let z_r = &mut z[r * per_row..][..per_row];
+            match (k, out_cols) {
+                (3, 8) => add_term_of::<3, 8>(z_r, positions, w, patch, at, windows),
+                _ => add_term(z_r, (positions, out_cols), w, patch, at, windows),
+            }
+        });
+    }
+}
+
+/// Each row's features (`out`, `[rows, F·P]`, as `flatten` of `[rows, F,
+/// H′, W′]`) from the sums `z` of the same layout: bias added, then ReLU
+/// (x ≤ 0 becomes +0).
+fn features(z: &[f32], bias: &[f32], positions: usize, out: &mut [f32]) {
+    let lines = out.chunks_exact_mut(positions).zip(z.chunks_exact(positions));
+    for ((to, from), &b) in lines.zip(bias.iter().cycle()) {
+        for (o, &v) in to.iter_mut().zip(from) {
+            let v = v + b;
+            *o = if v <= 0.0 { 0.0 } else { v };
+        }
+    }
+}
+
+/// ∂loss/∂z (into `dz`, the features' layout) from ∂loss/∂features and
+/// the features the forward gave (zero where ReLU cut: feature ≤ 0), and
+/// the bias gradient, its sum over rows and positions (into `db`).
+fn masked_gradient(d_features: &[f32], features: &[f32], positions: usize, dz: &mut [f32], db: &mut [f32]) {
+    for ((o, &g), &h) in dz.iter_mut().zip(d_features).zip(features) {
+        *o = if h <= 0.0 { 0.0 } else { g };
+    }
+    // Per filter, a lane per position summed over rows, then the lanes.
+    let (mut lanes, filters) = (vec![0f32; positions], db.len());
+    for (f, d) in db.iter_mut().enumerate() {
+        lanes.fill(0.0);
+        for line in dz.chunks_exact(positions).skip(f).step_by(filters) {
+            lanes.iter_mut().zip(line).for_each(|(l, &v)| *l += v);
+        }
+        *d = lanes.iter().sum();
+    }
+}
+
+/// A term of the weight gradient, for every filter: the lanes of the
+/// term's kernel row (at `at_w`·n in each filter's `[C·k·k, n]` lanes of
+/// `lanes`) += ∂loss/∂z of the output line it fell on (at `at_out` in
+/// each filter's plane of `dz_r`, `[F, H′·W′]`) · the term's windows,
+/// element by element.
+#[inline(always)]
+fn add_gradient_term(
+    lanes: &mut [f32],
+    patch: usize,
+    dz_r: &[f32],
+    (positions, n): (usize, usize),
+    (at_out, at_w): (usize, usize),
+    windows: &[f32],
+) {
+    let k = windows.len() / n.max(1);
+    for (lanes, plane) in lanes
+        .chunks_exact_mut(patch * n)
+        .zip(dz_r.chunks_exact(positions))
+    {
+        let g = &plane[at_out..][..n];
+        for (lane, window) in lanes[at_w * n..][..k * n]
+            .chunks_exact_mut(n)
+            .zip(windows.chunks_exact(n))
+        {
+            for ((l, &g), &v) in lane.iter_mut().zip(g).zip(window) {
+                *l += g * v;
+            }
+        }
+    }
+}
+
+/// [`add_gradient_term`] for a kernel `K` wide and windows `N` wide known
+/// when compiled.
+#[inline(always)]
+fn add_gradient_term_of<const K: usize, const N: usize>(
+    lanes: &mut [f32],
+    patch: usize,
+    dz_r: &[f32],
+    positions: usize,
+    (at_out, at_w): (usize, usize),
+    windows: &[f32],
+) {
+    let Ok(windows) = <&[[f32; N]; K]>::try_from(windows.as_chunks::<N>().0) else {
+        return add_gradient_term(lanes, patch, dz_r, (positions, N), (at_out, at_w), windows);
+    };
+    for (lanes, plane) in lanes
+        .chunks_exact_mut(patch * N)
+        .zip(dz_r.chunks_exact(positions))
+    {
+        let (g, lanes) = (&plane[at_out..][..N], &mut lanes[at_w * N..][..K * N]);
+        let mut g8 = [0f32; N];
+        g8.copy_from_slice(g);
+        for (lane, window) in lanes.chunks_exact_mut(N).zip(windows) {
+            for j in 0..N {
+                lane[j] += g8[j] * window[j];
+            }
+        }
+    }
+}
+
+widest_vectors! {
+    /// ∂loss/∂W `[F, C·k·k]` (into `dw`) from the kept lines and ∂loss/∂z
+    /// (`[rows, F, H′·W′]`): per weight, a lane per output column (in
+    /// `lanes`, `[F, C·k·k, W′]`) summed over the lines it meets, then the
+    /// lanes.
+    fn weight_sums(shape: &ConvShape, lines: &Lines, dz: &[f32], lanes: &mut [f32], dw: &mut [f32]) -> () {
+        let (k, out_cols, per_row) = (shape.kernel, shape.out_side().1, shape.features());
+        let positions = shape.positions();
+        let patch = shape.patch();
+        lanes.fill(0.0);
+        each_term(shape, lines, #[inline(always)] |r, at, windows| {
+            let dz_r = &dz[r * per_row..][..per_row];
+            match (k, out_cols) {
+                (3, 8) => add_gradient_term_of::<3, 8>(lanes, patch, dz_r, positions, at, windows),
+                _ => add_gradient_term(lanes, patch, dz_r, (positions, out_cols), at, windows),
+            }
+        });
+        for (d, lane) in dw.iter_mut().zip(lanes.chunks_exact(out_cols)) {
+            *d = lane.iter().sum();
         }
     }
 }
@@ -196,16 +374,15 @@ pub struct ConvFront {
     grad_weight: Tensor,
     grad_bias: Tensor,
     target: (Tensor, Tensor),
-    /// The patches of the last `keep`-ing forward (the update's s), for
-    /// the weight gradient.
-    kept: Aligned,
-    kept_rows: usize,
-    /// The patches of any other forward.
-    scratch: Aligned,
-    /// The products before bias and ReLU, then ∂loss/∂z.
+    /// The nonzero lines of the last `keep`-ing forward (the update's
+    /// s), for the weight gradient.
+    kept: Lines,
+    /// The nonzero lines of any other forward.
+    scratch: Lines,
+    /// The sums before bias and ReLU, then ∂loss/∂z, `[rows, F, H′·W′]`.
     z: Aligned,
-    /// ∂loss/∂Wᵀ, `[C·k·k, F]`.
-    dw_t: Aligned,
+    /// The weight gradient's lanes, `[F, C·k·k, W′]`.
+    lanes: Vec<f32>,
 }
 
 fn unfit(why: impl std::fmt::Display) -> Error {
@@ -278,11 +455,10 @@ impl ConvFront {
             grad_weight,
             grad_bias,
             target: (t.ws.shallow_clone(), target_bias.shallow_clone()),
-            kept: Aligned::zeros(0),
-            kept_rows: 0,
-            scratch: Aligned::zeros(0),
+            kept: Lines::default(),
+            scratch: Lines::default(),
             z: Aligned::zeros(0),
-            dw_t: Aligned::zeros(shape.patch() * shape.filters),
+            lanes: vec![0.0; shape.filters * shape.patch() * shape.out_side().1],
         })
     }
 
@@ -291,19 +467,10 @@ impl ConvFront {
     }
 
     /// The features (`out`, `[rows, F·P]`) of `rows` inputs `x` through
-    /// `net`'s conv layer and ReLU; with `keep`, the patches stay for
-    /// [`ConvFront::weight_gradient`].
-    pub fn forward(
-        &mut self,
-        blas: Blas,
-        net: Net,
-        x: Values,
-        rows: usize,
-        keep: bool,
-        out: &mut [f32],
-    ) -> Result<()> {
+    /// `net`'s conv layer and ReLU; with `keep`, the inputs' nonzero
+    /// lines stay for [`ConvFront::weight_gradient`].
+    pub fn forward(&mut self, net: Net, x: Values, rows: usize, keep: bool, out: &mut [f32]) -> Result<()> {
         let shape = self.shape;
-        let (patch, positions) = (shape.patch(), shape.positions());
         if x.len() != rows * shape.input_len() || out.len() != rows * shape.features() {
             return Err(Error::Failed(
                 "the conv layer was handed inputs of another shape".into(),
@@ -314,43 +481,25 @@ impl ConvFront {
             Net::Target => (&self.target.0, &self.target.1),
         };
         let (w, b) = (f32s(weight).ok_or_else(not_f32)?, f32s(bias).ok_or_else(not_f32)?);
-        let col = if keep {
-            self.kept_rows = rows;
-            room(&mut self.kept, patch * rows * positions)
-        } else {
-            room(&mut self.scratch, patch * rows * positions)
-        };
-        match x {
-            Values::F32(x) => patches(&shape, x, self.scale, rows, col),
-            Values::U8(x) => patches(&shape, x, self.scale, rows, col),
-        }
-        let z = room(&mut self.z, shape.filters * rows * positions);
-        blas.product(w, col, z, (shape.filters, patch, rows * positions), false);
-        features(z, b, positions, rows, out);
+        let lines = if keep { &mut self.kept } else { &mut self.scratch };
+        lines.gather(&shape, x, rows, self.scale);
+        let z = room(&mut self.z, rows * shape.features());
+        products(&shape, w, lines, z);
+        features(z, b, shape.positions(), out);
         Ok(())
     }
 
     /// ∂loss/∂W and ∂loss/∂b of the conv layer into the optimiser's
     /// buffer, from ∂loss/∂features of the kept forward's rows and the
     /// features it gave.
-    pub fn weight_gradient(&mut self, blas: Blas, d_features: &[f32], features_out: &[f32]) -> Result<()> {
+    pub fn weight_gradient(&mut self, d_features: &[f32], features_out: &[f32]) -> Result<()> {
         let shape = self.shape;
-        let (rows, positions) = (self.kept_rows, shape.positions());
-        let n = rows * shape.features();
+        let n = self.kept.rows * shape.features();
         if d_features.len() < n || features_out.len() < n {
             return Err(Error::Failed(
                 "the conv layer's gradient was handed too few rows".into(),
             ));
         }
-        let dz = room(&mut self.z, shape.filters * rows * positions);
-        masked_gradient(
-            &d_features[..n],
-            &features_out[..n],
-            shape.filters,
-            positions,
-            rows,
-            dz,
-        );
         // SAFETY: the gradient views are disjoint slices of the optimiser's
         // buffer, which nothing else touches during an update (`f32s_mut`).
         let (dw, db) = unsafe {
@@ -359,17 +508,9 @@ impl ConvFront {
                 f32s_mut(&self.grad_bias).ok_or_else(not_f32)?,
             )
         };
-        let col = &self.kept.as_slice()[..shape.patch() * rows * positions];
-        let dw_t = self.dw_t.as_mut_slice();
-        blas.product(
-            col,
-            dz,
-            dw_t,
-            (shape.patch(), rows * positions, shape.filters),
-            true,
-        );
-        transpose(dw_t, shape.patch(), dw);
-        row_sums(dz, rows * positions, db);
+        let dz = room(&mut self.z, n);
+        masked_gradient(&d_features[..n], &features_out[..n], shape.positions(), dz, db);
+        weight_sums(&shape, &self.kept, dz, &mut self.lanes, dw);
         Ok(())
     }
 }
@@ -398,41 +539,38 @@ mod tests {
         }
     }
 
-    /// The patches, one product and the reorder give libtorch's
-    /// `relu(conv2d(x / scale))` flattened, and the masked product and row
-    /// sums its weight and bias gradients under autograd, on MinAtar's
-    /// shape and on a strided one with a non-square input.
+    /// MinAtar's conv layer, and a strided one on a non-square input.
+    const MINATAR: ConvShape = ConvShape {
+        channels: 4,
+        height: 10,
+        width: 10,
+        kernel: 3,
+        stride: 1,
+        filters: 16,
+    };
+    const STRIDED: ConvShape = ConvShape {
+        channels: 2,
+        height: 9,
+        width: 12,
+        kernel: 4,
+        stride: 2,
+        filters: 3,
+    };
+
+    /// The sums over nonzero inputs and the reorder give libtorch's
+    /// `relu(conv2d(x / scale))` flattened, and the masked gradient and
+    /// the sums over kept inputs its weight and bias gradients under
+    /// autograd: on MinAtar's shape with byte planes mostly zero (as the
+    /// games' are) and with every input set, and on a strided, non-square
+    /// shape with f32 inputs, a third of them zero.
     #[test]
-    fn the_products_are_libtorchs_conv_and_its_gradients() {
-        let Some(blas) = Blas::find() else {
-            return;
-        };
+    fn the_sums_are_libtorchs_conv_and_its_gradients() {
         let mut rng = InitRng::new(5);
-        for (shape, rows, scale) in [
-            (
-                ConvShape {
-                    channels: 4,
-                    height: 10,
-                    width: 10,
-                    kernel: 3,
-                    stride: 1,
-                    filters: 16,
-                },
-                7,
-                1.0f32,
-            ),
-            (
-                ConvShape {
-                    channels: 2,
-                    height: 9,
-                    width: 12,
-                    kernel: 4,
-                    stride: 2,
-                    filters: 3,
-                },
-                3,
-                255.0,
-            ),
+        // (shape, rows, scale, the share of inputs set, bytes)
+        for (shape, rows, scale, set, bytes) in [
+            (MINATAR, 7, 1.0f32, 0.1, true),
+            (MINATAR, 3, 1.0, 1.0, true),
+            (STRIDED, 3, 255.0, 0.67, false),
         ] {
             let mut draw = |s: &[i64], bound: f64| rng.uniform_tensor(s, bound, Device::Cpu).expect("draw");
             let (c, h, w, k, f) = (
@@ -442,10 +580,16 @@ mod tests {
                 shape.kernel,
                 shape.filters,
             );
-            let x = draw(&[rows as i64, (c * h * w) as i64], 3.0);
+            let len = [rows as i64, (c * h * w) as i64];
+            // |u| < set for a share `set` of uniform draws u in (−1, 1).
+            let on = draw(&len, 1.0).abs().lt(set);
+            let x = match bytes {
+                true => on.to_kind(Kind::Uint8),
+                false => draw(&len, 3.0) * on.to_kind(Kind::Float),
+            };
             let weight = draw(&[f as i64, c as i64, k as i64, k as i64], 0.5).set_requires_grad(true);
             let bias = draw(&[f as i64], 0.5).set_requires_grad(true);
-            let y = (&x / scale as f64)
+            let y = (x.to_kind(Kind::Float) / scale as f64)
                 .view([rows as i64, c as i64, h as i64, w as i64])
                 .conv2d(&weight, Some(&bias), [shape.stride as i64; 2], [0, 0], [1, 1], 1)
                 .relu()
@@ -453,31 +597,106 @@ mod tests {
             let upstream = draw(&y.size(), 1.0);
             (&y * &upstream).sum(Kind::Float).backward();
 
+            let (x_bytes, x_f32) = match bytes {
+                true => (Vec::<u8>::try_from(&x.view(-1)).expect("bytes"), Vec::new()),
+                false => (Vec::new(), values(&x)),
+            };
+            let x = match bytes {
+                true => Values::U8(&x_bytes),
+                false => Values::F32(&x_f32),
+            };
             let p = shape.positions();
-            let mut col = vec![0f32; shape.patch() * rows * p];
-            patches(&shape, &values(&x), scale, rows, &mut col);
-            let mut z = vec![0f32; f * rows * p];
-            blas.product(
-                &values(&weight.detach()),
-                &col,
-                &mut z,
-                (f, shape.patch(), rows * p),
-                false,
-            );
+            let mut lines = Lines::default();
+            lines.gather(&shape, x, rows, scale);
+            let mut z = vec![0f32; rows * p * f];
+            products(&shape, &values(&weight.detach()), &lines, &mut z);
             let mut out = vec![0f32; rows * shape.features()];
-            features(&z, &values(&bias.detach()), p, rows, &mut out);
+            features(&z, &values(&bias.detach()), p, &mut out);
             close(&out, &values(&y.detach()), "features");
 
-            let mut dz = vec![0f32; f * rows * p];
-            masked_gradient(&values(&upstream), &out, f, p, rows, &mut dz);
-            let mut dw_t = vec![0f32; shape.patch() * f];
-            blas.product(&col, &dz, &mut dw_t, (shape.patch(), rows * p, f), true);
+            let (mut dz, mut db) = (vec![0f32; rows * p * f], vec![0f32; f]);
+            masked_gradient(&values(&upstream), &out, p, &mut dz, &mut db);
+            let mut lanes = vec![0f32; f * shape.patch() * shape.out_side().1];
             let mut dw = vec![0f32; f * shape.patch()];
-            transpose(&dw_t, shape.patch(), &mut dw);
-            let mut db = vec![0f32; f];
-            row_sums(&dz, rows * p, &mut db);
+            weight_sums(&shape, &lines, &dz, &mut lanes, &mut dw);
             close(&dw, &values(&weight.grad()), "weight gradient");
             close(&db, &values(&bias.grad()), "bias gradient");
+        }
+    }
+
+    /// The forward's and the weight gradient's sums are the plain loops'
+    /// to the bit (each output summed over channel, kernel row and column
+    /// in that order; each weight over rows and output lines per column,
+    /// then over columns), so no vector width changes them: on MinAtar's
+    /// shape (the loops compiled for its sizes) and on a strided one.
+    #[test]
+    fn the_sums_run_in_one_order() {
+        for (shape, rows) in [(MINATAR, 5), (STRIDED, 3)] {
+            let (c_n, h, w, k, s, f_n) = (
+                shape.channels,
+                shape.height,
+                shape.width,
+                shape.kernel,
+                shape.stride,
+                shape.filters,
+            );
+            let ((out_rows, out_cols), p) = (shape.out_side(), shape.positions());
+            // A third of the inputs set; weights and ∂loss/∂z spread.
+            let x: Vec<u8> = (0..rows * shape.input_len())
+                .map(|i| u8::from(i * 7 % 3 == 0))
+                .collect();
+            let wave = |n: usize, a: usize| -> Vec<f32> {
+                (0..n).map(|i| ((i * a % 17) as f32 - 8.0) / 7.0).collect()
+            };
+            let (weights, dz) = (wave(f_n * shape.patch(), 5), wave(rows * f_n * p, 11));
+            let mut lines = Lines::default();
+            lines.gather(&shape, Values::U8(&x), rows, 2.0);
+            let mut z = vec![0f32; rows * f_n * p];
+            products(&shape, &weights, &lines, &mut z);
+            let mut lanes = vec![0f32; f_n * shape.patch() * out_cols];
+            let mut dw = vec![0f32; f_n * shape.patch()];
+            weight_sums(&shape, &lines, &dz, &mut lanes, &mut dw);
+
+            let input = |r: usize, c: usize, y: usize, x_: usize| {
+                f32::from(x[((r * c_n + c) * h + y) * w + x_]) / 2.0
+            };
+            for r in 0..rows {
+                for f in 0..f_n {
+                    for (oi, oj) in (0..out_rows).flat_map(|oi| (0..out_cols).map(move |oj| (oi, oj))) {
+                        let mut sum = 0f32;
+                        for (c, ki, kj) in (0..c_n)
+                            .flat_map(|c| (0..k).flat_map(move |ki| (0..k).map(move |kj| (c, ki, kj))))
+                        {
+                            sum += weights[f * shape.patch() + (c * k + ki) * k + kj]
+                                * input(r, c, oi * s + ki, oj * s + kj);
+                        }
+                        let at = (r * f_n + f) * p + oi * out_cols + oj;
+                        assert_eq!(z[at].to_bits(), sum.to_bits(), "sum {at}");
+                    }
+                }
+            }
+            for f in 0..f_n {
+                for (c, ki, kj) in
+                    (0..c_n).flat_map(|c| (0..k).flat_map(move |ki| (0..k).map(move |kj| (c, ki, kj))))
+                {
+                    let lane: Vec<f32> = (0..out_cols)
+                        .map(|oj| {
+                            let mut sum = 0f32;
+                            for (r, oi) in (0..rows).flat_map(|r| (0..out_rows).map(move |oi| (r, oi))) {
+                                sum += dz[(r * f_n + f) * p + oi * out_cols + oj]
+                                    * input(r, c, oi * s + ki, oj * s + kj);
+                            }
+                            sum
+                        })
+                        .collect();
+                    let at = f * shape.patch() + (c * k + ki) * k + kj;
+                    assert_eq!(
+                        dw[at].to_bits(),
+                        lane.iter().sum::<f32>().to_bits(),
+                        "weight {at}"
+                    );
+                }
+            }
         }
     }
 }

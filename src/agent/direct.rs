@@ -351,14 +351,7 @@ impl DirectUpdate {
             return Err(misfit("an observation of another width than its net's"));
         }
         match front {
-            Some(front) => front.forward(
-                *blas,
-                Net::Online,
-                Values::F32(obs),
-                1,
-                false,
-                input.as_mut_slice(),
-            )?,
+            Some(front) => front.forward(Net::Online, Values::F32(obs), 1, false, input.as_mut_slice())?,
             None => input.as_mut_slice().copy_from_slice(obs),
         }
         for (l, layer) in online.iter().enumerate() {
@@ -398,14 +391,9 @@ impl DirectUpdate {
             .collect();
         let (input, outs) = self.acting_batch.split_at_mut(1);
         match &mut self.front {
-            Some(front) => front.forward(
-                self.blas,
-                Net::Online,
-                Values::F32(rows),
-                n,
-                false,
-                input[0].as_mut_slice(),
-            )?,
+            Some(front) => {
+                front.forward(Net::Online, Values::F32(rows), n, false, input[0].as_mut_slice())?
+            }
             None => input[0].as_mut_slice().copy_from_slice(rows),
         }
         forward(self.blas, &online, &self.widths, input[0].as_slice(), outs, n);
@@ -467,7 +455,7 @@ impl DirectUpdate {
     /// and the target net's s′ into `target_x`: the observations
     /// themselves, or with a conv layer in front its features.
     fn inputs(&mut self, obs: &Values, next_obs: &Values, b: usize, double: bool) -> Result<()> {
-        let (blas, width, x) = (self.blas, self.widths[0], self.x.as_mut_slice());
+        let (width, x) = (self.widths[0], self.x.as_mut_slice());
         match &mut self.front {
             None => {
                 let (Values::F32(obs), Values::F32(next_obs)) = (obs, next_obs) else {
@@ -478,18 +466,11 @@ impl DirectUpdate {
             }
             Some(front) => {
                 let (on_s, on_next) = x.split_at_mut(b * width);
-                front.forward(blas, Net::Online, *obs, b, true, on_s)?;
+                front.forward(Net::Online, *obs, b, true, on_s)?;
                 if double {
-                    front.forward(blas, Net::Online, *next_obs, b, false, on_next)?;
+                    front.forward(Net::Online, *next_obs, b, false, on_next)?;
                 }
-                front.forward(
-                    blas,
-                    Net::Target,
-                    *next_obs,
-                    b,
-                    false,
-                    self.target_x.as_mut_slice(),
-                )?;
+                front.forward(Net::Target, *next_obs, b, false, self.target_x.as_mut_slice())?;
             }
         }
         Ok(())
@@ -568,7 +549,7 @@ impl DirectUpdate {
         );
         if let Some(front) = &mut self.front {
             let features = &self.x.as_slice()[..b * width];
-            front.weight_gradient(blas, &self.dh.as_slice()[..b * width], features)?;
+            front.weight_gradient(&self.dh.as_slice()[..b * width], features)?;
         }
         Ok((q, y))
     }
