@@ -6,7 +6,7 @@
 //! MinAtar's planes are booleans with a few cells set (a paddle, a ball, a
 //! wall of bricks), so most of a batch's input lines (a channel's row of
 //! cells) are all zero and add nothing to any output. The layer keeps the
-//! others ([`Lines`], each as the windows the kernel's columns see along
+//! others (`Lines`, each as the windows the kernel's columns see along
 //! it) and works output line by output line:
 //! - the forward adds, for each filter, each kept line's windows times
 //!   the weights of the kernel row it falls on to the output line that
