@@ -17,17 +17,17 @@
 //!   lanes; the bias gradient is ∂loss/∂z summed over positions.
 //!
 //! A dense input takes as many multiply-adds as an im2col product, in
-//! vector loops instead of a tuned kernel (a MinAtar batch keeps about a
-//! tenth of its lines). MinAtar's 3-wide kernel on 8 output columns is
-//! compiled with both sizes known (each output line one vector register);
-//! other shapes take the same loops over slices. Every sum runs in one
-//! order, element by element, so its bits do not depend on the vector
-//! width. The net's input gradient is never needed (the conv layer is the
-//! first). `bench/vs_minatar_dqn` measures the whole update against its
-//! FLOP floor and `cargo bench --bench hot_path -- minatar` against the
-//! autograd path; the sums agree with libtorch's `conv2d` and its
-//! gradients to float tolerance (tests below, and `agent::dqn`'s against
-//! autograd).
+//! vector loops instead of a tuned kernel; a MinAtar state under random
+//! play has 7 % (Seaquest) to 24 % (Freeway) of its lines nonzero.
+//! MinAtar's 3-wide kernel on 8 output columns is compiled with both sizes
+//! known (each output line one vector register); other shapes take the
+//! same loops over slices. Every sum runs in one order, element by
+//! element, so its bits do not depend on the vector width. The net's
+//! input gradient is never needed (the conv layer is the first).
+//! `bench/vs_minatar_dqn` measures the whole update against its FLOP floor
+//! and `cargo bench --bench hot_path -- minatar` against the autograd
+//! path; the sums agree with libtorch's `conv2d` and its gradients to
+//! float tolerance (tests below, and `agent::dqn`'s against autograd).
 
 use tch::Tensor;
 
