@@ -216,3 +216,50 @@ fn a_short_dqn_run_on_freeway_beats_the_random_policy() {
     assert_eq!((reader.width(), reader.height()), (300, 300));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Dueling, C51, noisy and LayerNorm heads, and PQN, train on MinAtar's
+/// net (`network = "minatar"`, the games' default) as on the other nets:
+/// a short run each finishes, takes autograd (named in eval.json), and
+/// scores its final weights.
+#[test]
+fn every_head_and_pqn_train_on_the_minatar_net() {
+    let dir = common::temp_dir("minatar-heads");
+    for (i, set) in [
+        &["dueling=true", "learning_starts=500"][..],
+        &["distributional=true", "learning_starts=500"],
+        &["noisy=true", "learning_starts=500"],
+        &["layer_norm=true", "learning_starts=500"],
+        &["algo=\"pqn\"", "num_envs=4", "num_steps=16", "num_minibatches=2"],
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let run = dir.join(format!("run{i}"));
+        let mut cmd = common::trainer();
+        cmd.args(["train", "--env", "minatar-breakout", "--quiet", "--run-dir"])
+            .arg(&run);
+        for s in set
+            .iter()
+            .copied()
+            .chain(["total_timesteps=1500", "eval_frequency=0", "eval_episodes=3"])
+        {
+            cmd.args(["--set", s]);
+        }
+        let out = cmd.output().expect("runs");
+        assert!(
+            out.status.success(),
+            "{set:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = std::fs::read_to_string(run.join("eval.json")).expect("eval.json");
+        let eval: serde_json::Value = serde_json::from_str(&text).expect("json");
+        let update = eval["update"].as_str().unwrap_or_default();
+        assert!(update.starts_with("autograd"), "{set:?}: update {update}");
+        assert!(
+            eval["mean"].as_f64().is_some_and(f64::is_finite),
+            "{set:?}: {text}"
+        );
+        let config = std::fs::read_to_string(run.join("config.toml")).expect("config.toml");
+        assert!(config.contains("network = \"minatar\""), "{set:?}: {config}");
+    }
+}
