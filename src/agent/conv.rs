@@ -17,8 +17,8 @@
 //!   lanes; the bias gradient is ∂loss/∂z summed over positions.
 //!
 //! A dense input takes as many multiply-adds as an im2col product, in
-//! vector loops instead of a tuned kernel; a MinAtar state under random
-//! play has 7 % (Seaquest) to 24 % (Freeway) of its lines nonzero.
+//! vector loops instead of a tuned kernel; a MinAtar state keeps few of
+//! its lines (docs/minatar.md counts them by game).
 //! MinAtar's 3-wide kernel on 8 output columns is compiled with both sizes
 //! known (each output line one vector register); other shapes take the
 //! same loops over slices. Every sum runs in one order, element by
@@ -90,6 +90,8 @@ struct Lines {
     slot: Vec<usize>,
     windows: Vec<f32>,
     rows: usize,
+    /// One input line as f32s, scaled (scratch for `gather`).
+    line: Vec<f32>,
 }
 
 const EMPTY: usize = usize::MAX;
@@ -99,10 +101,16 @@ impl Lines {
     /// NaN is not zero).
     fn gather(&mut self, shape: &ConvShape, x: Values, rows: usize, scale: f32) {
         let (k, s, width, out_cols) = (shape.kernel, shape.stride, shape.width, shape.out_side().1);
-        self.slot.clear();
-        self.windows.clear();
-        self.rows = rows;
-        let mut line = vec![0f32; width];
+        let Self {
+            slot,
+            windows,
+            rows: kept_rows,
+            line,
+        } = self;
+        slot.clear();
+        windows.clear();
+        *kept_rows = rows;
+        line.resize(width, 0.0);
         for start in (0..rows * shape.channels * shape.height).map(|l| l * width) {
             // An OR over the line, not an early exit: it vectorises.
             let any = match x {
@@ -110,7 +118,7 @@ impl Lines {
                 Values::F32(x) => x[start..][..width].iter().any(|&v| v != 0.0),
             };
             if !any {
-                self.slot.push(EMPTY);
+                slot.push(EMPTY);
                 continue;
             }
             match x {
@@ -125,26 +133,9 @@ impl Lines {
                     line.iter_mut().zip(from).for_each(|(l, &v)| *l = v / scale);
                 }
             }
-            self.slot.push(self.windows.len());
+            slot.push(windows.len());
             for j in 0..k {
-                self.windows.extend((0..out_cols).map(|oj| line[oj * s + j]));
-            }
-        }
-    }
-
-    /// The nonzero lines under output line `oi` of row `r`, in (channel,
-    /// kernel row) order, into `terms`: where that kernel row's weights
-    /// start among a filter's (c·k·k + ki·k), and where the line's windows
-    /// start.
-    fn under(&self, shape: &ConvShape, r: usize, oi: usize, terms: &mut Vec<(usize, usize)>) {
-        let (k, h) = (shape.kernel, shape.height);
-        terms.clear();
-        for c in 0..shape.channels {
-            for ki in 0..k {
-                let slot = self.slot[(r * shape.channels + c) * h + oi * shape.stride + ki];
-                if slot != EMPTY {
-                    terms.push(((c * k + ki) * k, slot));
-                }
+                windows.extend((0..out_cols).map(|oj| line[oj * s + j]));
             }
         }
     }
@@ -158,12 +149,19 @@ impl Lines {
 #[inline(always)]
 fn each_term(shape: &ConvShape, lines: &Lines, mut visit: impl FnMut(usize, (usize, usize), &[f32])) {
     let (k, (out_rows, out_cols)) = (shape.kernel, shape.out_side());
-    let mut terms = Vec::new();
     for r in 0..lines.rows {
         for oi in 0..out_rows {
-            lines.under(shape, r, oi, &mut terms);
-            for &(at_w, at) in &terms {
-                visit(r, (oi * out_cols, at_w), &lines.windows[at..][..k * out_cols]);
+            for c in 0..shape.channels {
+                for ki in 0..k {
+                    let at = lines.slot[(r * shape.channels + c) * shape.height + oi * shape.stride + ki];
+                    if at != EMPTY {
+                        visit(
+                            r,
+                            (oi * out_cols, (c * k + ki) * k),
+                            &lines.windows[at..][..k * out_cols],
+                        );
+                    }
+                }
             }
         }
     }
@@ -257,13 +255,14 @@ fn features(z: &[f32], bias: &[f32], positions: usize, out: &mut [f32]) {
 
 /// ∂loss/∂z (into `dz`, the features' layout) from ∂loss/∂features and
 /// the features the forward gave (zero where ReLU cut: feature ≤ 0), and
-/// the bias gradient, its sum over rows and positions (into `db`).
-fn masked_gradient(d_features: &[f32], features: &[f32], positions: usize, dz: &mut [f32], db: &mut [f32]) {
+/// the bias gradient, its sum over rows and positions (into `db`;
+/// `lanes`, one a position, hold each filter's sums over rows).
+fn masked_gradient(d_features: &[f32], features: &[f32], lanes: &mut [f32], dz: &mut [f32], db: &mut [f32]) {
     for ((o, &g), &h) in dz.iter_mut().zip(d_features).zip(features) {
         *o = if h <= 0.0 { 0.0 } else { g };
     }
     // Per filter, a lane per position summed over rows, then the lanes.
-    let (mut lanes, filters) = (vec![0f32; positions], db.len());
+    let (positions, filters) = (lanes.len(), db.len());
     for (f, d) in db.iter_mut().enumerate() {
         lanes.fill(0.0);
         for line in dz.chunks_exact(positions).skip(f).step_by(filters) {
@@ -383,6 +382,8 @@ pub struct ConvFront {
     z: Aligned,
     /// The weight gradient's lanes, `[F, C·k·k, W′]`.
     lanes: Vec<f32>,
+    /// The bias gradient's lanes, one a position.
+    position_lanes: Vec<f32>,
 }
 
 fn unfit(why: impl std::fmt::Display) -> Error {
@@ -459,6 +460,7 @@ impl ConvFront {
             scratch: Lines::default(),
             z: Aligned::zeros(0),
             lanes: vec![0.0; shape.filters * shape.patch() * shape.out_side().1],
+            position_lanes: vec![0.0; shape.positions()],
         })
     }
 
@@ -509,7 +511,13 @@ impl ConvFront {
             )
         };
         let dz = room(&mut self.z, n);
-        masked_gradient(&d_features[..n], &features_out[..n], shape.positions(), dz, db);
+        masked_gradient(
+            &d_features[..n],
+            &features_out[..n],
+            &mut self.position_lanes,
+            dz,
+            db,
+        );
         weight_sums(&shape, &self.kept, dz, &mut self.lanes, dw);
         Ok(())
     }
@@ -615,7 +623,7 @@ mod tests {
             close(&out, &values(&y.detach()), "features");
 
             let (mut dz, mut db) = (vec![0f32; rows * p * f], vec![0f32; f]);
-            masked_gradient(&values(&upstream), &out, p, &mut dz, &mut db);
+            masked_gradient(&values(&upstream), &out, &mut vec![0f32; p], &mut dz, &mut db);
             let mut lanes = vec![0f32; f * shape.patch() * shape.out_side().1];
             let mut dw = vec![0f32; f * shape.patch()];
             weight_sums(&shape, &lines, &dz, &mut lanes, &mut dw);
