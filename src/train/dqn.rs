@@ -259,7 +259,7 @@ impl<'a> DqnRun<'a> {
         'learning: for _ in 0..rounds * self.cfg.dqn.gradient_steps {
             let batch = self.sample();
             let stats = self.agent.update(&batch)?;
-            if self.cfg.rainbow.prioritized() {
+            if self.buffer.priorities().is_some() {
                 self.buffer.update_priorities(&batch.slots, &stats.errors()?);
             }
             self.record_update(&stats)?;
